@@ -1,0 +1,2 @@
+//! `fake-sonar`.
+fn main() {}

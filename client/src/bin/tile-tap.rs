@@ -1,0 +1,2 @@
+//! `tile-tap`.
+fn main() {}

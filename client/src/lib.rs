@@ -1,0 +1,3 @@
+//! swathclean's client crate: the ping publisher for sonar drivers, the tile subscriber for
+//! downstream processes, and the scene simulator behind `fake-sonar`.
+#![warn(missing_docs)]

@@ -1,0 +1,1 @@
+//! Robust variational-Bayesian CP factorisation.

@@ -1,0 +1,1 @@
+//! Config types: see `service.toml`.

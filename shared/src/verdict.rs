@@ -1,0 +1,152 @@
+//! Cell classes and per-sounding verdicts, with the conventions users already know.
+//!
+//! A verdict is a flag, never a deletion.
+//! Each maps to an MB-System style flag byte (a reason bit plus the "filter" origin bit) and to a
+//! LAS classification: 40 bathymetric point, 7 low noise, 18 high noise, 45 water column.
+
+use serde::{Deserialize, Serialize};
+
+/// What the cleaner did with one grid cell.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum CellClass {
+    /// Observed, and its sounding agreed with the fitted seafloor.
+    Kept = 0,
+    /// Not observed: the value is the model's completion (a filled hole).
+    Completed = 1,
+    /// Observed, but the chosen sounding was an outlier: the value is the model's replacement.
+    Replaced = 2,
+    /// Outside the block's data entirely (never produced by a successful fit).
+    Empty = 3,
+}
+
+impl CellClass {
+    /// All classes, in code order.
+    pub const ALL: [CellClass; 4] = [Self::Kept, Self::Completed, Self::Replaced, Self::Empty];
+
+    /// The class for a wire code; unknown codes read as `Empty`.
+    pub fn from_code(code: u8) -> Self {
+        match code {
+            0 => Self::Kept,
+            1 => Self::Completed,
+            2 => Self::Replaced,
+            _ => Self::Empty,
+        }
+    }
+
+    /// The lowercase name used in CSV and JSON output.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Kept => "kept",
+            Self::Completed => "completed",
+            Self::Replaced => "replaced",
+            Self::Empty => "empty",
+        }
+    }
+}
+
+/// The verdict on one sounding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum Flag {
+    /// A seafloor sounding.
+    Accepted = 0,
+    /// Rejected: noise above the seafloor (water column, fish, particles).
+    NoiseAbove = 1,
+    /// Rejected: noise below the seafloor (multipath).
+    NoiseBelow = 2,
+    /// Rejected: a gross outlier, its horizontal position disagrees with the swath geometry.
+    Outlier = 3,
+    /// Rejected before cleaning: non-finite or physically absurd values.
+    Invalid = 4,
+}
+
+/// MB-System's "flagged" bit: the beam is flagged (not null).
+const MB_FLAG_FLAG: u8 = 0x01;
+/// MB-System's "filter" origin bit: flagged by an automatic filter.
+const MB_FLAG_FILTER: u8 = 0x10;
+/// MB-System's "null" value: the beam has no valid sounding.
+const MB_FLAG_NULL: u8 = 0x20;
+
+impl Flag {
+    /// All flags, in code order.
+    pub const ALL: [Flag; 5] = [
+        Self::Accepted,
+        Self::NoiseAbove,
+        Self::NoiseBelow,
+        Self::Outlier,
+        Self::Invalid,
+    ];
+
+    /// The flag for a wire code; unknown codes read as `Invalid`.
+    pub fn from_code(code: u8) -> Self {
+        match code {
+            0 => Self::Accepted,
+            1 => Self::NoiseAbove,
+            2 => Self::NoiseBelow,
+            3 => Self::Outlier,
+            _ => Self::Invalid,
+        }
+    }
+
+    /// The lowercase name used in CSV and JSON output.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Accepted => "accepted",
+            Self::NoiseAbove => "noise_above",
+            Self::NoiseBelow => "noise_below",
+            Self::Outlier => "outlier",
+            Self::Invalid => "invalid",
+        }
+    }
+
+    /// Whether the sounding is rejected (anything but `Accepted`).
+    pub fn is_rejected(self) -> bool {
+        self != Self::Accepted
+    }
+
+    /// The LAS 1.4 classification: 40 bathymetric point, 45 water column, 7 low noise, 18 high noise.
+    pub fn las_class(self) -> u8 {
+        match self {
+            Self::Accepted => 40,
+            Self::NoiseAbove => 45,
+            Self::NoiseBelow => 7,
+            Self::Outlier => 18,
+            Self::Invalid => 18,
+        }
+    }
+
+    /// An MB-System style beam flag byte: 0 for a good beam, else the flag and filter bits.
+    pub fn mb_flag(self) -> u8 {
+        match self {
+            Self::Accepted => 0,
+            Self::Invalid => MB_FLAG_NULL,
+            Self::NoiseAbove | Self::NoiseBelow | Self::Outlier => MB_FLAG_FLAG | MB_FLAG_FILTER,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn codes_round_trip() {
+        for f in Flag::ALL {
+            assert_eq!(Flag::from_code(f as u8), f);
+        }
+        for c in CellClass::ALL {
+            assert_eq!(CellClass::from_code(c as u8), c);
+        }
+    }
+
+    #[test]
+    fn las_classes_are_the_known_ones() {
+        assert_eq!(Flag::Accepted.las_class(), 40);
+        assert_eq!(Flag::NoiseAbove.las_class(), 45);
+        assert_eq!(Flag::NoiseBelow.las_class(), 7);
+        assert_eq!(Flag::Outlier.las_class(), 18);
+        assert_eq!(Flag::Accepted.mb_flag(), 0);
+        assert_ne!(Flag::NoiseBelow.mb_flag(), 0);
+    }
+}

@@ -1,0 +1,1 @@
+//! Shared helpers for the multi-process tests, the evaluation and the benchmarks.

@@ -5,7 +5,7 @@
 //! benchmarks all call. Pure: pings in, `CleanedBlock` out; the caller owns the clock through
 //! the `keep_going` callback.
 
-use crate::clean::{self, CleanParams, StopReason};
+use crate::clean::{self, CleanParams, StopReason, Tensor};
 use crate::grid::{self, GridParams};
 use shared::ping::Ping;
 use shared::verdict::{CellClass, Flag};
@@ -100,5 +100,167 @@ impl CleanedBlock {
             counts[s.flag as usize] += 1;
         }
         counts
+    }
+}
+
+/// Cleans one block (see the module docs). `keep_going(iteration)` is asked before every VB
+/// iteration; returning `false` stops the fit early (a deadline) with what it has.
+pub fn clean_block(
+    pings: &[Ping],
+    params: &BlockParams,
+    keep_going: &mut dyn FnMut(usize) -> bool,
+) -> CleanedBlock {
+    let g = grid::tensorize(pings, &params.grid);
+    let tensor = Tensor {
+        m: g.n_pings,
+        i: g.n_bins,
+        values: &g.values,
+        mask: &g.mask,
+    };
+    let f = clean::factorize(&tensor, &params.clean, keep_going);
+    let n_cells = g.n_pings * g.n_bins;
+    let no_data = f.stop == StopReason::NoData;
+    let noise_z = f.noise_var[2];
+
+    let mut cells = Vec::with_capacity(n_cells);
+    for k in 0..n_cells {
+        let sigma_z = (f.var_x_z[k] + noise_z).sqrt();
+        let class = if no_data {
+            CellClass::Empty
+        } else if !g.mask[k] {
+            CellClass::Completed
+        } else if (0..3).any(|c| f.outlier[c * n_cells + k]) {
+            CellClass::Replaced
+        } else {
+            CellClass::Kept
+        };
+        cells.push(CleanedCell {
+            x: g.origin[0] + f.x[k],
+            y: g.origin[1] + f.x[n_cells + k],
+            z: g.origin[2] + f.x[2 * n_cells + k],
+            sigma_z,
+            class,
+            n_soundings: g.counts[k],
+        });
+    }
+
+    let mut soundings = Vec::with_capacity(g.n_soundings());
+    let mut s = 0usize;
+    for (p, ping) in pings.iter().enumerate() {
+        for (b, beam) in ping.beams.iter().enumerate() {
+            let cell = g.cell_of[s];
+            let verdict = match cell {
+                None => SoundingVerdict {
+                    ping: p as u32,
+                    beam_idx: b as u32,
+                    flag: Flag::Invalid,
+                    residual_m: 0.0,
+                    residual_sigma: 0.0,
+                    cell: None,
+                },
+                Some(c) => {
+                    let k = c as usize;
+                    let z = ping.world(beam)[2];
+                    let residual_m = z - cells[k].z;
+                    let sigma = cells[k].sigma_z;
+                    let residual_sigma = if sigma > 0.0 { residual_m / sigma } else { 0.0 };
+                    let flag = if g.representative[k] as usize == s {
+                        // The cell's own sounding: judged by its sparse outlier part (DESIGN.md
+                        // section 4, "Verdicts"), horizontally first.
+                        if f.outlier[k] || f.outlier[n_cells + k] {
+                            Flag::Outlier
+                        } else if f.outlier[2 * n_cells + k] {
+                            above_or_below(residual_m)
+                        } else {
+                            Flag::Accepted
+                        }
+                    } else if residual_sigma.abs() > params.clean.outlier_sigmas {
+                        // Another sounding of the same cell: judged by its residual to the fit.
+                        above_or_below(residual_m)
+                    } else {
+                        Flag::Accepted
+                    };
+                    SoundingVerdict {
+                        ping: p as u32,
+                        beam_idx: b as u32,
+                        flag,
+                        residual_m,
+                        residual_sigma,
+                        cell: Some(c),
+                    }
+                }
+            };
+            soundings.push(verdict);
+            s += 1;
+        }
+    }
+
+    CleanedBlock {
+        n_pings: g.n_pings,
+        n_bins: g.n_bins,
+        cells,
+        soundings,
+        fit: FitReport {
+            rank: f.rank,
+            iterations: f.iterations,
+            stop: f.stop,
+            noise_sigma_m: f.noise_var.map(f64::sqrt),
+        },
+        bin_width_m: g.bin_width_m,
+    }
+}
+
+fn above_or_below(residual_m: f64) -> Flag {
+    if residual_m > 0.0 {
+        Flag::NoiseAbove
+    } else {
+        Flag::NoiseBelow
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{ReferenceScene, reference_scene};
+
+    fn score(scene: &ReferenceScene, out: &CleanedBlock) -> (f64, f64, f64) {
+        let truth = &scene.truth_z;
+        let n = truth.len();
+        let rmse = (out
+            .cells
+            .iter()
+            .zip(truth)
+            .map(|(c, t)| (c.z - t).powi(2))
+            .sum::<f64>()
+            / n as f64)
+            .sqrt();
+        let (mut tp, mut fnn, mut fp, mut clean) = (0, 0, 0, 0);
+        for (v, &is_out) in out.soundings.iter().zip(&scene.is_outlier) {
+            match (is_out, v.flag.is_rejected()) {
+                (true, true) => tp += 1,
+                (true, false) => fnn += 1,
+                (false, true) => fp += 1,
+                (false, false) => clean += 1,
+            }
+        }
+        let recall = tp as f64 / (tp + fnn).max(1) as f64;
+        let false_reject = fp as f64 / (fp + clean).max(1) as f64;
+        (rmse, recall, false_reject)
+    }
+
+    #[test]
+    fn reference_scene_meets_the_bar() {
+        let scene = reference_scene(7);
+        let out = clean_block(&scene.pings, &BlockParams::default(), &mut |_| true);
+        let (rmse, recall, false_reject) = score(&scene, &out);
+        eprintln!(
+            "reference scene: z rmse {rmse:.4} m, recall {recall:.4}, false rejects {false_reject:.5}, rank {}, iterations {}, {:?}, sigma {:?}",
+            out.fit.rank, out.fit.iterations, out.fit.stop, out.fit.noise_sigma_m
+        );
+        assert_eq!(out.cells.len(), 200 * 100);
+        assert!(rmse <= 0.025, "z rmse {rmse}");
+        assert!(recall >= 0.99, "recall {recall}");
+        assert!(false_reject <= 0.005, "false rejects {false_reject}");
+        assert!((5..=16).contains(&out.fit.rank), "rank {}", out.fit.rank);
     }
 }

@@ -2,8 +2,13 @@
 //! assembler, the thin iceoryx2 adapters and the `swathclean` command line.
 #![warn(missing_docs)]
 
+pub mod block;
 pub mod clean;
+pub mod grid;
+pub mod ipc;
 pub mod swath;
+pub mod validate;
+pub mod testing;
 
 /// Entry point of the `swathclean` binary.
 pub fn main() -> std::process::ExitCode {

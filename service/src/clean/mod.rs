@@ -1,1 +1,162 @@
-//! Robust variational-Bayesian CP factorisation.
+//! Robust variational-Bayesian CP factorisation of a masked `M x I x 3` tensor (paper sections
+//! 3.3-3.4, with the product decisions of DESIGN.md section 4).
+//!
+//! `Y_Omega = X + S + E` on the observed entries: `X = [[A1, A2, A3]]` is the low-rank seafloor
+//! with an automatic (ARD) rank, `S` sparse outliers with one precision per entry, `E` Gaussian
+//! noise with one precision per coordinate. The factorisation is pure: data in, value out; no
+//! IPC, threads, clocks or I/O (the caller owns time through the `keep_going` callback).
+//!
+//! | symbol here | paper / DESIGN.md | meaning |
+//! |---|---|---|
+//! | `a1`, `a2`, `a3` | A¹ (M×R), A² (I×R), A³ (3×R) | posterior means of the factor rows |
+//! | `s1`, `s2`, `s3` | Σ_m, Σ_i, Σ_c | posterior covariance (R×R) of each factor row |
+//! | `psi1`, `psi2` | Ψ = μμᵀ + Σ | second moments, packed upper triangle, one row per factor row |
+//! | `g1`, `g2` | Σ_m O_{mi} Ψ¹_m, Σ_i O_{mi} Ψ²_i | mask-weighted sums of second moments (one GEMM each) |
+//! | `lambda` | λ_r, Λ = diag(λ) | ARD precision of component r, shared by the three modes |
+//! | `tau` | τ_c | noise precision of coordinate c |
+//! | `s_mean`, `gamma` | ⟨S⟩, γ_j | sparse outlier means and per-entry precisions |
+//! | `a_gamma`, `b_gamma` | a_γ, b_γ | hyper-prior of γ, set by empirical Bayes |
+//!
+//! The mask is separable (it depends on (m, i) only), so every sum over observed entries of a
+//! second-moment product is a matrix product of the mask with packed second moments: one
+//! iteration costs a few `M I R^2` GEMM flops, never the `M I 3 R^2` Khatri-Rao product of the
+//! reference code.
+#![allow(non_snake_case)]
+
+mod init;
+mod scale;
+mod small;
+mod special;
+mod vb;
+
+/// A masked `M x I x 3` tensor, borrowed.
+#[derive(Debug, Clone, Copy)]
+pub struct Tensor<'a> {
+    /// Mode-1 size (pings).
+    pub m: usize,
+    /// Mode-2 size (across-track bins).
+    pub i: usize,
+    /// `3 * m * i` values, layout `[coordinate][ping][bin]`; ignored where the mask is false.
+    pub values: &'a [f64],
+    /// `m * i` observation mask, row-major by (ping, bin).
+    pub mask: &'a [bool],
+}
+
+/// Knobs of the factorisation. The defaults need no tuning (DESIGN.md section 4).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CleanParams {
+    /// Initial CP rank R0; ARD prunes it.
+    pub init_rank: usize,
+    /// Iteration cap.
+    pub max_iters: usize,
+    /// Stop when the relative change of the fit falls below this.
+    pub tol: f64,
+    /// Iterations during which the ARD precisions are held at their initial value.
+    pub ard_warmup_iters: usize,
+    /// First iteration of the empirical-Bayes update of the outlier hyper-prior.
+    pub eb_start_iter: usize,
+    /// Components whose energy falls below this fraction of the largest are pruned.
+    pub prune_rel_energy: f64,
+    /// Floor of each noise variance, as a fraction of the coordinate's robust scale squared.
+    pub noise_var_floor: f64,
+    /// A sounding is an outlier when `|<S>|` exceeds this many noise standard deviations.
+    pub outlier_sigmas: f64,
+    /// Model sparse outliers (`false` gives the non-robust BCPF baseline).
+    pub robust: bool,
+    /// Seed of the small random padding of the initial factors.
+    pub seed: u64,
+}
+
+impl Default for CleanParams {
+    fn default() -> Self {
+        Self {
+            init_rank: 32,
+            max_iters: 200,
+            tol: 1e-5,
+            ard_warmup_iters: 20,
+            eb_start_iter: 5,
+            prune_rel_energy: 1e-6,
+            noise_var_floor: 1e-5,
+            outlier_sigmas: 3.0,
+            robust: true,
+            seed: 0x5eed,
+        }
+    }
+}
+
+/// Why the iteration stopped. Not converging is a result, not an error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// The relative change of the fit fell below `tol`.
+    Converged,
+    /// `max_iters` was reached.
+    IterationCap,
+    /// The caller's `keep_going` said stop (a deadline).
+    Deadline,
+    /// Nothing to fit: no observed entry.
+    NoData,
+}
+
+impl StopReason {
+    /// The wire code (`shared::wire::stop_reason`); `NoData` counts as converged.
+    pub fn code(self) -> u32 {
+        match self {
+            Self::Converged | Self::NoData => 0,
+            Self::IterationCap => 1,
+            Self::Deadline => 2,
+        }
+    }
+
+    /// The lowercase name used in summaries.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Converged => "converged",
+            Self::IterationCap => "iteration_cap",
+            Self::Deadline => "deadline",
+            Self::NoData => "no_data",
+        }
+    }
+}
+
+/// The result of a factorisation, in the input's units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Factorization {
+    /// `<X>`, `3 * m * i`, layout as the input: the cleaned (and completed) tensor.
+    pub x: Vec<f64>,
+    /// Posterior variance of `X` for coordinate z (index 2), `m * i`.
+    pub var_x_z: Vec<f64>,
+    /// `<S>`, `3 * m * i`: the outlier part of each observed entry (0 off the mask).
+    pub s: Vec<f64>,
+    /// Whether each observed entry's `|<S>|` exceeds `outlier_sigmas` noise sigmas, `3 * m * i`.
+    pub outlier: Vec<bool>,
+    /// Noise variance `1 / tau_c` per coordinate.
+    pub noise_var: [f64; 3],
+    /// Final rank.
+    pub rank: usize,
+    /// Iterations run.
+    pub iterations: usize,
+    /// Why it stopped.
+    pub stop: StopReason,
+    /// Relative change of `<X>` at the last iteration.
+    pub last_change: f64,
+}
+
+/// Factorises `tensor` (see the module docs). `keep_going(iteration)` is asked before every
+/// iteration; returning `false` stops with `StopReason::Deadline`.
+///
+/// Never panics for a consistent tensor of any shape and never returns a non-finite value for
+/// finite input; an inconsistent tensor (wrong lengths) is a caller bug and panics.
+#[track_caller]
+pub fn factorize(
+    tensor: &Tensor<'_>,
+    params: &CleanParams,
+    keep_going: &mut dyn FnMut(usize) -> bool,
+) -> Factorization {
+    let (m, i) = (tensor.m, tensor.i);
+    assert!(
+        tensor.values.len() == 3 * m * i,
+        "values must have 3 * m * i entries"
+    );
+    assert!(tensor.mask.len() == m * i, "mask must have m * i entries");
+    vb::run(tensor, params, keep_going)
+}

@@ -1,0 +1,350 @@
+//! Initialisation of the factors from the observed data (DESIGN.md section 4, "Initialisation"):
+//! fill the holes from observed neighbours, take `A2` and `A3` from the leading singular vectors
+//! of the mode-2 and mode-3 unfoldings, pad `A3` beyond its three columns with small random
+//! values, run one least-squares (ALS) sweep, and balance the column norms across the modes.
+//!
+//! A random start and the reference code's sqrt(s)-scaled vectors with N(0, 1) padding both fail
+//! in the measured prototype; R0 = 32 from this start is the most stable.
+
+use super::small::{cholesky_in_place, cholesky_solve_in_place};
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, Par, Side};
+use rand::{SeedableRng, rngs::StdRng};
+use rand_distr::{Distribution, StandardNormal};
+
+/// Scale of the random padding of the initial factors, relative to unit-norm columns.
+const PAD: f64 = 1e-2;
+
+/// One standard normal draw.
+fn sample_normal(rng: &mut StdRng) -> f64 {
+    Distribution::<f64>::sample(&StandardNormal, rng)
+}
+
+/// Initial factor means.
+pub(crate) struct InitFactors {
+    pub(crate) a1: Mat<f64>,
+    pub(crate) a2: Mat<f64>,
+    pub(crate) a3: Mat<f64>,
+}
+
+/// Fills the masked-out cells of one `M x I` coordinate slice: linear interpolation along each
+/// ping between its observed bins (constant beyond the ends), then pings with nothing observed
+/// copy the nearest ping that has data. With no data at all the slice stays zero.
+pub(crate) fn fill_holes(y: &Mat<f64>, mask: &[bool]) -> Mat<f64> {
+    let (m_len, i_len) = (y.nrows(), y.ncols());
+    let mut f = Mat::<f64>::zeros(m_len, i_len);
+    let mut has_data = vec![false; m_len];
+    let mut obs: Vec<usize> = Vec::with_capacity(i_len);
+    for m in 0..m_len {
+        obs.clear();
+        obs.extend((0..i_len).filter(|&i| mask[m * i_len + i]));
+        if obs.is_empty() {
+            continue;
+        }
+        has_data[m] = true;
+        let mut next = 0;
+        for i in 0..i_len {
+            while next < obs.len() && obs[next] < i {
+                next += 1;
+            }
+            let v = if next < obs.len() && obs[next] == i {
+                y[(m, i)]
+            } else if next == 0 {
+                y[(m, obs[0])]
+            } else if next == obs.len() {
+                y[(m, obs[obs.len() - 1])]
+            } else {
+                let (lo, hi) = (obs[next - 1], obs[next]);
+                let t = (i - lo) as f64 / (hi - lo) as f64;
+                (1.0 - t) * y[(m, lo)] + t * y[(m, hi)]
+            };
+            f[(m, i)] = v;
+        }
+    }
+    // Rows with no data copy the nearest row with data (searching outwards).
+    let rows: Vec<usize> = (0..m_len).filter(|&m| has_data[m]).collect();
+    if !rows.is_empty() {
+        for m in 0..m_len {
+            if has_data[m] {
+                continue;
+            }
+            let pos = rows.partition_point(|&r| r < m);
+            let src = match (pos.checked_sub(1).map(|p| rows[p]), rows.get(pos)) {
+                (Some(a), Some(&b)) => {
+                    if m - a <= b - m {
+                        a
+                    } else {
+                        b
+                    }
+                }
+                (Some(a), None) => a,
+                (None, Some(&b)) => b,
+                (None, None) => continue,
+            };
+            for i in 0..i_len {
+                f[(m, i)] = f[(src, i)];
+            }
+        }
+    }
+    f
+}
+
+/// Leading `k` eigenvectors (columns, by decreasing eigenvalue) of the symmetric operator
+/// `v -> G v`, `n x n`, by subspace iteration with Rayleigh-Ritz, or directly for small `n`.
+fn leading_eigvecs(
+    n: usize,
+    k: usize,
+    apply: &dyn Fn(&Mat<f64>) -> Mat<f64>,
+    rng: &mut StdRng,
+) -> Mat<f64> {
+    let k = k.min(n);
+    let ritz = |q: &Mat<f64>| -> Mat<f64> {
+        let gq = apply(q);
+        let mut t = Mat::<f64>::zeros(q.ncols(), q.ncols());
+        matmul(
+            t.as_mut(),
+            Accum::Replace,
+            q.transpose(),
+            gq.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        match t.self_adjoint_eigen(Side::Lower) {
+            Ok(evd) => {
+                let u = evd.U();
+                let cols = q.ncols();
+                // Eigenvalues come in nondecreasing order: take them from the top.
+                let mut out = Mat::<f64>::zeros(q.nrows(), k);
+                let mut rot = Mat::<f64>::zeros(cols, k);
+                for j in 0..k {
+                    for r in 0..cols {
+                        rot[(r, j)] = u[(r, cols - 1 - j)];
+                    }
+                }
+                matmul(
+                    out.as_mut(),
+                    Accum::Replace,
+                    q.as_ref(),
+                    rot.as_ref(),
+                    1.0,
+                    Par::Seq,
+                );
+                out
+            }
+            Err(_) => q.subcols(0, k).to_owned(),
+        }
+    };
+    if n <= 2 * (k + 8) {
+        return ritz(&Mat::<f64>::identity(n, n));
+    }
+    let width = (k + 8).min(n);
+    let mut q = Mat::<f64>::from_fn(n, width, |_, _| sample_normal(rng));
+    for _ in 0..4 {
+        let gq = apply(&q);
+        q = gq.qr().compute_thin_Q();
+    }
+    ritz(&q)
+}
+
+/// Solves `X G = B` for `X` (rows of `B` independently) with the SPD `r x r` Gram `g`,
+/// ridge-regularised so that a rank-deficient start cannot fail.
+fn solve_rows(b: &Mat<f64>, g: &Mat<f64>) -> Mat<f64> {
+    let r = g.nrows();
+    let trace: f64 = (0..r).map(|k| g[(k, k)]).sum();
+    let ridge = 1e-9 * trace / r.max(1) as f64 + 1e-300;
+    let mut l = vec![0.0; r * r];
+    for a in 0..r {
+        for c in 0..r {
+            l[a * r + c] = g[(a, c)] + if a == c { ridge } else { 0.0 };
+        }
+    }
+    cholesky_in_place(r, &mut l);
+    let mut x = Mat::<f64>::zeros(b.nrows(), r);
+    let mut row = vec![0.0; r];
+    for n in 0..b.nrows() {
+        for a in 0..r {
+            row[a] = b[(n, a)];
+        }
+        cholesky_solve_in_place(r, &l, &mut row);
+        for a in 0..r {
+            x[(n, a)] = row[a];
+        }
+    }
+    x
+}
+
+/// `(AᵀA) ⊛ (BᵀB)`, the Gram of the Khatri-Rao product, without forming it.
+fn hadamard_gram(a: &Mat<f64>, b: &Mat<f64>) -> Mat<f64> {
+    let r = a.ncols();
+    let mut ga = Mat::<f64>::zeros(r, r);
+    let mut gb = Mat::<f64>::zeros(r, r);
+    matmul(
+        ga.as_mut(),
+        Accum::Replace,
+        a.transpose(),
+        a.as_ref(),
+        1.0,
+        Par::Seq,
+    );
+    matmul(
+        gb.as_mut(),
+        Accum::Replace,
+        b.transpose(),
+        b.as_ref(),
+        1.0,
+        Par::Seq,
+    );
+    Mat::from_fn(r, r, |p, q| ga[(p, q)] * gb[(p, q)])
+}
+
+/// The initial factors of rank `r` for the filled slices `f` (see the module docs).
+pub(crate) fn initial_factors(f: &[Mat<f64>; 3], r: usize, seed: u64) -> InitFactors {
+    let (m_len, i_len) = (f[0].nrows(), f[0].ncols());
+    let mut rng = StdRng::seed_from_u64(seed);
+
+    // A2: leading eigenvectors of sum_c F_cᵀ F_c, applied without forming it.
+    let apply = |q: &Mat<f64>| -> Mat<f64> {
+        let mut out = Mat::<f64>::zeros(i_len, q.ncols());
+        let mut tmp = Mat::<f64>::zeros(m_len, q.ncols());
+        for fc in f {
+            matmul(
+                tmp.as_mut(),
+                Accum::Replace,
+                fc.as_ref(),
+                q.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+            matmul(
+                out.as_mut(),
+                Accum::Add,
+                fc.transpose(),
+                tmp.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+        }
+        out
+    };
+    let lead = leading_eigvecs(i_len, r, &apply, &mut rng);
+    let mut a2 = Mat::<f64>::from_fn(i_len, r, |_, _| {
+        PAD * sample_normal(&mut rng) / (i_len as f64).sqrt()
+    });
+    for j in 0..lead.ncols() {
+        for i in 0..i_len {
+            a2[(i, j)] = lead[(i, j)];
+        }
+    }
+
+    // A3: eigenvectors of the 3 x 3 coordinate Gram, padded with small random columns.
+    let mut c3 = Mat::<f64>::zeros(3, 3);
+    for c in 0..3 {
+        for d in c..3 {
+            let mut s = 0.0;
+            for i in 0..i_len {
+                let (x, y) = (f[c].col_as_slice(i), f[d].col_as_slice(i));
+                s += x.iter().zip(y).map(|(a, b)| a * b).sum::<f64>();
+            }
+            c3[(c, d)] = s;
+            c3[(d, c)] = s;
+        }
+    }
+    let mut a3 = Mat::<f64>::from_fn(3, r, |_, _| PAD * sample_normal(&mut rng));
+    if let Ok(evd) = c3.self_adjoint_eigen(Side::Lower) {
+        for j in 0..r.min(3) {
+            for c in 0..3 {
+                a3[(c, j)] = evd.U()[(c, 2 - j)];
+            }
+        }
+    }
+
+    // One ALS sweep on the filled data: A1, then A2, then A3.
+    let mut a1 = {
+        let mut b = Mat::<f64>::zeros(m_len, r);
+        let mut tmp = Mat::<f64>::zeros(m_len, r);
+        for (c, fc) in f.iter().enumerate() {
+            matmul(
+                tmp.as_mut(),
+                Accum::Replace,
+                fc.as_ref(),
+                a2.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+            for j in 0..r {
+                let w = a3[(c, j)];
+                for m in 0..m_len {
+                    b[(m, j)] += w * tmp[(m, j)];
+                }
+            }
+        }
+        solve_rows(&b, &hadamard_gram(&a3, &a2))
+    };
+    {
+        let mut b = Mat::<f64>::zeros(i_len, r);
+        let mut tmp = Mat::<f64>::zeros(i_len, r);
+        for (c, fc) in f.iter().enumerate() {
+            matmul(
+                tmp.as_mut(),
+                Accum::Replace,
+                fc.transpose(),
+                a1.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+            for j in 0..r {
+                let w = a3[(c, j)];
+                for i in 0..i_len {
+                    b[(i, j)] += w * tmp[(i, j)];
+                }
+            }
+        }
+        a2 = solve_rows(&b, &hadamard_gram(&a3, &a1));
+    }
+    {
+        let mut b = Mat::<f64>::zeros(3, r);
+        let mut tmp = Mat::<f64>::zeros(m_len, r);
+        for (c, fc) in f.iter().enumerate() {
+            matmul(
+                tmp.as_mut(),
+                Accum::Replace,
+                fc.as_ref(),
+                a2.as_ref(),
+                1.0,
+                Par::Seq,
+            );
+            for j in 0..r {
+                b[(c, j)] = (0..m_len).map(|m| a1[(m, j)] * tmp[(m, j)]).sum();
+            }
+        }
+        a3 = solve_rows(&b, &hadamard_gram(&a2, &a1));
+    }
+    balance_columns(&mut a1, &mut a2, &mut a3);
+    InitFactors { a1, a2, a3 }
+}
+
+/// Scales each component so that its three factor columns have equal norms (the product is
+/// unchanged); components with a zero column are left alone.
+pub(crate) fn balance_columns(a1: &mut Mat<f64>, a2: &mut Mat<f64>, a3: &mut Mat<f64>) {
+    for j in 0..a1.ncols() {
+        let norms = [
+            a1.col(j).norm_l2(),
+            a2.col(j).norm_l2(),
+            a3.col(j).norm_l2(),
+        ];
+        if norms.iter().any(|n| !(*n > 0.0 && n.is_finite())) {
+            continue;
+        }
+        let g = (norms[0] * norms[1] * norms[2]).cbrt();
+        for (mat, n) in [
+            (&mut *a1, norms[0]),
+            (&mut *a2, norms[1]),
+            (&mut *a3, norms[2]),
+        ] {
+            let s = g / n;
+            for v in mat.col_as_slice_mut(j) {
+                *v *= s;
+            }
+        }
+    }
+}

@@ -1,0 +1,752 @@
+//! The mean-field variational-Bayes iteration (DESIGN.md section 4), Gauss-Seidel over the modes.
+//!
+//! Each iteration, with `P = R (R + 1) / 2` packed second-moment columns:
+//! 1. `g2 = O · Ψ²` (one `M x I x P` GEMM), `z_c = Ỹ_c · A²` for the three coordinates, where
+//!    `Ỹ = O ⊛ (Y − ⟨S⟩)`; then every mode-1 row: `Σ_m = (g2_m ⊛ W3 + Λ)⁻¹` with
+//!    `W3 = Σ_c τ_c Ψ³_c`, `μ_m = Σ_m Σ_c τ_c μ³_c ⊛ z_c[m]`.
+//! 2. `g1 = Oᵀ · Ψ¹`, `t_c = Ỹ_cᵀ · A¹`; every mode-2 row the same way.
+//! 3. `H = Σ_i Ψ²_i ⊛ g1_i` (= Σ_{m,i} O_{mi} Ψ¹_m ⊛ Ψ²_i); mode-3 rows `Σ_c = (τ_c H + Λ)⁻¹`,
+//!    `μ_c = τ_c Σ_c Σ_i μ²_i ⊛ t_c[i]`.
+//! 4. `⟨X_c⟩ = A¹ diag(μ³_c) A²ᵀ`; the outlier means and precisions, the noise precisions (using
+//!    `Σ_Ω E[x²] = ⟨Ψ³_c, H⟩`), the ARD precisions after the warm-up, empirical Bayes on the
+//!    outlier hyper-prior, and pruning of dead components.
+//!
+//! No buffer is allocated inside the loop; pruning shrinks the active rank within the buffers.
+
+use super::init::{fill_holes, initial_factors};
+use super::scale::{Scale, robust_scale};
+use super::small::{
+    cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place, packed_len,
+};
+use super::special::{digamma, gamma_shape_mle};
+use super::{CleanParams, Factorization, StopReason, Tensor};
+use faer::linalg::matmul::matmul;
+use faer::{Accum, Mat, Par};
+
+/// Initial (and weakest) value of every Gamma hyper-parameter (DESIGN.md section 4).
+const HYPER0: f64 = 1e-6;
+/// Ceiling of an ARD precision: a component this tightly held to zero is dead.
+const LAMBDA_MAX: f64 = 1e12;
+
+/// The variational posterior and its work buffers.
+struct Vb {
+    m: usize,
+    i: usize,
+    /// Active rank.
+    r: usize,
+    /// Observed entries per coordinate.
+    n_obs: usize,
+    y: [Mat<f64>; 3],
+    o: Mat<f64>,
+    mask: Vec<bool>,
+    a1: Mat<f64>,
+    a2: Mat<f64>,
+    a3: Mat<f64>,
+    /// Row covariances, row-major `r x r` blocks with stride `r * r` for the active rank.
+    s1: Vec<f64>,
+    s2: Vec<f64>,
+    s3: Vec<f64>,
+    psi1: Mat<f64>,
+    psi2: Mat<f64>,
+    g1: Mat<f64>,
+    g2: Mat<f64>,
+    /// `Ỹ_c = O ⊛ (Y_c − ⟨S_c⟩)`.
+    yt: [Mat<f64>; 3],
+    zt: [Mat<f64>; 3],
+    tt: [Mat<f64>; 3],
+    x: [Mat<f64>; 3],
+    x_new: Mat<f64>,
+    tmp_mr: Mat<f64>,
+    s_mean: [Mat<f64>; 3],
+    gamma: [Mat<f64>; 3],
+    h: Vec<f64>,
+    lambda: Vec<f64>,
+    tau: [f64; 3],
+    tau_max: f64,
+    a_gamma: f64,
+    b_gamma: f64,
+    robust: bool,
+    // Per-row scratch.
+    prec: Vec<f64>,
+    work: Vec<f64>,
+    rhs: Vec<f64>,
+    w3: Vec<f64>,
+}
+
+/// Packed index of `(a, b)`, `a <= b`, in an `r x r` upper triangle stored row by row.
+#[inline]
+fn pidx(r: usize, a: usize, b: usize) -> usize {
+    a * r - a * (a + 1) / 2 + b
+}
+
+pub(super) fn run(
+    tensor: &Tensor<'_>,
+    params: &CleanParams,
+    keep_going: &mut dyn FnMut(usize) -> bool,
+) -> Factorization {
+    let (m, i) = (tensor.m, tensor.i);
+    let n_cells = m * i;
+    let n_obs = tensor.mask.iter().filter(|&&o| o).count();
+    if n_obs == 0 || m == 0 || i == 0 {
+        return Factorization {
+            x: vec![0.0; 3 * n_cells],
+            var_x_z: vec![0.0; n_cells],
+            s: vec![0.0; 3 * n_cells],
+            outlier: vec![false; 3 * n_cells],
+            noise_var: [0.0; 3],
+            rank: 0,
+            iterations: 0,
+            stop: StopReason::NoData,
+            last_change: 0.0,
+        };
+    }
+
+    // Robust scaling of each coordinate slice.
+    let mut scales = [Scale {
+        centre: 0.0,
+        scale: 1.0,
+    }; 3];
+    let mut obs_vals = Vec::with_capacity(n_obs);
+    for (c, sc) in scales.iter_mut().enumerate() {
+        obs_vals.clear();
+        obs_vals.extend(
+            (0..n_cells)
+                .filter(|&k| tensor.mask[k])
+                .map(|k| tensor.values[c * n_cells + k]),
+        );
+        *sc = robust_scale(&mut obs_vals);
+    }
+    let y: [Mat<f64>; 3] = std::array::from_fn(|c| {
+        let sc = scales[c];
+        Mat::from_fn(m, i, |mm, ii| {
+            let k = mm * i + ii;
+            if tensor.mask[k] {
+                (tensor.values[c * n_cells + k] - sc.centre) / sc.scale
+            } else {
+                0.0
+            }
+        })
+    });
+
+    let r0 = params.init_rank.clamp(1, 64);
+    let filled: [Mat<f64>; 3] = std::array::from_fn(|c| fill_holes(&y[c], tensor.mask));
+    let init = initial_factors(&filled, r0, params.seed);
+    drop(filled);
+
+    let mut vb = Vb::new(tensor.mask, y, init, r0, n_obs, params);
+    vb.reconstruct_all();
+    vb.init_noise(params.noise_var_floor);
+
+    let mut stop = StopReason::IterationCap;
+    let mut iterations = 0;
+    let mut last_change = f64::INFINITY;
+    let min_iters = params.ard_warmup_iters + 5;
+    for it in 0..params.max_iters {
+        if !keep_going(it) {
+            stop = StopReason::Deadline;
+            break;
+        }
+        vb.update_mode1();
+        vb.update_mode2();
+        vb.update_mode3();
+        last_change = vb.reconstruct_all();
+        if vb.robust {
+            vb.update_outliers();
+        }
+        vb.update_noise();
+        if it >= params.ard_warmup_iters {
+            vb.update_ard();
+        }
+        if vb.robust && it >= params.eb_start_iter {
+            vb.update_outlier_prior();
+        }
+        vb.prune(params.prune_rel_energy);
+        iterations = it + 1;
+        if it + 1 >= min_iters && last_change < params.tol {
+            stop = StopReason::Converged;
+            break;
+        }
+    }
+    vb.finish(
+        &scales,
+        params.outlier_sigmas,
+        iterations,
+        stop,
+        last_change,
+    )
+}
+
+impl Vb {
+    fn new(
+        mask: &[bool],
+        y: [Mat<f64>; 3],
+        init: super::init::InitFactors,
+        r0: usize,
+        n_obs: usize,
+        params: &CleanParams,
+    ) -> Self {
+        let (m, i) = (y[0].nrows(), y[0].ncols());
+        let p0 = packed_len(r0);
+        let o = Mat::from_fn(m, i, |mm, ii| if mask[mm * i + ii] { 1.0 } else { 0.0 });
+        let yt = y.clone();
+        let zeros_mi = || Mat::<f64>::zeros(m, i);
+        Self {
+            m,
+            i,
+            r: r0,
+            n_obs,
+            o,
+            mask: mask.to_vec(),
+            a1: init.a1,
+            a2: init.a2,
+            a3: init.a3,
+            s1: vec![0.0; m * r0 * r0],
+            s2: vec![0.0; i * r0 * r0],
+            s3: vec![0.0; 3 * r0 * r0],
+            psi1: Mat::zeros(m, p0),
+            psi2: Mat::zeros(i, p0),
+            g1: Mat::zeros(i, p0),
+            g2: Mat::zeros(m, p0),
+            yt,
+            zt: std::array::from_fn(|_| Mat::zeros(m, r0)),
+            tt: std::array::from_fn(|_| Mat::zeros(i, r0)),
+            x: std::array::from_fn(|_| zeros_mi()),
+            x_new: zeros_mi(),
+            tmp_mr: Mat::zeros(m, r0),
+            s_mean: std::array::from_fn(|_| zeros_mi()),
+            gamma: std::array::from_fn(|_| Mat::from_fn(m, i, |_, _| 1.0)),
+            h: vec![0.0; p0],
+            lambda: vec![1.0; r0],
+            tau: [1.0; 3],
+            tau_max: 1.0 / params.noise_var_floor.max(1e-300),
+            a_gamma: HYPER0,
+            b_gamma: HYPER0,
+            robust: params.robust,
+            prec: vec![0.0; r0 * r0],
+            work: vec![0.0; r0 * r0],
+            rhs: vec![0.0; r0],
+            w3: vec![0.0; r0 * r0],
+            y,
+        }
+    }
+
+    /// Initial noise precisions from the residual of the initial fit (all entries, outliers
+    /// included, so S starts small and grows only where the data ask for it).
+    fn init_noise(&mut self, floor: f64) {
+        for c in 0..3 {
+            let mut ss = 0.0;
+            for ii in 0..self.i {
+                let (y, x) = (self.y[c].col_as_slice(ii), self.x[c].col_as_slice(ii));
+                for mm in 0..self.m {
+                    if self.mask[mm * self.i + ii] {
+                        ss += (y[mm] - x[mm]).powi(2);
+                    }
+                }
+            }
+            let var = (ss / self.n_obs as f64).max(floor);
+            self.tau[c] = (1.0 / var).min(self.tau_max);
+        }
+    }
+
+    /// `W3 = Σ_c τ_c Ψ³_c`, full row-major `r x r`.
+    fn compute_w3(&mut self) {
+        let r = self.r;
+        self.w3[..r * r].fill(0.0);
+        for c in 0..3 {
+            let t = self.tau[c];
+            for a in 0..r {
+                for b in 0..r {
+                    let psi = self.a3[(c, a)] * self.a3[(c, b)] + self.s3[c * r * r + a * r + b];
+                    self.w3[a * r + b] += t * psi;
+                }
+            }
+        }
+    }
+
+    /// Packed second moments `Ψ = μμᵀ + Σ` of every row of `a` into `psi`.
+    fn second_moments(r: usize, a: &Mat<f64>, s: &[f64], psi: &mut Mat<f64>) {
+        for row in 0..a.nrows() {
+            let cov = &s[row * r * r..(row + 1) * r * r];
+            for p in 0..r {
+                let ap = a[(row, p)];
+                for q in p..r {
+                    psi[(row, pidx(r, p, q))] = ap * a[(row, q)] + cov[p * r + q];
+                }
+            }
+        }
+    }
+
+    /// Solves one factor row: precision `prec` (full, row-major) and right-hand side `rhs`;
+    /// writes the mean into `a[row]` and the covariance into `s[row]`.
+    fn solve_row(
+        r: usize,
+        prec: &mut [f64],
+        rhs: &mut [f64],
+        work: &mut [f64],
+        a: &mut Mat<f64>,
+        s: &mut [f64],
+        row: usize,
+    ) {
+        cholesky_in_place(r, prec);
+        let cov = &mut s[row * r * r..(row + 1) * r * r];
+        cholesky_inverse_in_place(r, prec, work, cov);
+        cholesky_solve_in_place(r, prec, rhs);
+        for p in 0..r {
+            a[(row, p)] = rhs[p];
+        }
+    }
+
+    fn update_mode1(&mut self) {
+        let r = self.r;
+        let p = packed_len(r);
+        Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2);
+        matmul(
+            self.g2.as_mut().subcols_mut(0, p),
+            Accum::Replace,
+            self.o.as_ref(),
+            self.psi2.as_ref().subcols(0, p),
+            1.0,
+            Par::Seq,
+        );
+        for c in 0..3 {
+            matmul(
+                self.zt[c].as_mut().subcols_mut(0, r),
+                Accum::Replace,
+                self.yt[c].as_ref(),
+                self.a2.as_ref().subcols(0, r),
+                1.0,
+                Par::Seq,
+            );
+        }
+        self.compute_w3();
+        for mm in 0..self.m {
+            for a in 0..r {
+                for b in a..r {
+                    let v = self.g2[(mm, pidx(r, a, b))] * self.w3[a * r + b];
+                    self.prec[a * r + b] = v;
+                    self.prec[b * r + a] = v;
+                }
+                self.prec[a * r + a] += self.lambda[a];
+                self.rhs[a] = (0..3)
+                    .map(|c| self.tau[c] * self.a3[(c, a)] * self.zt[c][(mm, a)])
+                    .sum();
+            }
+            Self::solve_row(
+                r,
+                &mut self.prec[..r * r],
+                &mut self.rhs[..r],
+                &mut self.work[..r * r],
+                &mut self.a1,
+                &mut self.s1,
+                mm,
+            );
+        }
+    }
+
+    fn update_mode2(&mut self) {
+        let r = self.r;
+        let p = packed_len(r);
+        Self::second_moments(r, &self.a1, &self.s1, &mut self.psi1);
+        matmul(
+            self.g1.as_mut().subcols_mut(0, p),
+            Accum::Replace,
+            self.o.transpose(),
+            self.psi1.as_ref().subcols(0, p),
+            1.0,
+            Par::Seq,
+        );
+        for c in 0..3 {
+            matmul(
+                self.tt[c].as_mut().subcols_mut(0, r),
+                Accum::Replace,
+                self.yt[c].transpose(),
+                self.a1.as_ref().subcols(0, r),
+                1.0,
+                Par::Seq,
+            );
+        }
+        for ii in 0..self.i {
+            for a in 0..r {
+                for b in a..r {
+                    let v = self.g1[(ii, pidx(r, a, b))] * self.w3[a * r + b];
+                    self.prec[a * r + b] = v;
+                    self.prec[b * r + a] = v;
+                }
+                self.prec[a * r + a] += self.lambda[a];
+                self.rhs[a] = (0..3)
+                    .map(|c| self.tau[c] * self.a3[(c, a)] * self.tt[c][(ii, a)])
+                    .sum();
+            }
+            Self::solve_row(
+                r,
+                &mut self.prec[..r * r],
+                &mut self.rhs[..r],
+                &mut self.work[..r * r],
+                &mut self.a2,
+                &mut self.s2,
+                ii,
+            );
+        }
+    }
+
+    fn update_mode3(&mut self) {
+        let r = self.r;
+        let p = packed_len(r);
+        Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2);
+        for k in 0..p {
+            let (x, y) = (self.psi2.col_as_slice(k), self.g1.col_as_slice(k));
+            self.h[k] = x.iter().zip(y).map(|(a, b)| a * b).sum();
+        }
+        for c in 0..3 {
+            let t = self.tau[c];
+            for a in 0..r {
+                for b in a..r {
+                    let v = t * self.h[pidx(r, a, b)];
+                    self.prec[a * r + b] = v;
+                    self.prec[b * r + a] = v;
+                }
+                self.prec[a * r + a] += self.lambda[a];
+                let tc = self.tt[c].col_as_slice(a);
+                let a2 = self.a2.col_as_slice(a);
+                self.rhs[a] = t * a2.iter().zip(tc).map(|(u, v)| u * v).sum::<f64>();
+            }
+            Self::solve_row(
+                r,
+                &mut self.prec[..r * r],
+                &mut self.rhs[..r],
+                &mut self.work[..r * r],
+                &mut self.a3,
+                &mut self.s3,
+                c,
+            );
+        }
+    }
+
+    /// Recomputes `⟨X_c⟩ = A¹ diag(μ³_c) A²ᵀ`; returns the largest relative change over the
+    /// coordinates.
+    fn reconstruct_all(&mut self) -> f64 {
+        let r = self.r;
+        let mut worst: f64 = 0.0;
+        for c in 0..3 {
+            for a in 0..r {
+                let w = self.a3[(c, a)];
+                let (src, dst) = (self.a1.col_as_slice(a), self.tmp_mr.col_as_slice_mut(a));
+                for (d, s) in dst.iter_mut().zip(src) {
+                    *d = w * s;
+                }
+            }
+            matmul(
+                self.x_new.as_mut(),
+                Accum::Replace,
+                self.tmp_mr.as_ref().subcols(0, r),
+                self.a2.as_ref().subcols(0, r).transpose(),
+                1.0,
+                Par::Seq,
+            );
+            let (mut num, mut den) = (0.0, 0.0);
+            for ii in 0..self.i {
+                let (new, old) = (self.x_new.col_as_slice(ii), self.x[c].col_as_slice(ii));
+                for (a, b) in new.iter().zip(old) {
+                    num += (a - b) * (a - b);
+                    den += b * b;
+                }
+            }
+            std::mem::swap(&mut self.x[c], &mut self.x_new);
+            let rel = if den > 0.0 {
+                (num / den).sqrt()
+            } else if num > 0.0 {
+                1.0
+            } else {
+                0.0
+            };
+            worst = worst.max(rel);
+        }
+        worst
+    }
+
+    /// Outlier means, variances and precisions on the observed entries, then `Ỹ`.
+    fn update_outliers(&mut self) {
+        let (ag, bg) = (self.a_gamma + 0.5, self.b_gamma);
+        for c in 0..3 {
+            let t = self.tau[c];
+            for ii in 0..self.i {
+                for mm in 0..self.m {
+                    if !self.mask[mm * self.i + ii] {
+                        continue;
+                    }
+                    let g = self.gamma[c][(mm, ii)];
+                    let var = 1.0 / (g + t);
+                    let y = self.y[c][(mm, ii)];
+                    let s = t * var * (y - self.x[c][(mm, ii)]);
+                    self.s_mean[c][(mm, ii)] = s;
+                    self.gamma[c][(mm, ii)] = ag / (bg + 0.5 * (s * s + var));
+                    self.yt[c][(mm, ii)] = y - s;
+                }
+            }
+        }
+    }
+
+    /// Noise precision per coordinate: `τ_c = (a₀ + |Ω|/2) / (b₀ + ½ Σ_Ω E[(y − x − s)²])`,
+    /// with `Σ_Ω E[x²] = ⟨Ψ³_c, H⟩` and the variance floor.
+    fn update_noise(&mut self) {
+        let r = self.r;
+        for c in 0..3 {
+            let t = self.tau[c];
+            let (mut sq, mut x2, mut var_s) = (0.0, 0.0, 0.0);
+            for ii in 0..self.i {
+                for mm in 0..self.m {
+                    if !self.mask[mm * self.i + ii] {
+                        continue;
+                    }
+                    let x = self.x[c][(mm, ii)];
+                    let s = self.s_mean[c][(mm, ii)];
+                    let e = self.y[c][(mm, ii)] - x - s;
+                    sq += e * e;
+                    x2 += x * x;
+                    if self.robust {
+                        var_s += 1.0 / (self.gamma_prev(c, mm, ii) + t);
+                    }
+                }
+            }
+            let mut ex2 = 0.0;
+            for a in 0..r {
+                for b in a..r {
+                    let psi = self.a3[(c, a)] * self.a3[(c, b)] + self.s3[c * r * r + a * r + b];
+                    let w = if a == b { 1.0 } else { 2.0 };
+                    ex2 += w * psi * self.h[pidx(r, a, b)];
+                }
+            }
+            let var_x = (ex2 - x2).max(0.0);
+            let denom = HYPER0 + 0.5 * (sq + var_x + var_s);
+            let tau = (HYPER0 + 0.5 * self.n_obs as f64) / denom;
+            self.tau[c] = if tau.is_finite() {
+                tau.min(self.tau_max)
+            } else {
+                self.tau_max
+            };
+        }
+    }
+
+    /// The precision that produced the current `Var S` of an entry. `update_outliers` has
+    /// already replaced `γ` with its new value, so invert that update: `Var S = 1 / (γ_old + τ)`
+    /// is recovered from `⟨S⟩` and the residual, `⟨S⟩ = τ Var S (y − x)`.
+    fn gamma_prev(&self, c: usize, mm: usize, ii: usize) -> f64 {
+        let resid = self.y[c][(mm, ii)] - self.x[c][(mm, ii)];
+        let s = self.s_mean[c][(mm, ii)];
+        let t = self.tau[c];
+        if resid.abs() > 1e-300 && s.abs() > 1e-300 {
+            // s = t / (g + t) * resid  =>  g + t = t * resid / s.
+            (t * resid / s - t).max(0.0)
+        } else {
+            // ⟨S⟩ = 0 only if the residual is 0: Var S is then 1 / (γ + τ) with the new γ,
+            // a negligible difference in a sum over the whole slice.
+            self.gamma[c][(mm, ii)]
+        }
+    }
+
+    /// ARD: `λ_r = (c₀ + ½ Σ_n I_n) / (d₀ + ½ Σ_n Σ_rows (μ² + Σ_rr))`.
+    fn update_ard(&mut self) {
+        let r = self.r;
+        let rows = (self.m + self.i + 3) as f64;
+        for a in 0..r {
+            let mut ss = 0.0;
+            for (mat, cov, n) in [
+                (&self.a1, &self.s1, self.m),
+                (&self.a2, &self.s2, self.i),
+                (&self.a3, &self.s3, 3),
+            ] {
+                for row in 0..n {
+                    ss += mat[(row, a)].powi(2) + cov[row * r * r + a * r + a];
+                }
+            }
+            let l = (HYPER0 + 0.5 * rows) / (HYPER0 + 0.5 * ss);
+            self.lambda[a] = if l.is_finite() {
+                l.min(LAMBDA_MAX)
+            } else {
+                LAMBDA_MAX
+            };
+        }
+    }
+
+    /// Empirical Bayes on `(a_γ, b_γ)`, jointly over the three coordinates:
+    /// `b = a / mean γ`, and `ln a − ψ(a) = ln(mean γ) − mean(ψ(a_N) − ln b_N)`.
+    fn update_outlier_prior(&mut self) {
+        let a_n = self.a_gamma + 0.5;
+        let (mut sum_g, mut sum_ln_b, mut n) = (0.0, 0.0, 0usize);
+        for c in 0..3 {
+            for ii in 0..self.i {
+                for mm in 0..self.m {
+                    if !self.mask[mm * self.i + ii] {
+                        continue;
+                    }
+                    let g = self.gamma[c][(mm, ii)];
+                    // γ = a_N / b_N  =>  ln b_N = ln a_N − ln γ.
+                    sum_g += g;
+                    sum_ln_b += a_n.ln() - g.ln();
+                    n += 1;
+                }
+            }
+        }
+        if n == 0 {
+            return;
+        }
+        let mean_g = sum_g / n as f64;
+        let mean_ln_g = digamma(a_n) - sum_ln_b / n as f64;
+        if let Some(a) = gamma_shape_mle(mean_g.ln() - mean_ln_g) {
+            let b = a / mean_g;
+            if a.is_finite() && b.is_finite() && b > 0.0 {
+                self.a_gamma = a;
+                self.b_gamma = b;
+            }
+        }
+    }
+
+    /// Removes components whose energy `‖a¹_r‖²‖a²_r‖²‖a³_r‖²` is below `rel` of the largest.
+    fn prune(&mut self, rel: f64) {
+        let r = self.r;
+        let energy: Vec<f64> = (0..r)
+            .map(|a| {
+                let n1 = self.a1.col(a).squared_norm_l2();
+                let n2 = self.a2.col(a).squared_norm_l2();
+                let n3 = self.a3.col(a).squared_norm_l2();
+                n1 * n2 * n3
+            })
+            .collect();
+        let max = energy.iter().copied().fold(0.0, f64::max);
+        let keep: Vec<usize> = (0..r)
+            .filter(|&a| energy[a] >= rel * max && energy[a].is_finite())
+            .collect();
+        if keep.len() == r || keep.is_empty() {
+            return;
+        }
+        let nr = keep.len();
+        for (dst, &src) in keep.iter().enumerate() {
+            if dst != src {
+                for mat in [&mut self.a1, &mut self.a2, &mut self.a3] {
+                    for row in 0..mat.nrows() {
+                        mat[(row, dst)] = mat[(row, src)];
+                    }
+                }
+                self.lambda[dst] = self.lambda[src];
+            }
+        }
+        for (cov, n) in [
+            (&mut self.s1, self.m),
+            (&mut self.s2, self.i),
+            (&mut self.s3, 3),
+        ] {
+            // New blocks are smaller and start no later than the old ones: copy forwards.
+            for row in 0..n {
+                for (da, &sa) in keep.iter().enumerate() {
+                    for (db, &sb) in keep.iter().enumerate() {
+                        cov[row * nr * nr + da * nr + db] = cov[row * r * r + sa * r + sb];
+                    }
+                }
+            }
+        }
+        self.r = nr;
+        // `h` belongs to the old rank: recompute it for the noise update of the next iteration.
+        Self::second_moments(nr, &self.a1, &self.s1, &mut self.psi1);
+        Self::second_moments(nr, &self.a2, &self.s2, &mut self.psi2);
+        let p = packed_len(nr);
+        matmul(
+            self.g1.as_mut().subcols_mut(0, p),
+            Accum::Replace,
+            self.o.transpose(),
+            self.psi1.as_ref().subcols(0, p),
+            1.0,
+            Par::Seq,
+        );
+        for k in 0..p {
+            let (x, y) = (self.psi2.col_as_slice(k), self.g1.col_as_slice(k));
+            self.h[k] = x.iter().zip(y).map(|(a, b)| a * b).sum();
+        }
+    }
+
+    /// Undoes the scaling and assembles the result.
+    fn finish(
+        mut self,
+        scales: &[Scale; 3],
+        outlier_sigmas: f64,
+        iterations: usize,
+        stop: StopReason,
+        last_change: f64,
+    ) -> Factorization {
+        let (m, i, r) = (self.m, self.i, self.r);
+        let n_cells = m * i;
+        // Var X_z per cell: E[x²] = Σ_p w_p Ψ¹_m[p] Ψ²_i[p] Ψ³_z[p] (one GEMM), minus ⟨x⟩².
+        let p = packed_len(r);
+        Self::second_moments(r, &self.a1, &self.s1, &mut self.psi1);
+        Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2);
+        let mut weighted = Mat::<f64>::zeros(m, p);
+        for a in 0..r {
+            for b in a..r {
+                let k = pidx(r, a, b);
+                let psi3 = self.a3[(2, a)] * self.a3[(2, b)] + self.s3[2 * r * r + a * r + b];
+                let w = if a == b { psi3 } else { 2.0 * psi3 };
+                let (src, dst) = (self.psi1.col_as_slice(k), weighted.col_as_slice_mut(k));
+                for (d, s) in dst.iter_mut().zip(src) {
+                    *d = w * s;
+                }
+            }
+        }
+        let mut ex2 = Mat::<f64>::zeros(m, i);
+        matmul(
+            ex2.as_mut(),
+            Accum::Replace,
+            weighted.as_ref(),
+            self.psi2.as_ref().subcols(0, p).transpose(),
+            1.0,
+            Par::Seq,
+        );
+
+        let mut x = vec![0.0; 3 * n_cells];
+        let mut s = vec![0.0; 3 * n_cells];
+        let mut outlier = vec![false; 3 * n_cells];
+        let mut var_x_z = vec![0.0; n_cells];
+        let mut noise_var = [0.0; 3];
+        for c in 0..3 {
+            let sc = scales[c];
+            let sd = (1.0 / self.tau[c]).sqrt();
+            noise_var[c] = sc.scale * sc.scale / self.tau[c];
+            for mm in 0..m {
+                for ii in 0..i {
+                    let k = mm * i + ii;
+                    let xv = self.x[c][(mm, ii)];
+                    x[c * n_cells + k] = sanitize(xv * sc.scale + sc.centre);
+                    if self.mask[k] {
+                        let sv = self.s_mean[c][(mm, ii)];
+                        s[c * n_cells + k] = sanitize(sv * sc.scale);
+                        outlier[c * n_cells + k] = sv.abs() > outlier_sigmas * sd;
+                    }
+                    if c == 2 {
+                        let var = (ex2[(mm, ii)] - xv * xv).max(0.0);
+                        var_x_z[k] = sanitize(var * sc.scale * sc.scale);
+                    }
+                }
+            }
+        }
+        // The mask buffer is no longer needed; release it before the caller holds the result.
+        self.mask.clear();
+        Factorization {
+            x,
+            var_x_z,
+            s,
+            outlier,
+            noise_var: noise_var.map(sanitize),
+            rank: r,
+            iterations,
+            stop,
+            last_change: if last_change.is_finite() {
+                last_change
+            } else {
+                0.0
+            },
+        }
+    }
+}
+
+/// Maps a non-finite value (only possible after an overflow on absurd input) to 0.
+fn sanitize(v: f64) -> f64 {
+    if v.is_finite() { v } else { 0.0 }
+}

@@ -1,0 +1,80 @@
+//! Test scenes built from formulas, shared by the unit tests and the benchmarks of this crate.
+//!
+//! The reference scene is DESIGN.md section 6's: 200 x 100 x 3, x = i m, y = m m, a smooth
+//! analytic seafloor, N(0, 0.05²) noise on z, 20 % of cells missing, 5 % of the observed z
+//! gross outliers of ±U(5, 40) m.
+
+use rand::{RngExt, SeedableRng, rngs::StdRng};
+use rand_distr::{Distribution, Normal};
+use shared::ping::{Ping, beam, header};
+
+/// A scene with its truth.
+#[derive(Debug, Clone)]
+pub struct ReferenceScene {
+    /// One ping per row.
+    pub pings: Vec<Ping>,
+    /// True seafloor elevation per cell, row-major (ping, bin), metres.
+    pub truth_z: Vec<f64>,
+    /// Whether each sounding (input order) is a planted outlier.
+    pub is_outlier: Vec<bool>,
+}
+
+/// The reference seafloor elevation at (x, y), metres (DESIGN.md section 6).
+pub fn reference_z(x: f64, y: f64) -> f64 {
+    use std::f64::consts::PI;
+    -20.0
+        + 2.0 * (2.0 * PI * x / 70.0).sin()
+        + 1.5 * (2.0 * PI * y / 90.0 + 0.3).cos()
+        + 3.0 * (-((x - 35.0).powi(2) / (2.0 * 144.0) + (y - 120.0).powi(2) / (2.0 * 324.0))).exp()
+        - 2.0 * (-((x - 75.0).powi(2) / (2.0 * 100.0) + (y - 50.0).powi(2) / (2.0 * 225.0))).exp()
+        + 0.8 * (2.0 * PI * (x + y) / 50.0).sin()
+}
+
+/// The reference scene of size `n_pings x n_bins` with the given missing and outlier fractions.
+pub fn scene(
+    seed: u64,
+    n_pings: usize,
+    n_bins: usize,
+    missing: f64,
+    outliers: f64,
+) -> ReferenceScene {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let noise = Normal::new(0.0, 0.05).unwrap_or_else(|_| unreachable!("valid sigma"));
+    let mut pings = Vec::with_capacity(n_pings);
+    let mut truth_z = Vec::with_capacity(n_pings * n_bins);
+    let mut is_outlier = Vec::new();
+    for m in 0..n_pings {
+        let y = m as f64;
+        let mut beams = Vec::with_capacity(n_bins);
+        for i in 0..n_bins {
+            let x = i as f64;
+            let z = reference_z(x, y);
+            truth_z.push(z);
+            if rng.random::<f64>() < missing {
+                continue;
+            }
+            let mut zo = z + noise.sample(&mut rng);
+            let out = rng.random::<f64>() < outliers;
+            if out {
+                let mag = rng.random_range(5.0..40.0);
+                zo += if rng.random::<bool>() { mag } else { -mag };
+            }
+            is_outlier.push(out);
+            beams.push(beam(i as u32, x as f32, [x as f32, 0.0, zo as f32]));
+        }
+        pings.push(Ping::new(
+            header(1, m as u64, m as u64, [0.0, y, 0.0]),
+            beams,
+        ));
+    }
+    ReferenceScene {
+        pings,
+        truth_z,
+        is_outlier,
+    }
+}
+
+/// The reference scene of DESIGN.md section 6 with seed `seed`.
+pub fn reference_scene(seed: u64) -> ReferenceScene {
+    scene(seed, 200, 100, 0.2, 0.05)
+}

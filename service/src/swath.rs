@@ -161,7 +161,11 @@ mod tests {
             .iter()
             .flat_map(|b| b.pings[b.publish.clone()].iter().map(|p| p.header.seq))
             .collect();
-        assert_eq!(published, (0..n).collect::<Vec<_>>(), "each ping exactly once, in order");
+        assert_eq!(
+            published,
+            (0..n).collect::<Vec<_>>(),
+            "each ping exactly once, in order"
+        );
         for b in &blocks {
             assert!(b.pings.len() <= asm.params().block_pings);
             assert!(!b.publish.is_empty());

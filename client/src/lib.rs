@@ -1,3 +1,10 @@
 //! swathclean's client crate: the ping publisher for sonar drivers, the tile subscriber for
 //! downstream processes, and the scene simulator behind `fake-sonar`.
 #![warn(missing_docs)]
+
+mod ports;
+pub mod publisher;
+pub mod subscriber;
+
+pub use ports::PortOpenError;
+pub mod sim;

@@ -1,1 +1,413 @@
-//! Config types: see `service.toml`.
+//! The typed config of `swathclean serve` (and the iceoryx2 settings every swathclean process
+//! shares), read from one explicit TOML file such as `deploy/config/service.toml`.
+//!
+//! Every struct refuses unknown keys, so a typo fails at startup with the key's name, and
+//! `ServiceConfig::validate` refuses out-of-range values. `Default` holds the documented
+//! defaults; each field's doc comment states its unit.
+//! The iceoryx2 config is loaded from an explicit path or built from defaults, never searched for
+//! in the working directory (DESIGN.md section 8).
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Why a config could not be loaded.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ConfigLoadError {
+    /// The file could not be read.
+    #[error("reading {path}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or has an unknown key or a wrong type (the message names it).
+    #[error("parsing {path}: {source}")]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The TOML error, naming the key.
+        #[source]
+        source: toml::de::Error,
+    },
+    /// A value is outside its allowed range.
+    #[error("{key} = {value} is out of range: {expected}")]
+    OutOfRange {
+        /// The dotted key.
+        key: &'static str,
+        /// The value found.
+        value: String,
+        /// What is allowed.
+        expected: &'static str,
+    },
+    /// The iceoryx2 prefix is not a valid file name part.
+    #[error("ipc.prefix {prefix:?} is not a valid file name (use letters, digits, '_' and '-')")]
+    BadPrefix {
+        /// The prefix found.
+        prefix: String,
+    },
+    /// The iceoryx2 config file could not be loaded.
+    #[error("loading the iceoryx2 config {path}: {reason:?}")]
+    Iceoryx2 {
+        /// The file.
+        path: PathBuf,
+        /// iceoryx2's error.
+        reason: iceoryx2::config::ConfigCreationError,
+    },
+}
+
+/// The whole `service.toml`.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct ServiceConfig {
+    /// iceoryx2 settings shared with the other processes.
+    pub ipc: IpcConfig,
+    /// How pings are cut into blocks.
+    pub swath: SwathConfig,
+    /// The worker pool that cleans blocks.
+    pub workers: WorkerConfig,
+    /// Timers of the event loop.
+    pub timing: TimingConfig,
+}
+
+/// iceoryx2 settings: every process of one pipeline must use the same values.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct IpcConfig {
+    /// Namespace of the pipeline (no unit): iceoryx2's files are named `<prefix>_*` and the
+    /// service names are `<prefix>/sonar/...`. Default `"swathclean"`.
+    pub prefix: String,
+    /// Path of an iceoryx2 config file (TOML); empty for iceoryx2's built-in defaults.
+    /// Never searched for in the working directory. Default empty.
+    pub iceoryx2_config: PathBuf,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            prefix: "swathclean".to_string(),
+            iceoryx2_config: PathBuf::new(),
+        }
+    }
+}
+
+/// How the pings of the stream become blocks.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct SwathConfig {
+    /// Pings per block (M), pings. Default 256.
+    pub block_pings: usize,
+    /// Pings shared by consecutive blocks (K), pings, less than `block-pings`. Default 32.
+    pub overlap_pings: usize,
+    /// How soundings are binned across track: `"beam"` (by beam number) or `"across"` (by
+    /// across-track distance, see `bin-width-m`). Default `"beam"`.
+    pub bin_mode: BinMode,
+    /// Across-track bin width for `bin-mode = "across"`, metres; 0 lets the core choose.
+    /// Default 0.
+    pub bin_width_m: f64,
+}
+
+impl Default for SwathConfig {
+    fn default() -> Self {
+        Self {
+            block_pings: 256,
+            overlap_pings: 32,
+            bin_mode: BinMode::Beam,
+            bin_width_m: 0.0,
+        }
+    }
+}
+
+/// How soundings are binned across track.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BinMode {
+    /// One column per beam number.
+    Beam,
+    /// Columns of equal across-track width.
+    Across,
+}
+
+/// The worker pool.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct WorkerConfig {
+    /// Worker threads cleaning blocks, threads, 1 to 64. Default 2.
+    pub count: usize,
+    /// Blocks waiting for a worker, blocks, at least 1; a block that finds the queue full is
+    /// dropped and counted. Default 4.
+    pub queue_depth: usize,
+    /// Compute deadline per block, milliseconds; 0 for none. Default 0.
+    pub block_deadline_ms: u64,
+    /// Most VB iterations per block, iterations; 0 for the core's own cap. Default 0.
+    pub iteration_cap: usize,
+}
+
+impl Default for WorkerConfig {
+    fn default() -> Self {
+        Self {
+            count: 2,
+            queue_depth: 4,
+            block_deadline_ms: 0,
+            iteration_cap: 0,
+        }
+    }
+}
+
+/// Timers of the event loop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct TimingConfig {
+    /// Silence on the frames topic after which the sonar counts as stopped and the partial block
+    /// is flushed, milliseconds, at least 10. Default 2000.
+    pub sonar_silence_ms: u64,
+    /// Period of housekeeping (dead-node cleanup) and of the status sample, milliseconds, at
+    /// least 10. Default 500.
+    pub housekeeping_ms: u64,
+    /// Also publish a status sample every this many received pings, pings; 0 for only on the
+    /// housekeeping period and per tile. Default 16 (lets `fake-sonar --rate max` pace itself).
+    pub status_every_pings: u64,
+}
+
+impl Default for TimingConfig {
+    fn default() -> Self {
+        Self {
+            sonar_silence_ms: 2000,
+            housekeeping_ms: 500,
+            status_every_pings: 16,
+        }
+    }
+}
+
+impl ServiceConfig {
+    /// Reads and validates `path`.
+    pub fn load(path: &Path) -> Result<Self, ConfigLoadError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigLoadError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let config: Self = toml::from_str(&text).map_err(|source| ConfigLoadError::Parse {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Checks every value against its allowed range.
+    pub fn validate(&self) -> Result<(), ConfigLoadError> {
+        fn range<T: PartialOrd + ToString>(
+            key: &'static str,
+            value: T,
+            ok: bool,
+            expected: &'static str,
+        ) -> Result<(), ConfigLoadError> {
+            if ok {
+                Ok(())
+            } else {
+                Err(ConfigLoadError::OutOfRange {
+                    key,
+                    value: value.to_string(),
+                    expected,
+                })
+            }
+        }
+        self.ipc.validate()?;
+        let s = &self.swath;
+        range(
+            "swath.block-pings",
+            s.block_pings,
+            (2..=4096).contains(&s.block_pings),
+            "2 to 4096",
+        )?;
+        range(
+            "swath.overlap-pings",
+            s.overlap_pings,
+            s.overlap_pings < s.block_pings,
+            "less than swath.block-pings",
+        )?;
+        range(
+            "swath.bin-width-m",
+            s.bin_width_m,
+            s.bin_width_m.is_finite() && s.bin_width_m >= 0.0,
+            "finite and >= 0",
+        )?;
+        let w = &self.workers;
+        range(
+            "workers.count",
+            w.count,
+            (1..=64).contains(&w.count),
+            "1 to 64",
+        )?;
+        range(
+            "workers.queue-depth",
+            w.queue_depth,
+            (1..=1024).contains(&w.queue_depth),
+            "1 to 1024",
+        )?;
+        let t = &self.timing;
+        range(
+            "timing.sonar-silence-ms",
+            t.sonar_silence_ms,
+            t.sonar_silence_ms >= 10,
+            ">= 10",
+        )?;
+        range(
+            "timing.housekeeping-ms",
+            t.housekeeping_ms,
+            t.housekeeping_ms >= 10,
+            ">= 10",
+        )?;
+        Ok(())
+    }
+}
+
+impl IpcConfig {
+    /// Settings for the given prefix and iceoryx2's built-in defaults.
+    pub fn with_prefix(prefix: &str) -> Self {
+        Self {
+            prefix: prefix.to_string(),
+            ..Self::default()
+        }
+    }
+
+    /// Checks that the prefix can name files.
+    pub fn validate(&self) -> Result<(), ConfigLoadError> {
+        let ok = !self.prefix.is_empty()
+            && self.prefix.len() <= 64
+            && self
+                .prefix
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-');
+        if ok {
+            Ok(())
+        } else {
+            Err(ConfigLoadError::BadPrefix {
+                prefix: self.prefix.clone(),
+            })
+        }
+    }
+
+    /// The prefix of iceoryx2's file names: `<prefix>_`.
+    pub fn file_prefix(&self) -> String {
+        format!("{}_", self.prefix)
+    }
+
+    /// The iceoryx2 config to hand to `NodeBuilder::config`: the explicit file (or iceoryx2's
+    /// defaults) with the global prefix set to `file_prefix()`.
+    pub fn iceoryx2_config(&self) -> Result<iceoryx2::config::Config, ConfigLoadError> {
+        use iceoryx2::prelude::{FileName, FilePath};
+        self.validate()?;
+        let mut config = if self.iceoryx2_config.as_os_str().is_empty() {
+            iceoryx2::config::Config::default()
+        } else {
+            let path = self.iceoryx2_config.to_string_lossy();
+            let file =
+                FilePath::try_from(path.as_ref()).map_err(|_| ConfigLoadError::Iceoryx2 {
+                    path: self.iceoryx2_config.clone(),
+                    reason: iceoryx2::config::ConfigCreationError::ConfigFileDoesNotExist,
+                })?;
+            iceoryx2::config::Config::from_file(&file).map_err(|reason| {
+                ConfigLoadError::Iceoryx2 {
+                    path: self.iceoryx2_config.clone(),
+                    reason,
+                }
+            })?
+        };
+        config.global.prefix = FileName::try_from(self.file_prefix().as_str()).map_err(|_| {
+            ConfigLoadError::BadPrefix {
+                prefix: self.prefix.clone(),
+            }
+        })?;
+        Ok(config)
+    }
+
+    /// The iceoryx2 service name of `topic` (one of `crate::topics`) in this pipeline.
+    pub fn service_name(&self, topic: &str) -> String {
+        crate::topics::scoped(&self.prefix, topic)
+    }
+}
+
+/// The iceoryx2 quality-of-service numbers of the swathclean services.
+///
+/// Every process opens the services with exactly these values, so whichever process starts first
+/// creates a service that the others can open.
+pub mod qos {
+    /// Frames: samples a subscriber buffers (the service drains them on every wake-up), samples.
+    pub const FRAMES_BUFFER: usize = 64;
+    /// Frames: subscribers at most (the service plus a recorder), subscribers.
+    pub const FRAMES_MAX_SUBSCRIBERS: usize = 3;
+    /// Frames: publishers at most (one driver, a second while a restarted one comes up), publishers.
+    pub const FRAMES_MAX_PUBLISHERS: usize = 2;
+    /// Tiles and flags: samples a subscriber buffers before the oldest is overwritten, samples.
+    pub const TILES_BUFFER: usize = 16;
+    /// Tiles, flags and status: subscribers at most, subscribers.
+    pub const TILES_MAX_SUBSCRIBERS: usize = 8;
+    /// Tiles: initial slice capacity in cells (grown by powers of two as needed), cells.
+    pub const TILES_INITIAL_CELLS: usize = 256 * 256;
+    /// Flags: initial slice capacity in verdicts (grown by powers of two as needed), verdicts.
+    pub const FLAGS_INITIAL_SOUNDINGS: usize = 256 * 512;
+    /// Status: samples a subscriber buffers, samples.
+    pub const STATUS_BUFFER: usize = 64;
+    /// Status: history a late subscriber receives (the last status), samples.
+    pub const STATUS_HISTORY: usize = 1;
+    /// Nodes per service at most, nodes.
+    pub const MAX_NODES: usize = 16;
+    /// Event services: listeners and notifiers at most, ports.
+    pub const EVENT_MAX_PORTS: usize = 16;
+    /// Event id a notifier sends when it dies (its node is found dead).
+    pub const EVENT_NOTIFIER_DEAD: usize = 1;
+    /// Event id of an ordinary "new sample" notification.
+    pub const EVENT_SAMPLE: usize = 0;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[track_caller]
+    fn check(toml_text: &str, expected: Result<(), &str>) {
+        let parsed: Result<ServiceConfig, _> = toml::from_str(toml_text);
+        let result = parsed
+            .map_err(|e| e.to_string())
+            .and_then(|c| c.validate().map_err(|e| e.to_string()));
+        match (result, expected) {
+            (Ok(()), Ok(())) => {}
+            (Err(got), Err(want)) => assert!(got.contains(want), "{got:?} lacks {want:?}"),
+            (got, want) => panic!("got {got:?}, want {want:?}"),
+        }
+    }
+
+    #[test]
+    fn empty_file_is_the_defaults() {
+        let parsed: ServiceConfig = toml::from_str("").expect("empty parses");
+        assert_eq!(parsed, ServiceConfig::default());
+        check("", Ok(()));
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        check("[swath]\nblock-ping = 3\n", Err("block-ping"));
+        check("[nonsense]\n", Err("nonsense"));
+    }
+
+    #[test]
+    fn out_of_range_is_named() {
+        check(
+            "[swath]\nblock-pings = 8\noverlap-pings = 8\n",
+            Err("swath.overlap-pings"),
+        );
+        check("[workers]\ncount = 0\n", Err("workers.count"));
+        check("[ipc]\nprefix = \"a/b\"\n", Err("ipc.prefix"));
+    }
+
+    #[test]
+    fn iceoryx2_config_gets_the_prefix() {
+        let ipc = IpcConfig::with_prefix("t1");
+        let config = ipc.iceoryx2_config().expect("defaults load");
+        assert_eq!(config.global.prefix.to_string(), "t1_");
+        assert_eq!(ipc.service_name(crate::topics::TILES), "t1/sonar/tiles");
+    }
+}

@@ -16,7 +16,7 @@ pub const LAYOUT_VERSION: u32 = 1;
 pub const MAX_BEAMS: usize = 4096;
 
 /// The header of one ping (the user header of a `sonar/frames` sample).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("SwathcleanPingHeader")]
 #[repr(C)]
 pub struct PingHeader {
@@ -80,7 +80,7 @@ pub mod stop_reason {
 }
 
 /// The header of one cleaned tile (the user header of a `sonar/tiles` sample).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("SwathcleanTileHeader")]
 #[repr(C)]
 pub struct TileHeader {
@@ -100,6 +100,8 @@ pub struct TileHeader {
     pub first_ping_seq: u64,
     /// Sequence number of the tile's last ping.
     pub last_ping_seq: u64,
+    /// Time of the tile's first ping, ns since the Unix epoch.
+    pub first_ping_time_ns: u64,
     /// Time of the tile's last ping, ns since the Unix epoch.
     pub last_ping_time_ns: u64,
     /// Time the service published the tile, ns since the Unix epoch.
@@ -124,7 +126,7 @@ pub struct TileHeader {
     pub soundings_per_flag: [u32; 5],
 }
 
-const _: () = assert!(core::mem::size_of::<TileHeader>() == 152);
+const _: () = assert!(core::mem::size_of::<TileHeader>() == 160);
 const _: () = assert!(core::mem::align_of::<TileHeader>() == 8);
 
 /// One cleaned grid cell (an element of the `sonar/tiles` slice), row-major by (ping, bin).
@@ -152,7 +154,7 @@ const _: () = assert!(core::mem::size_of::<Cell>() == 20);
 const _: () = assert!(core::mem::align_of::<Cell>() == 4);
 
 /// The header of one tile's verdicts (the user header of a `sonar/flags` sample).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("SwathcleanFlagsHeader")]
 #[repr(C)]
 pub struct FlagsHeader {

@@ -1,0 +1,194 @@
+//! Opening the swathclean iceoryx2 services from a client process, with the QoS numbers of
+//! `shared::config::qos`, so that any process may be the first to create a service and every
+//! other one can still open it.
+//!
+//! The service crate opens the same services with the same numbers in `service::ipc`; the client
+//! crate does not depend on the service crate (STYLE L2), so the few builder calls are repeated.
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use shared::config::{IpcConfig, qos};
+use shared::wire::{
+    Beam, Cell, FlagsHeader, PingHeader, ServiceStatus, SoundingVerdict, TileHeader,
+};
+
+/// Why an iceoryx2 resource could not be set up.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PortOpenError {
+    /// The pipeline config is invalid.
+    #[error(transparent)]
+    Config(#[from] shared::config::ConfigLoadError),
+    /// The node could not be created.
+    #[error("creating the iceoryx2 node: {0:?}")]
+    Node(iceoryx2::node::NodeCreationFailure),
+    /// A service could not be opened or created.
+    #[error("opening service {service}: {reason}")]
+    Service {
+        /// The service name.
+        service: String,
+        /// iceoryx2's error, formatted.
+        reason: String,
+    },
+    /// A port (publisher, subscriber, notifier, listener) could not be created.
+    #[error("creating a {port} on {service}: {reason}")]
+    Port {
+        /// Which kind of port.
+        port: &'static str,
+        /// The service name.
+        service: String,
+        /// iceoryx2's error, formatted.
+        reason: String,
+    },
+}
+
+pub(crate) type Frames = PortFactory<ipc::Service, [Beam], PingHeader>;
+pub(crate) type Tiles = PortFactory<ipc::Service, [Cell], TileHeader>;
+pub(crate) type Flags = PortFactory<ipc::Service, [SoundingVerdict], FlagsHeader>;
+pub(crate) type Status = PortFactory<ipc::Service, ServiceStatus, ()>;
+
+/// A node with the pipeline's iceoryx2 config (never read from the working directory).
+pub(crate) fn node(ipc: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, PortOpenError> {
+    let config = ipc.iceoryx2_config()?;
+    let mut builder = NodeBuilder::new().config(&config);
+    if let Ok(node_name) = NodeName::new(name) {
+        builder = builder.name(&node_name);
+    }
+    builder
+        .create::<ipc::Service>()
+        .map_err(PortOpenError::Node)
+}
+
+fn service_name(ipc: &IpcConfig, topic: &str) -> Result<(String, ServiceName), PortOpenError> {
+    let name = ipc.service_name(topic);
+    let service = ServiceName::new(&name).map_err(|e| PortOpenError::Service {
+        service: name.clone(),
+        reason: format!("{e:?}"),
+    })?;
+    Ok((name, service))
+}
+
+fn open_failed(service: &str, e: impl core::fmt::Debug) -> PortOpenError {
+    PortOpenError::Service {
+        service: service.to_string(),
+        reason: format!("{e:?}"),
+    }
+}
+
+pub(crate) fn port_failed(
+    port: &'static str,
+    service: &str,
+    e: impl core::fmt::Debug,
+) -> PortOpenError {
+    PortOpenError::Port {
+        port,
+        service: service.to_string(),
+        reason: format!("{e:?}"),
+    }
+}
+
+pub(crate) fn frames(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Frames, PortOpenError> {
+    let (name, service) = service_name(ipc, shared::topics::FRAMES)?;
+    node.service_builder(&service)
+        .publish_subscribe::<[Beam]>()
+        .user_header::<PingHeader>()
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .subscriber_max_buffer_size(qos::FRAMES_BUFFER)
+        .max_subscribers(qos::FRAMES_MAX_SUBSCRIBERS)
+        .max_publishers(qos::FRAMES_MAX_PUBLISHERS)
+        .max_nodes(qos::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| open_failed(&name, e))
+}
+
+pub(crate) fn tiles(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Tiles, PortOpenError> {
+    let (name, service) = service_name(ipc, shared::topics::TILES)?;
+    node.service_builder(&service)
+        .publish_subscribe::<[Cell]>()
+        .user_header::<TileHeader>()
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .subscriber_max_buffer_size(qos::TILES_BUFFER)
+        .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
+        .max_publishers(1)
+        .max_nodes(qos::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| open_failed(&name, e))
+}
+
+pub(crate) fn flags(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Flags, PortOpenError> {
+    let (name, service) = service_name(ipc, shared::topics::FLAGS)?;
+    node.service_builder(&service)
+        .publish_subscribe::<[SoundingVerdict]>()
+        .user_header::<FlagsHeader>()
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .subscriber_max_buffer_size(qos::TILES_BUFFER)
+        .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
+        .max_publishers(1)
+        .max_nodes(qos::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| open_failed(&name, e))
+}
+
+pub(crate) fn status(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Status, PortOpenError> {
+    let (name, service) = service_name(ipc, shared::topics::STATUS)?;
+    node.service_builder(&service)
+        .publish_subscribe::<ServiceStatus>()
+        .enable_safe_overflow(true)
+        .history_size(qos::STATUS_HISTORY)
+        .subscriber_max_buffer_size(qos::STATUS_BUFFER)
+        .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
+        .max_publishers(1)
+        .max_nodes(qos::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| open_failed(&name, e))
+}
+
+/// The event service paired with `topic` (same name).
+pub(crate) fn event(
+    node: &Node<ipc::Service>,
+    ipc: &IpcConfig,
+    topic: &str,
+) -> Result<(String, EventFactory<ipc::Service>), PortOpenError> {
+    let (name, service) = service_name(ipc, topic)?;
+    let factory = node
+        .service_builder(&service)
+        .event()
+        .max_listeners(qos::EVENT_MAX_PORTS)
+        .max_notifiers(qos::EVENT_MAX_PORTS)
+        .max_nodes(qos::MAX_NODES)
+        .notifier_dead_event(EventId::new(qos::EVENT_NOTIFIER_DEAD))
+        .open_or_create()
+        .map_err(|e| open_failed(&name, e))?;
+    Ok((name, factory))
+}
+
+pub(crate) fn notifier(
+    node: &Node<ipc::Service>,
+    ipc: &IpcConfig,
+    topic: &str,
+) -> Result<Notifier<ipc::Service>, PortOpenError> {
+    let (name, factory) = event(node, ipc, topic)?;
+    factory
+        .notifier_builder()
+        .default_event_id(EventId::new(qos::EVENT_SAMPLE))
+        .create()
+        .map_err(|e| port_failed("notifier", &name, e))
+}
+
+pub(crate) fn listener(
+    node: &Node<ipc::Service>,
+    ipc: &IpcConfig,
+    topic: &str,
+) -> Result<Listener<ipc::Service>, PortOpenError> {
+    let (name, factory) = event(node, ipc, topic)?;
+    factory
+        .listener_builder()
+        .create()
+        .map_err(|e| port_failed("listener", &name, e))
+}

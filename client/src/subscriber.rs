@@ -1,0 +1,385 @@
+//! The typed tile subscriber for mapping and navigation processes: cleaned tiles from
+//! `<prefix>/sonar/tiles` with their per-sounding verdicts from `<prefix>/sonar/flags`, and the
+//! service's health from `<prefix>/sonar/status`.
+//!
+//! Waiting is event-driven: a `WaitSet` on the event services paired with the tiles and status
+//! topics, with a timeout, so a quiet pipeline costs no CPU. Tile sequence numbers are checked;
+//! a missed tile (this subscriber was too slow and its buffer overflowed) shows as a counted gap.
+//! Use it as a blocking iterator or with a callback.
+//!
+//! ```no_run
+//! use client::subscriber::{TileEvent, TileSubscriber};
+//! use shared::config::IpcConfig;
+//! use std::time::Duration;
+//!
+//! let mut tiles = TileSubscriber::create(&IpcConfig::with_prefix("swathclean"), "my-mapper")?;
+//! // Blocking iterator: ends after 10 s without a tile, or on SIGINT / SIGTERM.
+//! for tile in tiles.iter(Duration::from_secs(10)) {
+//!     let tile = tile?;
+//!     println!("tile {} with {} cells, {} missed before it", tile.header.tile_seq, tile.cells.len(), tile.gap);
+//! }
+//! // Callback form, which also sees status samples.
+//! tiles.run(Duration::from_secs(10), |event| {
+//!     if let TileEvent::Status(status) = event {
+//!         println!("{} pings in tiles", status.pings_in_tiles);
+//!     }
+//!     std::ops::ControlFlow::Continue(())
+//! })?;
+//! # Ok::<_, Box<dyn std::error::Error>>(())
+//! ```
+
+use crate::ports::{self, PortOpenError};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use shared::config::IpcConfig;
+use shared::wire::{Cell, FlagsHeader, LAYOUT_VERSION, ServiceStatus, SoundingVerdict, TileHeader};
+use std::collections::VecDeque;
+use std::ops::ControlFlow;
+use std::time::{Duration, Instant};
+
+/// Why receiving failed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum TileReceiveError {
+    /// A subscriber could not receive.
+    #[error("receiving from {topic}: {reason}")]
+    Receive {
+        /// The topic.
+        topic: &'static str,
+        /// iceoryx2's error, formatted.
+        reason: String,
+    },
+    /// Waiting failed.
+    #[error("waiting for events: {reason}")]
+    Wait {
+        /// iceoryx2's error, formatted.
+        reason: String,
+    },
+}
+
+/// One received tile, copied out of shared memory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tile {
+    /// The tile's header.
+    pub header: TileHeader,
+    /// Cells, row-major by (ping, bin): `header.n_pings * header.n_bins` of them.
+    pub cells: Vec<Cell>,
+    /// The verdicts on the tile's soundings, if they arrived (they are published just before the tile).
+    pub flags: Option<(FlagsHeader, Vec<SoundingVerdict>)>,
+    /// Tiles missed just before this one (sequence gap), 0 normally.
+    pub gap: u64,
+}
+
+/// Something the subscriber received.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TileEvent {
+    /// A cleaned tile.
+    Tile(Box<Tile>),
+    /// A service status sample.
+    Status(ServiceStatus),
+}
+
+/// Counters of what this subscriber has seen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SubscriberStats {
+    /// Tiles received.
+    pub tiles: u64,
+    /// Tiles missed according to sequence gaps.
+    pub tiles_missed: u64,
+    /// Times the tile sequence went backwards (the service restarted).
+    pub service_restarts: u64,
+    /// Tiles received without their verdicts.
+    pub tiles_without_flags: u64,
+    /// Samples ignored for a foreign layout version.
+    pub wrong_layout: u64,
+    /// Status samples received.
+    pub statuses: u64,
+}
+
+/// Subscribes to tiles, flags and status (see the module docs).
+pub struct TileSubscriber {
+    tiles: Subscriber<ipc::Service, [Cell], TileHeader>,
+    flags: Subscriber<ipc::Service, [SoundingVerdict], FlagsHeader>,
+    status: Subscriber<ipc::Service, ServiceStatus, ()>,
+    tiles_listener: Listener<ipc::Service>,
+    status_listener: Listener<ipc::Service>,
+    pending_flags: VecDeque<(FlagsHeader, Vec<SoundingVerdict>)>,
+    ready: VecDeque<TileEvent>,
+    next_tile_seq: Option<u64>,
+    last_status: Option<ServiceStatus>,
+    stats: SubscriberStats,
+    stopped: bool,
+    node: Node<ipc::Service>,
+}
+
+impl core::fmt::Debug for TileSubscriber {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("TileSubscriber")
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
+impl TileSubscriber {
+    /// Creates a node named `node_name` with subscribers and listeners for tiles, flags and status.
+    pub fn create(ipc: &IpcConfig, node_name: &str) -> Result<Self, PortOpenError> {
+        use shared::config::qos;
+        use shared::topics;
+        let node = ports::node(ipc, node_name)?;
+        let tiles = ports::tiles(&node, ipc)?
+            .subscriber_builder()
+            .buffer_size(qos::TILES_BUFFER)
+            .create()
+            .map_err(|e| ports::port_failed("subscriber", topics::TILES, e))?;
+        let flags = ports::flags(&node, ipc)?
+            .subscriber_builder()
+            .buffer_size(qos::TILES_BUFFER)
+            .create()
+            .map_err(|e| ports::port_failed("subscriber", topics::FLAGS, e))?;
+        let status = ports::status(&node, ipc)?
+            .subscriber_builder()
+            .buffer_size(qos::STATUS_BUFFER)
+            .create()
+            .map_err(|e| ports::port_failed("subscriber", topics::STATUS, e))?;
+        let tiles_listener = ports::listener(&node, ipc, topics::TILES)?;
+        let status_listener = ports::listener(&node, ipc, topics::STATUS)?;
+        tracing::info!(prefix = ipc.prefix, "tile subscriber created");
+        Ok(Self {
+            tiles,
+            flags,
+            status,
+            tiles_listener,
+            status_listener,
+            pending_flags: VecDeque::new(),
+            ready: VecDeque::new(),
+            next_tile_seq: None,
+            last_status: None,
+            stats: SubscriberStats::default(),
+            stopped: false,
+            node,
+        })
+    }
+
+    /// Counters of what this subscriber has seen.
+    pub fn stats(&self) -> SubscriberStats {
+        self.stats
+    }
+
+    /// The most recent service status, if any arrived.
+    pub fn last_status(&self) -> Option<ServiceStatus> {
+        self.last_status
+    }
+
+    /// Whether SIGINT or SIGTERM ended a wait.
+    pub fn stopped(&self) -> bool {
+        self.stopped
+    }
+
+    /// The node.
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    /// Waits up to `timeout` for the next tile or status; `Ok(None)` on timeout or signal
+    /// (see `stopped`).
+    pub fn next_event(&mut self, timeout: Duration) -> Result<Option<TileEvent>, TileReceiveError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            // Samples may already be queued (several per wake-up): take them before sleeping.
+            self.drain()?;
+            if let Some(event) = self.ready.pop_front() {
+                return Ok(Some(event));
+            }
+            let now = Instant::now();
+            if now >= deadline || self.stopped {
+                return Ok(None);
+            }
+            self.wait(deadline - now)?;
+        }
+    }
+
+    /// Waits up to `timeout` for the next tile, remembering status samples on the way.
+    pub fn next_tile(&mut self, timeout: Duration) -> Result<Option<Tile>, TileReceiveError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.next_event(left)? {
+                Some(TileEvent::Tile(tile)) => return Ok(Some(*tile)),
+                Some(TileEvent::Status(_)) => continue,
+                None => return Ok(None),
+            }
+        }
+    }
+
+    /// A blocking iterator over tiles; it ends after `idle_timeout` without a tile, or on a signal.
+    pub fn iter(&mut self, idle_timeout: Duration) -> TileIter<'_> {
+        TileIter {
+            subscriber: self,
+            idle_timeout,
+            done: false,
+        }
+    }
+
+    /// Calls `on_event` for every tile and status until it breaks, `idle_timeout` passes without
+    /// any event, or a signal arrives.
+    pub fn run<F: FnMut(TileEvent) -> ControlFlow<()>>(
+        &mut self,
+        idle_timeout: Duration,
+        mut on_event: F,
+    ) -> Result<(), TileReceiveError> {
+        while let Some(event) = self.next_event(idle_timeout)? {
+            if on_event(event).is_break() {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    fn wait(&mut self, timeout: Duration) -> Result<(), TileReceiveError> {
+        let wait_failed = |e: &dyn core::fmt::Debug| TileReceiveError::Wait {
+            reason: format!("{e:?}"),
+        };
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| wait_failed(&e))?;
+        let _tiles_guard = waitset
+            .attach_notification(&self.tiles_listener)
+            .map_err(|e| wait_failed(&e))?;
+        let _status_guard = waitset
+            .attach_notification(&self.status_listener)
+            .map_err(|e| wait_failed(&e))?;
+        let result = waitset
+            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+            .map_err(|e| wait_failed(&e))?;
+        // Consume the notifications; the samples themselves are read in `drain`.
+        let _ = self.tiles_listener.try_wait(|_| {});
+        let _ = self.status_listener.try_wait(|_| {});
+        if matches!(
+            result,
+            WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+        ) {
+            self.stopped = true;
+        }
+        Ok(())
+    }
+
+    fn drain(&mut self) -> Result<(), TileReceiveError> {
+        let receive_failed = |topic, e: &dyn core::fmt::Debug| TileReceiveError::Receive {
+            topic,
+            reason: format!("{e:?}"),
+        };
+        while let Some(sample) = self
+            .status
+            .receive()
+            .map_err(|e| receive_failed(shared::topics::STATUS, &e))?
+        {
+            let status = *sample.payload();
+            if status.layout_version != LAYOUT_VERSION {
+                self.stats.wrong_layout += 1;
+                continue;
+            }
+            self.stats.statuses += 1;
+            self.last_status = Some(status);
+            self.ready.push_back(TileEvent::Status(status));
+        }
+        // Flags are published before their tile, so take them first.
+        while let Some(sample) = self
+            .flags
+            .receive()
+            .map_err(|e| receive_failed(shared::topics::FLAGS, &e))?
+        {
+            let header = *sample.user_header();
+            if header.layout_version != LAYOUT_VERSION {
+                self.stats.wrong_layout += 1;
+                continue;
+            }
+            self.pending_flags
+                .push_back((header, sample.payload().to_vec()));
+            // Bounded: flags whose tile was lost never find a partner.
+            while self.pending_flags.len() > 2 * shared::config::qos::TILES_BUFFER {
+                self.pending_flags.pop_front();
+            }
+        }
+        while let Some(sample) = self
+            .tiles
+            .receive()
+            .map_err(|e| receive_failed(shared::topics::TILES, &e))?
+        {
+            let header = *sample.user_header();
+            if header.layout_version != LAYOUT_VERSION {
+                self.stats.wrong_layout += 1;
+                continue;
+            }
+            let gap = self.sequence_gap(header.tile_seq);
+            let flags = self
+                .pending_flags
+                .iter()
+                .position(|(f, _)| {
+                    f.tile_seq == header.tile_seq && f.session_id == header.session_id
+                })
+                .and_then(|i| self.pending_flags.remove(i));
+            // Older flags can no longer find their tile.
+            self.pending_flags
+                .retain(|(f, _)| f.tile_seq > header.tile_seq);
+            if flags.is_none() {
+                self.stats.tiles_without_flags += 1;
+            }
+            self.stats.tiles += 1;
+            self.ready.push_back(TileEvent::Tile(Box::new(Tile {
+                header,
+                cells: sample.payload().to_vec(),
+                flags,
+                gap,
+            })));
+        }
+        Ok(())
+    }
+
+    fn sequence_gap(&mut self, tile_seq: u64) -> u64 {
+        let gap = match self.next_tile_seq {
+            Some(expected) if tile_seq > expected => tile_seq - expected,
+            Some(expected) if tile_seq < expected => {
+                self.stats.service_restarts += 1;
+                0
+            }
+            _ => 0,
+        };
+        if gap > 0 {
+            self.stats.tiles_missed += gap;
+            tracing::warn!(tile_seq, missed = gap, "tile sequence gap");
+        }
+        self.next_tile_seq = Some(tile_seq + 1);
+        gap
+    }
+}
+
+/// Blocking iterator over tiles (`TileSubscriber::iter`).
+#[derive(Debug)]
+pub struct TileIter<'a> {
+    subscriber: &'a mut TileSubscriber,
+    idle_timeout: Duration,
+    done: bool,
+}
+
+impl Iterator for TileIter<'_> {
+    type Item = Result<Tile, TileReceiveError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.done {
+            return None;
+        }
+        match self.subscriber.next_tile(self.idle_timeout) {
+            Ok(Some(tile)) => Some(Ok(tile)),
+            Ok(None) => {
+                self.done = true;
+                None
+            }
+            Err(e) => {
+                self.done = true;
+                Some(Err(e))
+            }
+        }
+    }
+}

@@ -7,4 +7,3 @@ pub mod publisher;
 pub mod subscriber;
 
 pub use ports::PortOpenError;
-pub mod sim;

@@ -7,3 +7,4 @@ pub mod publisher;
 pub mod subscriber;
 
 pub use ports::PortOpenError;
+pub mod sim;

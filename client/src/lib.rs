@@ -5,6 +5,7 @@
 mod ports;
 pub mod publisher;
 pub mod subscriber;
+pub mod truth;
 
 pub use ports::PortOpenError;
 pub mod sim;

@@ -383,3 +383,72 @@ impl Iterator for TileIter<'_> {
         }
     }
 }
+
+/// A status-only subscriber: the service's health without receiving any tile (e.g. for a driver
+/// that paces itself to the service, like `fake-sonar --rate max`).
+pub struct StatusSubscriber {
+    status: Subscriber<ipc::Service, ServiceStatus, ()>,
+    listener: Listener<ipc::Service>,
+    last: Option<ServiceStatus>,
+    node: Node<ipc::Service>,
+}
+
+impl core::fmt::Debug for StatusSubscriber {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("StatusSubscriber")
+            .field("last", &self.last)
+            .finish_non_exhaustive()
+    }
+}
+
+impl StatusSubscriber {
+    /// Creates a node named `node_name` with a status subscriber and listener.
+    pub fn create(ipc: &IpcConfig, node_name: &str) -> Result<Self, PortOpenError> {
+        let node = ports::node(ipc, node_name)?;
+        let status = ports::status(&node, ipc)?
+            .subscriber_builder()
+            .buffer_size(shared::config::qos::STATUS_BUFFER)
+            .create()
+            .map_err(|e| ports::port_failed("subscriber", shared::topics::STATUS, e))?;
+        let listener = ports::listener(&node, ipc, shared::topics::STATUS)?;
+        Ok(Self {
+            status,
+            listener,
+            last: None,
+            node,
+        })
+    }
+
+    /// The newest status received so far, after taking what is buffered.
+    pub fn latest(&mut self) -> Result<Option<ServiceStatus>, TileReceiveError> {
+        while let Some(sample) = self
+            .status
+            .receive()
+            .map_err(|e| TileReceiveError::Receive {
+                topic: shared::topics::STATUS,
+                reason: format!("{e:?}"),
+            })?
+        {
+            if sample.payload().layout_version == LAYOUT_VERSION {
+                self.last = Some(*sample.payload());
+            }
+        }
+        Ok(self.last)
+    }
+
+    /// Waits up to `timeout` for a status notification, then returns the newest status.
+    pub fn wait(&mut self, timeout: Duration) -> Result<Option<ServiceStatus>, TileReceiveError> {
+        let _ = self
+            .listener
+            .timed_wait(|_| {}, timeout)
+            .map_err(|e| TileReceiveError::Wait {
+                reason: format!("{e:?}"),
+            })?;
+        self.latest()
+    }
+
+    /// The node.
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+}

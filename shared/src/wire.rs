@@ -77,6 +77,8 @@ pub mod stop_reason {
     pub const ITERATION_CAP: u32 = 1;
     /// The compute deadline was reached first.
     pub const DEADLINE: u32 = 2;
+    /// There was nothing to fit (no valid sounding in the block).
+    pub const NO_DATA: u32 = 3;
 }
 
 /// The header of one cleaned tile (the user header of a `sonar/tiles` sample).

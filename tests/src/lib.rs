@@ -1,1 +1,7 @@
 //! Shared helpers for the multi-process tests, the evaluation and the benchmarks.
+#![allow(clippy::unwrap_used, clippy::print_stdout)]
+
+pub mod baselines;
+pub mod eval;
+pub mod picture;
+pub mod scoring;

@@ -122,14 +122,14 @@ impl Default for SceneConfig {
 }
 
 impl SceneConfig {
-    /// The reference scene of DESIGN.md section 6, exactly: 100 pings of 200 beams, ping m at
-    /// origin (0, m, 0) heading north, beam i at x = i m; z from the formula plus N(0, 0.05^2);
+    /// The reference scene of DESIGN.md section 6, exactly: M x I = 200 pings of 100 beams, ping
+    /// m at origin (0, m, 0) heading north, beam i at x = i m; z from the formula plus N(0, 0.05^2);
     /// 20 % of cells missing at random; 5 % of the observed z displaced by +-U(5, 40) m.
     pub fn reference(seed: u64) -> Self {
         Self {
             seed,
-            pings: 100,
-            beams: 200,
+            pings: 200,
+            beams: 100,
             terrain: Terrain::Reference,
             nadir_gap_m: 0.0,
             origin_easting_m: 0.0,
@@ -619,7 +619,7 @@ mod tests {
     #[test]
     fn reference_scene_is_exact() {
         let s = simulate(&SceneConfig::reference(0));
-        assert_eq!(s.pings.len(), 100);
+        assert_eq!(s.pings.len(), 200);
         assert_eq!(s.n_soundings(), 16_000);
         let outliers = s.n_soundings() - s.count_kinds()[0];
         assert_eq!(outliers, 800);

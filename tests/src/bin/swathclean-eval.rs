@@ -1,0 +1,78 @@
+//! `swathclean-eval [--quick] --out DIR [--seeds N]`: the paper's Table 1 and Table 2 with our
+//! results beside every baseline, rough-terrain rows and the singular-value spectrum, written to
+//! DIR/eval.md, DIR/eval.json and one PNG per scenario. Progress goes to stderr.
+#![allow(clippy::unwrap_used, clippy::print_stdout)]
+
+use anyhow::Context;
+use clap::Parser;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use tests::eval::{self, EvalParams};
+
+/// Evaluate swathclean against the baselines on simulated scenes with ground truth.
+#[derive(Debug, Parser)]
+struct Args {
+    /// Small scenes and 2 seeds: a few minutes on 2 cores.
+    #[arg(long)]
+    quick: bool,
+    /// Output directory (created if missing).
+    #[arg(long)]
+    out: PathBuf,
+    /// Seeds per table cell (default 2 with --quick, else 5).
+    #[arg(long)]
+    seeds: Option<usize>,
+    /// Only these scenarios (names as in eval.json, comma separated).
+    #[arg(long, value_delimiter = ',')]
+    only: Vec<String>,
+    /// Worker threads (the tables do not depend on it).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+}
+
+fn run(args: &Args) -> anyhow::Result<()> {
+    let mut params = if args.quick {
+        EvalParams::quick()
+    } else {
+        EvalParams::full()
+    };
+    if let Some(seeds) = args.seeds {
+        params.seeds = seeds.max(1);
+    }
+    params.threads = args.threads.max(1);
+    params.only.clone_from(&args.only);
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let started = std::time::Instant::now();
+    let report = eval::run(&params, &|line| eprintln!("{line}"));
+    let md = eval::markdown(&params, &report);
+    let write = |name: &str, bytes: &[u8]| -> anyhow::Result<()> {
+        let path = args.out.join(name);
+        std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))
+    };
+    write("eval.md", md.as_bytes())?;
+    let json = serde_json::to_string_pretty(&eval::json(&params, &report))
+        .context("encoding eval.json")?;
+    write("eval.json", json.as_bytes())?;
+    for p in &report.pictures {
+        write(&p.file, &p.png)?;
+    }
+    eprintln!(
+        "wrote {} ({} scenarios, {} pictures) in {:.0} s",
+        args.out.join("eval.md").display(),
+        report.results.len(),
+        report.pictures.len(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("swathclean-eval: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

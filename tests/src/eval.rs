@@ -1,0 +1,855 @@
+//! The evaluation behind `swathclean-eval`: the paper's Table 1 (completion) and Table 2
+//! (outliers and noise), rough-terrain rows (issue 8), the reference scene, and the
+//! singular-value spectrum of a smooth against a rough depth grid, ours beside every baseline.
+//!
+//! Every table cell is several seeded scenes; each scene is simulated, tensorised once, and
+//! given to every method, which is scored against the truth in the same way (`scoring`). The
+//! output is a pure function of `EvalParams`: the same seeds give the same tables bit for bit,
+//! whatever the number of threads (jobs are collected by index, never by finishing order).
+
+use crate::baselines::{Estimate, Input, Method, cell_xy, grid_z};
+use crate::picture::{self, Panel};
+use crate::scoring::{Score, score};
+use client::sim::{Faults, SceneConfig, Survey, Terrain, simulate};
+use serde_json::json;
+use service::grid::{GridParams, Gridded, tensorize};
+use std::fmt::Write as _;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// What to run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EvalParams {
+    /// Seeds per table cell (scenes 0..seeds).
+    pub seeds: usize,
+    /// Pings per scene (one block).
+    pub pings: usize,
+    /// Beams per ping.
+    pub beams: usize,
+    /// Worker threads (the result does not depend on it).
+    pub threads: usize,
+    /// Only these scenario names, if not empty (for tests).
+    pub only: Vec<String>,
+    /// Whether to render pictures.
+    pub pictures: bool,
+    /// Missing percentages of the rough-terrain completion rows.
+    pub rough_missing_pct: Vec<usize>,
+}
+
+impl EvalParams {
+    /// `--quick`: 3 seeds of 128 x 192 scenes, rough completion at 10, 16 and 22 % missing: a
+    /// few minutes on 2 cores.
+    pub fn quick() -> Self {
+        Self {
+            seeds: 3,
+            pings: 128,
+            beams: 192,
+            threads: 2,
+            only: Vec::new(),
+            pictures: true,
+            rough_missing_pct: vec![10, 16, 22],
+        }
+    }
+
+    /// The full run: 5 seeds of one service block (256 pings) of 256 beams, rough completion at
+    /// every missing percentage of Table 1.
+    pub fn full() -> Self {
+        Self {
+            seeds: 5,
+            pings: 256,
+            beams: 256,
+            rough_missing_pct: TABLE1_MISSING_PCT.to_vec(),
+            ..Self::quick()
+        }
+    }
+}
+
+/// The missing percentages of Table 1.
+pub const TABLE1_MISSING_PCT: [usize; 5] = [10, 13, 16, 19, 22];
+
+impl EvalParams {
+    /// Number of (scenario, seed) scenes the run simulates.
+    pub fn n_scenes(&self) -> usize {
+        scenarios(self).len() * self.seeds
+    }
+}
+
+/// Which table a scenario belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Table {
+    /// Completion at 10-22 % missing (paper Table 1).
+    Completion,
+    /// Outliers and noise (paper Table 2).
+    Outliers,
+    /// Rough terrain (issue 8): completion and all faults together.
+    Rough,
+    /// The reference scene of DESIGN.md section 6.
+    Reference,
+}
+
+/// One column of a table: a scene recipe.
+#[derive(Debug, Clone)]
+pub struct Scenario {
+    /// Table it belongs to.
+    pub table: Table,
+    /// Key in JSON and file names, e.g. `missing-10`, `static-5`.
+    pub name: String,
+    /// Column heading.
+    pub label: String,
+    /// The scene, seed 0 (the seed is replaced per run).
+    pub config: SceneConfig,
+}
+
+/// The scene every scenario starts from: one straight line, no nadir gap (so that the missing
+/// fraction is exactly the table's), range noise 0.05 m at nadir, no other fault.
+fn base(params: &EvalParams, terrain: Terrain) -> SceneConfig {
+    SceneConfig {
+        pings: params.pings,
+        beams: params.beams,
+        nadir_gap_m: 0.0,
+        terrain,
+        faults: Faults {
+            range_noise_m: 0.05,
+            ..Faults::none()
+        },
+        ..SceneConfig::default()
+    }
+}
+
+/// All faults together, at the levels of the single-fault columns or below.
+fn all_faults() -> Faults {
+    Faults {
+        range_noise_m: 0.05,
+        missing_fraction: 0.10,
+        missing_blocks: 3,
+        static_objects: 5,
+        shadows: true,
+        fish_schools: 5,
+        noise_above: 0.02,
+        noise_inside: 0.02,
+        noise_below: 0.02,
+        gross_outliers: 0.0,
+    }
+}
+
+/// Every scenario, in table order.
+pub fn scenarios(params: &EvalParams) -> Vec<Scenario> {
+    let mut out = Vec::new();
+    let mut push = |table, name: String, label: String, config| {
+        out.push(Scenario {
+            table,
+            name,
+            label,
+            config,
+        })
+    };
+    let missing = |terrain, pct: usize| {
+        let mut c = base(params, terrain);
+        c.faults.missing_fraction = pct as f64 / 100.0;
+        c.faults.missing_blocks = 3;
+        c
+    };
+    for pct in TABLE1_MISSING_PCT {
+        push(
+            Table::Completion,
+            format!("missing-{pct}"),
+            format!("{pct} %"),
+            missing(Terrain::Smooth, pct),
+        );
+    }
+    let with = |f: &dyn Fn(&mut Faults)| {
+        let mut c = base(params, Terrain::Smooth);
+        f(&mut c.faults);
+        c
+    };
+    for n in [5, 10] {
+        push(
+            Table::Outliers,
+            format!("static-{n}"),
+            format!("static {n}"),
+            with(&|f| {
+                f.static_objects = n;
+                f.shadows = true;
+            }),
+        );
+    }
+    for n in [5, 10] {
+        push(
+            Table::Outliers,
+            format!("moving-{n}"),
+            format!("moving {n}"),
+            with(&|f| f.fish_schools = n),
+        );
+    }
+    push(
+        Table::Outliers,
+        "noise-above".into(),
+        "above".into(),
+        with(&|f| f.noise_above = 0.05),
+    );
+    push(
+        Table::Outliers,
+        "noise-inside".into(),
+        "inside".into(),
+        with(&|f| f.noise_inside = 0.05),
+    );
+    push(
+        Table::Outliers,
+        "noise-under".into(),
+        "under".into(),
+        with(&|f| f.noise_below = 0.05),
+    );
+    push(
+        Table::Outliers,
+        "all".into(),
+        "all".into(),
+        with(&|f| *f = all_faults()),
+    );
+    for &pct in &params.rough_missing_pct {
+        push(
+            Table::Rough,
+            format!("rough-missing-{pct}"),
+            format!("missing {pct} %"),
+            missing(Terrain::Rough, pct),
+        );
+    }
+    let mut rough_all = base(params, Terrain::Rough);
+    rough_all.faults = all_faults();
+    push(
+        Table::Rough,
+        "rough-all".into(),
+        "all faults".into(),
+        rough_all,
+    );
+    push(
+        Table::Reference,
+        "reference".into(),
+        "reference scene".into(),
+        SceneConfig::reference(0),
+    );
+    if !params.only.is_empty() {
+        out.retain(|s| params.only.contains(&s.name));
+    }
+    out
+}
+
+/// One scene, ready for the methods.
+pub struct Scene {
+    /// The simulated survey.
+    pub survey: Survey,
+    /// Its grid (default `GridParams`, as `clean_block` makes it).
+    pub grid: Gridded,
+}
+
+impl Scene {
+    /// Simulates and tensorises `config`.
+    pub fn new(config: &SceneConfig) -> Self {
+        let survey = simulate(config);
+        let grid = tensorize(&survey.pings, &GridParams::default());
+        Self { survey, grid }
+    }
+
+    /// The methods' input.
+    pub fn input(&self) -> Input<'_> {
+        Input {
+            pings: &self.survey.pings,
+            grid: &self.grid,
+        }
+    }
+}
+
+/// Mean and sample standard deviation over seeds (NaN entries skipped).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stat {
+    /// Mean.
+    pub mean: f64,
+    /// Sample standard deviation (0 for one value).
+    pub spread: f64,
+}
+
+fn stat(values: impl Iterator<Item = f64>) -> Stat {
+    let v: Vec<f64> = values.filter(|v| v.is_finite()).collect();
+    if v.is_empty() {
+        return Stat {
+            mean: f64::NAN,
+            spread: f64::NAN,
+        };
+    }
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let spread = if v.len() > 1 {
+        (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt()
+    } else {
+        0.0
+    };
+    Stat { mean, spread }
+}
+
+/// A method's aggregated scores in one scenario.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MethodResult {
+    /// z RMSE over all cells.
+    pub rmse_all: Stat,
+    /// z RMSE over the missing cells.
+    pub rmse_missing: Stat,
+    /// z RMSE over all cells, scored at the input's x, y.
+    pub rmse_at_input_xy: Stat,
+    /// Horizontal shift of the cells.
+    pub xy_shift: Stat,
+    /// Precision of rejected soundings.
+    pub precision: Stat,
+    /// Recall of rejected soundings.
+    pub recall: Stat,
+    /// Seafloor soundings rejected.
+    pub false_reject: Stat,
+}
+
+/// One scenario's results, methods in `Method::ALL` order.
+#[derive(Debug, Clone)]
+pub struct ScenarioResult {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// Per method.
+    pub methods: Vec<MethodResult>,
+}
+
+/// The picture of one scene: truth, input, ours, best baseline.
+pub struct Picture {
+    /// File name.
+    pub file: String,
+    /// PNG bytes.
+    pub png: Vec<u8>,
+    /// Which baseline is shown.
+    pub baseline: Method,
+}
+
+/// Everything the evaluation produces.
+pub struct Report {
+    /// Per scenario.
+    pub results: Vec<ScenarioResult>,
+    /// The singular-value spectra (smooth, rough), normalised by the first.
+    pub spectra: Option<Spectra>,
+    /// Pictures of seed 0 per scenario.
+    pub pictures: Vec<Picture>,
+}
+
+/// Singular values of noise-free depth grids.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Spectra {
+    /// Smooth terrain, descending.
+    pub smooth: Vec<f64>,
+    /// Rough terrain, descending.
+    pub rough: Vec<f64>,
+    /// Grid shape (pings, beams).
+    pub shape: (usize, usize),
+}
+
+impl Spectra {
+    /// RMS of the best rank-`r` approximation's residual: sqrt(sum_{k > r} s_k^2 / (M I)).
+    pub fn residual_rms(values: &[f64], r: usize, shape: (usize, usize)) -> f64 {
+        let tail: f64 = values.iter().skip(r).map(|s| s * s).sum();
+        (tail / (shape.0 * shape.1) as f64).sqrt()
+    }
+}
+
+/// The singular values of the mean-removed true depth grid (no faults) of `terrain`.
+pub fn spectrum(params: &EvalParams, terrain: Terrain) -> Vec<f64> {
+    let mut cfg = base(params, terrain);
+    cfg.faults = Faults::none();
+    let scene = Scene::new(&cfg);
+    let g = &scene.grid;
+    let z = grid_z(g);
+    let mean = z.iter().sum::<f64>() / z.len() as f64;
+    let a = faer::Mat::<f64>::from_fn(g.n_pings, g.n_bins, |m, i| z[m * g.n_bins + i] - mean);
+    a.singular_values().unwrap_or_default()
+}
+
+/// The scores of every method on scenario `s` with seed `seed`, and the estimates (for pictures).
+fn run_scene(s: &Scenario, seed: u64) -> (Scene, Vec<(Score, Estimate)>) {
+    let config = SceneConfig {
+        seed,
+        ..s.config.clone()
+    };
+    let scene = Scene::new(&config);
+    let out = Method::ALL
+        .iter()
+        .map(|m| {
+            let e = m.run(scene.input());
+            (score(&scene.survey, &scene.grid, &e), e)
+        })
+        .collect();
+    (scene, out)
+}
+
+fn picture_of(
+    s: &Scenario,
+    scene: &Scene,
+    estimates: &[(Score, Estimate)],
+    baseline: Method,
+) -> Option<Picture> {
+    let g = &scene.grid;
+    let n = g.n_pings * g.n_bins;
+    let (x, y) = cell_xy(g);
+    let truth: Vec<f64> = (0..n)
+        .map(|k| scene.survey.seafloor.z(x[k], y[k]))
+        .collect();
+    let (lo, hi) = truth
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &z| {
+            (a.min(z), b.max(z))
+        });
+    let zin = grid_z(g);
+    let input: Vec<Option<f64>> = (0..n)
+        .map(|k| g.mask[k].then(|| zin[k] + g.origin[2]))
+        .collect();
+    let of = |m: Method| -> Option<Vec<Option<f64>>> {
+        let idx = Method::ALL.iter().position(|&x| x == m)?;
+        Some(estimates[idx].1.z.iter().map(|&z| Some(z)).collect())
+    };
+    let panels = [
+        Panel {
+            z: truth.iter().map(|&z| Some(z)).collect(),
+        },
+        Panel { z: input },
+        Panel {
+            z: of(Method::Ours)?,
+        },
+        Panel { z: of(baseline)? },
+    ];
+    let (w, h, px) = picture::render(&panels, g.n_pings, g.n_bins, (lo, hi));
+    let png = picture::encode(w, h, &px).ok()?;
+    Some(Picture {
+        file: format!("{}.png", s.name),
+        png,
+        baseline,
+    })
+}
+
+/// Runs the evaluation; progress goes to `progress` (stderr in the binary).
+pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
+    let scenarios = scenarios(params);
+    let jobs: Vec<(usize, u64)> = (0..scenarios.len())
+        .flat_map(|s| (0..params.seeds as u64).map(move |seed| (s, seed)))
+        .collect();
+    type JobOut = (Vec<Score>, Option<(Scene, Vec<(Score, Estimate)>)>);
+    let slots: Vec<Mutex<Option<JobOut>>> = jobs.iter().map(|_| Mutex::new(None)).collect();
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    std::thread::scope(|scope| {
+        for _ in 0..params.threads.max(1) {
+            scope.spawn(|| {
+                loop {
+                    let j = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(s, seed)) = jobs.get(j) else { break };
+                    let started = std::time::Instant::now();
+                    let (scene, out) = run_scene(&scenarios[s], seed);
+                    let scores: Vec<Score> = out.iter().map(|(sc, _)| *sc).collect();
+                    let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+                    progress(&format!(
+                        "[{d}/{}] {} seed {seed}: ours {:.4} m, median {:.4} m ({:.1} s)",
+                        jobs.len(),
+                        scenarios[s].name,
+                        scores[0].rmse_all_m,
+                        scores[3].rmse_all_m,
+                        started.elapsed().as_secs_f64()
+                    ));
+                    let keep = (params.pictures && seed == 0).then_some((scene, out));
+                    if let Ok(mut slot) = slots[j].lock() {
+                        *slot = Some((scores, keep));
+                    }
+                }
+            });
+        }
+    });
+    let mut outputs: Vec<JobOut> = slots
+        .into_iter()
+        .map(|m| {
+            m.into_inner()
+                .ok()
+                .flatten()
+                .expect("every job ran to completion")
+        })
+        .collect();
+    let mut results = Vec::new();
+    let mut pictures = Vec::new();
+    for (s, scenario) in scenarios.iter().enumerate() {
+        let runs: Vec<usize> = (0..jobs.len()).filter(|&j| jobs[j].0 == s).collect();
+        let methods: Vec<MethodResult> = (0..Method::ALL.len())
+            .map(|m| {
+                let over =
+                    |f: &dyn Fn(&Score) -> f64| stat(runs.iter().map(|&j| f(&outputs[j].0[m])));
+                MethodResult {
+                    rmse_all: over(&|s| s.rmse_all_m),
+                    rmse_missing: over(&|s| s.rmse_missing_m),
+                    rmse_at_input_xy: over(&|s| s.rmse_at_input_xy_m),
+                    xy_shift: over(&|s| s.xy_shift_m),
+                    precision: over(&|s| s.precision),
+                    recall: over(&|s| s.recall),
+                    false_reject: over(&|s| s.false_reject_rate),
+                }
+            })
+            .collect();
+        let best = best_baseline(&methods);
+        if let Some(&j) = runs.first()
+            && let Some((scene, estimates)) = outputs[j].1.take()
+            && let Some(p) = picture_of(scenario, &scene, &estimates, best)
+        {
+            pictures.push(p);
+        }
+        results.push(ScenarioResult {
+            scenario: scenario.clone(),
+            methods,
+        });
+    }
+    let spectra = params.only.is_empty().then(|| {
+        progress("singular-value spectra of smooth and rough depth grids");
+        Spectra {
+            smooth: spectrum(params, Terrain::Smooth),
+            rough: spectrum(params, Terrain::Rough),
+            shape: (params.pings, params.beams),
+        }
+    });
+    Report {
+        results,
+        spectra,
+        pictures,
+    }
+}
+
+/// Index (in `Method::ALL`) of the filter baseline (neither ours nor ours-no-S) with the lowest
+/// mean z RMSE over all cells.
+fn best_baseline_excluding_ours(methods: &[MethodResult]) -> usize {
+    let mut best = 2;
+    for (m, r) in methods.iter().enumerate().skip(2) {
+        if r.rmse_all.mean < methods[best].rmse_all.mean {
+            best = m;
+        }
+    }
+    best
+}
+
+/// The baseline with the lowest mean z RMSE over all cells.
+pub fn best_baseline(methods: &[MethodResult]) -> Method {
+    let mut best = Method::OursNonRobust;
+    let mut best_v = f64::INFINITY;
+    for (m, r) in Method::ALL.iter().zip(methods).skip(1) {
+        if r.rmse_all.mean < best_v {
+            (best, best_v) = (*m, r.rmse_all.mean);
+        }
+    }
+    best
+}
+
+fn fmt_stat(s: Stat, digits: usize) -> String {
+    if s.mean.is_finite() {
+        format!("{:.digits$} ± {:.digits$}", s.mean, s.spread)
+    } else {
+        "–".into()
+    }
+}
+
+fn table(out: &mut String, results: &[&ScenarioResult], value: &dyn Fn(&MethodResult) -> String) {
+    let _ = write!(out, "| method |");
+    for r in results {
+        let _ = write!(out, " {} |", r.scenario.label);
+    }
+    let _ = write!(out, "\n|---|");
+    for _ in results {
+        let _ = write!(out, "---|");
+    }
+    out.push('\n');
+    for (m, method) in Method::ALL.iter().enumerate() {
+        let name = if m == 0 {
+            format!("**{}**", method.name())
+        } else {
+            method.name().to_string()
+        };
+        let _ = write!(out, "| {name} |");
+        for r in results {
+            let _ = write!(out, " {} |", value(&r.methods[m]));
+        }
+        out.push('\n');
+    }
+    out.push('\n');
+}
+
+/// How ours compares with the best baseline, per scenario.
+fn verdicts(out: &mut String, results: &[&ScenarioResult]) {
+    for r in results {
+        let best = best_baseline(&r.methods);
+        let idx = Method::ALL.iter().position(|&m| m == best).unwrap_or(1);
+        let (ours, theirs) = (r.methods[0].rmse_all.mean, r.methods[idx].rmse_all.mean);
+        let change = 100.0 * (ours - theirs) / theirs;
+        let word = if ours < theirs {
+            "ours wins"
+        } else {
+            "**a baseline wins**"
+        };
+        let _ = writeln!(
+            out,
+            "- {}: {word}: ours {ours:.4} m vs {} {theirs:.4} m ({change:+.0} %)",
+            r.scenario.label,
+            best.name()
+        );
+    }
+    out.push('\n');
+}
+
+/// The readable report (`eval.md`).
+pub fn markdown(params: &EvalParams, report: &Report) -> String {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "# swathclean evaluation\n\n{} seeds per cell, scenes of {} pings x {} beams (one block), \
+         mean ± sample standard deviation over seeds. z RMSE is against the true seafloor at \
+         each cell's own x, y, in metres. Rejections are scored against the simulator's truth; \
+         objects, fish and every noise count as to be rejected. `no-cleaning` rejects nothing; \
+         median and bilateral reject soundings more than 3 robust sigmas from their surface.\n",
+        params.seeds, params.pings, params.beams
+    );
+    let of = |t: Table| -> Vec<&ScenarioResult> {
+        report
+            .results
+            .iter()
+            .filter(|r| r.scenario.table == t)
+            .collect()
+    };
+    let rmse = |m: &MethodResult| fmt_stat(m.rmse_all, 4);
+    let rmse_missing = |m: &MethodResult| fmt_stat(m.rmse_missing, 4);
+    let pr = |m: &MethodResult| {
+        if m.precision.mean.is_finite() || m.recall.mean.is_finite() {
+            let p = if m.precision.mean.is_finite() {
+                format!("{:.3}", m.precision.mean)
+            } else {
+                "–".into()
+            };
+            let r = if m.recall.mean.is_finite() {
+                format!("{:.3}", m.recall.mean)
+            } else {
+                "–".into()
+            };
+            format!("{p} / {r}")
+        } else {
+            "–".into()
+        }
+    };
+    let t1 = of(Table::Completion);
+    if !t1.is_empty() {
+        out.push_str("## Table 1: completion (smooth terrain, missing points and blocks)\n\nz RMSE on all cells, m:\n\n");
+        table(&mut out, &t1, &rmse);
+        out.push_str("z RMSE on the missing cells only, m:\n\n");
+        table(&mut out, &t1, &rmse_missing);
+        verdicts(&mut out, &t1);
+    }
+    let t2 = of(Table::Outliers);
+    if !t2.is_empty() {
+        out.push_str("## Table 2: outliers and noise (smooth terrain)\n\nStatic objects (with shadows) and moving objects (fish schools) by count; noise above / inside / under at 5 % of soundings; all together: 5 objects, 5 schools, 2 % of each noise, 10 % missing.\n\nz RMSE against the true seafloor, m:\n\n");
+        table(&mut out, &t2, &rmse);
+        out.push_str("Rejected soundings, precision / recall:\n\n");
+        table(&mut out, &t2, &pr);
+        out.push_str("Seafloor soundings falsely rejected (fraction):\n\n");
+        table(&mut out, &t2, &|m| fmt_stat(m.false_reject, 4));
+        verdicts(&mut out, &t2);
+    }
+    let rough = of(Table::Rough);
+    if !rough.is_empty() {
+        out.push_str("## Rough terrain (issue 8): power-law detail, ripples, outcrops, a scarp\n\nz RMSE on all cells, m:\n\n");
+        table(&mut out, &rough, &rmse);
+        out.push_str("z RMSE on the missing cells only, m:\n\n");
+        table(&mut out, &rough, &rmse_missing);
+        out.push_str("Rejected soundings, precision / recall:\n\n");
+        table(&mut out, &rough, &pr);
+        verdicts(&mut out, &rough);
+    }
+    let reference = of(Table::Reference);
+    if !reference.is_empty() {
+        out.push_str("## Reference scene (DESIGN.md section 6: 200 x 100, 20 % missing, 5 % outliers ±U(5, 40) m)\n\n");
+        table(&mut out, &reference, &|m| {
+            format!(
+                "{} (missing {}); P/R {}",
+                fmt_stat(m.rmse_all, 4),
+                fmt_stat(m.rmse_missing, 4),
+                pr(m)
+            )
+        });
+        verdicts(&mut out, &reference);
+    }
+    if !report.results.is_empty() {
+        out.push_str(
+            "## Diagnostic: where the factorisation's error comes from\n\n\
+             The baselines keep the input's x, y; the factorisation outputs its own x, y per \
+             cell, and the headline z RMSE scores z at that position (is the output point on the \
+             seafloor?). Here, per scenario: the RMS horizontal distance of the output cells \
+             from the input's x, y (holes: interpolated along the ping), and the z RMSE scored at \
+             the input's x, y instead (the z channel alone), in metres. A large shift with a \
+             small z-at-input error means x, y, not z, are what goes wrong.\n\n\
+             | scenario | ours: xy shift | ours: z RMSE | ours: z RMSE at input x, y | \
+             ours-no-S: xy shift | ours-no-S: z RMSE at input x, y | best baseline: z RMSE |\n\
+             |---|---|---|---|---|---|---|\n",
+        );
+        let no_s = Method::ALL
+            .iter()
+            .position(|&m| m == Method::OursNonRobust)
+            .unwrap_or(1);
+        for r in &report.results {
+            let best = best_baseline_excluding_ours(&r.methods);
+            let (ours, theirs) = (&r.methods[0], &r.methods[no_s]);
+            let _ = writeln!(
+                out,
+                "| {} | {} | {} | {} | {} | {} | {} ({}) |",
+                r.scenario.name,
+                fmt_stat(ours.xy_shift, 3),
+                fmt_stat(ours.rmse_all, 4),
+                fmt_stat(ours.rmse_at_input_xy, 4),
+                fmt_stat(theirs.xy_shift, 3),
+                fmt_stat(theirs.rmse_at_input_xy, 4),
+                fmt_stat(r.methods[best].rmse_all, 4),
+                Method::ALL[best].name(),
+            );
+        }
+        out.push('\n');
+    }
+    if let Some(s) = &report.spectra {
+        let _ = writeln!(
+            out,
+            "## Singular values of a noise-free depth grid ({} pings x {} beams, mean removed)\n\n\
+             s_k / s_1, and the RMS residual of the best rank-r fit (what a global low-rank model \
+             cannot represent):\n",
+            s.shape.0, s.shape.1
+        );
+        out.push_str("| k | 1 | 2 | 3 | 4 | 5 | 6 | 8 | 10 | 15 | 20 | 30 | rank-10 residual RMS, m | rank-20 residual RMS, m |\n|---|");
+        out.push_str(&"---|".repeat(13));
+        out.push('\n');
+        for (name, v) in [("smooth", &s.smooth), ("rough", &s.rough)] {
+            let _ = write!(out, "| {name} |");
+            for k in [1, 2, 3, 4, 5, 6, 8, 10, 15, 20, 30] {
+                let r = v.get(k - 1).map_or(f64::NAN, |x| x / v[0]);
+                let _ = write!(out, " {r:.2e} |");
+            }
+            let _ = writeln!(
+                out,
+                " {:.4} | {:.4} |",
+                Spectra::residual_rms(v, 10, s.shape),
+                Spectra::residual_rms(v, 20, s.shape)
+            );
+        }
+        out.push('\n');
+    }
+    if !report.pictures.is_empty() {
+        out.push_str("## Pictures (seed 0): truth, input, ours, best baseline\n\n");
+        for p in &report.pictures {
+            let _ = writeln!(out, "- `{}` (baseline: {})", p.file, p.baseline.name());
+        }
+        out.push('\n');
+    }
+    out
+}
+
+/// Picks one statistic of a method's result.
+type StatOf = fn(&MethodResult) -> Stat;
+
+fn finite(v: f64) -> serde_json::Value {
+    if v.is_finite() {
+        json!(v)
+    } else {
+        serde_json::Value::Null
+    }
+}
+
+/// The machine-readable report (`eval.json`): one entry per table cell with the z RMSE of every
+/// method as `results` (mean over seeds) and its `spread`; detection scores and the x, y
+/// diagnostics under `detection`.
+pub fn json(params: &EvalParams, report: &Report) -> serde_json::Value {
+    let mut scenarios = Vec::new();
+    let mut detection = Vec::new();
+    for r in &report.results {
+        let table = match r.scenario.table {
+            Table::Completion => "table1",
+            Table::Outliers => "table2",
+            Table::Rough => "rough",
+            Table::Reference => "reference",
+        };
+        let mut metrics: Vec<(&str, StatOf)> = vec![("z_rmse_all_m", |m| m.rmse_all)];
+        if matches!(
+            r.scenario.table,
+            Table::Completion | Table::Rough | Table::Reference
+        ) {
+            metrics.push(("z_rmse_missing_m", |m| m.rmse_missing));
+        }
+        for (metric, f) in metrics {
+            let mut results = serde_json::Map::new();
+            let mut spread = serde_json::Map::new();
+            for (m, method) in Method::ALL.iter().enumerate() {
+                results.insert(method.name().into(), finite(f(&r.methods[m]).mean));
+                spread.insert(method.name().into(), finite(f(&r.methods[m]).spread));
+            }
+            scenarios.push(json!({
+                "name": r.scenario.name, "table": table, "metric": metric,
+                "results": results, "spread": spread, "seeds": params.seeds,
+            }));
+        }
+        let mut per = serde_json::Map::new();
+        for (m, method) in Method::ALL.iter().enumerate() {
+            let x = &r.methods[m];
+            per.insert(
+                method.name().into(),
+                json!({"precision": finite(x.precision.mean), "recall": finite(x.recall.mean),
+                       "false_reject_rate": finite(x.false_reject.mean),
+                       "xy_shift_m": finite(x.xy_shift.mean),
+                       "z_rmse_at_input_xy_m": finite(x.rmse_at_input_xy.mean)}),
+            );
+        }
+        detection.push(json!({"name": r.scenario.name, "table": table, "results": per}));
+    }
+    let mut root = json!({
+        "scenarios": scenarios,
+        "detection": detection,
+        "scene": {"pings": params.pings, "beams": params.beams, "seeds": params.seeds},
+    });
+    if let Some(s) = &report.spectra {
+        root["singular_values"] =
+            json!({"smooth": s.smooth, "rough": s.rough, "shape": [s.shape.0, s.shape.1]});
+    }
+    root
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> EvalParams {
+        EvalParams {
+            seeds: 2,
+            pings: 40,
+            beams: 48,
+            threads: 2,
+            only: vec!["missing-16".into(), "all".into()],
+            pictures: true,
+            rough_missing_pct: vec![16],
+        }
+    }
+
+    #[test]
+    fn same_seeds_same_tables_bit_for_bit() {
+        let quiet = |_: &str| {};
+        let a = run(&tiny(), &quiet);
+        let b = run(
+            &EvalParams {
+                threads: 1,
+                ..tiny()
+            },
+            &quiet,
+        );
+        assert_eq!(markdown(&tiny(), &a), markdown(&tiny(), &b));
+        assert_eq!(json(&tiny(), &a).to_string(), json(&tiny(), &b).to_string());
+        assert_eq!(a.pictures.len(), 2);
+        assert_eq!(a.pictures[0].png, b.pictures[0].png);
+    }
+
+    #[test]
+    fn scenarios_cover_both_tables() {
+        let s = scenarios(&EvalParams::quick());
+        assert_eq!(s.iter().filter(|s| s.table == Table::Completion).count(), 5);
+        assert_eq!(s.iter().filter(|s| s.table == Table::Outliers).count(), 8);
+    }
+}

@@ -5,3 +5,4 @@ pub mod baselines;
 pub mod eval;
 pub mod picture;
 pub mod scoring;
+pub mod bench;

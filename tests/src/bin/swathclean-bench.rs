@@ -1,0 +1,814 @@
+//! `swathclean-bench [--quick] --out DIR`: the performance figures of swathclean, each beside a
+//! baseline measured in the same run (STYLE.md section 10, DESIGN.md section 6), written to
+//! `DIR/bench.md` (tables) and `DIR/bench.json`.
+//!
+//! Every solve runs in a child process of this binary (hidden subcommand `__solve JSON`), so
+//! that the peak resident memory it reports is that solve's own and one solve cannot warm or
+//! fragment the heap of the next. Progress goes to stderr.
+#![allow(
+    clippy::unwrap_used,
+    clippy::print_stdout,
+    reason = "a benchmark binary: the child's one JSON line goes to stdout, and a failed \
+              measurement should stop the run loudly"
+)]
+
+use anyhow::{Context, Result, bail};
+use serde_json::{Value, json};
+use shared::config::ServiceConfig;
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::{Command, ExitCode};
+use std::time::Instant;
+use tests::bench::pipeline::{self, E2eResult, Profile};
+use tests::bench::{self, SolveJob, SolveResult, Solver, ipc, percentile};
+
+/// The headline block (DESIGN.md: a block of 256 pings of 512 bins).
+const BLOCK: (usize, usize) = (256, 512);
+/// The core's default initial rank.
+const R0: usize = 32;
+/// The core's default iteration cap.
+const MAX_ITERS: usize = 200;
+/// Iteration cap of the scaling rows larger than the block in `--quick`.
+const QUICK_CAP: usize = 30;
+/// Ping rate of the IPC and end-to-end runs, Hz (a shallow-water multibeam).
+const RATE_HZ: f64 = 20.0;
+/// Beams per ping of the IPC and end-to-end runs.
+const N_BEAMS: usize = 512;
+/// The default service profile (`deploy/config/service.toml`).
+const MAPPING: Profile = Profile {
+    name: "mapping",
+    block_pings: 256,
+    overlap_pings: 32,
+    workers: 2,
+};
+/// Small blocks for low latency.
+const NAVIGATION: Profile = Profile {
+    name: "navigation",
+    block_pings: 32,
+    overlap_pings: 8,
+    workers: 2,
+};
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("swathclean-bench: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    // Hidden subcommands: the child processes of the benchmark.
+    match args.first().map(String::as_str) {
+        Some("__solve") => {
+            let job: SolveJob = serde_json::from_str(args.get(1).context("__solve needs a job")?)?;
+            let result = bench::run_job(&job);
+            println!("{}", serde_json::to_string(&result)?);
+            return Ok(());
+        }
+        Some("__pong") => return ipc::run_pong(args.get(1).context("__pong needs a prefix")?),
+        Some("__frames-rx") => {
+            let latencies = ipc::run_frames_rx(args.get(1).context("__frames-rx needs a prefix")?)?;
+            println!("{}", serde_json::to_string(&latencies)?);
+            return Ok(());
+        }
+        Some("__serve") => {
+            let config: ServiceConfig =
+                serde_json::from_str(args.get(1).context("__serve needs a config")?)?;
+            return service::run::serve(&config);
+        }
+        _ => {}
+    }
+    let mut quick = false;
+    let mut out: Option<PathBuf> = None;
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--quick" => quick = true,
+            "--out" => out = Some(it.next().context("--out needs a directory")?.into()),
+            "-h" | "--help" => {
+                eprintln!("usage: swathclean-bench [--quick] --out DIR");
+                return Ok(());
+            }
+            other => {
+                bail!("unknown argument {other:?} (usage: swathclean-bench [--quick] --out DIR)")
+            }
+        }
+    }
+    let out = out.context("--out DIR is required")?;
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    let started = Instant::now();
+    let report = Report::measure(quick)?;
+    let (md, js) = report.render(started.elapsed().as_secs_f64());
+    std::fs::write(out.join("bench.md"), md)?;
+    std::fs::write(out.join("bench.json"), serde_json::to_string_pretty(&js)?)?;
+    eprintln!(
+        "wrote {} and {} in {:.0} s",
+        out.join("bench.md").display(),
+        out.join("bench.json").display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// The 1-minute load average (0 where unavailable).
+fn load1() -> f64 {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|t| t.split_whitespace().next().and_then(|v| v.parse().ok()))
+        .unwrap_or(0.0)
+}
+
+/// Runs `job` in a child process of this binary and parses its result.
+fn solve_in_child(job: &SolveJob) -> Result<SolveResult> {
+    let exe = std::env::current_exe()?;
+    let t = Instant::now();
+    let output = Command::new(exe)
+        .arg("__solve")
+        .arg(serde_json::to_string(job)?)
+        .output()
+        .context("spawning the solve child")?;
+    if !output.status.success() {
+        bail!(
+            "solve child {job:?} failed: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+    }
+    let r: SolveResult =
+        serde_json::from_slice(&output.stdout).context("parsing the child's result")?;
+    eprintln!(
+        "  {:?} {}x{} R0={} -> rank {}, {} iterations ({}), {:.3} s solve, {:.1} s wall, z rmse {:.4} m",
+        job.solver,
+        job.m,
+        job.i,
+        job.rank,
+        r.rank,
+        r.iterations,
+        r.stop,
+        r.total_s,
+        t.elapsed().as_secs_f64(),
+        r.z_rmse_m
+    );
+    Ok(r)
+}
+
+fn job(solver: Solver, (m, i): (usize, usize), rank: usize, max_iters: usize) -> SolveJob {
+    SolveJob {
+        solver,
+        m,
+        i,
+        rank,
+        seed: 1,
+        max_iters,
+    }
+}
+
+/// One row of the scaling table.
+struct ScaleRow {
+    fast: SolveResult,
+    /// Dense per-iteration timing run at the same size and R0 (a few iterations), if affordable.
+    dense: Option<SolveResult>,
+}
+
+/// Everything measured in one run.
+struct Report {
+    quick: bool,
+    gflops_start: f64,
+    gflops_end: f64,
+    fast: SolveResult,
+    /// Dense at R0 for a few iterations.
+    dense_r0: SolveResult,
+    /// Ours on a navigation-profile block (the end-to-end baseline).
+    nav_fast: SolveResult,
+    /// Dense at the fast solve's final rank for a few iterations.
+    dense_rf: SolveResult,
+    dense_iters: usize,
+    /// First iteration with empirical Bayes (the core's default).
+    eb_start: usize,
+    /// `/proc/loadavg` (1 min) at the start of each phase: how busy the shared machine was.
+    load: Vec<(&'static str, f64)>,
+    /// Full runs of both on a small scene: is the dense baseline an honest one?
+    check_fast: SolveResult,
+    check_dense: SolveResult,
+    scaling: Vec<ScaleRow>,
+    ipc: ipc::IpcResult,
+    /// The mapping profile first, then the navigation profile.
+    e2e: Vec<E2eResult>,
+}
+
+impl Report {
+    fn measure(quick: bool) -> Result<Self> {
+        eprintln!(
+            "swathclean-bench ({}):",
+            if quick { "quick" } else { "full" }
+        );
+        let gflops_start = bench::gemm_gflops(384, 5);
+        eprintln!("  yardstick GEMM 384^3: {gflops_start:.1} GFLOP/s");
+
+        let mut load = vec![("solver", load1())];
+        eprintln!("solver on the {}x{} block:", BLOCK.0, BLOCK.1);
+        let fast = solve_in_child(&job(Solver::Fast, BLOCK, R0, MAX_ITERS))?;
+        let dense_iters = if quick { 3 } else { 6 };
+        let dense_r0 = solve_in_child(&job(Solver::Dense, BLOCK, R0, dense_iters))?;
+        let eb_start = service::clean::CleanParams::default().eb_start_iter;
+        // At the final rank, run past the start of empirical Bayes so that the iterations
+        // compared do the same work as our late ones.
+        let dense_rf = solve_in_child(&job(
+            Solver::Dense,
+            BLOCK,
+            fast.rank.max(1),
+            eb_start + dense_iters,
+        ))?;
+
+        let nav_fast = solve_in_child(&job(
+            Solver::Fast,
+            (NAVIGATION.block_pings, BLOCK.1),
+            R0,
+            MAX_ITERS,
+        ))?;
+        eprintln!("fit check (both to the end, small scene):");
+        let check_size = if quick { (96, 64) } else { (200, 100) };
+        let check_fast = solve_in_child(&job(Solver::Fast, check_size, R0, MAX_ITERS))?;
+        let check_dense = solve_in_child(&job(Solver::Dense, check_size, R0, MAX_ITERS))?;
+
+        load.push(("scaling", load1()));
+        eprintln!("scaling:");
+        // (size, R0): every row runs the dense baseline for a few iterations too. In --quick the
+        // large rows stop at QUICK_CAP iterations (per-iteration times stay comparable; the
+        // table says so in its `stop` column).
+        let sizes: Vec<((usize, usize), usize)> = if quick {
+            vec![
+                ((64, 128), 16),
+                ((64, 128), 32),
+                ((256, 512), 16),
+                ((512, 512), 32),
+                ((1000, 500), 16),
+                ((1000, 500), 32),
+            ]
+        } else {
+            vec![
+                ((64, 128), 16),
+                ((64, 128), 32),
+                ((128, 256), 32),
+                ((256, 512), 16),
+                ((512, 512), 16),
+                ((512, 512), 32),
+                ((1000, 500), 16),
+                ((1000, 500), 32),
+            ]
+        };
+        let mut scaling = Vec::new();
+        for (size, r0) in sizes {
+            let large = size.0 * size.1 > BLOCK.0 * BLOCK.1;
+            let cap = if quick && large { QUICK_CAP } else { MAX_ITERS };
+            let fast = solve_in_child(&job(Solver::Fast, size, r0, cap))?;
+            let dense_iters = if quick && large { 1 } else { 2 };
+            let dense = Some(solve_in_child(&job(Solver::Dense, size, r0, dense_iters))?);
+            scaling.push(ScaleRow { fast, dense });
+        }
+
+        let exe = std::env::current_exe()?;
+        let pid = std::process::id();
+        load.push(("ipc", load1()));
+        eprintln!("ipc: frames and raw iceoryx2 ping-pong, interleaved at {RATE_HZ} Hz:");
+        let ipc_prefix = format!("swcbench{pid}i");
+        let n_frames = if quick { 300 } else { 1200 };
+        let ipc = ipc::measure(&exe, &ipc_prefix, RATE_HZ, n_frames, N_BEAMS);
+        pipeline::remove_iceoryx2_files(&ipc_prefix);
+        let ipc = ipc?;
+        eprintln!(
+            "  frames p50 {:.0} us p99 {:.0} us ({} of {}), raw round trip p50 {:.0} us p99 {:.0} us",
+            percentile(&ipc.frame_us, 50.0),
+            percentile(&ipc.frame_us, 99.0),
+            ipc.frame_us.len(),
+            ipc.frames_sent,
+            percentile(&ipc.raw_rtt_us, 50.0),
+            percentile(&ipc.raw_rtt_us, 99.0)
+        );
+
+        let mut e2e = Vec::new();
+        for (profile, n_pings) in [
+            (MAPPING, if quick { 500 } else { 2000 }),
+            (NAVIGATION, if quick { 300 } else { 1200 }),
+        ] {
+            eprintln!(
+                "e2e: {} profile (M = {}, K = {}, {} workers), {n_pings} pings at {RATE_HZ} Hz:",
+                profile.name, profile.block_pings, profile.overlap_pings, profile.workers
+            );
+            load.push((profile.name, load1()));
+            let prefix = format!("swcbench{pid}{}", &profile.name[..1]);
+            let r = pipeline::measure(&exe, &prefix, &profile, RATE_HZ, n_pings, N_BEAMS);
+            pipeline::remove_iceoryx2_files(&prefix);
+            let r = r?;
+            eprintln!(
+                "  {} tiles, {} of {} pings back; ping to tile p99 {:.0} ms, compute p99 {:.0} ms, service VmHWM {:.1} MB",
+                r.tiles,
+                r.pings_in_tiles,
+                r.pings_sent,
+                percentile(&r.ping_to_tile_ms, 99.0),
+                percentile(&r.compute_ms, 99.0),
+                r.service_hwm_kb as f64 / 1024.0
+            );
+            e2e.push(r);
+        }
+        let gflops_end = bench::gemm_gflops(384, 5);
+        eprintln!("  yardstick GEMM 384^3: {gflops_end:.1} GFLOP/s");
+        Ok(Self {
+            quick,
+            gflops_start,
+            gflops_end,
+            fast,
+            dense_r0,
+            nav_fast,
+            dense_rf,
+            dense_iters,
+            eb_start,
+            load,
+            check_fast,
+            check_dense,
+            scaling,
+            ipc,
+            e2e,
+        })
+    }
+
+    fn render(&self, wall_s: f64) -> (String, Value) {
+        let f = &self.fast;
+        let cells = (f.job.m * f.job.i) as f64;
+        let n = self.dense_iters;
+        // Per iteration at R0: the first `n` iterations of both (the fast solver's rank can
+        // only drop from R0, so this is a lower bound of its per-iteration advantage at R0).
+        let fast_r0_iter = f.mean_iter_s(0..n);
+        let dense_r0_iter = self.dense_r0.mean_iter_s(0..n);
+        // Per iteration at the final rank: the fast solver's last 10 iterations.
+        let fast_rf_iter = f.mean_iter_s(f.iter_s.len().saturating_sub(10)..f.iter_s.len());
+        let eb = self.eb_start;
+        let dense_rf_iter = self.dense_rf.mean_iter_s(eb..eb + n);
+        // Whole run, extrapolated: the dense setup plus the fast run's iteration count at the
+        // dense per-iteration cost, all at R0 (high) or all at the final rank (low).
+        let dense_setup = self.dense_r0.setup_s;
+        let dense_whole_high = dense_setup + f.iterations as f64 * dense_r0_iter;
+        let dense_whole_low = dense_setup + f.iterations as f64 * dense_rf_iter;
+        let sp_iter_r0 = dense_r0_iter / fast_r0_iter;
+        let sp_iter_rf = dense_rf_iter / fast_rf_iter;
+        let sp_whole_low = dense_whole_low / f.total_s;
+        let sp_whole_high = dense_whole_high / f.total_s;
+        let dense_cells_per_s = cells / dense_whole_low;
+
+        let mut md = String::new();
+        let _ = writeln!(md, "# swathclean benchmark\n");
+        let _ = writeln!(
+            md,
+            "Command: `cargo run --release -p tests --bin swathclean-bench -- {}--out DIR` \
+             ({:.0} s wall). Machine: {} cores shared with other work; every solve ran in its \
+             own child process. Yardstick (sequential faer GEMM 384³): {:.1} GFLOP/s at the \
+             start, {:.1} at the end; a large difference means the machine was busy and \
+             absolute times are noisy: read the ratios.\n",
+            if self.quick { "--quick " } else { "" },
+            wall_s,
+            std::thread::available_parallelism().map_or(0, |n| n.get()),
+            self.gflops_start,
+            self.gflops_end
+        );
+        let loads: Vec<String> = self
+            .load
+            .iter()
+            .map(|(phase, l)| format!("{phase} {l:.2}"))
+            .collect();
+        let _ = writeln!(
+            md,
+            "Load average (1 min) at the start of each phase, on {} cores: {}.\n",
+            std::thread::available_parallelism().map_or(0, |n| n.get()),
+            loads.join(", ")
+        );
+        let _ = writeln!(
+            md,
+            "## Solver, one {}x{} block (scene of DESIGN.md section 6 at this size: 20 % missing, 5 % outliers), R0 = {}\n",
+            f.job.m, f.job.i, f.job.rank
+        );
+        let _ = writeln!(
+            md,
+            "| | ours (separable-mask GEMMs) | dense Khatri-Rao baseline | ratio |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|");
+        let _ = writeln!(
+            md,
+            "| per iteration at R0 = {} (first {n} iterations) | {:.2} ms | {:.1} ms | **{:.1}x** |",
+            f.job.rank,
+            1e3 * fast_r0_iter,
+            1e3 * dense_r0_iter,
+            sp_iter_r0
+        );
+        let _ = writeln!(
+            md,
+            "| per iteration at the final rank {} | {:.2} ms (last 10) | {:.1} ms (R0 = {}, iterations {}-{}, past the start of empirical Bayes) | **{:.1}x** |",
+            f.rank,
+            1e3 * fast_rf_iter,
+            1e3 * dense_rf_iter,
+            self.dense_rf.job.rank,
+            eb + 1,
+            eb + n,
+            sp_iter_rf
+        );
+        let _ = writeln!(
+            md,
+            "| setup (tensorise, scale, initialise) | {:.1} ms | {:.1} ms | |",
+            1e3 * f.setup_s,
+            1e3 * dense_setup
+        );
+        let _ = writeln!(
+            md,
+            "| whole run, {} iterations ({}) | {:.3} s measured | {:.1} - {:.1} s extrapolated | **{:.0}x - {:.0}x** |",
+            f.iterations,
+            f.stop,
+            f.total_s,
+            dense_whole_low,
+            dense_whole_high,
+            sp_whole_low,
+            sp_whole_high
+        );
+        let _ = writeln!(
+            md,
+            "| cells per second (one core) | **{:.0}** | {:.0} (from the low extrapolation) | |",
+            f.cells_per_s(),
+            dense_cells_per_s
+        );
+        let _ = writeln!(
+            md,
+            "| z RMSE vs formula truth | {:.4} m | (not run to the end at this size) | |",
+            f.z_rmse_m
+        );
+        let _ = writeln!(
+            md,
+            "| peak memory added by the solve | {:.1} MB | {:.1} MB chunked; the unchunked reference would hold a {:.2} GB Khatri-Rao product | |\n",
+            f.solve_peak_mb(),
+            self.dense_r0.solve_peak_mb(),
+            (3 * f.job.m * f.job.i * R0 * R0 * 8) as f64 / 1e9
+        );
+        let _ = writeln!(
+            md,
+            "The dense baseline ran only {n} iterations at this size (a full run would take \
+             minutes); its whole-run time is extrapolated per iteration to the fast run's \
+             iteration count: *high* assumes every iteration at R0 = {}, *low* every iteration \
+             at the final rank {} (dense cost falls roughly as R²), so the true dense time lies \
+             between them. The headline `speedup` in bench.json is the per-iteration ratio at \
+             R0 (both solvers doing the same model update at the same rank). The baseline \
+             forms its tensor-sized Khatri-Rao products in chunks of pings (same flops, less \
+             memory), which can only make it faster than the reference code.\n",
+            R0, f.rank
+        );
+        let (cf, cd) = (&self.check_fast, &self.check_dense);
+        let _ = writeln!(
+            md,
+            "### Is the baseline honest? Both to the end on a {}x{} scene, R0 = {}\n",
+            cf.job.m, cf.job.i, cf.job.rank
+        );
+        let _ = writeln!(md, "| | ours | dense | ratio |\n|---|---|---|---|");
+        let _ = writeln!(
+            md,
+            "| z RMSE vs truth | {:.4} m | {:.4} m | {:.2} |",
+            cf.z_rmse_m,
+            cd.z_rmse_m,
+            cd.z_rmse_m / cf.z_rmse_m
+        );
+        let _ = writeln!(
+            md,
+            "| final rank, iterations | {}, {} ({}) | {}, {} ({}) | |",
+            cf.rank, cf.iterations, cf.stop, cd.rank, cd.iterations, cd.stop
+        );
+        let _ = writeln!(
+            md,
+            "| whole run | {:.3} s | {:.2} s | {:.0}x |\n",
+            cf.total_s,
+            cd.total_s,
+            cd.total_s / cf.total_s
+        );
+
+        let _ = writeln!(md, "## Scaling of the solver\n");
+        let _ = writeln!(
+            md,
+            "Each row: one full solve (default knobs, cap {MAX_ITERS} iterations) in its own child process; `dense/iter` is the dense baseline's per-iteration time at the same size and R0 (2 iterations) where it was run, and the ratio is against our mean of the same first 2 iterations. Peak memory = the child's VmHWM after the solve minus before it (the scene itself excluded).\n"
+        );
+        let _ = writeln!(
+            md,
+            "| M x I | R0 | rank | iterations | stop | ms/iter (mean) | total s | cells/s | z RMSE m | peak MB (solve) | VmHWM MB (process) | dense ms/iter | dense/ours per iter (first 2) |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+        let mut rows_js = Vec::new();
+        for row in &self.scaling {
+            let s = &row.fast;
+            let per_iter = s.mean_iter_s(0..s.iter_s.len());
+            let (dense_ms, ratio) = match &row.dense {
+                Some(d) => {
+                    let di = d.mean_iter_s(0..2);
+                    (Some(1e3 * di), Some(di / s.mean_iter_s(0..2)))
+                }
+                None => (None, None),
+            };
+            let _ = writeln!(
+                md,
+                "| {}x{} | {} | {} | {} | {} | {:.2} | {:.3} | {:.0} | {:.4} | {:.1} | {:.1} | {} | {} |",
+                s.job.m,
+                s.job.i,
+                s.job.rank,
+                s.rank,
+                s.iterations,
+                s.stop,
+                1e3 * per_iter,
+                s.total_s,
+                s.cells_per_s(),
+                s.z_rmse_m,
+                s.solve_peak_mb(),
+                s.hwm_after_kb as f64 / 1024.0,
+                dense_ms.map_or("not run".into(), |v| format!("{v:.1}")),
+                ratio.map_or("-".into(), |v| format!("{v:.1}x")),
+            );
+            rows_js.push(json!({
+                "m": s.job.m, "i": s.job.i, "init_rank": s.job.rank, "rank": s.rank,
+                "iterations": s.iterations, "stop": s.stop,
+                "seconds_per_iteration": per_iter, "seconds": s.total_s, "setup_seconds": s.setup_s,
+                "cells_per_s": s.cells_per_s(), "z_rmse_m": s.z_rmse_m,
+                "solve_peak_mb": s.solve_peak_mb(), "process_vmhwm_mb": s.hwm_after_kb as f64 / 1024.0,
+                "dense_seconds_per_iteration": dense_ms.map(|v| v / 1e3),
+                "dense_over_ours_per_iteration": ratio,
+            }));
+        }
+        let _ = writeln!(md);
+        let ipc_js = self.render_ipc(&mut md);
+        let (e2e_js, memory_js) = self.render_e2e(&mut md);
+
+        let js = json!({
+            "command": format!("cargo run --release -p tests --bin swathclean-bench -- {}--out DIR", if self.quick { "--quick " } else { "" }),
+            "quick": self.quick,
+            "wall_seconds": wall_s,
+            "machine": {
+                "cores": std::thread::available_parallelism().map_or(0, |n| n.get()),
+                "yardstick_gemm384_gflops_start": self.gflops_start,
+                "yardstick_gemm384_gflops_end": self.gflops_end,
+                "load1_per_phase": self.load.iter().map(|(p, l)| json!({"phase": p, "load1": l})).collect::<Vec<_>>(),
+            },
+            "solver": {
+                "block": format!("{}x{}", f.job.m, f.job.i),
+                "init_rank": f.job.rank,
+                "rank": f.rank,
+                "iterations": f.iterations,
+                "stop": f.stop,
+                "seconds": f.total_s,
+                "setup_seconds": f.setup_s,
+                "seconds_per_iteration_first": fast_r0_iter,
+                "seconds_per_iteration_final_rank": fast_rf_iter,
+                "cells_per_s": f.cells_per_s(),
+                "z_rmse_m": f.z_rmse_m,
+                "solve_peak_mb": f.solve_peak_mb(),
+                "dense_reference_cells_per_s": dense_cells_per_s,
+                "dense_reference": {
+                    "iterations_run": n,
+                    "extrapolated": true,
+                    "seconds_per_iteration_r0": dense_r0_iter,
+                    "seconds_per_iteration_final_rank": dense_rf_iter,
+                    "setup_seconds": dense_setup,
+                    "whole_run_seconds_low": dense_whole_low,
+                    "whole_run_seconds_high": dense_whole_high,
+                    "solve_peak_mb_chunked": self.dense_r0.solve_peak_mb(),
+                    "unchunked_khatri_rao_gb": (3 * f.job.m * f.job.i * R0 * R0 * 8) as f64 / 1e9,
+                },
+                "speedup": sp_iter_r0,
+                "speedup_detail": {
+                    "per_iteration_at_r0": sp_iter_r0,
+                    "per_iteration_at_final_rank": sp_iter_rf,
+                    "whole_run_low": sp_whole_low,
+                    "whole_run_high": sp_whole_high,
+                },
+                "fit_check": {
+                    "block": format!("{}x{}", cf.job.m, cf.job.i),
+                    "ours_z_rmse_m": cf.z_rmse_m, "dense_z_rmse_m": cd.z_rmse_m,
+                    "ours_rank": cf.rank, "dense_rank": cd.rank,
+                    "ours_iterations": cf.iterations, "dense_iterations": cd.iterations,
+                    "ours_seconds": cf.total_s, "dense_seconds": cd.total_s,
+                },
+            },
+            "scaling": rows_js,
+            "ipc": ipc_js,
+            "e2e": e2e_js,
+            "memory": memory_js,
+        });
+        (md, js)
+    }
+}
+
+impl Report {
+    fn render_ipc(&self, md: &mut String) -> Value {
+        let r = &self.ipc;
+        let one_way: Vec<f64> = r.raw_rtt_us.iter().map(|v| v / 2.0).collect();
+        let payload =
+            size_of::<shared::wire::PingHeader>() + r.n_beams * size_of::<shared::wire::Beam>();
+        let (f50, f99, fmax) = (
+            percentile(&r.frame_us, 50.0),
+            percentile(&r.frame_us, 99.0),
+            percentile(&r.frame_us, 100.0),
+        );
+        let (o50, o99, omax) = (
+            percentile(&one_way, 50.0),
+            percentile(&one_way, 99.0),
+            percentile(&one_way, 100.0),
+        );
+        let _ = writeln!(
+            md,
+            "## IPC, event-driven, {} Hz, {}-beam frames ({payload} B)\n",
+            r.rate_hz, r.n_beams
+        );
+        let _ = writeln!(
+            md,
+            "Both rows ran interleaved in one loop (a frame, then half a period later a raw round \
+             trip), each receiver asleep in an iceoryx2 `WaitSet` on its listener, so both saw \
+             the same machine load. Frame: `client::publisher::PingPublisher` in the benchmark \
+             process to `service::ipc::ServiceIpc` (the service's own receive path) in a child, \
+             header stamp to receipt on the host's realtime clock. Raw: bare iceoryx2 pub/sub + \
+             event of the same `[Beam]` payload, echoed by a child; one way = round trip / 2.\n"
+        );
+        let _ = writeln!(
+            md,
+            "| | p50 µs | p99 µs | max µs | samples |\n|---|---|---|---|---|"
+        );
+        let _ = writeln!(
+            md,
+            "| frame, driver send to service receive | {f50:.0} | **{f99:.0}** | {fmax:.0} | {} of {} sent |",
+            r.frame_us.len(),
+            r.frames_sent
+        );
+        let _ = writeln!(
+            md,
+            "| raw iceoryx2, one way (baseline) | {o50:.0} | {o99:.0} | {omax:.0} | {} |",
+            one_way.len()
+        );
+        let _ = writeln!(
+            md,
+            "| raw iceoryx2, round trip | {:.0} | {:.0} | {:.0} | {} |",
+            percentile(&r.raw_rtt_us, 50.0),
+            percentile(&r.raw_rtt_us, 99.0),
+            percentile(&r.raw_rtt_us, 100.0),
+            r.raw_rtt_us.len()
+        );
+        let _ = writeln!(
+            md,
+            "| ratio frame / raw one way | {:.1}x | {:.1}x | | |\n",
+            f50 / o50,
+            f99 / o99
+        );
+        json!({
+            "rate_hz": r.rate_hz,
+            "n_beams": r.n_beams,
+            "payload_bytes": payload,
+            "frames_sent": r.frames_sent,
+            "frames_received": r.frame_us.len(),
+            "frame_p50_us": f50,
+            "frame_p99_us": f99,
+            "frame_max_us": fmax,
+            "raw_iceoryx2_p50_us": o50,
+            "raw_iceoryx2_p99_us": o99,
+            "raw_iceoryx2_max_us": omax,
+            "raw_iceoryx2_is": "one way = event-driven round trip / 2, same payload, same run",
+            "raw_iceoryx2_rtt_p50_us": percentile(&r.raw_rtt_us, 50.0),
+            "raw_iceoryx2_rtt_p99_us": percentile(&r.raw_rtt_us, 99.0),
+        })
+    }
+
+    fn render_e2e(&self, md: &mut String) -> (Value, Value) {
+        let _ = writeln!(
+            md,
+            "## End to end: `service::run::serve` in a child, fed at {RATE_HZ} Hz with {N_BEAMS}-beam pings\n"
+        );
+        let _ = writeln!(
+            md,
+            "Ping to tile = send of a ping to arrival of the tile that holds it (every ping); it \
+             includes waiting for the rest of the block, (M − K) / rate, by design. Last ping to \
+             tile = the same for the tile's last ping. Block compute = the service's own \
+             measurement in the tile header, with its workers running side by side on this \
+             2-core machine; the baseline beside it is one standalone `clean_block` of the same \
+             size in a child process of its own.\n"
+        );
+        let _ = writeln!(
+            md,
+            "| profile | M / K / workers | pings sent / in tiles | tiles | accumulation | block compute p50 / p99 | standalone block (baseline) | iterations (median) | last ping to tile p50 / p99 | ping to tile p50 / p99 |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+        let mut profiles = Vec::new();
+        for (r, standalone) in self.e2e.iter().zip([&self.fast, &self.nav_fast]) {
+            let p = &r.profile;
+            let accumulation_s = (p.block_pings - p.overlap_pings) as f64 / r.rate_hz;
+            let mut iters = r.iterations.clone();
+            iters.sort_unstable();
+            let median_iters = iters.get(iters.len() / 2).copied().unwrap_or(0);
+            let _ = writeln!(
+                md,
+                "| {} | {} / {} / {} | {} / {} | {} | {:.1} s | {:.0} / **{:.0} ms** | {:.0} ms ({} iterations) | {} | {:.0} / {:.0} ms | {:.0} / **{:.0} ms** |",
+                p.name,
+                p.block_pings,
+                p.overlap_pings,
+                p.workers,
+                r.pings_sent,
+                r.pings_in_tiles,
+                r.tiles,
+                accumulation_s,
+                percentile(&r.compute_ms, 50.0),
+                percentile(&r.compute_ms, 99.0),
+                1e3 * standalone.total_s,
+                standalone.iterations,
+                median_iters,
+                percentile(&r.last_ping_to_tile_ms, 50.0),
+                percentile(&r.last_ping_to_tile_ms, 99.0),
+                percentile(&r.ping_to_tile_ms, 50.0),
+                percentile(&r.ping_to_tile_ms, 99.0),
+            );
+            profiles.push(json!({
+                "profile": p.name,
+                "block": format!("{}x{}", p.block_pings, r.n_beams),
+                "block_pings": p.block_pings,
+                "overlap_pings": p.overlap_pings,
+                "workers": p.workers,
+                "rate_hz": r.rate_hz,
+                "pings_sent": r.pings_sent,
+                "pings_in_tiles": r.pings_in_tiles,
+                "tiles": r.tiles,
+                "accumulation_s": accumulation_s,
+                "block_compute_p50_ms": percentile(&r.compute_ms, 50.0),
+                "block_compute_p99_ms": percentile(&r.compute_ms, 99.0),
+                "standalone_block_ms": 1e3 * standalone.total_s,
+                "iterations_median": median_iters,
+                "last_ping_to_tile_p50_ms": percentile(&r.last_ping_to_tile_ms, 50.0),
+                "last_ping_to_tile_p99_ms": percentile(&r.last_ping_to_tile_ms, 99.0),
+                "ping_to_tile_p50_ms": percentile(&r.ping_to_tile_ms, 50.0),
+                "ping_to_tile_p99_ms": percentile(&r.ping_to_tile_ms, 99.0),
+                "service_peak_rss_mb": r.service_hwm_kb as f64 / 1024.0,
+            }));
+        }
+        let _ = writeln!(md);
+        let map = &self.e2e[0];
+        let mb = |kb: u64| kb as f64 / 1024.0;
+        let first_rss = map.rss_kb_per_tile.first().copied().unwrap_or(0);
+        let last_rss = map.rss_kb_per_tile.last().copied().unwrap_or(0);
+        let _ = writeln!(md, "## Memory\n");
+        let _ = writeln!(md, "| | value | baseline |\n|---|---|---|");
+        let _ = writeln!(
+            md,
+            "| service peak RSS (VmHWM), mapping profile ({} x {N_BEAMS} blocks, {} workers) | **{:.1} MB** | one standalone {}x{} block in its own process: {:.1} MB VmHWM |",
+            map.profile.block_pings,
+            map.profile.workers,
+            mb(map.service_hwm_kb),
+            self.fast.job.m,
+            self.fast.job.i,
+            mb(self.fast.hwm_after_kb)
+        );
+        if let Some(nav) = self.e2e.get(1) {
+            let _ = writeln!(
+                md,
+                "| service peak RSS (VmHWM), navigation profile ({} x {N_BEAMS} blocks, {} workers) | {:.1} MB | |",
+                nav.profile.block_pings,
+                nav.profile.workers,
+                mb(nav.service_hwm_kb)
+            );
+        }
+        let _ = writeln!(
+            md,
+            "| service RSS at the first / last of {} tiles (mapping) | {:.1} / {:.1} MB | growth {:+.1} MB over {} pings |",
+            map.tiles,
+            mb(first_rss),
+            mb(last_rss),
+            mb(last_rss) - mb(first_rss),
+            map.pings_sent
+        );
+        let _ = writeln!(
+            md,
+            "| shared memory, `/dev/shm/<prefix>_*` (mapping: service, driver, tile subscriber) | {:.1} MB sized, {:.1} MB committed | |\n",
+            map.shm_bytes.0 as f64 / 1e6,
+            map.shm_bytes.1 as f64 / 1e6
+        );
+        let e2e_js = json!({
+            "rate_hz": RATE_HZ,
+            "block": format!("{}x{}", map.profile.block_pings, N_BEAMS),
+            "workers": map.profile.workers,
+            "block_compute_p99_ms": percentile(&map.compute_ms, 99.0),
+            "ping_to_tile_p99_ms": percentile(&map.ping_to_tile_ms, 99.0),
+            "ping_to_tile_p50_ms": percentile(&map.ping_to_tile_ms, 50.0),
+            "last_ping_to_tile_p99_ms": percentile(&map.last_ping_to_tile_ms, 99.0),
+            "standalone_block_ms": 1e3 * self.fast.total_s,
+            "profiles": profiles,
+        });
+        let memory_js = json!({
+            "service_peak_rss_mb": mb(map.service_hwm_kb),
+            "profile": map.profile.name,
+            "block": format!("{}x{}", map.profile.block_pings, N_BEAMS),
+            "workers": map.profile.workers,
+            "standalone_block_vmhwm_mb": mb(self.fast.hwm_after_kb),
+            "rss_first_tile_mb": mb(first_rss),
+            "rss_last_tile_mb": mb(last_rss),
+            "pings": map.pings_sent,
+            "shm_sized_mb": map.shm_bytes.0 as f64 / 1e6,
+            "shm_committed_mb": map.shm_bytes.1 as f64 / 1e6,
+        });
+        (e2e_js, memory_js)
+    }
+}

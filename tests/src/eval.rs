@@ -659,6 +659,8 @@ pub fn markdown(params: &EvalParams, report: &Report) -> String {
         table(&mut out, &rough, &rmse_missing);
         out.push_str("Rejected soundings, precision / recall:\n\n");
         table(&mut out, &rough, &pr);
+        out.push_str("Seafloor soundings falsely rejected (fraction):\n\n");
+        table(&mut out, &rough, &|m| fmt_stat(m.false_reject, 4));
         verdicts(&mut out, &rough);
     }
     let reference = of(Table::Reference);
@@ -713,16 +715,24 @@ pub fn markdown(params: &EvalParams, report: &Report) -> String {
         let _ = writeln!(
             out,
             "## Singular values of a noise-free depth grid ({} pings x {} beams, mean removed)\n\n\
-             s_k / s_1, and the RMS residual of the best rank-r fit (what a global low-rank model \
-             cannot represent):\n",
-            s.shape.0, s.shape.1
+             s_1 in metres, s_k / s_1, and the RMS residual of the best rank-r fit (what a global \
+             low-rank model cannot represent). For scale: Gaussian noise of 0.05 m (the scenes' \
+             range noise at nadir) on this grid has singular values up to about \
+             0.05 (sqrt(M) + sqrt(I)) = {:.2} m.\n",
+            s.shape.0,
+            s.shape.1,
+            0.05 * ((s.shape.0 as f64).sqrt() + (s.shape.1 as f64).sqrt())
         );
-        out.push_str("| k | 1 | 2 | 3 | 4 | 5 | 6 | 8 | 10 | 15 | 20 | 30 | rank-10 residual RMS, m | rank-20 residual RMS, m |\n|---|");
+        out.push_str("| terrain | s_1, m | 2 | 3 | 4 | 5 | 6 | 8 | 10 | 15 | 20 | 30 | rank-10 residual RMS, m | rank-20 residual RMS, m |\n|---|");
         out.push_str(&"---|".repeat(13));
         out.push('\n');
         for (name, v) in [("smooth", &s.smooth), ("rough", &s.rough)] {
-            let _ = write!(out, "| {name} |");
-            for k in [1, 2, 3, 4, 5, 6, 8, 10, 15, 20, 30] {
+            let _ = write!(
+                out,
+                "| {name} | {:.1} |",
+                v.first().copied().unwrap_or(f64::NAN)
+            );
+            for k in [2, 3, 4, 5, 6, 8, 10, 15, 20, 30] {
                 let r = v.get(k - 1).map_or(f64::NAN, |x| x / v[0]);
                 let _ = write!(out, " {r:.2e} |");
             }

@@ -1,1 +1,8 @@
-//! Multi-process integration tests.
+//! Multi-process integration tests, built as one test binary (STYLE X5).
+#![allow(
+    clippy::unwrap_used,
+    reason = "test helpers; clippy's test allowance misses them"
+)]
+
+mod config_files;
+mod pipeline;

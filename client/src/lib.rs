@@ -2,6 +2,7 @@
 //! downstream processes, and the scene simulator behind `fake-sonar`.
 #![warn(missing_docs)]
 
+pub mod apps;
 mod ports;
 pub mod publisher;
 pub mod subscriber;

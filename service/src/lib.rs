@@ -2,15 +2,16 @@
 //! assembler, the thin iceoryx2 adapters and the `swathclean` command line.
 #![warn(missing_docs)]
 
+pub mod batch;
 pub mod block;
 pub mod clean;
+pub mod cli;
+pub mod demo;
 pub mod grid;
 pub mod ipc;
+pub mod run;
 pub mod swath;
-pub mod validate;
 pub mod testing;
+pub mod validate;
 
-/// Entry point of the `swathclean` binary.
-pub fn main() -> std::process::ExitCode {
-    std::process::ExitCode::SUCCESS
-}
+pub use cli::main;

@@ -80,7 +80,8 @@ pub struct IpcConfig {
     /// service names are `<prefix>/sonar/...`. Default `"swathclean"`.
     pub prefix: String,
     /// Path of an iceoryx2 config file (TOML); empty for iceoryx2's built-in defaults.
-    /// Never searched for in the working directory. Default empty.
+    /// A relative path is taken relative to the directory of the file that names it (by
+    /// `ServiceConfig::load`), never to the working directory. Default empty.
     pub iceoryx2_config: PathBuf,
 }
 
@@ -188,10 +189,17 @@ impl ServiceConfig {
             path: path.to_path_buf(),
             source,
         })?;
-        let config: Self = toml::from_str(&text).map_err(|source| ConfigLoadError::Parse {
+        let mut config: Self = toml::from_str(&text).map_err(|source| ConfigLoadError::Parse {
             path: path.to_path_buf(),
             source,
         })?;
+        // A relative iceoryx2 config path names a file beside this one (never the working
+        // directory), so `/etc/swathclean/service.toml` finds `/etc/swathclean/iceoryx2.toml`.
+        let ice = &config.ipc.iceoryx2_config;
+        if !ice.as_os_str().is_empty() && ice.is_relative() {
+            let dir = path.parent().unwrap_or_else(|| Path::new(""));
+            config.ipc.iceoryx2_config = dir.join(ice);
+        }
         config.validate()?;
         Ok(config)
     }

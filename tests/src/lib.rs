@@ -5,4 +5,6 @@ pub mod baselines;
 pub mod eval;
 pub mod picture;
 pub mod scoring;
+
 pub mod bench;
+pub mod procs;

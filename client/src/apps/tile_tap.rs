@@ -1,0 +1,565 @@
+//! `tile-tap`: subscribes to the cleaned tiles of a pipeline and prints one status line per
+//! tile; optionally writes the cells and verdicts as CSV, a PNG picture (raw soundings, cleaned
+//! surface, verdicts in colour), and, given `fake-sonar`'s truth file, a JSON summary that
+//! scores the tiles against the simulator's truth.
+//!
+//! It stops when the service's status shows every expected ping accounted for
+//! (`--expect-pings`), when the service publishes its final status, after `--idle-timeout-s`
+//! without any event, or on SIGINT / SIGTERM.
+#![allow(
+    clippy::print_stdout,
+    reason = "a command-line tool that reports on stdout"
+)]
+
+use crate::sim::{Survey, simulate};
+use crate::subscriber::{Tile, TileEvent, TileSubscriber};
+use crate::truth::TruthFile;
+use anyhow::Context as _;
+use clap::Parser;
+use shared::config::IpcConfig;
+use shared::verdict::{CellClass, Flag};
+use shared::wire::{ServiceStatus, stop_reason};
+use std::collections::HashMap;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant, SystemTime};
+
+/// Subscribe to `<prefix>/sonar/tiles` and report on every tile.
+#[derive(Debug, Parser)]
+#[command(name = "tile-tap", version, about)]
+struct Args {
+    /// iceoryx2 namespace of the pipeline (same as the service's `ipc.prefix`).
+    #[arg(long, default_value = "swathclean")]
+    prefix: String,
+    /// iceoryx2 config file (TOML); iceoryx2's defaults without it.
+    #[arg(long, value_name = "FILE")]
+    iceoryx2_config: Option<PathBuf>,
+    /// Write every cell as CSV: tile_seq,ping_seq,bin,x,y,z,sigma_z,class,n_soundings.
+    #[arg(long, value_name = "FILE")]
+    cells_csv: Option<PathBuf>,
+    /// Write every verdict as CSV: tile_seq,ping_seq,beam,flag,residual_m,residual_sigma.
+    #[arg(long, value_name = "FILE")]
+    flags_csv: Option<PathBuf>,
+    /// Write a picture: raw soundings (with --truth), cleaned surface, verdicts in colour.
+    #[arg(long, value_name = "FILE")]
+    png: Option<PathBuf>,
+    /// fake-sonar's truth file: score the tiles against the simulator's truth.
+    #[arg(long, value_name = "FILE")]
+    truth: Option<PathBuf>,
+    /// Write a JSON summary here.
+    #[arg(long, value_name = "FILE")]
+    summary: Option<PathBuf>,
+    /// Stop once the service's status accounts for this many pings (in tiles or rejected).
+    #[arg(long)]
+    expect_pings: Option<u64>,
+    /// Stop after this long without any tile or status, seconds.
+    #[arg(long, default_value_t = 120)]
+    idle_timeout_s: u64,
+    /// Stop after this long in all, seconds (0: no limit).
+    #[arg(long, default_value_t = 0)]
+    timeout_s: u64,
+    /// Do not print a line per tile.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// Entry point of `tile-tap` (the binary and the tests' shim both call it).
+pub fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match run(Args::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("tile-tap: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
+/// A tile and when it arrived.
+struct Received {
+    tile: Tile,
+    received_ns: u64,
+}
+
+fn accounted(status: &ServiceStatus) -> u64 {
+    status.pings_in_tiles
+        + status.rejected_malformed
+        + status.rejected_out_of_order
+        + status.dropped_overload
+}
+
+fn stop_name(code: u32) -> &'static str {
+    match code {
+        stop_reason::CONVERGED => "converged",
+        stop_reason::ITERATION_CAP => "iteration-cap",
+        stop_reason::DEADLINE => "deadline",
+        _ => "no-data",
+    }
+}
+
+fn tile_line(r: &Received) -> String {
+    let h = &r.tile.header;
+    let cells: u32 = h.cells_per_class.iter().sum::<u32>().max(1);
+    let soundings: u32 = h.soundings_per_flag.iter().sum::<u32>().max(1);
+    let rejected: u32 = h.soundings_per_flag[1..].iter().sum();
+    let pct = |n: u32, of: u32| 100.0 * f64::from(n) / f64::from(of);
+    let latency_ms = r.received_ns.saturating_sub(h.last_ping_time_ns) as f64 / 1e6;
+    format!(
+        "tile {:>4}  pings {:>6}-{:<6} ({:>3})  bins {:>4}  rank {:>2}  iters {:>3} {:<13}  kept {:5.1}%  completed {:4.1}%  replaced {:4.1}%  rejected {:4.1}% of {:>6}  compute {:>6.0} ms  latency {:>7.0} ms{}",
+        h.tile_seq,
+        h.first_ping_seq,
+        h.last_ping_seq,
+        h.n_pings,
+        h.n_bins,
+        h.rank,
+        h.iterations,
+        stop_name(h.stop_reason),
+        pct(h.cells_per_class[0], cells),
+        pct(h.cells_per_class[1], cells),
+        pct(h.cells_per_class[2], cells),
+        pct(rejected, soundings),
+        soundings,
+        h.compute_us as f64 / 1e3,
+        latency_ms,
+        if r.tile.gap > 0 {
+            format!("  GAP {} tiles missed", r.tile.gap)
+        } else {
+            String::new()
+        }
+    )
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
+    let mut ipc = IpcConfig::with_prefix(&args.prefix);
+    if let Some(path) = &args.iceoryx2_config {
+        ipc.iceoryx2_config.clone_from(path);
+    }
+    let mut subscriber = TileSubscriber::create(&ipc, "tile-tap")?;
+    let start = Instant::now();
+    let idle = Duration::from_secs(args.idle_timeout_s);
+    let mut tiles: Vec<Received> = Vec::new();
+    let mut last_status: Option<ServiceStatus> = None;
+    let mut pings_in_tiles = 0u64;
+    let mut reason = "idle timeout";
+    loop {
+        if args.timeout_s > 0 && start.elapsed() > Duration::from_secs(args.timeout_s) {
+            reason = "timeout";
+            break;
+        }
+        let Some(event) = subscriber.next_event(idle)? else {
+            if subscriber.stopped() {
+                reason = "signal";
+            }
+            break;
+        };
+        match event {
+            TileEvent::Tile(tile) => {
+                let received = Received {
+                    tile: *tile,
+                    received_ns: now_ns(),
+                };
+                pings_in_tiles += u64::from(received.tile.header.n_pings);
+                if !args.quiet {
+                    println!("{}", tile_line(&received));
+                }
+                tiles.push(received);
+            }
+            TileEvent::Status(status) => {
+                last_status = Some(status);
+            }
+        }
+        if let Some(status) = last_status {
+            // Done when the service accounts for every expected ping and we hold its last tile
+            // (a late subscriber never sees the earlier ones).
+            let next_tile = tiles.last().map_or(0, |r| r.tile.header.tile_seq + 1);
+            let have_tiles = next_tile >= status.tiles_published;
+            if let Some(expect) = args.expect_pings
+                && accounted(&status) >= expect
+                && have_tiles
+            {
+                reason = "all expected pings accounted for";
+                break;
+            }
+            if status.state == 2 && have_tiles {
+                reason = "service stopped";
+                break;
+            }
+        }
+    }
+    let stats = subscriber.stats();
+    println!(
+        "tile-tap: {} tiles, {} pings in tiles, {} tiles missed, stopped: {reason}",
+        tiles.len(),
+        pings_in_tiles,
+        stats.tiles_missed
+    );
+
+    if let Some(path) = &args.cells_csv {
+        write_cells_csv(path, &tiles)?;
+    }
+    if let Some(path) = &args.flags_csv {
+        write_flags_csv(path, &tiles)?;
+    }
+    let truth = match &args.truth {
+        Some(path) => {
+            let file = TruthFile::load(path)?;
+            let survey = simulate(&file.scene);
+            Some((file, survey))
+        }
+        None => None,
+    };
+    if let Some(path) = &args.png {
+        write_png(path, &tiles, truth.as_ref().map(|(_, s)| s))?;
+        println!("tile-tap: picture written to {}", path.display());
+    }
+    let summary = summarise(&tiles, last_status, stats.tiles_missed, truth.as_ref());
+    println!("tile-tap: {}", serde_json::to_string(&summary)?);
+    if let Some(path) = &args.summary {
+        std::fs::write(path, serde_json::to_string_pretty(&summary)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn write_cells_csv(path: &Path, tiles: &[Received]) -> anyhow::Result<()> {
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut out = std::io::BufWriter::new(file);
+    writeln!(out, "tile_seq,ping_seq,bin,x,y,z,sigma_z,class,n_soundings")?;
+    for r in tiles {
+        let h = &r.tile.header;
+        let n_bins = h.n_bins.max(1) as usize;
+        for (i, c) in r.tile.cells.iter().enumerate() {
+            writeln!(
+                out,
+                "{},{},{},{:.3},{:.3},{:.3},{:.4},{},{}",
+                h.tile_seq,
+                h.first_ping_seq + (i / n_bins) as u64,
+                i % n_bins,
+                h.origin_x_m + f64::from(c.dx_m),
+                h.origin_y_m + f64::from(c.dy_m),
+                h.origin_z_m + f64::from(c.dz_m),
+                c.sigma_z_m,
+                CellClass::from_code(c.class).name(),
+                c.n_soundings
+            )?;
+        }
+    }
+    out.flush()?;
+    Ok(())
+}
+
+fn write_flags_csv(path: &Path, tiles: &[Received]) -> anyhow::Result<()> {
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut out = std::io::BufWriter::new(file);
+    writeln!(out, "tile_seq,ping_seq,beam,flag,residual_m,residual_sigma")?;
+    for r in tiles {
+        let Some((header, verdicts)) = &r.tile.flags else {
+            continue;
+        };
+        for v in verdicts {
+            writeln!(
+                out,
+                "{},{},{},{},{:.4},{:.3}",
+                header.tile_seq,
+                v.ping_seq,
+                v.beam,
+                Flag::from_code(v.flag).name(),
+                v.residual_m,
+                v.residual_sigma
+            )?;
+        }
+    }
+    out.flush()?;
+    Ok(())
+}
+
+/// The index of beam number `beam` within ping `seq` of the survey.
+fn beam_index(survey: &Survey, seq: u64, beam: u32) -> Option<usize> {
+    let ping = survey.pings.get(usize::try_from(seq).ok()?)?;
+    let guess = beam as usize;
+    if ping.beams.get(guess).is_some_and(|b| b.beam == beam) {
+        return Some(guess);
+    }
+    ping.beams.iter().position(|b| b.beam == beam)
+}
+
+fn percentile(sorted: &[f64], q: f64) -> Option<f64> {
+    if sorted.is_empty() {
+        return None;
+    }
+    let rank = (q * (sorted.len() - 1) as f64).round() as usize;
+    sorted.get(rank.min(sorted.len() - 1)).copied()
+}
+
+fn summarise(
+    tiles: &[Received],
+    status: Option<ServiceStatus>,
+    tiles_missed: u64,
+    truth: Option<&(TruthFile, Survey)>,
+) -> serde_json::Value {
+    let pings_in_tiles: u64 = tiles.iter().map(|r| u64::from(r.tile.header.n_pings)).sum();
+    // Ping-to-tile latency per ping: pings of a tile are evenly spaced between its first and
+    // last ping's timestamps.
+    let mut latencies_ms: Vec<f64> = Vec::new();
+    for r in tiles {
+        let h = &r.tile.header;
+        let n = u64::from(h.n_pings);
+        for i in 0..n {
+            let span = h.last_ping_time_ns.saturating_sub(h.first_ping_time_ns);
+            let t = h.first_ping_time_ns + if n > 1 { span * i / (n - 1) } else { 0 };
+            latencies_ms.push(r.received_ns.saturating_sub(t) as f64 / 1e6);
+        }
+    }
+    latencies_ms.sort_by(f64::total_cmp);
+    let mut flags = [0u64; 5];
+    let mut classes = [0u64; 4];
+    for r in tiles {
+        for (f, n) in flags.iter_mut().zip(r.tile.header.soundings_per_flag) {
+            *f += u64::from(n);
+        }
+        for (c, n) in classes.iter_mut().zip(r.tile.header.cells_per_class) {
+            *c += u64::from(n);
+        }
+    }
+    let mut summary = serde_json::json!({
+        "tiles": tiles.len(),
+        "tiles_missed": tiles_missed,
+        "pings_in_tiles": pings_in_tiles,
+        "ping_to_tile_ms_p50": percentile(&latencies_ms, 0.5),
+        "ping_to_tile_ms_p99": percentile(&latencies_ms, 0.99),
+        "soundings_per_flag": Flag::ALL.iter().map(|f| (f.name(), flags[*f as usize])).collect::<HashMap<_, _>>(),
+        "cells_per_class": CellClass::ALL.iter().map(|c| (c.name(), classes[*c as usize])).collect::<HashMap<_, _>>(),
+        "compute_ms_total": tiles.iter().map(|r| r.tile.header.compute_us).sum::<u64>() as f64 / 1e3,
+    });
+    if let Some(s) = status {
+        summary["pings_received"] = s.pings_received.into();
+        summary["pings_rejected"] = (s.rejected_malformed + s.rejected_out_of_order).into();
+        summary["rejected_malformed"] = s.rejected_malformed.into();
+        summary["rejected_out_of_order"] = s.rejected_out_of_order.into();
+        summary["dropped_overload"] = s.dropped_overload.into();
+        summary["blocks_dropped"] = s.blocks_dropped.into();
+        summary["blocks_deadline"] = s.blocks_deadline.into();
+        summary["sequence_gaps"] = s.sequence_gaps.into();
+        summary["beams_invalid"] = s.beams_invalid.into();
+        summary["service_tiles_published"] = s.tiles_published.into();
+    }
+    if let Some((file, survey)) = truth {
+        summary["pings_published"] = file.pings_published.into();
+        let (mut sq, mut n_cells) = (0.0f64, 0u64);
+        for r in tiles {
+            let h = &r.tile.header;
+            for c in &r.tile.cells {
+                if CellClass::from_code(c.class) == CellClass::Empty {
+                    continue;
+                }
+                let x = h.origin_x_m + f64::from(c.dx_m);
+                let y = h.origin_y_m + f64::from(c.dy_m);
+                let z = h.origin_z_m + f64::from(c.dz_m);
+                let e = z - survey.seafloor.z(x, y);
+                if e.is_finite() {
+                    sq += e * e;
+                    n_cells += 1;
+                }
+            }
+        }
+        let (mut noise, mut noise_rejected, mut floor, mut floor_rejected) =
+            (0u64, 0u64, 0u64, 0u64);
+        for r in tiles {
+            let Some((_, verdicts)) = &r.tile.flags else {
+                continue;
+            };
+            for v in verdicts {
+                let Some(k) = beam_index(survey, v.ping_seq, v.beam) else {
+                    continue;
+                };
+                let Some(t) = survey.truth.get(v.ping_seq as usize).and_then(|p| p.get(k)) else {
+                    continue;
+                };
+                let rejected = Flag::from_code(v.flag).is_rejected();
+                if t.kind.is_seafloor() {
+                    floor += 1;
+                    floor_rejected += u64::from(rejected);
+                } else {
+                    noise += 1;
+                    noise_rejected += u64::from(rejected);
+                }
+            }
+        }
+        let ratio = |a: u64, b: u64| {
+            if b > 0 {
+                Some(a as f64 / b as f64)
+            } else {
+                None
+            }
+        };
+        summary["rmse_z_m"] = (n_cells > 0).then(|| (sq / n_cells as f64).sqrt()).into();
+        summary["cells_scored"] = n_cells.into();
+        summary["outlier_recall"] = ratio(noise_rejected, noise).into();
+        summary["false_reject"] = ratio(floor_rejected, floor).into();
+        summary["outlier_precision"] =
+            ratio(noise_rejected, noise_rejected + floor_rejected).into();
+        summary["noise_soundings"] = noise.into();
+        summary["seafloor_soundings"] = floor.into();
+    }
+    summary
+}
+
+/// A blue-to-yellow colour ramp for `t` in 0..=1.
+fn ramp(t: f64) -> [u8; 3] {
+    const STOPS: [[f64; 3]; 5] = [
+        [68.0, 1.0, 84.0],
+        [59.0, 82.0, 139.0],
+        [33.0, 145.0, 140.0],
+        [94.0, 201.0, 98.0],
+        [253.0, 231.0, 37.0],
+    ];
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let x = t * (STOPS.len() - 1) as f64;
+    let i = (x.floor() as usize).min(STOPS.len() - 2);
+    let f = x - i as f64;
+    let mut rgb = [0u8; 3];
+    for (c, out) in rgb.iter_mut().enumerate() {
+        *out = (STOPS[i][c] * (1.0 - f) + STOPS[i + 1][c] * f).round() as u8;
+    }
+    rgb
+}
+
+fn flag_colour(flag: Flag) -> [u8; 3] {
+    match flag {
+        Flag::Accepted => [150, 150, 150],
+        Flag::NoiseAbove => [230, 40, 40],
+        Flag::NoiseBelow => [40, 90, 230],
+        Flag::Outlier => [220, 0, 220],
+        Flag::Invalid => [0, 0, 0],
+    }
+}
+
+/// Three panels side by side, one row per ping: raw sounding elevations (needs the truth
+/// file's survey), the cleaned surface, and the verdicts (grey accepted, red noise above, blue
+/// noise below, magenta outlier, black invalid). Elevations share one colour scale (2nd to
+/// 98th percentile of the cleaned surface); white is no data.
+fn write_png(path: &Path, tiles: &[Received], survey: Option<&Survey>) -> anyhow::Result<()> {
+    let mut tiles: Vec<&Received> = tiles.iter().collect();
+    tiles.sort_by_key(|r| (r.tile.header.session_id, r.tile.header.first_ping_seq));
+    let mut row_of: HashMap<u64, usize> = HashMap::new();
+    let mut rows = 0usize;
+    for r in &tiles {
+        for i in 0..u64::from(r.tile.header.n_pings) {
+            row_of.insert(r.tile.header.first_ping_seq + i, rows);
+            rows += 1;
+        }
+    }
+    let n_bins = tiles
+        .iter()
+        .map(|r| r.tile.header.n_bins as usize)
+        .max()
+        .unwrap_or(0);
+    let n_beams = tiles
+        .iter()
+        .filter_map(|r| r.tile.flags.as_ref())
+        .flat_map(|(_, v)| v.iter().map(|v| v.beam as usize + 1))
+        .max()
+        .unwrap_or(0);
+    anyhow::ensure!(rows > 0 && n_bins > 0, "no tiles to draw");
+    let mut zs: Vec<f64> = Vec::new();
+    for r in &tiles {
+        let h = &r.tile.header;
+        zs.extend(
+            r.tile
+                .cells
+                .iter()
+                .filter(|c| CellClass::from_code(c.class) != CellClass::Empty)
+                .map(|c| h.origin_z_m + f64::from(c.dz_m))
+                .filter(|z| z.is_finite()),
+        );
+    }
+    zs.sort_by(f64::total_cmp);
+    let lo = percentile(&zs, 0.02).unwrap_or(0.0);
+    let hi = percentile(&zs, 0.98).unwrap_or(1.0).max(lo + 1e-3);
+    let scale = |z: f64| ramp((z - lo) / (hi - lo));
+
+    let gap = 4usize;
+    let raw_width = if survey.is_some() { n_beams + gap } else { 0 };
+    let width = raw_width + n_bins + gap + n_beams;
+    let mut image = vec![255u8; width * rows * 3];
+    let mut put = |x: usize, y: usize, rgb: [u8; 3]| {
+        if x < width && y < rows {
+            let at = (y * width + x) * 3;
+            image[at..at + 3].copy_from_slice(&rgb);
+        }
+    };
+    if let Some(survey) = survey {
+        for (&seq, &row) in &row_of {
+            let Some(ping) = survey.pings.get(seq as usize) else {
+                continue;
+            };
+            for b in &ping.beams {
+                let z = ping.header.origin_z_m + f64::from(b.dz_m);
+                if (b.beam as usize) < n_beams && z.is_finite() {
+                    put(b.beam as usize, row, scale(z));
+                }
+            }
+        }
+    }
+    for r in &tiles {
+        let h = &r.tile.header;
+        let bins = h.n_bins.max(1) as usize;
+        let Some(&row0) = row_of.get(&h.first_ping_seq) else {
+            continue;
+        };
+        for (i, c) in r.tile.cells.iter().enumerate() {
+            if CellClass::from_code(c.class) == CellClass::Empty {
+                continue;
+            }
+            put(
+                raw_width + i % bins,
+                row0 + i / bins,
+                scale(h.origin_z_m + f64::from(c.dz_m)),
+            );
+        }
+        if let Some((_, verdicts)) = &r.tile.flags {
+            for v in verdicts {
+                if let Some(&row) = row_of.get(&v.ping_seq) {
+                    put(
+                        raw_width + n_bins + gap + v.beam as usize,
+                        row,
+                        flag_colour(Flag::from_code(v.flag)),
+                    );
+                }
+            }
+        }
+    }
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut encoder = png::Encoder::new(
+        std::io::BufWriter::new(file),
+        u32::try_from(width)?,
+        u32::try_from(rows)?,
+    );
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header()?;
+    writer.write_image_data(&image)?;
+    writer.finish()?;
+    Ok(())
+}

@@ -1,0 +1,49 @@
+//! The `swathclean` command line: one clap `Command` enum dispatching to each subcommand's
+//! `run`, with tracing installed here and only here (STYLE T1).
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// swathclean: onboard cleaning of bathymetric sonar point clouds.
+#[derive(Debug, Parser)]
+#[command(name = "swathclean", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Clean a file of soundings (CSV) through the same code path as the service.
+    Clean(crate::batch::command::CleanArgs),
+    /// Clean pings from the iceoryx2 frames topic into tiles (the onboard service).
+    Serve(crate::run::ServeArgs),
+    /// Run fake-sonar, the service and tile-tap as three processes and print the result.
+    Demo(crate::demo::DemoArgs),
+}
+
+/// Entry point of the `swathclean` binary.
+pub fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Clean(args) => crate::batch::command::run(&args),
+        Command::Serve(args) => crate::run::run(args),
+        Command::Demo(args) => crate::demo::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{e:#}");
+            eprintln!("swathclean: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,406 @@
+//! The service's iceoryx2 adapter: one node, the frames subscriber and listener, the tiles,
+//! flags and status publishers with their notifiers, and the in-process "block done" event the
+//! worker threads use to wake the I/O thread. Sample <-> domain conversion only; the event loop
+//! lives in `run`.
+//!
+//! The services are opened with the QoS numbers of `shared::config::qos`, exactly as
+//! `client::ports` does, so that the driver, the service and the subscribers may start in any
+//! order. `ipc::Service` ports are not `Send`: everything here stays on the I/O thread, except
+//! `WorkerWaker`, which each worker creates on its own thread with its own node.
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use shared::config::{IpcConfig, qos};
+use shared::ping::Ping;
+use shared::topics;
+use shared::wire::{
+    Beam, Cell, FlagsHeader, MAX_BEAMS, PingHeader, ServiceStatus, SoundingVerdict, TileHeader,
+};
+
+/// The internal event service on which workers announce finished blocks.
+const WORKER_DONE: &str = "swathclean/internal/worker-done";
+
+/// Why the service's iceoryx2 resources could not be set up or used.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum IpcError {
+    /// The pipeline config is invalid.
+    #[error(transparent)]
+    Config(#[from] shared::config::ConfigLoadError),
+    /// The node could not be created.
+    #[error("creating the iceoryx2 node: {0:?}")]
+    Node(iceoryx2::node::NodeCreationFailure),
+    /// A service could not be opened or created.
+    #[error("opening service {service}: {reason}")]
+    Service {
+        /// The service name.
+        service: String,
+        /// iceoryx2's error, formatted.
+        reason: String,
+    },
+    /// A port could not be created.
+    #[error("creating a {port} on {service}: {reason}")]
+    Port {
+        /// Which kind of port.
+        port: &'static str,
+        /// The service name.
+        service: String,
+        /// iceoryx2's error, formatted.
+        reason: String,
+    },
+    /// Receiving a frame failed.
+    #[error("receiving a frame: {0:?}")]
+    Receive(iceoryx2::port::ReceiveError),
+    /// Loaning or sending an output sample failed.
+    #[error("publishing on {topic}: {reason}")]
+    Publish {
+        /// The topic.
+        topic: &'static str,
+        /// iceoryx2's error, formatted.
+        reason: String,
+    },
+}
+
+fn service_failed(service: &str, e: impl core::fmt::Debug) -> IpcError {
+    IpcError::Service {
+        service: service.to_string(),
+        reason: format!("{e:?}"),
+    }
+}
+
+fn port_failed(port: &'static str, service: &str, e: impl core::fmt::Debug) -> IpcError {
+    IpcError::Port {
+        port,
+        service: service.to_string(),
+        reason: format!("{e:?}"),
+    }
+}
+
+fn publish_failed(topic: &'static str, e: impl core::fmt::Debug) -> IpcError {
+    IpcError::Publish {
+        topic,
+        reason: format!("{e:?}"),
+    }
+}
+
+/// Routes iceoryx2's own log into `tracing`: the workspace builds iceoryx2 with its `tracing`
+/// logger, so only iceoryx2's level filter is set here (from `IOX2_LOG_LEVEL`, default warn).
+pub fn route_iceoryx2_log() {
+    set_log_level_from_env_or(LogLevel::Warn);
+}
+
+/// A node with the pipeline's iceoryx2 config.
+pub fn node(ipc: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    let config = ipc.iceoryx2_config()?;
+    let mut builder = NodeBuilder::new().config(&config);
+    if let Ok(node_name) = NodeName::new(name) {
+        builder = builder.name(&node_name);
+    }
+    builder.create::<ipc::Service>().map_err(IpcError::Node)
+}
+
+fn service_name(ipc: &IpcConfig, topic: &str) -> Result<(String, ServiceName), IpcError> {
+    let name = ipc.service_name(topic);
+    let service = ServiceName::new(&name).map_err(|e| service_failed(&name, e))?;
+    Ok((name, service))
+}
+
+fn event(
+    node: &Node<ipc::Service>,
+    ipc: &IpcConfig,
+    topic: &str,
+) -> Result<
+    (
+        String,
+        iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    ),
+    IpcError,
+> {
+    let (name, service) = service_name(ipc, topic)?;
+    let factory = node
+        .service_builder(&service)
+        .event()
+        .max_listeners(qos::EVENT_MAX_PORTS)
+        .max_notifiers(qos::EVENT_MAX_PORTS)
+        .max_nodes(qos::MAX_NODES)
+        .notifier_dead_event(EventId::new(qos::EVENT_NOTIFIER_DEAD))
+        .open_or_create()
+        .map_err(|e| service_failed(&name, e))?;
+    Ok((name, factory))
+}
+
+fn notifier(
+    node: &Node<ipc::Service>,
+    ipc: &IpcConfig,
+    topic: &str,
+) -> Result<Notifier<ipc::Service>, IpcError> {
+    let (name, factory) = event(node, ipc, topic)?;
+    factory
+        .notifier_builder()
+        .default_event_id(EventId::new(qos::EVENT_SAMPLE))
+        .create()
+        .map_err(|e| port_failed("notifier", &name, e))
+}
+
+fn listener(
+    node: &Node<ipc::Service>,
+    ipc: &IpcConfig,
+    topic: &str,
+) -> Result<Listener<ipc::Service>, IpcError> {
+    let (name, factory) = event(node, ipc, topic)?;
+    factory
+        .listener_builder()
+        .create()
+        .map_err(|e| port_failed("listener", &name, e))
+}
+
+/// A frame copied out of shared memory, with the slice length as received.
+#[derive(Debug, Clone)]
+pub struct ReceivedFrame {
+    /// The header and beams exactly as received (`header.n_beams` is not corrected).
+    pub ping: Ping,
+}
+
+/// What the frames listener reported on a wake-up.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct FrameEvents {
+    /// "New frame" notifications.
+    pub samples: u64,
+    /// A frames notifier (a driver) was found dead.
+    pub driver_died: bool,
+}
+
+/// The service's ports (see the module docs).
+pub struct ServiceIpc {
+    frames: Subscriber<ipc::Service, [Beam], PingHeader>,
+    frames_listener: Listener<ipc::Service>,
+    done_listener: Listener<ipc::Service>,
+    tiles: Publisher<ipc::Service, [Cell], TileHeader>,
+    flags: Publisher<ipc::Service, [SoundingVerdict], FlagsHeader>,
+    status: Publisher<ipc::Service, ServiceStatus, ()>,
+    tiles_notifier: Notifier<ipc::Service>,
+    status_notifier: Notifier<ipc::Service>,
+    node: Node<ipc::Service>,
+}
+
+impl core::fmt::Debug for ServiceIpc {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("ServiceIpc").finish_non_exhaustive()
+    }
+}
+
+impl ServiceIpc {
+    /// Creates the node and every port of the service.
+    pub fn create(ipc: &IpcConfig) -> Result<Self, IpcError> {
+        let node = node(ipc, "swathclean-serve")?;
+
+        // The listener before the subscriber, so that a frame the subscriber takes is never
+        // notified before someone listens (`run` also drains frames on every wake-up).
+        let frames_listener = listener(&node, ipc, topics::FRAMES)?;
+        let (name, service) = service_name(ipc, topics::FRAMES)?;
+        let frames = node
+            .service_builder(&service)
+            .publish_subscribe::<[Beam]>()
+            .user_header::<PingHeader>()
+            .enable_safe_overflow(true)
+            .history_size(0)
+            .subscriber_max_buffer_size(qos::FRAMES_BUFFER)
+            .max_subscribers(qos::FRAMES_MAX_SUBSCRIBERS)
+            .max_publishers(qos::FRAMES_MAX_PUBLISHERS)
+            .max_nodes(qos::MAX_NODES)
+            .open_or_create()
+            .map_err(|e| service_failed(&name, e))?
+            .subscriber_builder()
+            .buffer_size(qos::FRAMES_BUFFER)
+            .create()
+            .map_err(|e| port_failed("subscriber", &name, e))?;
+
+        let (name, service) = service_name(ipc, topics::TILES)?;
+        let tiles = node
+            .service_builder(&service)
+            .publish_subscribe::<[Cell]>()
+            .user_header::<TileHeader>()
+            .enable_safe_overflow(true)
+            .history_size(0)
+            .subscriber_max_buffer_size(qos::TILES_BUFFER)
+            .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
+            .max_publishers(1)
+            .max_nodes(qos::MAX_NODES)
+            .open_or_create()
+            .map_err(|e| service_failed(&name, e))?
+            .publisher_builder()
+            .initial_max_slice_len(qos::TILES_INITIAL_CELLS)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| port_failed("publisher", &name, e))?;
+
+        let (name, service) = service_name(ipc, topics::FLAGS)?;
+        let flags = node
+            .service_builder(&service)
+            .publish_subscribe::<[SoundingVerdict]>()
+            .user_header::<FlagsHeader>()
+            .enable_safe_overflow(true)
+            .history_size(0)
+            .subscriber_max_buffer_size(qos::TILES_BUFFER)
+            .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
+            .max_publishers(1)
+            .max_nodes(qos::MAX_NODES)
+            .open_or_create()
+            .map_err(|e| service_failed(&name, e))?
+            .publisher_builder()
+            .initial_max_slice_len(qos::FLAGS_INITIAL_SOUNDINGS)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| port_failed("publisher", &name, e))?;
+
+        let (name, service) = service_name(ipc, topics::STATUS)?;
+        let status = node
+            .service_builder(&service)
+            .publish_subscribe::<ServiceStatus>()
+            .enable_safe_overflow(true)
+            .history_size(qos::STATUS_HISTORY)
+            .subscriber_max_buffer_size(qos::STATUS_BUFFER)
+            .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
+            .max_publishers(1)
+            .max_nodes(qos::MAX_NODES)
+            .open_or_create()
+            .map_err(|e| service_failed(&name, e))?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| port_failed("publisher", &name, e))?;
+
+        Ok(Self {
+            frames,
+            frames_listener,
+            done_listener: listener(&node, ipc, WORKER_DONE)?,
+            tiles,
+            flags,
+            status,
+            tiles_notifier: notifier(&node, ipc, topics::TILES)?,
+            status_notifier: notifier(&node, ipc, topics::STATUS)?,
+            node,
+        })
+    }
+
+    /// The node (for `try_cleanup_dead_nodes`).
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    /// The listener woken by the driver after each frame (attach it to the WaitSet with a deadline).
+    pub fn frames_listener(&self) -> &Listener<ipc::Service> {
+        &self.frames_listener
+    }
+
+    /// The listener woken by workers after each block.
+    pub fn done_listener(&self) -> &Listener<ipc::Service> {
+        &self.done_listener
+    }
+
+    /// Consumes the frames listener's pending notifications.
+    pub fn take_frame_events(&self) -> FrameEvents {
+        let mut events = FrameEvents::default();
+        let _ = self.frames_listener.try_wait(|activation| {
+            if activation.id.as_value() == qos::EVENT_NOTIFIER_DEAD {
+                events.driver_died = true;
+            } else {
+                events.samples += activation.count;
+            }
+        });
+        events
+    }
+
+    /// Consumes the workers' pending notifications.
+    pub fn take_done_events(&self) {
+        let _ = self.done_listener.try_wait(|_| {});
+    }
+
+    /// The next buffered frame, copied into an owned ping (the sample is released at once).
+    pub fn receive_frame(&self) -> Result<Option<ReceivedFrame>, IpcError> {
+        let Some(sample) = self.frames.receive().map_err(IpcError::Receive)? else {
+            return Ok(None);
+        };
+        let header = *sample.user_header();
+        // The slice cannot exceed the publisher's capacity, but a foreign publisher might try:
+        // copy at most MAX_BEAMS + 1 so validation still sees the excess.
+        let payload = sample.payload();
+        let beams = payload[..payload.len().min(MAX_BEAMS + 1)].to_vec();
+        Ok(Some(ReceivedFrame {
+            ping: Ping { header, beams },
+        }))
+    }
+
+    /// Publishes one tile: the verdicts first, then the cells, then one wake-up.
+    pub fn publish_tile(
+        &self,
+        header: &TileHeader,
+        cells: &[Cell],
+        flags_header: &FlagsHeader,
+        verdicts: &[SoundingVerdict],
+    ) -> Result<(), IpcError> {
+        let mut sample = self
+            .flags
+            .loan_slice_uninit(verdicts.len())
+            .map_err(|e| publish_failed(topics::FLAGS, e))?;
+        *sample.user_header_mut() = *flags_header;
+        sample
+            .write_from_slice(verdicts)
+            .send()
+            .map_err(|e| publish_failed(topics::FLAGS, e))?;
+        let mut sample = self
+            .tiles
+            .loan_slice_uninit(cells.len())
+            .map_err(|e| publish_failed(topics::TILES, e))?;
+        *sample.user_header_mut() = *header;
+        sample
+            .write_from_slice(cells)
+            .send()
+            .map_err(|e| publish_failed(topics::TILES, e))?;
+        let _ = self.tiles_notifier.notify();
+        Ok(())
+    }
+
+    /// Publishes a status sample and wakes its subscribers.
+    pub fn publish_status(&self, status: &ServiceStatus) -> Result<(), IpcError> {
+        self.status
+            .send_copy(*status)
+            .map_err(|e| publish_failed(topics::STATUS, e))?;
+        let _ = self.status_notifier.notify();
+        Ok(())
+    }
+}
+
+/// A worker thread's own node and notifier on the "block done" event (created on that thread).
+pub struct WorkerWaker {
+    notifier: Notifier<ipc::Service>,
+    _node: Node<ipc::Service>,
+}
+
+impl core::fmt::Debug for WorkerWaker {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("WorkerWaker").finish_non_exhaustive()
+    }
+}
+
+impl WorkerWaker {
+    /// Creates the worker's node (named after `worker`) and notifier.
+    pub fn create(ipc: &IpcConfig, worker: usize) -> Result<Self, IpcError> {
+        let node = node(ipc, &format!("swathclean-worker-{worker}"))?;
+        let notifier = notifier(&node, ipc, WORKER_DONE)?;
+        Ok(Self {
+            notifier,
+            _node: node,
+        })
+    }
+
+    /// Wakes the I/O thread.
+    pub fn wake(&self) {
+        let _ = self.notifier.notify();
+    }
+}

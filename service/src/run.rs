@@ -1,0 +1,697 @@
+//! `swathclean serve`: the onboard event loop. One I/O thread owns every iceoryx2 port and waits
+//! on a `WaitSet` (frames listener with a silence deadline, the workers' "block done" listener,
+//! a housekeeping interval); a fixed pool of worker threads cleans blocks fed through bounded
+//! crossbeam channels.
+//!
+//! The I/O thread copies each frame into an owned `Ping`, validates it, feeds the swath
+//! assembler, and hands full blocks to the workers with `try_send`: when the queue is full the
+//! whole block is dropped and counted, so the frames side never blocks. Results come back in any
+//! order and are published in block order through a reorder buffer: verdicts, then the tile,
+//! then a status sample. The partial block is flushed when the sonar falls silent past the
+//! deadline, when a driver dies, when the session changes, and on SIGTERM / SIGINT, after which
+//! the blocks in flight are finished, the final status (state 2) is published and `run` returns.
+
+use crate::block::{self, BlockParams, CleanedBlock};
+use crate::clean::StopReason;
+use crate::grid::Binning;
+use crate::ipc::{ServiceIpc, WorkerWaker};
+use crate::swath::{Assembler, Block, SwathParams};
+use crate::validate::{FrameCheck, FrameValidator};
+use anyhow::Context as _;
+use crossbeam_channel::{Receiver, Sender, TrySendError};
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use shared::config::{BinMode, ServiceConfig};
+use shared::wire::{
+    Cell, FlagsHeader, LAYOUT_VERSION, ServiceStatus, SoundingVerdict, TileHeader, stop_reason,
+};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime};
+
+/// `swathclean serve`: clean pings from the frames topic into tiles.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeArgs {
+    /// Config file (TOML, see deploy/config/service.toml); without it the documented defaults apply.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// Override `ipc.prefix` (the pipeline's iceoryx2 namespace).
+    #[arg(long)]
+    pub prefix: Option<String>,
+    /// Validate the config, print nothing else, and exit 0 (or non-zero with the reason).
+    #[arg(long)]
+    pub check: bool,
+}
+
+/// Runs `swathclean serve`.
+pub fn run(args: ServeArgs) -> anyhow::Result<()> {
+    let mut config = match &args.config {
+        Some(path) => ServiceConfig::load(path)?,
+        None => {
+            tracing::info!("no --config given, using the documented defaults");
+            ServiceConfig::default()
+        }
+    };
+    if let Some(prefix) = &args.prefix {
+        config.ipc.prefix.clone_from(prefix);
+    }
+    config.validate()?;
+    config.ipc.iceoryx2_config()?;
+    if args.check {
+        tracing::info!("config is valid");
+        return Ok(());
+    }
+    serve(&config)
+}
+
+/// The block parameters the config asks for.
+pub fn block_params(config: &ServiceConfig) -> BlockParams {
+    let mut params = BlockParams::default();
+    params.grid.binning = match config.swath.bin_mode {
+        BinMode::Beam => Binning::Beam,
+        BinMode::Across if config.swath.bin_width_m > 0.0 => Binning::Across {
+            width_m: config.swath.bin_width_m,
+        },
+        BinMode::Across => Binning::AcrossAuto,
+    };
+    if config.workers.iteration_cap > 0 {
+        params.clean.max_iters = config.workers.iteration_cap;
+    }
+    params
+}
+
+/// A block on its way to a worker.
+struct Job {
+    block: Block,
+}
+
+/// A cleaned block on its way back.
+struct Done {
+    block: Block,
+    cleaned: CleanedBlock,
+    compute_us: u64,
+}
+
+/// A slot of the reorder buffer.
+enum Outcome {
+    Cleaned(Box<Done>),
+    Dropped,
+}
+
+/// What woke the I/O thread (a closed set, handled in one `match`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Wake {
+    Frames,
+    SonarSilent,
+    WorkerDone,
+    Housekeeping,
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
+fn worker(
+    index: usize,
+    config: Arc<ServiceConfig>,
+    params: Arc<BlockParams>,
+    jobs: Receiver<Job>,
+    results: Sender<Done>,
+) {
+    // The worker's own node: ports of `ipc::Service` cannot cross threads.
+    let waker = match WorkerWaker::create(&config.ipc, index) {
+        Ok(waker) => Some(waker),
+        Err(e) => {
+            tracing::error!(worker = index, error = %e, "no wake-up notifier, results wait for housekeeping");
+            None
+        }
+    };
+    let deadline_ms = config.workers.block_deadline_ms;
+    for job in jobs {
+        let span = tracing::info_span!("block", block_seq = job.block.block_seq, worker = index);
+        let _enter = span.enter();
+        let start = Instant::now();
+        let deadline = (deadline_ms > 0).then(|| start + Duration::from_millis(deadline_ms));
+        let mut keep_going = |_iteration: usize| deadline.is_none_or(|d| Instant::now() < d);
+        let cleaned = block::clean_block(&job.block.pings, &params, &mut keep_going);
+        let compute_us = u64::try_from(start.elapsed().as_micros()).unwrap_or(u64::MAX);
+        tracing::debug!(
+            compute_us,
+            iterations = cleaned.fit.iterations,
+            rank = cleaned.fit.rank,
+            "block cleaned"
+        );
+        let done = Done {
+            block: job.block,
+            cleaned,
+            compute_us,
+        };
+        if results.send(done).is_err() {
+            break;
+        }
+        if let Some(waker) = &waker {
+            waker.wake();
+        }
+    }
+}
+
+/// The wire form of one cleaned block's published rows.
+struct WireTile {
+    header: TileHeader,
+    cells: Vec<Cell>,
+    flags_header: FlagsHeader,
+    verdicts: Vec<SoundingVerdict>,
+}
+
+fn stop_code(stop: StopReason) -> u32 {
+    match stop {
+        StopReason::Converged => stop_reason::CONVERGED,
+        StopReason::IterationCap => stop_reason::ITERATION_CAP,
+        StopReason::Deadline => stop_reason::DEADLINE,
+        StopReason::NoData => stop_reason::NO_DATA,
+    }
+}
+
+/// Builds the tile of rows `block.publish` of a cleaned block.
+fn wire_tile(done: &Done, tile_seq: u64, published_time_ns: u64) -> WireTile {
+    let block = &done.block;
+    let cleaned = &done.cleaned;
+    let rows = block.publish.start.min(cleaned.n_pings)..block.publish.end.min(cleaned.n_pings);
+    let n_bins = cleaned.n_bins;
+    let first = &block.pings[rows.start.min(block.pings.len().saturating_sub(1))];
+    let last = &block.pings[rows
+        .end
+        .saturating_sub(1)
+        .min(block.pings.len().saturating_sub(1))];
+    let origin = [
+        first.header.origin_x_m,
+        first.header.origin_y_m,
+        first.header.origin_z_m,
+    ];
+    let mut cells_per_class = [0u32; 4];
+    let cells: Vec<Cell> = cleaned.cells[rows.start * n_bins..rows.end * n_bins]
+        .iter()
+        .map(|c| {
+            cells_per_class[(c.class as usize).min(3)] += 1;
+            Cell {
+                dx_m: (c.x - origin[0]) as f32,
+                dy_m: (c.y - origin[1]) as f32,
+                dz_m: (c.z - origin[2]) as f32,
+                sigma_z_m: c.sigma_z as f32,
+                class: c.class as u8,
+                reserved: 0,
+                n_soundings: u16::try_from(c.n_soundings).unwrap_or(u16::MAX),
+            }
+        })
+        .collect();
+    let mut soundings_per_flag = [0u32; 5];
+    let verdicts: Vec<SoundingVerdict> = cleaned
+        .soundings
+        .iter()
+        .filter(|v| rows.contains(&(v.ping as usize)))
+        .filter_map(|v| {
+            let ping = block.pings.get(v.ping as usize)?;
+            let beam = ping.beams.get(v.beam_idx as usize)?;
+            soundings_per_flag[(v.flag as usize).min(4)] += 1;
+            Some(SoundingVerdict {
+                ping_seq: ping.header.seq,
+                beam: beam.beam,
+                residual_m: v.residual_m as f32,
+                residual_sigma: v.residual_sigma as f32,
+                flag: v.flag as u8,
+                mb_flag: v.flag.mb_flag(),
+                reserved: [0; 2],
+            })
+        })
+        .collect();
+    let fit = &cleaned.fit;
+    let header = TileHeader {
+        layout_version: LAYOUT_VERSION,
+        n_pings: u32::try_from(rows.len()).unwrap_or(u32::MAX),
+        n_bins: u32::try_from(n_bins).unwrap_or(u32::MAX),
+        rank: u32::try_from(fit.rank).unwrap_or(u32::MAX),
+        tile_seq,
+        session_id: block.session_id,
+        first_ping_seq: first.header.seq,
+        last_ping_seq: last.header.seq,
+        first_ping_time_ns: first.header.time_ns,
+        last_ping_time_ns: last.header.time_ns,
+        published_time_ns,
+        origin_x_m: origin[0],
+        origin_y_m: origin[1],
+        origin_z_m: origin[2],
+        compute_us: done.compute_us,
+        iterations: u32::try_from(fit.iterations).unwrap_or(u32::MAX),
+        stop_reason: stop_code(fit.stop),
+        noise_sigma_m: fit.noise_sigma_m.map(|s| s as f32),
+        cells_per_class,
+        soundings_per_flag,
+    };
+    let flags_header = FlagsHeader {
+        layout_version: LAYOUT_VERSION,
+        n_soundings: u32::try_from(verdicts.len()).unwrap_or(u32::MAX),
+        tile_seq,
+        session_id: block.session_id,
+        first_ping_seq: first.header.seq,
+    };
+    WireTile {
+        header,
+        cells,
+        flags_header,
+        verdicts,
+    }
+}
+
+/// The I/O thread's state.
+struct Pipeline<'a> {
+    ipc: &'a ServiceIpc,
+    config: &'a ServiceConfig,
+    assembler: Assembler,
+    validator: FrameValidator,
+    status: ServiceStatus,
+    jobs: Option<Sender<Job>>,
+    results: Receiver<Done>,
+    reorder: BTreeMap<u64, Outcome>,
+    next_block: u64,
+    next_tile_seq: u64,
+    silent: bool,
+    degraded_since_tick: u64,
+}
+
+impl Pipeline<'_> {
+    /// Takes every buffered frame; returns how many there were.
+    ///
+    /// Called on every kind of wake-up, not only on a frames notification: a driver may send
+    /// (and notify) between the service creating its frames subscriber and its listener, and
+    /// such frames must not wait for a notification that never comes.
+    fn handle_frames(&mut self) -> anyhow::Result<u64> {
+        let events = self.ipc.take_frame_events();
+        let mut received = 0u64;
+        while let Some(frame) = self.ipc.receive_frame()? {
+            received += 1;
+            self.silent = false;
+            self.status.pings_received += 1;
+            let ping = frame.ping;
+            match self.validator.check(&ping) {
+                FrameCheck::Reject(reason) => {
+                    if reason.is_malformed() {
+                        self.status.rejected_malformed += 1;
+                    } else {
+                        self.status.rejected_out_of_order += 1;
+                    }
+                    tracing::warn!(seq = ping.header.seq, ?reason, "frame rejected");
+                }
+                FrameCheck::Accept(notes) => {
+                    if notes.new_session {
+                        self.status.sessions += 1;
+                        tracing::info!(
+                            session_id = ping.header.session_id,
+                            seq = ping.header.seq,
+                            "driver session started"
+                        );
+                    }
+                    if notes.gap > 0 {
+                        self.status.sequence_gaps += notes.gap;
+                        tracing::warn!(seq = ping.header.seq, missing = notes.gap, "sequence gap");
+                    }
+                    if notes.time_reversed {
+                        self.status.time_reversals += 1;
+                        tracing::warn!(seq = ping.header.seq, "timestamp ran backwards");
+                    }
+                    if notes.invalid_beams > 0 {
+                        self.status.beams_invalid += u64::from(notes.invalid_beams);
+                        tracing::debug!(
+                            seq = ping.header.seq,
+                            invalid = notes.invalid_beams,
+                            "invalid beams"
+                        );
+                    }
+                    for block in self.assembler.push(ping) {
+                        self.dispatch(block);
+                    }
+                }
+            }
+            let every = self.config.timing.status_every_pings;
+            if every > 0 && self.status.pings_received.is_multiple_of(every) {
+                self.publish_status(0);
+            }
+        }
+        if events.driver_died {
+            tracing::warn!("a frames publisher died, flushing the partial block");
+            self.flush();
+        }
+        Ok(received)
+    }
+
+    fn dispatch(&mut self, block: Block) {
+        let Some(jobs) = &self.jobs else { return };
+        let block_seq = block.block_seq;
+        let n_publish = block.publish.len() as u64;
+        match jobs.try_send(Job { block }) {
+            Ok(()) => {}
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                self.status.dropped_overload += n_publish;
+                self.status.blocks_dropped += 1;
+                self.degraded_since_tick += 1;
+                self.reorder.insert(block_seq, Outcome::Dropped);
+                tracing::warn!(
+                    block_seq,
+                    pings = n_publish,
+                    "worker queue full, block dropped"
+                );
+            }
+        }
+    }
+
+    fn flush(&mut self) {
+        if let Some(block) = self.assembler.flush() {
+            tracing::info!(
+                block_seq = block.block_seq,
+                pings = block.publish.len(),
+                "flushing partial block"
+            );
+            self.dispatch(block);
+        }
+    }
+
+    fn collect_results(&mut self) -> anyhow::Result<()> {
+        while let Ok(done) = self.results.try_recv() {
+            self.reorder
+                .insert(done.block.block_seq, Outcome::Cleaned(Box::new(done)));
+        }
+        self.publish_ready()
+    }
+
+    fn publish_ready(&mut self) -> anyhow::Result<()> {
+        while let Some(outcome) = self.reorder.remove(&self.next_block) {
+            self.next_block += 1;
+            let Outcome::Cleaned(done) = outcome else {
+                continue;
+            };
+            let tile = wire_tile(&done, self.next_tile_seq, now_ns());
+            if let Err(e) = self.ipc.publish_tile(
+                &tile.header,
+                &tile.cells,
+                &tile.flags_header,
+                &tile.verdicts,
+            ) {
+                // The pings were cleaned but could not be delivered: count them as dropped.
+                tracing::error!(error = %e, block_seq = done.block.block_seq, "tile not published");
+                self.status.dropped_overload += u64::from(tile.header.n_pings);
+                continue;
+            }
+            self.next_tile_seq += 1;
+            self.status.tiles_published += 1;
+            self.status.pings_in_tiles += u64::from(tile.header.n_pings);
+            self.status.compute_us_total += done.compute_us;
+            if done.cleaned.fit.stop == StopReason::Deadline {
+                self.status.blocks_deadline += 1;
+                self.degraded_since_tick += 1;
+                tracing::warn!(
+                    block_seq = done.block.block_seq,
+                    "block stopped at its deadline"
+                );
+            }
+            tracing::info!(
+                tile_seq = tile.header.tile_seq,
+                first_ping_seq = tile.header.first_ping_seq,
+                pings = tile.header.n_pings,
+                bins = tile.header.n_bins,
+                rank = tile.header.rank,
+                iterations = tile.header.iterations,
+                compute_us = done.compute_us,
+                "tile published"
+            );
+            self.publish_status(0);
+        }
+        Ok(())
+    }
+
+    fn publish_status(&mut self, state: u32) {
+        self.status.layout_version = LAYOUT_VERSION;
+        self.status.time_ns = now_ns();
+        self.status.state = if state == 0 && self.degraded_since_tick > 0 {
+            1
+        } else {
+            state
+        };
+        if let Err(e) = self.ipc.publish_status(&self.status) {
+            tracing::debug!(error = %e, "status not published");
+        }
+    }
+
+    fn on_wake(&mut self, wake: Wake) -> anyhow::Result<()> {
+        match wake {
+            Wake::Frames => {
+                self.handle_frames()?;
+            }
+            Wake::SonarSilent => {
+                // Frames whose notification was missed would otherwise look like silence.
+                if self.handle_frames()? == 0 && !self.silent {
+                    self.silent = true;
+                    self.status.sonar_silences += 1;
+                    tracing::warn!(
+                        pending = self.assembler.pending_unpublished(),
+                        "sonar silent past the deadline"
+                    );
+                    self.flush();
+                    self.ipc.node().try_cleanup_dead_nodes();
+                }
+            }
+            Wake::WorkerDone => self.ipc.take_done_events(),
+            Wake::Housekeeping => {
+                self.handle_frames()?;
+                let cleaned = self.ipc.node().try_cleanup_dead_nodes();
+                if cleaned.cleanups > 0 {
+                    tracing::info!(nodes = cleaned.cleanups, "dead nodes cleaned up");
+                }
+                self.publish_status(0);
+                self.degraded_since_tick = 0;
+            }
+        }
+        Ok(())
+    }
+
+    /// Flushes, finishes every block in flight and publishes the final status.
+    fn shut_down(&mut self, workers: Vec<std::thread::JoinHandle<()>>) -> anyhow::Result<()> {
+        // Frames that arrived before the signal are still cleaned.
+        self.handle_frames()?;
+        if let Some(block) = self.assembler.flush()
+            && let Some(jobs) = &self.jobs
+        {
+            // Blocking is fine now: no more frames are taken.
+            let block_seq = block.block_seq;
+            let n_publish = block.publish.len() as u64;
+            if jobs.send(Job { block }).is_err() {
+                self.status.dropped_overload += n_publish;
+                self.status.blocks_dropped += 1;
+                self.reorder.insert(block_seq, Outcome::Dropped);
+            }
+        }
+        self.jobs = None;
+        while let Ok(done) = self.results.recv() {
+            self.reorder
+                .insert(done.block.block_seq, Outcome::Cleaned(Box::new(done)));
+            self.publish_ready()?;
+        }
+        for handle in workers {
+            if handle.join().is_err() {
+                tracing::error!("a worker thread panicked");
+            }
+        }
+        self.publish_ready()?;
+        self.publish_status(2);
+        tracing::info!(
+            pings_received = self.status.pings_received,
+            pings_in_tiles = self.status.pings_in_tiles,
+            tiles = self.status.tiles_published,
+            rejected_malformed = self.status.rejected_malformed,
+            rejected_out_of_order = self.status.rejected_out_of_order,
+            dropped_overload = self.status.dropped_overload,
+            "stopped"
+        );
+        Ok(())
+    }
+}
+
+/// Serves until SIGTERM or SIGINT (see the module docs).
+pub fn serve(config: &ServiceConfig) -> anyhow::Result<()> {
+    crate::ipc::route_iceoryx2_log();
+    let ipc = ServiceIpc::create(&config.ipc).context("setting up iceoryx2")?;
+    let config_arc = Arc::new(config.clone());
+    let params = Arc::new(block_params(config));
+    let (job_tx, job_rx) = crossbeam_channel::bounded::<Job>(config.workers.queue_depth);
+    let (done_tx, done_rx) =
+        crossbeam_channel::bounded::<Done>(config.workers.queue_depth + config.workers.count);
+    let mut workers = Vec::with_capacity(config.workers.count);
+    for index in 0..config.workers.count {
+        let (config, params, jobs, results) = (
+            Arc::clone(&config_arc),
+            Arc::clone(&params),
+            job_rx.clone(),
+            done_tx.clone(),
+        );
+        workers.push(
+            std::thread::Builder::new()
+                .name(format!("swathclean-worker-{index}"))
+                .spawn(move || worker(index, config, params, jobs, results))
+                .context("spawning a worker thread")?,
+        );
+    }
+    drop((job_rx, done_tx));
+
+    let mut pipeline = Pipeline {
+        ipc: &ipc,
+        config,
+        assembler: Assembler::new(SwathParams {
+            block_pings: config.swath.block_pings,
+            overlap_pings: config.swath.overlap_pings,
+        }),
+        validator: FrameValidator::new(),
+        status: ServiceStatus::default(),
+        jobs: Some(job_tx),
+        results: done_rx,
+        reorder: BTreeMap::new(),
+        next_block: 0,
+        next_tile_seq: 0,
+        silent: true,
+        degraded_since_tick: 0,
+    };
+
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("creating the waitset: {e:?}"))?;
+    let silence = Duration::from_millis(config.timing.sonar_silence_ms);
+    let frames_guard = waitset
+        .attach_deadline(ipc.frames_listener(), silence)
+        .map_err(|e| anyhow::anyhow!("attaching the frames listener: {e:?}"))?;
+    let done_guard = waitset
+        .attach_notification(ipc.done_listener())
+        .map_err(|e| anyhow::anyhow!("attaching the worker listener: {e:?}"))?;
+    let tick_guard = waitset
+        .attach_interval(Duration::from_millis(config.timing.housekeeping_ms))
+        .map_err(|e| anyhow::anyhow!("attaching the housekeeping interval: {e:?}"))?;
+    tracing::info!(
+        prefix = config.ipc.prefix,
+        block_pings = config.swath.block_pings,
+        overlap_pings = config.swath.overlap_pings,
+        workers = config.workers.count,
+        queue_depth = config.workers.queue_depth,
+        block_deadline_ms = config.workers.block_deadline_ms,
+        "serving"
+    );
+    pipeline.publish_status(0);
+
+    loop {
+        let mut wakes = Vec::with_capacity(4);
+        let result = waitset.wait_and_process_once(|id| {
+            if id.has_event_from(&frames_guard) {
+                wakes.push(Wake::Frames);
+            } else if id.has_missed_deadline(&frames_guard) {
+                wakes.push(Wake::SonarSilent);
+            } else if id.has_event_from(&done_guard) {
+                wakes.push(Wake::WorkerDone);
+            } else if id.has_event_from(&tick_guard) {
+                wakes.push(Wake::Housekeeping);
+            }
+            CallbackProgression::Continue
+        });
+        match result {
+            Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => {
+                tracing::info!("termination requested");
+                break;
+            }
+            Ok(_) => {}
+            Err(e) => anyhow::bail!("waiting on the waitset: {e:?}"),
+        }
+        for wake in wakes {
+            pipeline.on_wake(wake)?;
+        }
+        pipeline.collect_results()?;
+    }
+    pipeline.shut_down(workers)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::block::{CleanedCell, FitReport, SoundingVerdict as CoreVerdict};
+    use shared::ping::{Ping, beam, header};
+    use shared::verdict::{CellClass, Flag};
+
+    #[test]
+    fn tile_holds_only_the_published_rows() {
+        let pings: Vec<Ping> = (0..4)
+            .map(|s| {
+                Ping::new(
+                    header(9, 10 + s, 100 * s, [1000.0 + s as f64, 2000.0, -5.0]),
+                    vec![
+                        beam(0, -1.0, [0.0, -1.0, -20.0]),
+                        beam(1, 1.0, [0.0, 1.0, -20.0]),
+                    ],
+                )
+            })
+            .collect();
+        let cells = (0..8)
+            .map(|i| CleanedCell {
+                x: 1000.0 + (i / 2) as f64,
+                y: 2000.0,
+                z: -25.0,
+                sigma_z: 0.1,
+                class: CellClass::Kept,
+                n_soundings: 1,
+            })
+            .collect();
+        let soundings = (0..8)
+            .map(|i| CoreVerdict {
+                ping: i / 2,
+                beam_idx: i % 2,
+                flag: if i == 3 {
+                    Flag::NoiseAbove
+                } else {
+                    Flag::Accepted
+                },
+                residual_m: 0.0,
+                residual_sigma: 0.0,
+                cell: Some(i),
+            })
+            .collect();
+        let done = Done {
+            block: Block {
+                block_seq: 0,
+                session_id: 9,
+                pings,
+                publish: 1..3,
+            },
+            cleaned: CleanedBlock {
+                n_pings: 4,
+                n_bins: 2,
+                cells,
+                soundings,
+                fit: FitReport {
+                    rank: 2,
+                    iterations: 5,
+                    stop: StopReason::Converged,
+                    noise_sigma_m: [0.1; 3],
+                },
+                bin_width_m: None,
+                bin_labels: vec![0, 1],
+            },
+            compute_us: 7,
+        };
+        let tile = wire_tile(&done, 3, 0);
+        assert_eq!(tile.header.n_pings, 2);
+        assert_eq!(tile.header.first_ping_seq, 11);
+        assert_eq!(tile.header.last_ping_seq, 12);
+        assert_eq!(tile.cells.len(), 4);
+        assert_eq!(tile.cells[0].dz_m, -20.0);
+        assert_eq!(tile.verdicts.len(), 4);
+        assert_eq!(tile.verdicts[1].ping_seq, 11);
+        assert_eq!(tile.verdicts[1].flag, Flag::NoiseAbove as u8);
+        assert_eq!(tile.header.soundings_per_flag, [3, 1, 0, 0, 0]);
+        assert_eq!(tile.flags_header.tile_seq, 3);
+    }
+}

@@ -1,0 +1,258 @@
+//! Frame validation: decides, before a received ping enters the swath assembler, whether it is
+//! well formed and in order, and counts what it finds.
+//!
+//! Nothing in a frame is trusted before this check (issue 6): the layout version, the beam count
+//! against the slice length and `MAX_BEAMS`, the sequence number within a driver session, and the
+//! timestamp. A malformed or out-of-order frame is rejected with a reason; a frame with
+//! non-finite or absurd beams is kept, and those beams get an `invalid` verdict from the core
+//! (`grid::is_valid`, the same test the core applies). Pure: no IPC, no clock.
+
+use crate::grid;
+use shared::ping::Ping;
+use shared::wire::{LAYOUT_VERSION, MAX_BEAMS, PingHeader};
+
+/// Why a frame was rejected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameRejectReason {
+    /// The sender's `layout_version` is not ours.
+    LayoutVersion {
+        /// The version found.
+        found: u32,
+    },
+    /// More beams than `MAX_BEAMS`.
+    TooManyBeams {
+        /// The slice length.
+        n_beams: usize,
+    },
+    /// `header.n_beams` disagrees with the slice length.
+    BeamCountMismatch {
+        /// The header's count.
+        header: u32,
+        /// The slice length.
+        slice: usize,
+    },
+    /// The sequence number is not after the previous one of the same session.
+    OutOfOrder {
+        /// The previous sequence number.
+        last: u64,
+        /// The one found.
+        found: u64,
+    },
+}
+
+impl FrameRejectReason {
+    /// Whether the reason counts as malformed (else it is out of order).
+    pub fn is_malformed(self) -> bool {
+        !matches!(self, Self::OutOfOrder { .. })
+    }
+}
+
+/// What validation found in an accepted frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameNotes {
+    /// The frame starts a new driver session.
+    pub new_session: bool,
+    /// Pings missing between the previous frame and this one (same session).
+    pub gap: u64,
+    /// The timestamp is earlier than the previous frame's.
+    pub time_reversed: bool,
+    /// Beams that will get an `invalid` verdict.
+    pub invalid_beams: u32,
+}
+
+/// The verdict on one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameCheck {
+    /// Feed it to the assembler.
+    Accept(FrameNotes),
+    /// Drop it and count the reason.
+    Reject(FrameRejectReason),
+}
+
+/// Stateful validator of a frame stream (it remembers the session, sequence and time).
+#[derive(Debug, Clone, Default)]
+pub struct FrameValidator {
+    session_id: Option<u64>,
+    last_seq: u64,
+    last_time_ns: u64,
+}
+
+/// Checks the layout of one frame: version, beam count against the slice and `MAX_BEAMS`.
+pub fn check_layout(header: &PingHeader, slice_len: usize) -> Result<(), FrameRejectReason> {
+    if header.layout_version != LAYOUT_VERSION {
+        return Err(FrameRejectReason::LayoutVersion {
+            found: header.layout_version,
+        });
+    }
+    if slice_len > MAX_BEAMS {
+        return Err(FrameRejectReason::TooManyBeams { n_beams: slice_len });
+    }
+    if usize::try_from(header.n_beams).ok() != Some(slice_len) {
+        return Err(FrameRejectReason::BeamCountMismatch {
+            header: header.n_beams,
+            slice: slice_len,
+        });
+    }
+    Ok(())
+}
+
+impl FrameValidator {
+    /// A validator that has seen nothing.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Checks `ping` (whose `beams` is the received slice, `header` as received) against the
+    /// stream so far; accepted frames advance the stream state.
+    pub fn check(&mut self, ping: &Ping) -> FrameCheck {
+        let header = &ping.header;
+        if let Err(reason) = check_layout(header, ping.beams.len()) {
+            return FrameCheck::Reject(reason);
+        }
+        let mut notes = FrameNotes::default();
+        match self.session_id {
+            Some(session) if session == header.session_id => {
+                if header.seq <= self.last_seq {
+                    return FrameCheck::Reject(FrameRejectReason::OutOfOrder {
+                        last: self.last_seq,
+                        found: header.seq,
+                    });
+                }
+                notes.gap = header.seq - self.last_seq - 1;
+                notes.time_reversed = header.time_ns < self.last_time_ns;
+            }
+            // A new session may start at any sequence number (pings before it are not ours to count).
+            _ => notes.new_session = true,
+        }
+        self.session_id = Some(header.session_id);
+        self.last_seq = header.seq;
+        self.last_time_ns = header.time_ns;
+        let invalid = ping
+            .beams
+            .iter()
+            .filter(|b| !grid::is_valid(ping, b))
+            .count();
+        notes.invalid_beams = u32::try_from(invalid).unwrap_or(u32::MAX);
+        FrameCheck::Accept(notes)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::ping::{beam, header};
+
+    fn ping(session: u64, seq: u64, time_ns: u64, dz: &[f32]) -> Ping {
+        let beams = dz
+            .iter()
+            .enumerate()
+            .map(|(i, &z)| beam(i as u32, i as f32, [0.0, i as f32, z]))
+            .collect();
+        Ping::new(header(session, seq, time_ns, [5.0e5, 4.0e6, 0.0]), beams)
+    }
+
+    /// Feeds `frames` to a fresh validator and compares each verdict.
+    #[track_caller]
+    fn check(frames: Vec<Ping>, expected: Vec<FrameCheck>) {
+        let mut validator = FrameValidator::new();
+        let got: Vec<FrameCheck> = frames.iter().map(|p| validator.check(p)).collect();
+        assert_eq!(got, expected);
+    }
+
+    fn accept(new_session: bool, gap: u64, time_reversed: bool, invalid_beams: u32) -> FrameCheck {
+        FrameCheck::Accept(FrameNotes {
+            new_session,
+            gap,
+            time_reversed,
+            invalid_beams,
+        })
+    }
+
+    #[test]
+    fn in_order_stream() {
+        check(
+            vec![ping(1, 0, 10, &[-20.0]), ping(1, 1, 20, &[-20.0])],
+            vec![accept(true, 0, false, 0), accept(false, 0, false, 0)],
+        );
+    }
+
+    #[test]
+    fn gaps_duplicates_and_reversals() {
+        check(
+            vec![
+                ping(1, 0, 10, &[-20.0]),
+                ping(1, 3, 40, &[-20.0]),
+                ping(1, 3, 40, &[-20.0]),
+                ping(1, 2, 30, &[-20.0]),
+                ping(1, 4, 35, &[-20.0]),
+            ],
+            vec![
+                accept(true, 0, false, 0),
+                accept(false, 2, false, 0),
+                FrameCheck::Reject(FrameRejectReason::OutOfOrder { last: 3, found: 3 }),
+                FrameCheck::Reject(FrameRejectReason::OutOfOrder { last: 3, found: 2 }),
+                accept(false, 0, true, 0),
+            ],
+        );
+    }
+
+    #[test]
+    fn new_session_restarts_sequence() {
+        check(
+            vec![
+                ping(1, 5, 10, &[]),
+                ping(2, 0, 20, &[]),
+                ping(2, 1, 30, &[]),
+            ],
+            vec![
+                accept(true, 0, false, 0),
+                accept(true, 0, false, 0),
+                accept(false, 0, false, 0),
+            ],
+        );
+    }
+
+    #[test]
+    fn bad_beams_are_kept_and_counted() {
+        check(
+            vec![ping(
+                1,
+                0,
+                10,
+                &[-20.0, f32::NAN, f32::INFINITY, 1.0e9, -21.0],
+            )],
+            vec![accept(true, 0, false, 3)],
+        );
+    }
+
+    #[test]
+    fn malformed_frames_are_rejected() {
+        let mut wrong_version = ping(1, 0, 10, &[-20.0]);
+        wrong_version.header.layout_version = 99;
+        let mut wrong_count = ping(1, 0, 10, &[-20.0]);
+        wrong_count.header.n_beams = 7;
+        let mut too_many = ping(1, 0, 10, &[]);
+        too_many.beams = vec![beam(0, 0.0, [0.0; 3]); MAX_BEAMS + 1];
+        too_many.header.n_beams = (MAX_BEAMS + 1) as u32;
+        check(
+            vec![
+                wrong_version,
+                wrong_count,
+                too_many,
+                ping(1, 0, 10, &[-20.0]),
+            ],
+            vec![
+                FrameCheck::Reject(FrameRejectReason::LayoutVersion { found: 99 }),
+                FrameCheck::Reject(FrameRejectReason::BeamCountMismatch {
+                    header: 7,
+                    slice: 1,
+                }),
+                FrameCheck::Reject(FrameRejectReason::TooManyBeams {
+                    n_beams: MAX_BEAMS + 1,
+                }),
+                // Rejected frames do not advance the stream.
+                accept(true, 0, false, 0),
+            ],
+        );
+    }
+}

@@ -1,0 +1,92 @@
+//! The shipped config files load, so they cannot rot (issue 7), and `swathclean serve --check`
+//! accepts them and refuses a bad file with the reason.
+
+use shared::config::{IpcConfig, ServiceConfig};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const SERVICE: &str = env!("CARGO_BIN_EXE_it-service");
+
+fn deploy(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../deploy/config")
+        .join(name)
+}
+
+#[test]
+fn shipped_service_toml_is_the_defaults_plus_the_shipped_iceoryx2_file() {
+    let config = ServiceConfig::load(&deploy("service.toml")).unwrap();
+    // The relative path is resolved beside service.toml, not in the working directory.
+    assert_eq!(config.ipc.iceoryx2_config, deploy("iceoryx2.toml"));
+    let defaults = ServiceConfig {
+        ipc: IpcConfig {
+            iceoryx2_config: deploy("iceoryx2.toml"),
+            ..IpcConfig::default()
+        },
+        ..ServiceConfig::default()
+    };
+    assert_eq!(config, defaults);
+}
+
+#[test]
+fn shipped_iceoryx2_toml_loads() {
+    let ipc = IpcConfig {
+        iceoryx2_config: deploy("iceoryx2.toml"),
+        ..IpcConfig::with_prefix("itcfg")
+    };
+    let config = ipc.iceoryx2_config().unwrap();
+    assert_eq!(config.global.prefix.to_string(), "itcfg_");
+}
+
+/// Runs `serve --config FILE --check`; returns (exit success, stderr).
+fn check(config: &Path) -> (bool, String) {
+    let out = Command::new(SERVICE)
+        .args(["serve", "--check", "--config"])
+        .arg(config)
+        .env("RUST_LOG", "warn")
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn serve_check_accepts_the_shipped_config() {
+    let (ok, stderr) = check(&deploy("service.toml"));
+    assert!(ok, "{stderr}");
+}
+
+#[test]
+fn serve_check_refuses_a_bad_config_with_the_reason() {
+    let dir = std::env::temp_dir().join(format!("swathclean-check-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cases = [
+        ("typo.toml", "[swath]\nblock-ping = 64\n", "block-ping"),
+        ("range.toml", "[workers]\ncount = 0\n", "workers.count"),
+        (
+            "overlap.toml",
+            "[swath]\nblock-pings = 8\noverlap-pings = 8\n",
+            "swath.overlap-pings",
+        ),
+        (
+            "ice.toml",
+            "[ipc]\niceoryx2-config = \"missing.toml\"\n",
+            "missing.toml",
+        ),
+    ];
+    for (name, text, reason) in cases {
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        let (ok, stderr) = check(&path);
+        assert!(!ok, "{name} was accepted");
+        assert!(
+            stderr.contains(reason),
+            "{name}: {stderr:?} does not name {reason:?}"
+        );
+    }
+    let (ok, stderr) = check(&dir.join("absent.toml"));
+    assert!(!ok && stderr.contains("absent.toml"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,429 @@
+//! The onboard pipeline as real processes over real iceoryx2 shared memory: `it-service`
+//! (swathclean serve), `it-fake-sonar` and `it-tile-tap`, each test under its own prefix.
+//! Nothing here depends on timing: every wait has a generous deadline and waits for a condition.
+
+use client::subscriber::{StatusSubscriber, TileEvent};
+use shared::config::IpcConfig;
+use std::time::Duration;
+use tests::procs::{ChildGuard, TestPipeline, args, wait_for};
+
+const SERVICE: &str = env!("CARGO_BIN_EXE_it-service");
+const SONAR: &str = env!("CARGO_BIN_EXE_it-fake-sonar");
+const TAP: &str = env!("CARGO_BIN_EXE_it-tile-tap");
+const LONG: Duration = Duration::from_secs(600);
+
+const PINGS: usize = 160;
+const BEAMS: usize = 96;
+
+fn service(p: &TestPipeline) -> ChildGuard {
+    let config = p.service_config(48, 8);
+    ChildGuard::spawn(
+        "service",
+        SERVICE,
+        &args(&["serve", "--config", config.to_str().unwrap()]),
+        &p.dir,
+    )
+}
+
+fn tap(p: &TestPipeline, name: &str, extra: &[&str]) -> ChildGuard {
+    let mut list = args(&["--prefix", &p.prefix, "--quiet", "--idle-timeout-s", "600"]);
+    list.extend(args(&["--expect-pings", &PINGS.to_string()]));
+    list.extend(args(&[
+        "--cells-csv",
+        p.path(&format!("{name}-cells.csv")).to_str().unwrap(),
+    ]));
+    list.extend(args(&[
+        "--summary",
+        p.path(&format!("{name}-summary.json")).to_str().unwrap(),
+    ]));
+    list.extend(args(extra));
+    ChildGuard::spawn(name, TAP, &list, &p.dir)
+}
+
+fn sonar(p: &TestPipeline, rate: &str, tile_subscribers: usize) -> ChildGuard {
+    let scene = p.scene(PINGS, BEAMS, 3);
+    ChildGuard::spawn(
+        "sonar",
+        SONAR,
+        &args(&[
+            "--prefix",
+            &p.prefix,
+            "--scene",
+            scene.to_str().unwrap(),
+            "--rate",
+            rate,
+            "--wait-service",
+            "--wait-tile-subscribers",
+            &tile_subscribers.to_string(),
+            "--wait-timeout-s",
+            "600",
+            "--truth",
+            p.path("truth.json").to_str().unwrap(),
+        ]),
+        &p.dir,
+    )
+}
+
+fn summary(p: &TestPipeline, name: &str) -> serde_json::Value {
+    let text = std::fs::read_to_string(p.path(&format!("{name}-summary.json"))).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+fn cells(p: &TestPipeline, name: &str) -> Vec<String> {
+    std::fs::read_to_string(p.path(&format!("{name}-cells.csv")))
+        .unwrap()
+        .lines()
+        .map(str::to_string)
+        .collect()
+}
+
+/// Runs service, one tap and the sonar at `rate` to the end; returns the tap's cells CSV.
+fn run_once(p: &TestPipeline, rate: &str) -> Vec<String> {
+    let mut service = service(p);
+    let mut tap = tap(p, "tap", &[]);
+    let mut sonar = sonar(p, rate, 1);
+    assert!(sonar.wait(LONG).success());
+    assert!(tap.wait(LONG).success());
+    assert!(
+        service.stop(LONG).is_some_and(|s| s.success()),
+        "service exits 0 on SIGTERM"
+    );
+    cells(p, "tap")
+}
+
+#[test]
+fn three_processes_end_to_end_against_truth() {
+    let p = TestPipeline::new("e2e");
+    let mut service = service(&p);
+    let truth = p.path("truth.json");
+    let mut tap = tap(&p, "tap", &["--truth", truth.to_str().unwrap()]);
+    let mut sonar = sonar(&p, "max", 1);
+    assert!(sonar.wait(LONG).success());
+    assert!(tap.wait(LONG).success());
+    let status = service.stop(LONG);
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "service exits 0 on SIGTERM: {status:?}"
+    );
+
+    let s = summary(&p, "tap");
+    assert_eq!(s["pings_published"], PINGS as u64);
+    assert_eq!(s["pings_received"], PINGS as u64);
+    assert_eq!(
+        s["pings_in_tiles"], PINGS as u64,
+        "every ping in exactly one tile: {s}"
+    );
+    assert_eq!(s["pings_rejected"], 0);
+    assert_eq!(s["dropped_overload"], 0);
+    assert_eq!(s["sequence_gaps"], 0);
+    assert_eq!(s["tiles_missed"], 0);
+    let rmse = s["rmse_z_m"].as_f64().unwrap();
+    // Generous: this checks the pipeline carries the truth through, not the core's accuracy.
+    assert!(
+        rmse.is_finite() && rmse < 3.0,
+        "tile z RMSE against truth {rmse}"
+    );
+    let recall = s["outlier_recall"].as_f64().unwrap();
+    assert!(recall > 0.3, "outlier recall {recall}");
+}
+
+#[test]
+fn two_subscribers_get_the_same_tiles() {
+    let p = TestPipeline::new("two");
+    let mut service = service(&p);
+    let mut a = tap(&p, "a", &[]);
+    let mut b = tap(&p, "b", &[]);
+    let mut sonar = sonar(&p, "max", 2);
+    assert!(sonar.wait(LONG).success());
+    assert!(a.wait(LONG).success());
+    assert!(b.wait(LONG).success());
+    service.stop(LONG);
+    let (cells_a, cells_b) = (cells(&p, "a"), cells(&p, "b"));
+    assert!(cells_a.len() > 1);
+    assert_eq!(cells_a, cells_b);
+    assert_eq!(summary(&p, "a")["pings_in_tiles"], PINGS as u64);
+}
+
+#[test]
+fn late_subscriber_gets_every_later_tile() {
+    let p = TestPipeline::new("late");
+    let mut service = service(&p);
+    let mut early = tap(&p, "early", &[]);
+    // Paced, so that there is time to join between tiles.
+    let mut sonar = sonar(&p, "40", 1);
+    let mut status =
+        StatusSubscriber::create(&IpcConfig::with_prefix(&p.prefix), "test-status").unwrap();
+    wait_for("the first tile", LONG, || {
+        status
+            .wait(Duration::from_millis(100))
+            .unwrap()
+            .is_some_and(|s| s.tiles_published >= 1)
+    });
+    let mut late = tap(&p, "late", &[]);
+    assert!(sonar.wait(LONG).success());
+    assert!(early.wait(LONG).success());
+    assert!(late.wait(LONG).success());
+    service.stop(LONG);
+
+    let early_cells = cells(&p, "early");
+    let late_cells = cells(&p, "late");
+    let tile_of = |line: &String| line.split(',').next().unwrap().parse::<u64>().unwrap();
+    let first_late = tile_of(&late_cells[1]);
+    assert!(first_late >= 1, "the late subscriber joined after tile 0");
+    let expected: Vec<String> = early_cells[1..]
+        .iter()
+        .filter(|l| tile_of(l) >= first_late)
+        .cloned()
+        .collect();
+    assert_eq!(
+        late_cells[1..].to_vec(),
+        expected,
+        "every tile after joining, identical"
+    );
+    assert_eq!(summary(&p, "late")["tiles_missed"], 0);
+}
+
+#[test]
+fn paced_and_as_fast_as_possible_give_the_same_tiles() {
+    let paced = TestPipeline::new("paced");
+    let paced_cells = run_once(&paced, "100");
+    let fast = TestPipeline::new("fast");
+    let fast_cells = run_once(&fast, "max");
+    assert!(paced_cells.len() > 1);
+    assert_eq!(paced_cells, fast_cells);
+}
+
+/// A driver in the test process: pings of 16 beams over a gently sloping seafloor.
+struct Driver {
+    publisher: client::publisher::PingPublisher,
+}
+
+impl Driver {
+    fn new(p: &TestPipeline) -> Self {
+        let ipc = IpcConfig::with_prefix(&p.prefix);
+        Self {
+            publisher: client::publisher::PingPublisher::create(&ipc, "test-driver").unwrap(),
+        }
+    }
+
+    fn beams(seq: u64) -> Vec<shared::wire::Beam> {
+        (0..16u32)
+            .map(|b| {
+                let across = b as f32 - 7.5;
+                let z = -20.0 + 0.05 * across + 0.01 * (seq as f32 * 0.3).sin();
+                shared::ping::beam(b, across, [0.0, across, z])
+            })
+            .collect()
+    }
+
+    /// Publishes ping `seq` of `session` stamped `time_ns`, with `beams` (the default ones if `None`).
+    fn send(
+        &mut self,
+        session: u64,
+        seq: u64,
+        time_ns: u64,
+        beams: Option<Vec<shared::wire::Beam>>,
+    ) {
+        let header =
+            shared::ping::header(session, seq, time_ns, [500_000.0 + seq as f64, 4.0e6, 0.0]);
+        let beams = beams.unwrap_or_else(|| Self::beams(seq));
+        self.publisher.publish(&header, &beams).unwrap();
+    }
+}
+
+fn service_with(p: &TestPipeline, config: &std::path::Path) -> ChildGuard {
+    ChildGuard::spawn(
+        "service",
+        SERVICE,
+        &args(&["serve", "--config", config.to_str().unwrap()]),
+        &p.dir,
+    )
+}
+
+/// Waits for a status that satisfies `done`; returns it.
+fn wait_status(
+    status: &mut StatusSubscriber,
+    what: &str,
+    mut done: impl FnMut(&shared::wire::ServiceStatus) -> bool,
+) -> shared::wire::ServiceStatus {
+    let mut found = None;
+    wait_for(what, LONG, || {
+        found = status
+            .wait(Duration::from_millis(100))
+            .unwrap()
+            .filter(|s| done(s));
+        found.is_some()
+    });
+    found.unwrap()
+}
+
+fn accounted(s: &shared::wire::ServiceStatus) -> u64 {
+    s.pings_in_tiles + s.rejected_malformed + s.rejected_out_of_order + s.dropped_overload
+}
+
+#[test]
+fn bad_frames_are_counted_and_every_ping_accounted_for() {
+    use shared::verdict::Flag;
+    let p = TestPipeline::new("bad");
+    let mut tiles = client::subscriber::TileSubscriber::create(
+        &IpcConfig::with_prefix(&p.prefix),
+        "test-tiles",
+    )
+    .unwrap();
+    let mut status =
+        StatusSubscriber::create(&IpcConfig::with_prefix(&p.prefix), "test-status").unwrap();
+    let config = p.service_config(24, 4);
+    let mut service = service_with(&p, &config);
+    wait_status(&mut status, "the service's first status", |_| true);
+    let mut driver = Driver::new(&p);
+
+    // Fewer frames than the service's frame buffer holds, so none can be overwritten unread.
+    let (a, b) = (0xA, 0xB);
+    for seq in 0..30 {
+        driver.send(a, seq, 1_000 + seq, None);
+    }
+    driver.send(a, 29, 2_000, None); // duplicate
+    driver.send(a, 28, 2_001, None); // out of order
+    driver.send(a, 33, 2_002, None); // 30, 31, 32 never sent: a gap of 3
+    driver.send(a, 34, 1_500, None); // timestamp runs backwards
+    let mut bad_beams = Driver::beams(35);
+    bad_beams[3].dz_m = f32::NAN;
+    bad_beams[9].dy_m = 1.0e9;
+    driver.send(a, 35, 2_003, Some(bad_beams));
+    for seq in 0..20 {
+        driver.send(b, seq, 3_000 + seq, None); // a restarted driver: new session, seq from 0
+    }
+    let published = 30 + 5 + 20;
+
+    let s = wait_status(&mut status, "every ping accounted for", |s| {
+        s.pings_received == published && accounted(s) == published
+    });
+    assert_eq!(s.rejected_out_of_order, 2, "{s:?}");
+    assert_eq!(s.rejected_malformed, 0, "{s:?}");
+    assert_eq!(s.sequence_gaps, 3, "{s:?}");
+    assert_eq!(s.time_reversals, 1, "{s:?}");
+    assert_eq!(s.sessions, 2, "{s:?}");
+    assert_eq!(s.beams_invalid, 2, "{s:?}");
+    assert_eq!(s.pings_in_tiles, published - 2, "{s:?}");
+    assert_eq!(s.dropped_overload, 0, "{s:?}");
+
+    // The tiles hold each accepted ping once, and the two bad beams are flagged invalid.
+    let mut seen: Vec<(u64, u64)> = Vec::new();
+    let mut invalid: Vec<(u64, u32)> = Vec::new();
+    while seen.len() < (published - 2) as usize {
+        let tile = tiles
+            .next_tile(LONG)
+            .unwrap()
+            .expect("a tile before the deadline");
+        let h = tile.header;
+        let (_, verdicts) = tile.flags.expect("verdicts with every tile");
+        let mut pings: Vec<u64> = verdicts.iter().map(|v| v.ping_seq).collect();
+        pings.dedup();
+        assert_eq!(
+            pings.len(),
+            h.n_pings as usize,
+            "every ping of the tile has verdicts"
+        );
+        assert_eq!(
+            (pings[0], *pings.last().unwrap()),
+            (h.first_ping_seq, h.last_ping_seq)
+        );
+        seen.extend(pings.iter().map(|&seq| (h.session_id, seq)));
+        invalid.extend(
+            verdicts
+                .iter()
+                .filter(|v| Flag::from_code(v.flag) == Flag::Invalid)
+                .map(|v| (v.ping_seq, v.beam)),
+        );
+    }
+    let mut expected: Vec<(u64, u64)> = (0..30).chain(33..36).map(|s| (a, s)).collect();
+    expected.extend((0..20).map(|s| (b, s)));
+    assert_eq!(seen, expected);
+    assert_eq!(invalid, vec![(35, 3), (35, 9)]);
+    assert!(service.stop(LONG).is_some_and(|s| s.success()));
+}
+
+#[test]
+fn no_ping_is_lost_across_a_stop() {
+    let p = TestPipeline::new("stop");
+    let mut tiles = client::subscriber::TileSubscriber::create(
+        &IpcConfig::with_prefix(&p.prefix),
+        "test-tiles",
+    )
+    .unwrap();
+    let mut status =
+        StatusSubscriber::create(&IpcConfig::with_prefix(&p.prefix), "test-status").unwrap();
+    // A silence deadline far beyond the test, so only the stop can flush the partial block.
+    let config = p.service_config_with_silence(48, 8, 3_600_000);
+    let mut service = service_with(&p, &config);
+    wait_status(&mut status, "the service's first status", |_| true);
+    let mut driver = Driver::new(&p);
+    let session = 0x5709;
+    let published = 100;
+    for seq in 0..published {
+        driver.send(session, seq, 1_000 + seq, None);
+        if seq % 40 == 39 {
+            // Stay well inside the service's frame buffer.
+            wait_status(&mut status, "the service to take the pings", |s| {
+                s.pings_received > seq
+            });
+        }
+    }
+    let s = wait_status(&mut status, "every ping received", |s| {
+        s.pings_received == published
+    });
+    assert!(
+        s.pings_in_tiles < published,
+        "some pings wait in the partial block: {s:?}"
+    );
+
+    // Take the tiles published so far while the service is surely alive: iceoryx2 maps a
+    // publisher's segment on the first receive, and cannot once the publisher is gone.
+    let mut seqs: Vec<u64> = Vec::new();
+    let mut last = None;
+    let mut take = |event: TileEvent, last: &mut Option<shared::wire::ServiceStatus>| match event {
+        TileEvent::Tile(tile) => {
+            seqs.extend(tile.header.first_ping_seq..=tile.header.last_ping_seq)
+        }
+        TileEvent::Status(s) if s.state == 2 => *last = Some(s),
+        TileEvent::Status(_) => {}
+    };
+    // 100 pings in blocks of 48 overlapping by 8 fill two blocks (0..48, 40..88); 88..100 wait.
+    wait_for("the two full blocks' tiles", LONG, || {
+        if let Some(event) = tiles.next_event(Duration::from_millis(100)).unwrap() {
+            take(event, &mut last);
+        }
+        tiles.stats().tiles == 2
+    });
+
+    service.terminate();
+    wait_for("the final status", LONG, || {
+        if let Some(event) = tiles.next_event(Duration::from_millis(100)).unwrap() {
+            take(event, &mut last);
+        }
+        last.is_some()
+    });
+    // The final tile precedes the final status, so it is already queued.
+    while let Some(event) = tiles.next_event(Duration::from_millis(500)).unwrap() {
+        take(event, &mut last);
+    }
+    let last = last.unwrap();
+    assert!(
+        service.wait(LONG).success(),
+        "the service exits 0 on SIGTERM"
+    );
+    assert_eq!(last.pings_received, published, "{last:?}");
+    assert_eq!(
+        last.pings_in_tiles, published,
+        "the partial block was flushed: {last:?}"
+    );
+    assert_eq!(
+        last.dropped_overload + last.rejected_malformed + last.rejected_out_of_order,
+        0
+    );
+    assert_eq!(
+        seqs,
+        (0..published).collect::<Vec<_>>(),
+        "every ping in exactly one tile"
+    );
+}

@@ -125,6 +125,56 @@ fn three_processes_end_to_end_against_truth() {
     );
     let recall = s["outlier_recall"].as_f64().unwrap();
     assert!(recall > 0.3, "outlier recall {recall}");
+    same_as_the_batch_path(&p, &cells(&p, "tap"));
+}
+
+/// The tiles equal what the batch code path (the same assembler and `block::clean_block`, no
+/// IPC) makes of the same simulated pings.
+#[track_caller]
+fn same_as_the_batch_path(p: &TestPipeline, tile_cells: &[String]) {
+    let config = shared::config::ServiceConfig::load(&p.path("service.toml")).unwrap();
+    let truth = client::truth::TruthFile::load(&p.path("truth.json")).unwrap();
+    let survey = client::sim::simulate(&truth.scene);
+    let mut assembler = service::swath::Assembler::new(service::swath::SwathParams {
+        block_pings: config.swath.block_pings,
+        overlap_pings: config.swath.overlap_pings,
+    });
+    let mut blocks = Vec::new();
+    for ping in survey.pings {
+        blocks.extend(assembler.push(ping));
+    }
+    blocks.extend(assembler.flush());
+    let params = service::run::block_params(&config);
+    let mut expected: Vec<(u64, usize, f64, &str)> = Vec::new();
+    for block in &blocks {
+        let cleaned = service::block::clean_block(&block.pings, &params, &mut |_| true);
+        for row in block.publish.clone() {
+            for bin in 0..cleaned.n_bins {
+                let cell = &cleaned.cells[row * cleaned.n_bins + bin];
+                expected.push((block.pings[row].header.seq, bin, cell.z, cell.class.name()));
+            }
+        }
+    }
+    assert_eq!(
+        tile_cells.len() - 1,
+        expected.len(),
+        "as many cells as the batch path"
+    );
+    for (line, (seq, bin, z, class)) in tile_cells[1..].iter().zip(&expected) {
+        // tile_seq,ping_seq,bin,x,y,z,sigma_z,class,n_soundings
+        let f: Vec<&str> = line.split(',').collect();
+        assert_eq!(
+            (f[1].parse::<u64>().unwrap(), f[2].parse::<usize>().unwrap()),
+            (*seq, *bin)
+        );
+        let tile_z: f64 = f[5].parse().unwrap();
+        // The tile carries z as an f32 offset and the CSV rounds to the millimetre.
+        assert!(
+            (tile_z - z).abs() < 2e-3,
+            "ping {seq} bin {bin}: tile z {tile_z}, batch z {z}"
+        );
+        assert_eq!(f[7], *class, "ping {seq} bin {bin}");
+    }
 }
 
 #[test]

@@ -45,6 +45,13 @@ pub struct SolveJob {
     pub seed: u64,
     /// Iteration cap (the core's default for a full run; a few for a dense timing run).
     pub max_iters: usize,
+    /// Turn pruning off, so that a timing run stays at its initial rank.
+    #[serde(default)]
+    pub no_prune: bool,
+    /// Start empirical Bayes at the first iteration, so that every iteration of a short timing
+    /// run does the work of a late one.
+    #[serde(default)]
+    pub eb_from_start: bool,
 }
 
 /// What one solve measured.
@@ -117,6 +124,16 @@ pub fn run_job(job: &SolveJob) -> SolveResult {
         clean: CleanParams {
             init_rank: job.rank,
             max_iters: job.max_iters,
+            prune_rel_energy: if job.no_prune {
+                0.0
+            } else {
+                CleanParams::default().prune_rel_energy
+            },
+            eb_start_iter: if job.eb_from_start {
+                0
+            } else {
+                CleanParams::default().eb_start_iter
+            },
             ..CleanParams::default()
         },
         ..BlockParams::default()
@@ -257,6 +274,8 @@ mod tests {
             rank: 16,
             seed: 3,
             max_iters: 200,
+            no_prune: false,
+            eb_from_start: false,
         });
         let dense = run_job(&SolveJob {
             solver: Solver::Dense,
@@ -265,6 +284,8 @@ mod tests {
             rank: 16,
             seed: 3,
             max_iters: 200,
+            no_prune: false,
+            eb_from_start: false,
         });
         assert!(
             dense.z_rmse_m <= 2.0 * fast.z_rmse_m && fast.z_rmse_m <= 2.0 * dense.z_rmse_m,

@@ -59,6 +59,10 @@ pub struct E2eResult {
     pub pings_in_tiles: usize,
     /// Tiles received.
     pub tiles: usize,
+    /// Pings the service dropped under overload (whole blocks), from its last status.
+    pub pings_dropped: u64,
+    /// Blocks the service dropped under overload, from its last status.
+    pub blocks_dropped: u64,
     /// Send of a ping to arrival of its tile, ms, every ping in a tile.
     pub ping_to_tile_ms: Vec<f64>,
     /// Send of a tile's last ping to arrival of the tile, ms, per tile.
@@ -199,6 +203,8 @@ pub fn measure(
         pings_sent: 0,
         pings_in_tiles: 0,
         tiles: 0,
+        pings_dropped: 0,
+        blocks_dropped: 0,
         ping_to_tile_ms: Vec::new(),
         last_ping_to_tile_ms: Vec::new(),
         compute_ms: Vec::new(),
@@ -262,14 +268,26 @@ pub fn measure(
         }
     }
     // The rest: the blocks in flight and the partial block flushed after the silence deadline.
+    // Stop when every ping is accounted for: in a tile, or counted by the service as dropped
+    // under overload or rejected.
+    let accounted = |tap: &TileSubscriber, out: &E2eResult| {
+        let dropped = tap.last_status().map_or(0, |st| {
+            st.dropped_overload + st.rejected_malformed + st.rejected_out_of_order
+        });
+        out.pings_in_tiles as u64 + dropped >= out.pings_sent as u64
+    };
     let deadline = Instant::now() + Duration::from_secs(120);
-    while out.pings_in_tiles < out.pings_sent && Instant::now() < deadline {
+    while !accounted(&tap, &out) && Instant::now() < deadline {
         if let Some(tile) = tap
             .next_tile(Duration::from_millis(500))
             .context("receiving a tile")?
         {
             on_tile(tile, &sent_at, &mut out);
         }
+    }
+    if let Some(st) = tap.last_status() {
+        out.pings_dropped = st.dropped_overload;
+        out.blocks_dropped = st.blocks_dropped;
     }
     out.service_hwm_kb = super::status_kb(&status_path).0;
     service.stop(Duration::from_secs(10));

@@ -163,14 +163,19 @@ fn job(solver: Solver, (m, i): (usize, usize), rank: usize, max_iters: usize) ->
         rank,
         seed: 1,
         max_iters,
+        no_prune: false,
+        eb_from_start: false,
     }
 }
 
 /// One row of the scaling table.
 struct ScaleRow {
+    /// Ours, a full run.
     fast: SolveResult,
-    /// Dense per-iteration timing run at the same size and R0 (a few iterations), if affordable.
-    dense: Option<SolveResult>,
+    /// Ours, a timing run at R0 with pruning off (the first iterations).
+    fast_timing: SolveResult,
+    /// Dense, the same timing run.
+    dense: SolveResult,
 }
 
 /// Everything measured in one run.
@@ -179,15 +184,17 @@ struct Report {
     gflops_start: f64,
     gflops_end: f64,
     fast: SolveResult,
-    /// Dense at R0 for a few iterations.
+    /// Ours at R0, pruning off, a few iterations.
+    fast_r0: SolveResult,
+    /// Ours at the final rank, pruning off, a few iterations.
+    fast_rf: SolveResult,
+    /// Dense at R0, pruning off, a few iterations.
     dense_r0: SolveResult,
     /// Ours on a navigation-profile block (the end-to-end baseline).
     nav_fast: SolveResult,
     /// Dense at the fast solve's final rank for a few iterations.
     dense_rf: SolveResult,
     dense_iters: usize,
-    /// First iteration with empirical Bayes (the core's default).
-    eb_start: usize,
     /// `/proc/loadavg` (1 min) at the start of each phase: how busy the shared machine was.
     load: Vec<(&'static str, f64)>,
     /// Full runs of both on a small scene: is the dense baseline an honest one?
@@ -211,17 +218,24 @@ impl Report {
         let mut load = vec![("solver", load1())];
         eprintln!("solver on the {}x{} block:", BLOCK.0, BLOCK.1);
         let fast = solve_in_child(&job(Solver::Fast, BLOCK, R0, MAX_ITERS))?;
-        let dense_iters = if quick { 3 } else { 6 };
-        let dense_r0 = solve_in_child(&job(Solver::Dense, BLOCK, R0, dense_iters))?;
-        let eb_start = service::clean::CleanParams::default().eb_start_iter;
-        // At the final rank, run past the start of empirical Bayes so that the iterations
-        // compared do the same work as our late ones.
-        let dense_rf = solve_in_child(&job(
-            Solver::Dense,
-            BLOCK,
-            fast.rank.max(1),
-            eb_start + dense_iters,
-        ))?;
+        // Timing runs of both solvers with pruning off, so that each stays at its rank, and with
+        // empirical Bayes from the first iteration, so that every iteration does the work of a
+        // late one: at R0 and at the full run's final rank.
+        let dense_iters = if quick { 2 } else { 4 };
+        // Ours runs one iteration more: the last iteration of a run also carries the output
+        // assembly, so only the ones before it are compared.
+        let timing = |solver, rank, iters| {
+            solve_in_child(&SolveJob {
+                no_prune: true,
+                eb_from_start: true,
+                ..job(solver, BLOCK, rank, iters)
+            })
+        };
+        let final_rank = fast.rank.max(1);
+        let fast_r0 = timing(Solver::Fast, R0, dense_iters + 1)?;
+        let dense_r0 = timing(Solver::Dense, R0, dense_iters)?;
+        let fast_rf = timing(Solver::Fast, final_rank, dense_iters + 1)?;
+        let dense_rf = timing(Solver::Dense, final_rank, dense_iters)?;
 
         let nav_fast = solve_in_child(&job(
             Solver::Fast,
@@ -243,8 +257,6 @@ impl Report {
             vec![
                 ((64, 128), 16),
                 ((64, 128), 32),
-                ((256, 512), 16),
-                ((512, 512), 32),
                 ((1000, 500), 16),
                 ((1000, 500), 32),
             ]
@@ -260,14 +272,34 @@ impl Report {
                 ((1000, 500), 32),
             ]
         };
-        let mut scaling = Vec::new();
+        // The headline block is a row of its own (its timing runs are the first iterations of
+        // the rows' timing runs, EB included).
+        let mut scaling = vec![ScaleRow {
+            fast: fast.clone(),
+            fast_timing: fast_r0.clone(),
+            dense: dense_r0.clone(),
+        }];
         for (size, r0) in sizes {
             let large = size.0 * size.1 > BLOCK.0 * BLOCK.1;
             let cap = if quick && large { QUICK_CAP } else { MAX_ITERS };
             let fast = solve_in_child(&job(Solver::Fast, size, r0, cap))?;
-            let dense_iters = if quick && large { 1 } else { 2 };
-            let dense = Some(solve_in_child(&job(Solver::Dense, size, r0, dense_iters))?);
-            scaling.push(ScaleRow { fast, dense });
+            // Per-iteration comparison at R0: both solvers, pruning off, the first iterations.
+            let iters = if quick && large { 1 } else { 2 };
+            // Ours runs one iteration more: the last iteration of a run also carries the output
+            // assembly, so only the ones before it are compared.
+            let timing = |solver, iters| {
+                solve_in_child(&SolveJob {
+                    no_prune: true,
+                    ..job(solver, size, r0, iters)
+                })
+            };
+            let fast_timing = timing(Solver::Fast, iters + 1)?;
+            let dense = timing(Solver::Dense, iters)?;
+            scaling.push(ScaleRow {
+                fast,
+                fast_timing,
+                dense,
+            });
         }
 
         let exe = std::env::current_exe()?;
@@ -291,7 +323,7 @@ impl Report {
 
         let mut e2e = Vec::new();
         for (profile, n_pings) in [
-            (MAPPING, if quick { 500 } else { 2000 }),
+            (MAPPING, if quick { 400 } else { 2000 }),
             (NAVIGATION, if quick { 300 } else { 1200 }),
         ] {
             eprintln!(
@@ -321,11 +353,12 @@ impl Report {
             gflops_start,
             gflops_end,
             fast,
+            fast_r0,
+            fast_rf,
             dense_r0,
             nav_fast,
             dense_rf,
             dense_iters,
-            eb_start,
             load,
             check_fast,
             check_dense,
@@ -339,14 +372,13 @@ impl Report {
         let f = &self.fast;
         let cells = (f.job.m * f.job.i) as f64;
         let n = self.dense_iters;
-        // Per iteration at R0: the first `n` iterations of both (the fast solver's rank can
-        // only drop from R0, so this is a lower bound of its per-iteration advantage at R0).
-        let fast_r0_iter = f.mean_iter_s(0..n);
-        let dense_r0_iter = self.dense_r0.mean_iter_s(0..n);
-        // Per iteration at the final rank: the fast solver's last 10 iterations.
-        let fast_rf_iter = f.mean_iter_s(f.iter_s.len().saturating_sub(10)..f.iter_s.len());
-        let eb = self.eb_start;
-        let dense_rf_iter = self.dense_rf.mean_iter_s(eb..eb + n);
+        // Per iteration: the mean over the same window of iterations (from the start of
+        // empirical Bayes on) of the timing runs, pruning off in both, at R0 and at the final rank.
+        let window = 0..n;
+        let fast_r0_iter = self.fast_r0.mean_iter_s(window.clone());
+        let dense_r0_iter = self.dense_r0.mean_iter_s(window.clone());
+        let fast_rf_iter = self.fast_rf.mean_iter_s(window.clone());
+        let dense_rf_iter = self.dense_rf.mean_iter_s(window);
         // Whole run, extrapolated: the dense setup plus the fast run's iteration count at the
         // dense per-iteration cost, all at R0 (high) or all at the final rank (low).
         let dense_setup = self.dense_r0.setup_s;
@@ -396,7 +428,7 @@ impl Report {
         let _ = writeln!(md, "|---|---|---|---|");
         let _ = writeln!(
             md,
-            "| per iteration at R0 = {} (first {n} iterations) | {:.2} ms | {:.1} ms | **{:.1}x** |",
+            "| per iteration at R0 = {} ({n} iterations, pruning off, empirical Bayes on) | {:.2} ms | {:.1} ms | **{:.1}x** |",
             f.job.rank,
             1e3 * fast_r0_iter,
             1e3 * dense_r0_iter,
@@ -404,13 +436,10 @@ impl Report {
         );
         let _ = writeln!(
             md,
-            "| per iteration at the final rank {} | {:.2} ms (last 10) | {:.1} ms (R0 = {}, iterations {}-{}, past the start of empirical Bayes) | **{:.1}x** |",
+            "| per iteration at the final rank {} (same window, pruning off) | {:.2} ms | {:.1} ms | **{:.1}x** |",
             f.rank,
             1e3 * fast_rf_iter,
             1e3 * dense_rf_iter,
-            self.dense_rf.job.rank,
-            eb + 1,
-            eb + n,
             sp_iter_rf
         );
         let _ = writeln!(
@@ -450,15 +479,16 @@ impl Report {
         );
         let _ = writeln!(
             md,
-            "The dense baseline ran only {n} iterations at this size (a full run would take \
-             minutes); its whole-run time is extrapolated per iteration to the fast run's \
-             iteration count: *high* assumes every iteration at R0 = {}, *low* every iteration \
-             at the final rank {} (dense cost falls roughly as R²), so the true dense time lies \
-             between them. The headline `speedup` in bench.json is the per-iteration ratio at \
-             R0 (both solvers doing the same model update at the same rank). The baseline \
-             forms its tensor-sized Khatri-Rao products in chunks of pings (same flops, less \
-             memory), which can only make it faster than the reference code.\n",
-            R0, f.rank
+            "Per-iteration rows: separate timing runs of both solvers on the same block with \
+             pruning off (so each stays at its rank) and empirical Bayes from the first \
+             iteration (the work of every late iteration), mean of {} iterations each. The dense baseline is \
+             not run to the end at this size (minutes); its whole-run time is extrapolated to \
+             our run's iteration count: *high* at R0 = {} throughout, *low* at the final rank \
+             {} throughout, so the true dense time lies between them. The headline `speedup` \
+             in bench.json is the per-iteration ratio at R0. The baseline forms its \
+             tensor-sized Khatri-Rao products in chunks of pings (same flops, less memory), \
+             which can only make it faster than the reference code.\n",
+            n, R0, f.rank
         );
         let (cf, cd) = (&self.check_fast, &self.check_dense);
         let _ = writeln!(
@@ -490,24 +520,30 @@ impl Report {
         let _ = writeln!(md, "## Scaling of the solver\n");
         let _ = writeln!(
             md,
-            "Each row: one full solve (default knobs, cap {MAX_ITERS} iterations) in its own child process; `dense/iter` is the dense baseline's per-iteration time at the same size and R0 (2 iterations) where it was run, and the ratio is against our mean of the same first 2 iterations. Peak memory = the child's VmHWM after the solve minus before it (the scene itself excluded).\n"
+            "Each row: one full solve (default knobs, cap {MAX_ITERS} iterations{}) in its own child process; `ms/iter` is its mean over all its iterations (the rank falls as it goes). `dense ms/iter` and the ratio come from separate timing runs of both solvers at the same size and R0 with pruning off, the first 2 iterations (1 for the rows capped in --quick). Memory estimate = the child's VmHWM after the solve minus before it (the scene itself excluded).\n",
+            if self.quick {
+                format!("; rows larger than the block stop at {QUICK_CAP} in --quick")
+            } else {
+                String::new()
+            }
         );
         let _ = writeln!(
             md,
-            "| M x I | R0 | rank | iterations | stop | ms/iter (mean) | total s | cells/s | z RMSE m | peak MB (solve) | VmHWM MB (process) | dense ms/iter | dense/ours per iter (first 2) |"
+            "| M x I | R0 | rank | iterations | stop | ms/iter (mean) | total s | cells/s | z RMSE m | peak MB (solve) | VmHWM MB (process) | dense ms/iter | dense/ours per iter at R0 |"
         );
         let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|---|---|");
         let mut rows_js = Vec::new();
         for row in &self.scaling {
             let s = &row.fast;
             let per_iter = s.mean_iter_s(0..s.iter_s.len());
-            let (dense_ms, ratio) = match &row.dense {
-                Some(d) => {
-                    let di = d.mean_iter_s(0..2);
-                    (Some(1e3 * di), Some(di / s.mean_iter_s(0..2)))
-                }
-                None => (None, None),
-            };
+            let k = row
+                .dense
+                .iter_s
+                .len()
+                .min(row.fast_timing.iter_s.len())
+                .max(1);
+            let di = row.dense.mean_iter_s(0..k);
+            let (dense_ms, ratio) = (Some(1e3 * di), Some(di / row.fast_timing.mean_iter_s(0..k)));
             let _ = writeln!(
                 md,
                 "| {}x{} | {} | {} | {} | {} | {:.2} | {:.3} | {:.0} | {:.4} | {:.1} | {:.1} | {} | {} |",
@@ -692,7 +728,7 @@ impl Report {
         );
         let _ = writeln!(
             md,
-            "| profile | M / K / workers | pings sent / in tiles | tiles | accumulation | block compute p50 / p99 | standalone block (baseline) | iterations (median) | last ping to tile p50 / p99 | ping to tile p50 / p99 |"
+            "| profile | M / K / workers | pings sent / in tiles / dropped (overload) | tiles | accumulation | block compute p50 / p99 | standalone block (baseline) | iterations (median) | last ping to tile p50 / p99 | ping to tile p50 / p99 |"
         );
         let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
         let mut profiles = Vec::new();
@@ -704,13 +740,14 @@ impl Report {
             let median_iters = iters.get(iters.len() / 2).copied().unwrap_or(0);
             let _ = writeln!(
                 md,
-                "| {} | {} / {} / {} | {} / {} | {} | {:.1} s | {:.0} / **{:.0} ms** | {:.0} ms ({} iterations) | {} | {:.0} / {:.0} ms | {:.0} / **{:.0} ms** |",
+                "| {} | {} / {} / {} | {} / {} / {} | {} | {:.1} s | {:.0} / **{:.0} ms** | {:.0} ms ({} iterations) | {} | {:.0} / {:.0} ms | {:.0} / **{:.0} ms** |",
                 p.name,
                 p.block_pings,
                 p.overlap_pings,
                 p.workers,
                 r.pings_sent,
                 r.pings_in_tiles,
+                r.pings_dropped,
                 r.tiles,
                 accumulation_s,
                 percentile(&r.compute_ms, 50.0),
@@ -732,6 +769,8 @@ impl Report {
                 "rate_hz": r.rate_hz,
                 "pings_sent": r.pings_sent,
                 "pings_in_tiles": r.pings_in_tiles,
+                "pings_dropped_overload": r.pings_dropped,
+                "blocks_dropped_overload": r.blocks_dropped,
                 "tiles": r.tiles,
                 "accumulation_s": accumulation_s,
                 "block_compute_p50_ms": percentile(&r.compute_ms, 50.0),

@@ -81,6 +81,8 @@ pub struct CleanedBlock {
     pub fit: FitReport,
     /// The across-track bin width used, metres (`None` for binning by beam number).
     pub bin_width_m: Option<f64>,
+    /// A stable label per bin (`grid::Gridded::bin_labels`).
+    pub bin_labels: Vec<i64>,
 }
 
 impl CleanedBlock {
@@ -207,6 +209,7 @@ pub fn clean_block(
             noise_sigma_m: f.noise_var.map(f64::sqrt),
         },
         bin_width_m: g.bin_width_m,
+        bin_labels: g.bin_labels,
     }
 }
 
@@ -258,6 +261,18 @@ mod tests {
             out.fit.rank, out.fit.iterations, out.fit.stop, out.fit.noise_sigma_m
         );
         assert_eq!(out.cells.len(), 200 * 100);
+        // Horizontal positions are exact on this grid (x = bin, y = ping): the cleaned ones
+        // must stay well inside a 1 m cell (IHO S-44 allows metres of horizontal uncertainty).
+        let xy = (out
+            .cells
+            .iter()
+            .enumerate()
+            .map(|(k, c)| (c.x - (k % 100) as f64).powi(2) + (c.y - (k / 100) as f64).powi(2))
+            .sum::<f64>()
+            / out.cells.len() as f64)
+            .sqrt();
+        eprintln!("horizontal rmse {xy:.4} m");
+        assert!(xy <= 0.15, "horizontal rmse {xy}");
         assert!(rmse <= 0.025, "z rmse {rmse}");
         assert!(recall >= 0.99, "recall {recall}");
         assert!(false_reject <= 0.005, "false rejects {false_reject}");

@@ -78,6 +78,9 @@ pub struct Gridded {
     pub representative: Vec<u32>,
     /// Across-track bin width, metres (`None` for binning by beam number).
     pub bin_width_m: Option<f64>,
+    /// A stable label per bin: the beam number when binning by beam, else the global
+    /// across-track bin index `floor(across / width)`, the same in every block.
+    pub bin_labels: Vec<i64>,
 }
 
 impl Gridded {
@@ -120,6 +123,8 @@ pub fn tensorize(pings: &[Ping], params: &GridParams) -> Gridded {
         });
     let (bins, bin_width_m) = assign_bins(pings, params.binning);
     let n_bins = bins.n_bins.max(1);
+    let mut bin_labels = bins.labels.clone();
+    bin_labels.resize(n_bins, 0);
     let n_cells = n_pings * n_bins;
 
     // Group the soundings of each cell: counting sort by cell index.
@@ -128,14 +133,13 @@ pub fn tensorize(pings: &[Ping], params: &GridParams) -> Gridded {
     let mut counts = vec![0u32; n_cells];
     let mut k = 0;
     for (m, ping) in pings.iter().enumerate() {
-        for beam in &ping.beams {
+        for _ in &ping.beams {
             let cell = bins.of[k].map(|i| (m * n_bins + i as usize) as u32);
             if let Some(c) = cell {
                 counts[c as usize] += 1;
             }
             cell_of.push(cell);
             k += 1;
-            let _ = beam;
         }
     }
     let mut start = vec![0usize; n_cells + 1];
@@ -214,12 +218,15 @@ pub fn tensorize(pings: &[Ping], params: &GridParams) -> Gridded {
         cell_of,
         representative,
         bin_width_m,
+        bin_labels,
     }
 }
 
 /// The bin of every sounding, and how to find a bin's centre.
 struct Bins {
     n_bins: usize,
+    /// Per bin, its label (see `Gridded::bin_labels`).
+    labels: Vec<i64>,
     /// Per sounding (input order), its bin or `None` if invalid.
     of: Vec<Option<u32>>,
     /// For across-track binning: the first bin's lower edge and the width.
@@ -264,6 +271,7 @@ fn assign_bins(pings: &[Ping], binning: Binning) -> (Bins, Option<f64>) {
             (
                 Bins {
                     n_bins: ids.len(),
+                    labels: ids.iter().map(|&id| i64::from(id)).collect(),
                     of,
                     across: None,
                 },
@@ -316,6 +324,7 @@ fn across_bins(pings: &[Ping], valid: &[bool], width_m: f64) -> (Bins, Option<f6
         return (
             Bins {
                 n_bins: 0,
+                labels: Vec::new(),
                 of,
                 across: None,
             },
@@ -327,11 +336,13 @@ fn across_bins(pings: &[Ping], valid: &[bool], width_m: f64) -> (Bins, Option<f6
     } else {
         1.0
     };
-    let span = hi - lo;
-    if span / width >= MAX_BINS as f64 {
-        width = span / (MAX_BINS as f64 - 1.0);
+    if (hi - lo) / width >= MAX_BINS as f64 - 2.0 {
+        width = (hi - lo) / (MAX_BINS as f64 - 2.0);
     }
-    let n_bins = ((span / width).floor() as usize + 1).min(MAX_BINS);
+    // Align the bins to multiples of the width so that blocks of one survey share bin edges.
+    let first = (lo / width).floor();
+    let lo = first * width;
+    let n_bins = (((hi - lo) / width).floor() as usize + 1).min(MAX_BINS);
     let of = across
         .iter()
         .zip(valid)
@@ -340,6 +351,7 @@ fn across_bins(pings: &[Ping], valid: &[bool], width_m: f64) -> (Bins, Option<f6
     (
         Bins {
             n_bins,
+            labels: (0..n_bins).map(|k| first as i64 + k as i64).collect(),
             of,
             across: Some((lo, width)),
         },
@@ -372,6 +384,7 @@ mod tests {
         assert_eq!((g.n_pings, g.n_bins), (2, 2));
         assert_eq!(g.mask, vec![true, true, true, false]);
         assert_eq!(g.cell_of, vec![Some(0), Some(1), Some(2)]);
+        assert_eq!(g.bin_labels, vec![5, 1_000_000]);
         assert_eq!(g.value(2, 1, 0), -12.0);
         assert_eq!(g.value(1, 1, 0), 1.0);
     }
@@ -416,7 +429,7 @@ mod tests {
                 pick: PickRule::Paper,
             },
         );
-        // Bin centre is 0.25 + 1.0 = 1.25: nearest is the sounding at 0.75; lowest is -30.
+        // Bins are aligned to the width: the centre is 1.0, nearest is the sounding at 0.75; lowest is -30.
         assert_eq!(paper.value(0, 0, 0), 0.75);
         assert_eq!(paper.value(2, 0, 0), -30.0);
         assert_eq!(paper.counts[0], 3);
@@ -437,6 +450,7 @@ mod tests {
         );
         assert_eq!(g.bin_width_m, Some(0.5));
         assert_eq!(g.n_bins, 11);
+        assert_eq!(g.bin_labels, (-5..=5).collect::<Vec<i64>>());
         assert!(g.mask.iter().all(|&m| m));
     }
 

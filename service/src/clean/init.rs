@@ -3,6 +3,12 @@
 //! of the mode-2 and mode-3 unfoldings, pad `A3` beyond its three columns with small random
 //! values, run one least-squares (ALS) sweep, and balance the column norms across the modes.
 //!
+//! Gross outliers are kept out of the start: a first pass marks cells that stand out from
+//! their 5 x 5 median ([`init_mask`]), a first start is fitted without them, the suspects are
+//! re-judged against that fit ([`refine_mask`]) and the final start is fitted to what is left.
+//! Without this the rank-R0 least-squares start fits the spikes and the variational iteration
+//! inherits them (measured on the planted property test: z RMSE up to 2 m instead of 0.02 m).
+//!
 //! A random start and the reference code's sqrt(s)-scaled vectors with N(0, 1) padding both fail
 //! in the measured prototype; R0 = 32 from this start is the most stable.
 
@@ -11,6 +17,13 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, Par, Side};
 use rand::{SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, StandardNormal};
+
+/// A start cell is a suspect when its residual exceeds this many robust standard deviations.
+const SUSPECT_SIGMAS: f64 = 5.0;
+
+/// Floor of the suspects' robust sigma (the data are robustly scaled), so that exact
+/// (noise-free) slices such as a swath's x do not mark every rounding error.
+const SIGMA_FLOOR: f64 = 1e-3;
 
 /// Scale of the random padding of the initial factors, relative to unit-norm columns.
 const PAD: f64 = 1e-2;
@@ -87,6 +100,53 @@ pub(crate) fn fill_holes(y: &Mat<f64>, mask: &[bool]) -> Mat<f64> {
         }
     }
     f
+}
+
+/// Marks observed cells whose value in any coordinate stands out from its 5 x 5 neighbourhood
+/// median by more than `SUSPECT_SIGMAS` robust standard deviations of such residuals: likely
+/// outliers, kept out of the data the initial factors are fitted to (and only of that data; the
+/// model itself decides on every entry). Without this, the rank-R0 least-squares start fits the
+/// spikes and the variational iteration inherits them.
+pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool]) -> Vec<bool> {
+    const HALF: usize = 2;
+    let (m_len, i_len) = (y[0].nrows(), y[0].ncols());
+    let mut keep = mask.to_vec();
+    let mut window: Vec<f64> = Vec::with_capacity((2 * HALF + 1).pow(2));
+    let mut resid = vec![0.0; m_len * i_len];
+    let mut abs: Vec<f64> = Vec::with_capacity(m_len * i_len);
+    for yc in y {
+        abs.clear();
+        for m in 0..m_len {
+            for i in 0..i_len {
+                let k = m * i_len + i;
+                if !mask[k] {
+                    continue;
+                }
+                window.clear();
+                for mm in m.saturating_sub(HALF)..(m + HALF + 1).min(m_len) {
+                    for ii in i.saturating_sub(HALF)..(i + HALF + 1).min(i_len) {
+                        if mask[mm * i_len + ii] {
+                            window.push(yc[(mm, ii)]);
+                        }
+                    }
+                }
+                let med = super::scale::median_in_place(&mut window);
+                resid[k] = yc[(m, i)] - med;
+                abs.push(resid[k].abs());
+            }
+        }
+        let sigma = (1.4826 * super::scale::median_in_place(&mut abs)).max(SIGMA_FLOOR);
+        for k in 0..m_len * i_len {
+            if mask[k] && resid[k].abs() > SUSPECT_SIGMAS * sigma {
+                keep[k] = false;
+            }
+        }
+    }
+    // A slice with nothing left to start from keeps its data.
+    if !keep.iter().any(|&k| k) {
+        return mask.to_vec();
+    }
+    keep
 }
 
 /// Leading `k` eigenvectors (columns, by decreasing eigenvalue) of the symmetric operator
@@ -258,8 +318,18 @@ pub(crate) fn initial_factors(f: &[Mat<f64>; 3], r: usize, seed: u64) -> InitFac
         }
     }
 
-    // One ALS sweep on the filled data: A1, then A2, then A3.
-    let mut a1 = {
+    // One ALS sweep on the filled data.
+    let mut a1 = Mat::<f64>::zeros(m_len, r);
+    als_sweep(f, &mut a1, &mut a2, &mut a3);
+    balance_columns(&mut a1, &mut a2, &mut a3);
+    InitFactors { a1, a2, a3 }
+}
+
+/// One ALS sweep on the filled slices `f`: `A1`, then `A2`, then `A3`, each the exact
+/// least-squares solve given the other two.
+fn als_sweep(f: &[Mat<f64>; 3], a1: &mut Mat<f64>, a2: &mut Mat<f64>, a3: &mut Mat<f64>) {
+    let (m_len, i_len, r) = (f[0].nrows(), f[0].ncols(), a2.ncols());
+    *a1 = {
         let mut b = Mat::<f64>::zeros(m_len, r);
         let mut tmp = Mat::<f64>::zeros(m_len, r);
         for (c, fc) in f.iter().enumerate() {
@@ -278,9 +348,9 @@ pub(crate) fn initial_factors(f: &[Mat<f64>; 3], r: usize, seed: u64) -> InitFac
                 }
             }
         }
-        solve_rows(&b, &hadamard_gram(&a3, &a2))
+        solve_rows(&b, &hadamard_gram(a3, a2))
     };
-    {
+    *a2 = {
         let mut b = Mat::<f64>::zeros(i_len, r);
         let mut tmp = Mat::<f64>::zeros(i_len, r);
         for (c, fc) in f.iter().enumerate() {
@@ -299,9 +369,9 @@ pub(crate) fn initial_factors(f: &[Mat<f64>; 3], r: usize, seed: u64) -> InitFac
                 }
             }
         }
-        a2 = solve_rows(&b, &hadamard_gram(&a3, &a1));
-    }
-    {
+        solve_rows(&b, &hadamard_gram(a3, a1))
+    };
+    *a3 = {
         let mut b = Mat::<f64>::zeros(3, r);
         let mut tmp = Mat::<f64>::zeros(m_len, r);
         for (c, fc) in f.iter().enumerate() {
@@ -317,10 +387,64 @@ pub(crate) fn initial_factors(f: &[Mat<f64>; 3], r: usize, seed: u64) -> InitFac
                 b[(c, j)] = (0..m_len).map(|m| a1[(m, j)] * tmp[(m, j)]).sum();
             }
         }
-        a3 = solve_rows(&b, &hadamard_gram(&a2, &a1));
+        solve_rows(&b, &hadamard_gram(a2, a1))
+    };
+}
+
+/// The start of rank `r` from the cells of `start`: the others (holes and suspects) filled
+/// from their neighbours, then [`initial_factors`].
+pub(crate) fn start_from(y: &[Mat<f64>; 3], start: &[bool], r: usize, seed: u64) -> InitFactors {
+    let filled: [Mat<f64>; 3] = std::array::from_fn(|c| fill_holes(&y[c], start));
+    initial_factors(&filled, r, seed)
+}
+
+/// Second pass of the suspect detector: observed cells whose residual against the initial
+/// low-rank fit `init` stands out by more than `SUSPECT_SIGMAS` robust standard deviations of
+/// that residual (per coordinate). Unlike the local median, the low-rank fit follows the
+/// relief, so crests and troughs are not mistaken for spikes.
+pub(crate) fn refine_mask(y: &[Mat<f64>; 3], mask: &[bool], init: &InitFactors) -> Vec<bool> {
+    let (m_len, i_len, r) = (y[0].nrows(), y[0].ncols(), init.a2.ncols());
+    let mut keep = mask.to_vec();
+    let mut scaled = Mat::<f64>::zeros(i_len, r);
+    let mut recon = Mat::<f64>::zeros(m_len, i_len);
+    let mut abs: Vec<f64> = Vec::with_capacity(m_len * i_len);
+    for (c, yc) in y.iter().enumerate() {
+        for j in 0..r {
+            let w = init.a3[(c, j)];
+            for i in 0..i_len {
+                scaled[(i, j)] = w * init.a2[(i, j)];
+            }
+        }
+        matmul(
+            recon.as_mut(),
+            Accum::Replace,
+            init.a1.as_ref(),
+            scaled.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        abs.clear();
+        for m in 0..m_len {
+            for i in 0..i_len {
+                if mask[m * i_len + i] {
+                    abs.push((yc[(m, i)] - recon[(m, i)]).abs());
+                }
+            }
+        }
+        let sigma = (1.4826 * super::scale::median_in_place(&mut abs)).max(SIGMA_FLOOR);
+        for m in 0..m_len {
+            for i in 0..i_len {
+                let k = m * i_len + i;
+                if mask[k] && (yc[(m, i)] - recon[(m, i)]).abs() > SUSPECT_SIGMAS * sigma {
+                    keep[k] = false;
+                }
+            }
+        }
     }
-    balance_columns(&mut a1, &mut a2, &mut a3);
-    InitFactors { a1, a2, a3 }
+    if !keep.iter().any(|&k| k) {
+        return mask.to_vec();
+    }
+    keep
 }
 
 /// Scales each component so that its three factor columns have equal norms (the product is

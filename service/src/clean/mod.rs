@@ -57,8 +57,14 @@ pub struct CleanParams {
     pub eb_start_iter: usize,
     /// Components whose energy falls below this fraction of the largest are pruned.
     pub prune_rel_energy: f64,
-    /// Floor of each noise variance, as a fraction of the coordinate's robust scale squared.
+    /// Floor of the z noise variance, as a fraction of z's robust scale squared.
     pub noise_var_floor: f64,
+    /// Floor of the x and y noise variances, as a fraction of their robust scale squared.
+    /// Horizontal positions are often exact on the grid (beam geometry without noise); with
+    /// nothing to bound their precision they dominate the likelihood and the iteration breeds
+    /// degenerate, mutually cancelling components instead of pruning them (measured: rank 23
+    /// instead of 10 on the reference scene at 1e-5, 13 at 1e-3, 10 at 3e-3 with z unchanged).
+    pub horizontal_var_floor: f64,
     /// A sounding is an outlier when `|<S>|` exceeds this many noise standard deviations.
     pub outlier_sigmas: f64,
     /// Model sparse outliers (`false` gives the non-robust BCPF baseline).
@@ -77,6 +83,7 @@ impl Default for CleanParams {
             eb_start_iter: 5,
             prune_rel_energy: 1e-6,
             noise_var_floor: 1e-5,
+            horizontal_var_floor: 1e-3,
             outlier_sigmas: 3.0,
             robust: true,
             seed: 0x5eed,
@@ -160,3 +167,6 @@ pub fn factorize(
     assert!(tensor.mask.len() == m * i, "mask must have m * i entries");
     vb::run(tensor, params, keep_going)
 }
+
+#[cfg(test)]
+mod proptests;

@@ -24,7 +24,7 @@ pub(crate) fn cholesky_in_place(r: usize, a: &mut [f64]) -> usize {
         for k in 0..j {
             d -= a[j * r + k] * a[j * r + k];
         }
-        if !(d > tiny) {
+        if d.is_nan() || d <= tiny {
             d = tiny;
             repaired += 1;
         }

@@ -13,7 +13,7 @@
 //!
 //! No buffer is allocated inside the loop; pruning shrinks the active rank within the buffers.
 
-use super::init::{fill_holes, initial_factors};
+use super::init::{init_mask, refine_mask, start_from};
 use super::scale::{Scale, robust_scale};
 use super::small::{
     cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place, packed_len,
@@ -62,7 +62,7 @@ struct Vb {
     h: Vec<f64>,
     lambda: Vec<f64>,
     tau: [f64; 3],
-    tau_max: f64,
+    tau_max: [f64; 3],
     a_gamma: f64,
     b_gamma: f64,
     robust: bool,
@@ -129,13 +129,24 @@ pub(super) fn run(
     });
 
     let r0 = params.init_rank.clamp(1, 64);
-    let filled: [Mat<f64>; 3] = std::array::from_fn(|c| fill_holes(&y[c], tensor.mask));
-    let init = initial_factors(&filled, r0, params.seed);
-    drop(filled);
+    // The start: suspects (by the local median) left out of a first fit, suspects re-judged
+    // against that fit (which follows the relief, so crests are not mistaken for spikes), and
+    // the final start fitted to the cells that are left.
+    let suspects = init_mask(&y, tensor.mask);
+    let first = start_from(&y, &suspects, r0, params.seed);
+    let start_mask = refine_mask(&y, tensor.mask, &first);
+    drop(first);
+    let init = start_from(&y, &start_mask, r0, params.seed);
 
     let mut vb = Vb::new(tensor.mask, y, init, r0, n_obs, params);
     vb.reconstruct_all();
-    vb.init_noise(params.noise_var_floor);
+    vb.init_noise(&start_mask);
+    if vb.robust {
+        // S starts at the residual of the suspects only, so the first factor update sees the
+        // data without its spikes (and the rest of S grows only where the data insist).
+        vb.init_outliers(&start_mask);
+        vb.update_outliers();
+    }
 
     let mut stop = StopReason::IterationCap;
     let mut iterations = 0;
@@ -218,7 +229,11 @@ impl Vb {
             h: vec![0.0; p0],
             lambda: vec![1.0; r0],
             tau: [1.0; 3],
-            tau_max: 1.0 / params.noise_var_floor.max(1e-300),
+            tau_max: [
+                1.0 / params.horizontal_var_floor.max(1e-300),
+                1.0 / params.horizontal_var_floor.max(1e-300),
+                1.0 / params.noise_var_floor.max(1e-300),
+            ],
             a_gamma: HYPER0,
             b_gamma: HYPER0,
             robust: params.robust,
@@ -232,19 +247,24 @@ impl Vb {
 
     /// Initial noise precisions from the residual of the initial fit (all entries, outliers
     /// included, so S starts small and grows only where the data ask for it).
-    fn init_noise(&mut self, floor: f64) {
+    fn init_noise(&mut self, mask: &[bool]) {
+        let n_obs = mask.iter().filter(|&&o| o).count().max(1);
         for c in 0..3 {
             let mut ss = 0.0;
             for ii in 0..self.i {
                 let (y, x) = (self.y[c].col_as_slice(ii), self.x[c].col_as_slice(ii));
                 for mm in 0..self.m {
-                    if self.mask[mm * self.i + ii] {
+                    if mask[mm * self.i + ii] {
                         ss += (y[mm] - x[mm]).powi(2);
                     }
                 }
             }
-            let var = (ss / self.n_obs as f64).max(floor);
-            self.tau[c] = (1.0 / var).min(self.tau_max);
+            let var = ss / n_obs as f64;
+            self.tau[c] = if var > 0.0 {
+                (1.0 / var).min(self.tau_max[c])
+            } else {
+                self.tau_max[c]
+            };
         }
     }
 
@@ -465,6 +485,30 @@ impl Vb {
     }
 
     /// Outlier means, variances and precisions on the observed entries, then `Ỹ`.
+    /// Initial outlier precisions: the start's suspects get the precision of their residual
+    /// (their S is free to take it), every other cell `GAMMA_START` times the noise precision
+    /// (its S starts near zero and grows only where the data insist).
+    fn init_outliers(&mut self, start: &[bool]) {
+        const GAMMA_START: f64 = 10.0;
+        for c in 0..3 {
+            let t = self.tau[c];
+            for ii in 0..self.i {
+                for mm in 0..self.m {
+                    let k = mm * self.i + ii;
+                    if !self.mask[k] {
+                        continue;
+                    }
+                    let r = self.y[c][(mm, ii)] - self.x[c][(mm, ii)];
+                    self.gamma[c][(mm, ii)] = if start[k] {
+                        GAMMA_START * t
+                    } else {
+                        1.0 / (r * r).max(1.0 / t)
+                    };
+                }
+            }
+        }
+    }
+
     fn update_outliers(&mut self) {
         let (ag, bg) = (self.a_gamma + 0.5, self.b_gamma);
         for c in 0..3 {
@@ -520,9 +564,9 @@ impl Vb {
             let denom = HYPER0 + 0.5 * (sq + var_x + var_s);
             let tau = (HYPER0 + 0.5 * self.n_obs as f64) / denom;
             self.tau[c] = if tau.is_finite() {
-                tau.min(self.tau_max)
+                tau.min(self.tau_max[c])
             } else {
-                self.tau_max
+                self.tau_max[c]
             };
         }
     }

@@ -1,0 +1,363 @@
+//! The CSV sounding format of the batch interface (DESIGN.md section 7): reading with errors that
+//! name the line and the column, and writing the cell and sounding tables.
+//!
+//! Input: a header with `ping,beam,x,y,z` (z elevation, positive up) or `ping,beam,x,y,depth`
+//! (positive down), optional `across` and `intensity`, in any order; one sounding per row.
+//! Outputs keep the input's vertical column name and sign.
+
+use super::{Soundings, Vertical};
+use std::io::{BufRead, Write};
+
+/// Why a CSV input could not be read. Each variant is one clear sentence for the user.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CsvReadError {
+    /// The input has no header line.
+    #[error("the file is empty: expected a header line such as `ping,beam,x,y,z`")]
+    Empty,
+    /// A required column is absent from the header.
+    #[error("the header has no `{0}` column (need ping, beam, x, y and z or depth)")]
+    MissingColumn(&'static str),
+    /// Both `z` and `depth` columns are present.
+    #[error("the header has both `z` and `depth`: keep one vertical column")]
+    BothVertical,
+    /// The same column name appears twice.
+    #[error("the header names the column `{0}` twice")]
+    DuplicateColumn(String),
+    /// A row has fewer fields than the header.
+    #[error("line {line}: {got} fields, the header has {expected}")]
+    ShortRow {
+        /// 1-based line number.
+        line: usize,
+        /// Fields in the header.
+        expected: usize,
+        /// Fields in the row.
+        got: usize,
+    },
+    /// A field is not a number.
+    #[error("line {line}: column `{column}` holds `{text}`, which is not a number")]
+    NotANumber {
+        /// 1-based line number.
+        line: usize,
+        /// Column name.
+        column: String,
+        /// The offending field, truncated.
+        text: String,
+    },
+    /// A ping or beam identifier is not a non-negative integer in range.
+    #[error(
+        "line {line}: column `{column}` holds `{text}`, which is not a whole number from 0 to {max}"
+    )]
+    BadId {
+        /// 1-based line number.
+        line: usize,
+        /// Column name.
+        column: &'static str,
+        /// The offending field, truncated.
+        text: String,
+        /// The largest identifier allowed.
+        max: u64,
+    },
+    /// The header is there but no sounding follows.
+    #[error("the file has a header but no soundings")]
+    NoRows,
+    /// Reading failed.
+    #[error("reading failed at line {line}")]
+    Io {
+        /// 1-based line number.
+        line: usize,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// Reads soundings from CSV text.
+pub fn read(input: impl BufRead) -> Result<Soundings, CsvReadError> {
+    let mut lines = input.lines().enumerate();
+    let header = loop {
+        match lines.next() {
+            None => return Err(CsvReadError::Empty),
+            Some((n, line)) => {
+                let line = line.map_err(|source| CsvReadError::Io {
+                    line: n + 1,
+                    source,
+                })?;
+                let line = line.trim_start_matches('\u{feff}');
+                if !line.trim().is_empty() {
+                    break line.to_string();
+                }
+            }
+        }
+    };
+    let names: Vec<String> = header
+        .split(',')
+        .map(|s| s.trim().to_ascii_lowercase())
+        .collect();
+    for (k, n) in names.iter().enumerate() {
+        if names[..k].contains(n) {
+            return Err(CsvReadError::DuplicateColumn(n.clone()));
+        }
+    }
+    let col = |name: &str| names.iter().position(|n| n == name);
+    let need = |name: &'static str| col(name).ok_or(CsvReadError::MissingColumn(name));
+    let (c_ping, c_beam, c_x, c_y) = (need("ping")?, need("beam")?, need("x")?, need("y")?);
+    let (c_vert, vertical) = match (col("z"), col("depth")) {
+        (Some(_), Some(_)) => return Err(CsvReadError::BothVertical),
+        (Some(c), None) => (c, Vertical::Elevation),
+        (None, Some(c)) => (c, Vertical::Depth),
+        (None, None) => return Err(CsvReadError::MissingColumn("z")),
+    };
+    let (c_across, c_intensity) = (col("across"), col("intensity"));
+
+    let mut out = Soundings {
+        vertical,
+        ..Soundings::default()
+    };
+    for (n, line) in lines {
+        let line_no = n + 1;
+        let line = line.map_err(|source| CsvReadError::Io {
+            line: line_no,
+            source,
+        })?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        if fields.len() < names.len() {
+            return Err(CsvReadError::ShortRow {
+                line: line_no,
+                expected: names.len(),
+                got: fields.len(),
+            });
+        }
+        let num = |c: usize| -> Result<f64, CsvReadError> {
+            parse_number(fields[c]).ok_or_else(|| CsvReadError::NotANumber {
+                line: line_no,
+                column: names[c].clone(),
+                text: truncate(fields[c]),
+            })
+        };
+        let id = |c: usize, column: &'static str, max: u64| -> Result<u64, CsvReadError> {
+            parse_id(fields[c], max).ok_or_else(|| CsvReadError::BadId {
+                line: line_no,
+                column,
+                text: truncate(fields[c]),
+                max,
+            })
+        };
+        out.ping.push(id(c_ping, "ping", u64::MAX)?);
+        out.beam
+            .push(id(c_beam, "beam", u64::from(u32::MAX))? as u32);
+        let v = num(c_vert)?;
+        out.xyz.push([
+            num(c_x)?,
+            num(c_y)?,
+            if vertical == Vertical::Depth { -v } else { v },
+        ]);
+        out.across.push(c_across.map(num).transpose()?);
+        out.intensity
+            .push(c_intensity.map(num).transpose()?.unwrap_or(0.0));
+    }
+    if out.ping.is_empty() {
+        return Err(CsvReadError::NoRows);
+    }
+    Ok(out)
+}
+
+/// Parses a number; `nan`, `inf` and the like are numbers (the sounding is judged invalid later).
+fn parse_number(s: &str) -> Option<f64> {
+    s.parse::<f64>().ok()
+}
+
+/// Parses a non-negative whole number up to `max`, also written as a float (`1e9`, `12.0`).
+fn parse_id(s: &str, max: u64) -> Option<u64> {
+    if let Ok(v) = s.parse::<u64>() {
+        return (v <= max).then_some(v);
+    }
+    let f = s.parse::<f64>().ok()?;
+    (f.is_finite() && f >= 0.0 && f.fract() == 0.0 && f <= max as f64 && f < 1.8e19)
+        .then_some(f as u64)
+}
+
+fn truncate(s: &str) -> String {
+    s.chars().take(40).collect()
+}
+
+/// The name of the vertical column for a convention.
+fn vertical_name(v: Vertical) -> &'static str {
+    match v {
+        Vertical::Elevation => "z",
+        Vertical::Depth => "depth",
+    }
+}
+
+/// The value written in the vertical column for an elevation.
+fn vertical_value(v: Vertical, z: f64) -> f64 {
+    match v {
+        Vertical::Elevation => z,
+        Vertical::Depth => -z,
+    }
+}
+
+/// One output cell row.
+pub struct CellRow {
+    /// Ping identifier from the input.
+    pub ping: u64,
+    /// Bin label.
+    pub bin: i64,
+    /// Cleaned world position, elevation positive up.
+    pub xyz: [f64; 3],
+    /// Predictive sigma of z, metres.
+    pub sigma_z: f64,
+    /// Cell class name.
+    pub class: &'static str,
+}
+
+/// Writes the cells table.
+pub fn write_cells(
+    mut w: impl Write,
+    vertical: Vertical,
+    rows: impl Iterator<Item = CellRow>,
+) -> std::io::Result<()> {
+    writeln!(w, "ping,bin,x,y,{},sigma_z,class", vertical_name(vertical))?;
+    for r in rows {
+        writeln!(
+            w,
+            "{},{},{:.4},{:.4},{:.4},{:.4},{}",
+            r.ping,
+            r.bin,
+            r.xyz[0],
+            r.xyz[1],
+            vertical_value(vertical, r.xyz[2]),
+            r.sigma_z,
+            r.class
+        )?;
+    }
+    Ok(())
+}
+
+/// One output sounding row.
+pub struct SoundingRow {
+    /// Ping identifier from the input.
+    pub ping: u64,
+    /// Beam identifier from the input.
+    pub beam: u32,
+    /// The input position, elevation positive up.
+    pub xyz: [f64; 3],
+    /// Verdict name.
+    pub flag: &'static str,
+    /// Signed vertical residual, metres (positive: above the surface).
+    pub residual_m: f64,
+    /// The residual in predictive sigmas.
+    pub residual_sigma: f64,
+}
+
+/// Writes the soundings table.
+pub fn write_soundings(
+    mut w: impl Write,
+    vertical: Vertical,
+    rows: impl Iterator<Item = SoundingRow>,
+) -> std::io::Result<()> {
+    writeln!(
+        w,
+        "ping,beam,x,y,{},flag,residual_m,residual_sigma",
+        vertical_name(vertical)
+    )?;
+    for r in rows {
+        writeln!(
+            w,
+            "{},{},{},{},{},{},{:.4},{:.3}",
+            r.ping,
+            r.beam,
+            r.xyz[0],
+            r.xyz[1],
+            vertical_value(vertical, r.xyz[2]),
+            r.flag,
+            r.residual_m,
+            r.residual_sigma
+        )?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[track_caller]
+    fn check_err(text: &str, expected: &str) {
+        let err = read(text.as_bytes()).err().map(|e| e.to_string());
+        assert_eq!(err.as_deref(), Some(expected));
+    }
+
+    #[test]
+    fn reads_depth_and_extra_columns_in_any_order() {
+        let s = read("beam,ping,depth,x,y,intensity\n3,7,20.5,1,2,9\n".as_bytes()).unwrap();
+        assert_eq!(s.vertical, Vertical::Depth);
+        assert_eq!((s.ping[0], s.beam[0]), (7, 3));
+        assert_eq!(s.xyz[0], [1.0, 2.0, -20.5]);
+        assert_eq!(s.intensity[0], 9.0);
+        assert_eq!(s.across[0], None);
+    }
+
+    #[test]
+    fn bad_input_gets_one_clear_sentence() {
+        check_err(
+            "",
+            "the file is empty: expected a header line such as `ping,beam,x,y,z`",
+        );
+        check_err(
+            "ping,beam,x,z\n",
+            "the header has no `y` column (need ping, beam, x, y and z or depth)",
+        );
+        check_err(
+            "ping,beam,x,y,z\n",
+            "the file has a header but no soundings",
+        );
+        check_err(
+            "ping,beam,x,y,z\n0,0,1,2\n",
+            "line 2: 4 fields, the header has 5",
+        );
+        check_err(
+            "ping,beam,x,y,z\n0,0,1,2,3\n0,1,1,abc,3\n",
+            "line 3: column `y` holds `abc`, which is not a number",
+        );
+        check_err(
+            "ping,beam,x,y,z\n-1,0,1,2,3\n",
+            "line 2: column `ping` holds `-1`, which is not a whole number from 0 to 18446744073709551615",
+        );
+        check_err(
+            "ping,beam,x,y,z,depth\n",
+            "the header has both `z` and `depth`: keep one vertical column",
+        );
+    }
+
+    #[test]
+    fn non_finite_values_are_read_not_refused() {
+        let s = read("ping,beam,x,y,z\n1e9,0,nan,2,inf\n".as_bytes()).unwrap();
+        assert_eq!(s.ping[0], 1_000_000_000);
+        assert!(s.xyz[0][0].is_nan());
+    }
+
+    #[test]
+    fn writers_keep_the_vertical_convention() {
+        let mut buf = Vec::new();
+        write_cells(
+            &mut buf,
+            Vertical::Depth,
+            std::iter::once(CellRow {
+                ping: 1,
+                bin: -2,
+                xyz: [1.0, 2.0, -20.0],
+                sigma_z: 0.05,
+                class: "kept",
+            }),
+        )
+        .unwrap();
+        assert_eq!(
+            String::from_utf8(buf).unwrap(),
+            "ping,bin,x,y,depth,sigma_z,class\n1,-2,1.0000,2.0000,20.0000,0.0500,kept\n"
+        );
+    }
+}

@@ -477,3 +477,76 @@ fn no_ping_is_lost_across_a_stop() {
         "every ping in exactly one tile"
     );
 }
+
+#[test]
+fn malformed_frames_from_a_foreign_publisher_are_rejected_and_counted() {
+    use iceoryx2::prelude::*;
+    use shared::wire::{Beam, MAX_BEAMS, PingHeader};
+    let p = TestPipeline::new("malformed");
+    let ipc = IpcConfig::with_prefix(&p.prefix);
+    let mut status = StatusSubscriber::create(&ipc, "test-status").unwrap();
+    let config = p.service_config(24, 4);
+    let mut service = service_with(&p, &config);
+    wait_status(&mut status, "the service's first status", |_| true);
+
+    // A raw iceoryx2 publisher that, unlike `PingPublisher`, writes whatever header it likes
+    // and may loan more beams than a frame may hold.
+    let node = NodeBuilder::new()
+        .config(&ipc.iceoryx2_config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let frames = ServiceName::new(&ipc.service_name(shared::topics::FRAMES)).unwrap();
+    let publisher = node
+        .service_builder(&frames)
+        .publish_subscribe::<[Beam]>()
+        .user_header::<PingHeader>()
+        .open()
+        .unwrap()
+        .publisher_builder()
+        .initial_max_slice_len(MAX_BEAMS + 1)
+        .create()
+        .unwrap();
+    let notifier = node
+        .service_builder(&frames)
+        .event()
+        .open()
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    let send = |header: PingHeader, n_slice: usize| {
+        let beams: Vec<Beam> = (0..n_slice).map(|b| Driver::beams(0)[b % 16]).collect();
+        let mut sample = publisher.loan_slice_uninit(n_slice).unwrap();
+        *sample.user_header_mut() = header;
+        sample.write_from_slice(&beams).send().unwrap();
+        notifier.notify().unwrap();
+    };
+    let good = |seq: u64| {
+        let mut h = shared::ping::header(0xF0, seq, 1_000 + seq, [500_000.0, 4.0e6, 0.0]);
+        h.n_beams = 16;
+        h
+    };
+    let mut wrong_version = good(0);
+    wrong_version.layout_version = 99;
+    send(wrong_version, 16);
+    let mut wrong_count = good(0);
+    wrong_count.n_beams = 7; // the slice holds 16
+    send(wrong_count, 16);
+    send(good(0), 16);
+    let mut too_many = good(1);
+    too_many.n_beams = (MAX_BEAMS + 1) as u32;
+    send(too_many, MAX_BEAMS + 1);
+    send(good(1), 16);
+
+    let s = wait_status(&mut status, "every frame accounted for", |s| {
+        s.pings_received == 5 && accounted(s) == 5
+    });
+    assert_eq!(s.rejected_malformed, 3, "{s:?}");
+    assert_eq!(s.pings_in_tiles, 2, "{s:?}");
+    assert_eq!(
+        (s.rejected_out_of_order, s.sequence_gaps, s.sessions),
+        (0, 0, 1),
+        "{s:?}"
+    );
+    assert!(service.stop(LONG).is_some_and(|s| s.success()));
+}

@@ -59,6 +59,8 @@ struct Vb {
     tmp_mr: Mat<f64>,
     s_mean: [Mat<f64>; 3],
     gamma: [Mat<f64>; 3],
+    /// `Σ_Ω Var S_c` from the last outlier update.
+    var_s_sum: [f64; 3],
     h: Vec<f64>,
     lambda: Vec<f64>,
     tau: [f64; 3],
@@ -226,6 +228,7 @@ impl Vb {
             tmp_mr: Mat::zeros(m, r0),
             s_mean: std::array::from_fn(|_| zeros_mi()),
             gamma: std::array::from_fn(|_| Mat::from_fn(m, i, |_, _| 1.0)),
+            var_s_sum: [0.0; 3],
             h: vec![0.0; p0],
             lambda: vec![1.0; r0],
             tau: [1.0; 3],
@@ -509,24 +512,33 @@ impl Vb {
         }
     }
 
+    /// Outlier means, variances and precisions on the observed entries, then `Ỹ`; also the
+    /// sums of `Var S` per coordinate for the noise update.
     fn update_outliers(&mut self) {
         let (ag, bg) = (self.a_gamma + 0.5, self.b_gamma);
         for c in 0..3 {
             let t = self.tau[c];
+            let mut var_sum = 0.0;
             for ii in 0..self.i {
-                for mm in 0..self.m {
-                    if !self.mask[mm * self.i + ii] {
-                        continue;
-                    }
-                    let g = self.gamma[c][(mm, ii)];
-                    let var = 1.0 / (g + t);
-                    let y = self.y[c][(mm, ii)];
-                    let s = t * var * (y - self.x[c][(mm, ii)]);
-                    self.s_mean[c][(mm, ii)] = s;
-                    self.gamma[c][(mm, ii)] = ag / (bg + 0.5 * (s * s + var));
-                    self.yt[c][(mm, ii)] = y - s;
+                // Column-major and branch-free: `o` is 1 on the mask, 0 off it, and `y` is 0
+                // off it, so off-mask entries get s = 0, Ỹ = 0 and keep their γ.
+                let o = self.o.col_as_slice(ii);
+                let y = self.y[c].col_as_slice(ii);
+                let x = self.x[c].col_as_slice(ii);
+                let sm = self.s_mean[c].col_as_slice_mut(ii);
+                let g = self.gamma[c].col_as_slice_mut(ii);
+                let yt = self.yt[c].col_as_slice_mut(ii);
+                for mm in 0..o.len() {
+                    let var = 1.0 / (g[mm] + t);
+                    let s = o[mm] * t * var * (y[mm] - x[mm]);
+                    sm[mm] = s;
+                    let g_new = ag / (bg + 0.5 * (s * s + var));
+                    g[mm] += o[mm] * (g_new - g[mm]);
+                    yt[mm] = y[mm] - s;
+                    var_sum += o[mm] * var;
                 }
             }
+            self.var_s_sum[c] = var_sum;
         }
     }
 
@@ -535,23 +547,21 @@ impl Vb {
     fn update_noise(&mut self) {
         let r = self.r;
         for c in 0..3 {
-            let t = self.tau[c];
-            let (mut sq, mut x2, mut var_s) = (0.0, 0.0, 0.0);
+            let (mut sq, mut x2) = (0.0, 0.0);
             for ii in 0..self.i {
-                for mm in 0..self.m {
-                    if !self.mask[mm * self.i + ii] {
-                        continue;
-                    }
-                    let x = self.x[c][(mm, ii)];
-                    let s = self.s_mean[c][(mm, ii)];
-                    let e = self.y[c][(mm, ii)] - x - s;
+                let o = self.o.col_as_slice(ii);
+                let y = self.y[c].col_as_slice(ii);
+                let xs = self.x[c].col_as_slice(ii);
+                let sm = self.s_mean[c].col_as_slice(ii);
+                for mm in 0..o.len() {
+                    let x = o[mm] * xs[mm];
+                    let e = y[mm] - x - sm[mm];
                     sq += e * e;
                     x2 += x * x;
-                    if self.robust {
-                        var_s += 1.0 / (self.gamma_prev(c, mm, ii) + t);
-                    }
                 }
             }
+            // `Var S` as it was when `⟨S⟩` was computed, summed by `update_outliers`.
+            let var_s = if self.robust { self.var_s_sum[c] } else { 0.0 };
             let mut ex2 = 0.0;
             for a in 0..r {
                 for b in a..r {
@@ -568,23 +578,6 @@ impl Vb {
             } else {
                 self.tau_max[c]
             };
-        }
-    }
-
-    /// The precision that produced the current `Var S` of an entry. `update_outliers` has
-    /// already replaced `γ` with its new value, so invert that update: `Var S = 1 / (γ_old + τ)`
-    /// is recovered from `⟨S⟩` and the residual, `⟨S⟩ = τ Var S (y − x)`.
-    fn gamma_prev(&self, c: usize, mm: usize, ii: usize) -> f64 {
-        let resid = self.y[c][(mm, ii)] - self.x[c][(mm, ii)];
-        let s = self.s_mean[c][(mm, ii)];
-        let t = self.tau[c];
-        if resid.abs() > 1e-300 && s.abs() > 1e-300 {
-            // s = t / (g + t) * resid  =>  g + t = t * resid / s.
-            (t * resid / s - t).max(0.0)
-        } else {
-            // ⟨S⟩ = 0 only if the residual is 0: Var S is then 1 / (γ + τ) with the new γ,
-            // a negligible difference in a sum over the whole slice.
-            self.gamma[c][(mm, ii)]
         }
     }
 
@@ -616,24 +609,21 @@ impl Vb {
     /// `b = a / mean γ`, and `ln a − ψ(a) = ln(mean γ) − mean(ψ(a_N) − ln b_N)`.
     fn update_outlier_prior(&mut self) {
         let a_n = self.a_gamma + 0.5;
-        let (mut sum_g, mut sum_ln_b, mut n) = (0.0, 0.0, 0usize);
-        for c in 0..3 {
-            for ii in 0..self.i {
-                for mm in 0..self.m {
-                    if !self.mask[mm * self.i + ii] {
-                        continue;
-                    }
-                    let g = self.gamma[c][(mm, ii)];
-                    // γ = a_N / b_N  =>  ln b_N = ln a_N − ln γ.
-                    sum_g += g;
-                    sum_ln_b += a_n.ln() - g.ln();
-                    n += 1;
-                }
-            }
-        }
+        let n = 3 * self.n_obs;
         if n == 0 {
             return;
         }
+        let (mut sum_g, mut sum_ln_g) = (0.0, 0.0);
+        for c in 0..3 {
+            for ii in 0..self.i {
+                let o = self.o.col_as_slice(ii);
+                let g = self.gamma[c].col_as_slice(ii);
+                sum_g += o.iter().zip(g).map(|(o, g)| o * g).sum::<f64>();
+                sum_ln_g += sum_ln_masked(o, g);
+            }
+        }
+        // γ = a_N / b_N  =>  ln b_N = ln a_N − ln γ.
+        let sum_ln_b = n as f64 * a_n.ln() - sum_ln_g;
         let mean_g = sum_g / n as f64;
         let mean_ln_g = digamma(a_n) - sum_ln_b / n as f64;
         if let Some(a) = gamma_shape_mle(mean_g.ln() - mean_ln_g) {
@@ -793,4 +783,26 @@ impl Vb {
 /// Maps a non-finite value (only possible after an overflow on absurd input) to 0.
 fn sanitize(v: f64) -> f64 {
     if v.is_finite() { v } else { 0.0 }
+}
+
+/// `Σ ln g` over the entries where `o` is 1, with one `ln` per 32 entries: the mantissas are
+/// multiplied (32 factors in [1, 2) cannot overflow) and the exponents summed exactly.
+fn sum_ln_masked(o: &[f64], g: &[f64]) -> f64 {
+    let (mut total, mut exp_sum) = (0.0, 0i64);
+    for (oc, gc) in o.chunks(32).zip(g.chunks(32)) {
+        let mut prod = 1.0f64;
+        for (&o, &g) in oc.iter().zip(gc) {
+            // 1 off the mask (and for a non-normal γ, which the update never produces).
+            let v = if o != 0.0 && g.is_normal() && g > 0.0 {
+                g
+            } else {
+                1.0
+            };
+            let bits = v.to_bits();
+            exp_sum += ((bits >> 52) & 0x7ff) as i64 - 1023;
+            prod *= f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
+        }
+        total += prod.ln();
+    }
+    total + exp_sum as f64 * std::f64::consts::LN_2
 }

@@ -99,7 +99,28 @@ fn run() -> Result<()> {
         }
     }
     let out = out.context("--out DIR is required")?;
-    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+    // The children run from a private copy of this binary: a rebuild of the shared target
+    // directory during the run (other builds share it) must not pull the executable away.
+    let exe = std::env::temp_dir().join(format!("swathclean-bench-{}", std::process::id()));
+    std::fs::copy(std::env::current_exe()?, &exe).context("copying the benchmark binary")?;
+    let _ = CHILD_EXE.set(exe.clone());
+    let result = run_measured(quick, &out);
+    let _ = std::fs::remove_file(&exe);
+    result
+}
+
+/// The executable the child processes run (a private copy of this binary).
+static CHILD_EXE: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+
+fn child_exe() -> Result<PathBuf> {
+    match CHILD_EXE.get() {
+        Some(p) => Ok(p.clone()),
+        None => Ok(std::env::current_exe()?),
+    }
+}
+
+fn run_measured(quick: bool, out: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
     let started = Instant::now();
     let report = Report::measure(quick)?;
     let (md, js) = report.render(started.elapsed().as_secs_f64());
@@ -124,7 +145,7 @@ fn load1() -> f64 {
 
 /// Runs `job` in a child process of this binary and parses its result.
 fn solve_in_child(job: &SolveJob) -> Result<SolveResult> {
-    let exe = std::env::current_exe()?;
+    let exe = child_exe()?;
     let t = Instant::now();
     let output = Command::new(exe)
         .arg("__solve")
@@ -302,7 +323,7 @@ impl Report {
             });
         }
 
-        let exe = std::env::current_exe()?;
+        let exe = child_exe()?;
         let pid = std::process::id();
         load.push(("ipc", load1()));
         eprintln!("ipc: frames and raw iceoryx2 ping-pong, interleaved at {RATE_HZ} Hz:");

@@ -550,3 +550,47 @@ fn malformed_frames_from_a_foreign_publisher_are_rejected_and_counted() {
     );
     assert!(service.stop(LONG).is_some_and(|s| s.success()));
 }
+
+#[test]
+fn a_killed_driver_is_noticed_and_a_restarted_one_resumes() {
+    let p = TestPipeline::new("killed");
+    let mut status =
+        StatusSubscriber::create(&IpcConfig::with_prefix(&p.prefix), "test-status").unwrap();
+    let mut service = service(&p);
+    wait_status(&mut status, "the service's first status", |_| true);
+    // Paced, so that it is killed in the middle of a block (blocks of 48 overlapping by 8);
+    // at 10 Hz the 100 pings after the 60th leave the test 10 s to act.
+    let mut first = sonar(&p, "10", 0);
+    let before = wait_status(&mut status, "pings in the second block", |s| {
+        s.pings_received >= 60
+    });
+    assert!(
+        before.pings_received < PINGS as u64,
+        "killed before the end: {before:?}"
+    );
+    first.kill();
+    // The partial block is flushed (silence deadline or dead-node event): nothing pending.
+    let flushed = wait_status(&mut status, "the partial block flushed", |s| {
+        s.pings_received > 0 && s.pings_in_tiles == s.pings_received
+    });
+    assert_eq!(accounted(&flushed), flushed.pings_received, "{flushed:?}");
+
+    // A restarted driver: a new session whose sequence starts again at 0.
+    let mut second = sonar(&p, "max", 0);
+    assert!(second.wait(LONG).success());
+    let last = wait_status(&mut status, "the new session's pings in tiles", |s| {
+        s.pings_in_tiles == flushed.pings_received + PINGS as u64
+    });
+    assert_eq!(last.sessions, 2, "{last:?}");
+    assert_eq!(
+        last.pings_received,
+        flushed.pings_received + PINGS as u64,
+        "{last:?}"
+    );
+    assert_eq!(
+        last.rejected_out_of_order + last.rejected_malformed + last.dropped_overload,
+        0
+    );
+    assert_eq!(last.sequence_gaps, 0, "{last:?}");
+    assert!(service.stop(LONG).is_some_and(|s| s.success()));
+}

@@ -153,6 +153,14 @@ impl ChildGuard {
         }
     }
 
+    /// SIGKILL (a crash, no clean-up of its own) and reap, so that its node is seen dead.
+    pub fn kill(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+
     /// Sends SIGTERM and returns at once (use `wait` to reap).
     pub fn terminate(&self) {
         if let Some(child) = &self.child {

@@ -21,10 +21,6 @@ use rand_distr::{Distribution, StandardNormal};
 /// A start cell is a suspect when its residual exceeds this many robust standard deviations.
 const SUSPECT_SIGMAS: f64 = 5.0;
 
-/// Floor of the suspects' robust sigma (the data are robustly scaled), so that exact
-/// (noise-free) slices such as a swath's x do not mark every rounding error.
-const SIGMA_FLOOR: f64 = 1e-3;
-
 /// Scale of the random padding of the initial factors, relative to unit-norm columns.
 const PAD: f64 = 1e-2;
 
@@ -103,18 +99,20 @@ pub(crate) fn fill_holes(y: &Mat<f64>, mask: &[bool]) -> Mat<f64> {
 }
 
 /// Marks observed cells whose value in any coordinate stands out from its 5 x 5 neighbourhood
-/// median by more than `SUSPECT_SIGMAS` robust standard deviations of such residuals: likely
+/// median by more than `SUSPECT_SIGMAS` robust standard deviations of such residuals (never
+/// less than `floor`, the model's own noise floor per coordinate in scaled units: a window cut
+/// by the block's edge sees a ramp's slope, which is no spike): likely
 /// outliers, kept out of the data the initial factors are fitted to (and only of that data; the
 /// model itself decides on every entry). Without this, the rank-R0 least-squares start fits the
 /// spikes and the variational iteration inherits them.
-pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool]) -> Vec<bool> {
+pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool], floor: [f64; 3]) -> Vec<bool> {
     const HALF: usize = 2;
     let (m_len, i_len) = (y[0].nrows(), y[0].ncols());
     let mut keep = mask.to_vec();
     let mut window: Vec<f64> = Vec::with_capacity((2 * HALF + 1).pow(2));
     let mut resid = vec![0.0; m_len * i_len];
     let mut abs: Vec<f64> = Vec::with_capacity(m_len * i_len);
-    for yc in y {
+    for (c, yc) in y.iter().enumerate() {
         abs.clear();
         for m in 0..m_len {
             for i in 0..i_len {
@@ -135,7 +133,7 @@ pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool]) -> Vec<bool> {
                 abs.push(resid[k].abs());
             }
         }
-        let sigma = (1.4826 * super::scale::median_in_place(&mut abs)).max(SIGMA_FLOOR);
+        let sigma = (1.4826 * super::scale::median_in_place(&mut abs)).max(floor[c]);
         for k in 0..m_len * i_len {
             if mask[k] && resid[k].abs() > SUSPECT_SIGMAS * sigma {
                 keep[k] = false;
@@ -401,8 +399,13 @@ pub(crate) fn start_from(y: &[Mat<f64>; 3], start: &[bool], r: usize, seed: u64)
 /// Second pass of the suspect detector: observed cells whose residual against the initial
 /// low-rank fit `init` stands out by more than `SUSPECT_SIGMAS` robust standard deviations of
 /// that residual (per coordinate). Unlike the local median, the low-rank fit follows the
-/// relief, so crests and troughs are not mistaken for spikes.
-pub(crate) fn refine_mask(y: &[Mat<f64>; 3], mask: &[bool], init: &InitFactors) -> Vec<bool> {
+/// relief, so crests and troughs are not mistaken for spikes. `floor` as in [`init_mask`].
+pub(crate) fn refine_mask(
+    y: &[Mat<f64>; 3],
+    mask: &[bool],
+    init: &InitFactors,
+    floor: [f64; 3],
+) -> Vec<bool> {
     let (m_len, i_len, r) = (y[0].nrows(), y[0].ncols(), init.a2.ncols());
     let mut keep = mask.to_vec();
     let mut scaled = Mat::<f64>::zeros(i_len, r);
@@ -431,7 +434,7 @@ pub(crate) fn refine_mask(y: &[Mat<f64>; 3], mask: &[bool], init: &InitFactors) 
                 }
             }
         }
-        let sigma = (1.4826 * super::scale::median_in_place(&mut abs)).max(SIGMA_FLOOR);
+        let sigma = (1.4826 * super::scale::median_in_place(&mut abs)).max(floor[c]);
         for m in 0..m_len {
             for i in 0..i_len {
                 let k = m * i_len + i;

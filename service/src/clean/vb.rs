@@ -134,9 +134,14 @@ pub(super) fn run(
     // The start: suspects (by the local median) left out of a first fit, suspects re-judged
     // against that fit (which follows the relief, so crests are not mistaken for spikes), and
     // the final start fitted to the cells that are left.
-    let suspects = init_mask(&y, tensor.mask);
+    let floor = [
+        params.horizontal_var_floor.sqrt(),
+        params.horizontal_var_floor.sqrt(),
+        params.noise_var_floor.sqrt(),
+    ];
+    let suspects = init_mask(&y, tensor.mask, floor);
     let first = start_from(&y, &suspects, r0, params.seed);
-    let start_mask = refine_mask(&y, tensor.mask, &first);
+    let start_mask = refine_mask(&y, tensor.mask, &first, floor);
     drop(first);
     let init = start_from(&y, &start_mask, r0, params.seed);
 

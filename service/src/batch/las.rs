@@ -1460,6 +1460,12 @@ mod tests {
     }
 
     proptest! {
+        // A fixed seed, so every run and machine tries the same cases (STYLE: seeded randomness).
+        #![proptest_config(ProptestConfig {
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x1a5),
+            ..ProptestConfig::default()
+        })]
+
         #[test]
         fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..1200)) {
             let _ = read_bytes(&bytes);

@@ -744,10 +744,31 @@ impl Vb {
         let mut outlier = vec![false; 3 * n_cells];
         let mut var_x_z = vec![0.0; n_cells];
         let mut noise_var = [0.0; 3];
+        let mut column: Vec<f64> = Vec::with_capacity(m);
         for c in 0..3 {
             let sc = scales[c];
             let sd = (1.0 / self.tau[c]).sqrt();
             noise_var[c] = sc.scale * sc.scale / self.tau[c];
+            // The verdict's sigma per across-track bin: never below the robust spread of that
+            // bin's residuals. Range noise grows across the swath while the model has one
+            // precision per coordinate, and where the sparse term has absorbed the outer
+            // beams' noise that precision is too high (measured on a simulated noise-above
+            // scene: sigma_z 0.022 m instead of about 0.07, 21 % of the seafloor rejected).
+            let bin_sd: Vec<f64> = (0..i)
+                .map(|ii| {
+                    column.clear();
+                    column.extend(
+                        (0..m)
+                            .filter(|&mm| self.mask[mm * i + ii])
+                            .map(|mm| (self.y[c][(mm, ii)] - self.x[c][(mm, ii)]).abs()),
+                    );
+                    if column.is_empty() {
+                        sd
+                    } else {
+                        sd.max(1.4826 * super::scale::median_in_place(&mut column))
+                    }
+                })
+                .collect();
             for mm in 0..m {
                 for ii in 0..i {
                     let k = mm * i + ii;
@@ -756,7 +777,7 @@ impl Vb {
                     if self.mask[k] {
                         let sv = self.s_mean[c][(mm, ii)];
                         s[c * n_cells + k] = sanitize(sv * sc.scale);
-                        outlier[c * n_cells + k] = sv.abs() > outlier_sigmas * sd;
+                        outlier[c * n_cells + k] = sv.abs() > outlier_sigmas * bin_sd[ii];
                     }
                     if c == 2 {
                         let var = (ex2[(mm, ii)] - xv * xv).max(0.0);

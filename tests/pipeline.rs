@@ -594,3 +594,84 @@ fn a_killed_driver_is_noticed_and_a_restarted_one_resumes() {
     assert_eq!(last.sequence_gaps, 0, "{last:?}");
     assert!(service.stop(LONG).is_some_and(|s| s.success()));
 }
+
+#[test]
+fn a_recorded_run_replays_to_the_same_tiles() {
+    // Live: sonar -> service + recorder -> tap.
+    let live = TestPipeline::new("record");
+    let log = live.path("pings.log");
+    let mut service_live = service(&live);
+    let mut recorder = ChildGuard::spawn(
+        "recorder",
+        SERVICE,
+        &args(&[
+            "record",
+            "--out",
+            log.to_str().unwrap(),
+            "--prefix",
+            &live.prefix,
+            "--max-pings",
+            &PINGS.to_string(),
+        ]),
+        &live.dir,
+    );
+    // The recorder logs "recording" once its frames subscriber exists.
+    wait_for("the recorder to subscribe", LONG, || {
+        std::fs::read_to_string(live.path("recorder.log")).is_ok_and(|l| l.contains("recording"))
+    });
+    let mut tap_live = tap(&live, "tap", &[]);
+    let mut sonar = sonar(&live, "100", 1);
+    assert!(sonar.wait(LONG).success());
+    assert!(
+        recorder.wait(LONG).success(),
+        "the recorder stops after --max-pings"
+    );
+    assert!(tap_live.wait(LONG).success());
+    assert!(service_live.stop(LONG).is_some_and(|s| s.success()));
+    let recorded = std::fs::read_to_string(live.path("recorder.log")).unwrap();
+    assert!(
+        recorded.contains(&format!("swathclean record: {PINGS} pings"))
+            && recorded.contains(" 0 missed by sequence gaps"),
+        "{recorded}"
+    );
+
+    // Replay the log as fast as a fresh service takes it.
+    let replay = TestPipeline::new("replay");
+    let mut service_replay = service(&replay);
+    let mut tap_replay = tap(&replay, "tap", &[]);
+    let mut replayer = ChildGuard::spawn(
+        "replayer",
+        SERVICE,
+        &args(&[
+            "replay",
+            log.to_str().unwrap(),
+            "--prefix",
+            &replay.prefix,
+            "--speed",
+            "max",
+            "--wait-service",
+            "--wait-tile-subscribers",
+            "1",
+            "--wait-timeout-s",
+            "600",
+        ]),
+        &replay.dir,
+    );
+    assert!(replayer.wait(LONG).success());
+    assert!(tap_replay.wait(LONG).success());
+    assert!(service_replay.stop(LONG).is_some_and(|s| s.success()));
+    let replayed = std::fs::read_to_string(replay.path("replayer.log")).unwrap();
+    assert!(
+        replayed.contains(&format!("published {PINGS} of {PINGS} pings"))
+            && replayed.contains("no torn tail"),
+        "{replayed}"
+    );
+
+    let live_cells = cells(&live, "tap");
+    assert!(live_cells.len() > 1);
+    assert_eq!(
+        live_cells,
+        cells(&replay, "tap"),
+        "replayed tiles equal the live ones"
+    );
+}

@@ -21,6 +21,10 @@ enum Command {
     Serve(crate::run::ServeArgs),
     /// Run fake-sonar, the service and tile-tap as three processes and print the result.
     Demo(crate::demo::DemoArgs),
+    /// Append every ping of the frames topic to a crash-safe log.
+    Record(crate::record::command::RecordArgs),
+    /// Republish a recorded log on the frames topic at the recorded or a scaled rate.
+    Replay(crate::record::command::ReplayArgs),
 }
 
 /// Entry point of the `swathclean` binary.
@@ -37,6 +41,8 @@ pub fn main() -> ExitCode {
         Command::Clean(args) => crate::batch::command::run(&args),
         Command::Serve(args) => crate::run::run(args),
         Command::Demo(args) => crate::demo::run(args),
+        Command::Record(args) => crate::record::command::run_record(&args),
+        Command::Replay(args) => crate::record::command::run_replay(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -9,6 +9,7 @@ pub mod cli;
 pub mod demo;
 pub mod grid;
 pub mod ipc;
+pub mod record;
 pub mod run;
 pub mod swath;
 pub mod testing;

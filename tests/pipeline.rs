@@ -308,7 +308,7 @@ fn wait_status(
 }
 
 fn accounted(s: &shared::wire::ServiceStatus) -> u64 {
-    s.pings_in_tiles + s.rejected_malformed + s.rejected_out_of_order + s.dropped_overload
+    s.pings_accounted()
 }
 
 #[test]

@@ -3,7 +3,7 @@
 #![warn(missing_docs)]
 
 pub mod apps;
-mod ports;
+pub mod ports;
 pub mod publisher;
 pub mod subscriber;
 pub mod truth;

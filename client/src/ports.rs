@@ -2,8 +2,8 @@
 //! `shared::config::qos`, so that any process may be the first to create a service and every
 //! other one can still open it.
 //!
-//! The service crate opens the same services with the same numbers in `service::ipc`; the client
-//! crate does not depend on the service crate (STYLE L2), so the few builder calls are repeated.
+//! This is the one place the services are opened: the service crate (`service::ipc`, the
+//! recorder) opens them through these functions too, so the QoS cannot drift between processes.
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -45,13 +45,17 @@ pub enum PortOpenError {
     },
 }
 
-pub(crate) type Frames = PortFactory<ipc::Service, [Beam], PingHeader>;
-pub(crate) type Tiles = PortFactory<ipc::Service, [Cell], TileHeader>;
-pub(crate) type Flags = PortFactory<ipc::Service, [SoundingVerdict], FlagsHeader>;
-pub(crate) type Status = PortFactory<ipc::Service, ServiceStatus, ()>;
+/// The frames service (pings from the driver).
+pub type Frames = PortFactory<ipc::Service, [Beam], PingHeader>;
+/// The tiles service (cleaned cells).
+pub type Tiles = PortFactory<ipc::Service, [Cell], TileHeader>;
+/// The flags service (verdicts per sounding).
+pub type Flags = PortFactory<ipc::Service, [SoundingVerdict], FlagsHeader>;
+/// The status service (counters and health).
+pub type Status = PortFactory<ipc::Service, ServiceStatus, ()>;
 
 /// A node with the pipeline's iceoryx2 config (never read from the working directory).
-pub(crate) fn node(ipc: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, PortOpenError> {
+pub fn node(ipc: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, PortOpenError> {
     let config = ipc.iceoryx2_config()?;
     let mut builder = NodeBuilder::new().config(&config);
     if let Ok(node_name) = NodeName::new(name) {
@@ -78,11 +82,8 @@ fn open_failed(service: &str, e: impl core::fmt::Debug) -> PortOpenError {
     }
 }
 
-pub(crate) fn port_failed(
-    port: &'static str,
-    service: &str,
-    e: impl core::fmt::Debug,
-) -> PortOpenError {
+/// The error for a port that could not be created on `service`.
+pub fn port_failed(port: &'static str, service: &str, e: impl core::fmt::Debug) -> PortOpenError {
     PortOpenError::Port {
         port,
         service: service.to_string(),
@@ -90,7 +91,8 @@ pub(crate) fn port_failed(
     }
 }
 
-pub(crate) fn frames(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Frames, PortOpenError> {
+/// Opens (or creates) the frames service.
+pub fn frames(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Frames, PortOpenError> {
     let (name, service) = service_name(ipc, shared::topics::FRAMES)?;
     node.service_builder(&service)
         .publish_subscribe::<[Beam]>()
@@ -105,7 +107,8 @@ pub(crate) fn frames(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Frame
         .map_err(|e| open_failed(&name, e))
 }
 
-pub(crate) fn tiles(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Tiles, PortOpenError> {
+/// Opens (or creates) the tiles service.
+pub fn tiles(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Tiles, PortOpenError> {
     let (name, service) = service_name(ipc, shared::topics::TILES)?;
     node.service_builder(&service)
         .publish_subscribe::<[Cell]>()
@@ -120,7 +123,8 @@ pub(crate) fn tiles(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Tiles,
         .map_err(|e| open_failed(&name, e))
 }
 
-pub(crate) fn flags(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Flags, PortOpenError> {
+/// Opens (or creates) the flags service.
+pub fn flags(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Flags, PortOpenError> {
     let (name, service) = service_name(ipc, shared::topics::FLAGS)?;
     node.service_builder(&service)
         .publish_subscribe::<[SoundingVerdict]>()
@@ -135,7 +139,8 @@ pub(crate) fn flags(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Flags,
         .map_err(|e| open_failed(&name, e))
 }
 
-pub(crate) fn status(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Status, PortOpenError> {
+/// Opens (or creates) the status service.
+pub fn status(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Status, PortOpenError> {
     let (name, service) = service_name(ipc, shared::topics::STATUS)?;
     node.service_builder(&service)
         .publish_subscribe::<ServiceStatus>()
@@ -150,7 +155,7 @@ pub(crate) fn status(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Statu
 }
 
 /// The event service paired with `topic` (same name).
-pub(crate) fn event(
+pub fn event(
     node: &Node<ipc::Service>,
     ipc: &IpcConfig,
     topic: &str,
@@ -168,7 +173,8 @@ pub(crate) fn event(
     Ok((name, factory))
 }
 
-pub(crate) fn notifier(
+/// A notifier on the event service paired with `topic`.
+pub fn notifier(
     node: &Node<ipc::Service>,
     ipc: &IpcConfig,
     topic: &str,
@@ -181,7 +187,8 @@ pub(crate) fn notifier(
         .map_err(|e| port_failed("notifier", &name, e))
 }
 
-pub(crate) fn listener(
+/// A listener on the event service paired with `topic`.
+pub fn listener(
     node: &Node<ipc::Service>,
     ipc: &IpcConfig,
     topic: &str,
@@ -191,4 +198,35 @@ pub(crate) fn listener(
         .listener_builder()
         .create()
         .map_err(|e| port_failed("listener", &name, e))
+}
+
+/// Removes what iceoryx2 may leave of `prefix` after every process of it has exited:
+/// `/dev/shm/<prefix>_*` and the node and service files under the default root path.
+/// For supervisors (the demo, the tests, the benchmarks), never for a live pipeline.
+pub fn remove_iceoryx2_files(prefix: &str) {
+    let file_prefix = format!("{prefix}_");
+    for dir in [
+        "/dev/shm",
+        "/tmp/iceoryx2",
+        "/tmp/iceoryx2/services",
+        "/tmp/iceoryx2/nodes",
+    ] {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            if entry
+                .file_name()
+                .to_string_lossy()
+                .starts_with(&file_prefix)
+            {
+                let path = entry.path();
+                let _ = if path.is_dir() {
+                    std::fs::remove_dir_all(&path)
+                } else {
+                    std::fs::remove_file(&path)
+                };
+            }
+        }
+    }
 }

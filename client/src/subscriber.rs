@@ -451,4 +451,75 @@ impl StatusSubscriber {
     pub fn node(&self) -> &Node<ipc::Service> {
         &self.node
     }
+
+    /// Paces a publisher that sends as fast as the service takes pings: waits until fewer than
+    /// half the service's frame buffer are unread and fewer than `max_in_flight` pings are
+    /// unread or in the service's work, counting only pings since `base` (the status before the
+    /// publisher's first ping). `sent` is what the publisher has sent since then. Gives up
+    /// when the service makes no progress for `give_up_after`; `node` is the publisher's, so
+    /// SIGINT / SIGTERM end the wait.
+    pub fn wait_for_room(
+        &mut self,
+        node: &Node<ipc::Service>,
+        base: &ServiceStatus,
+        sent: u64,
+        max_in_flight: u64,
+        give_up_after: Duration,
+    ) -> Result<Room, PaceError> {
+        let window = (shared::config::qos::FRAMES_BUFFER / 2) as u64;
+        let mut progress = None;
+        let mut stalled_since = Instant::now();
+        loop {
+            let latest = self.latest()?.unwrap_or_default();
+            // Only this publisher's pings: the service may have received others before.
+            let received = latest.pings_received.saturating_sub(base.pings_received);
+            let done = latest
+                .pings_accounted()
+                .saturating_sub(base.pings_accounted());
+            let in_buffer = sent.saturating_sub(received);
+            let in_flight = received.saturating_sub(done);
+            if in_buffer < window && in_flight + in_buffer < max_in_flight {
+                return Ok(Room::Ready);
+            }
+            if progress != Some((received, done)) {
+                progress = Some((received, done));
+                stalled_since = Instant::now();
+            } else if stalled_since.elapsed() > give_up_after {
+                return Err(PaceError::Stalled {
+                    seconds: give_up_after.as_secs(),
+                    status: Box::new(latest),
+                });
+            }
+            if node.wait(Duration::ZERO).is_err() {
+                return Ok(Room::Interrupted);
+            }
+            self.wait(Duration::from_millis(50))?;
+        }
+    }
+}
+
+/// What [`StatusSubscriber::wait_for_room`] found.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Room {
+    /// The service can take the next ping.
+    Ready,
+    /// SIGINT or SIGTERM arrived while waiting.
+    Interrupted,
+}
+
+/// Why pacing to the service failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum PaceError {
+    /// Reading the status failed.
+    #[error(transparent)]
+    Receive(#[from] TileReceiveError),
+    /// The service made no progress.
+    #[error("the service took no ping for {seconds} s (status: {status:?})")]
+    Stalled {
+        /// How long it was given.
+        seconds: u64,
+        /// Its last status.
+        status: Box<ServiceStatus>,
+    },
 }

@@ -249,7 +249,7 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         Some(status) if status.success() => {}
         other => tracing::warn!(?other, "the service did not exit cleanly"),
     }
-    cleanup_files(&prefix);
+    client::ports::remove_iceoryx2_files(&prefix);
 
     let text = std::fs::read_to_string(&tap_summary)
         .with_context(|| format!("reading {}", tap_summary.display()))?;
@@ -371,33 +371,4 @@ fn print_result(
         summary_path.display(),
         args.out.display()
     );
-}
-
-/// Removes what iceoryx2 may leave for `prefix` after every process has exited.
-fn cleanup_files(prefix: &str) {
-    let file_prefix = format!("{prefix}_");
-    for dir in [
-        "/dev/shm",
-        "/tmp/iceoryx2",
-        "/tmp/iceoryx2/services",
-        "/tmp/iceoryx2/nodes",
-    ] {
-        let Ok(entries) = std::fs::read_dir(dir) else {
-            continue;
-        };
-        for entry in entries.flatten() {
-            if entry
-                .file_name()
-                .to_string_lossy()
-                .starts_with(&file_prefix)
-            {
-                let path = entry.path();
-                let _ = if path.is_dir() {
-                    std::fs::remove_dir_all(&path)
-                } else {
-                    std::fs::remove_file(&path)
-                };
-            }
-        }
-    }
 }

@@ -3,11 +3,13 @@
 //! worker threads use to wake the I/O thread. Sample <-> domain conversion only; the event loop
 //! lives in `run`.
 //!
-//! The services are opened with the QoS numbers of `shared::config::qos`, exactly as
-//! `client::ports` does, so that the driver, the service and the subscribers may start in any
+//! The services are opened through `client::ports`, with the QoS numbers of
+//! `shared::config::qos`, so that the driver, the service and the subscribers may start in any
 //! order. `ipc::Service` ports are not `Send`: everything here stays on the I/O thread, except
 //! `WorkerWaker`, which each worker creates on its own thread with its own node.
 
+use client::PortOpenError;
+use client::ports;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -27,30 +29,9 @@ const WORKER_DONE: &str = "swathclean/internal/worker-done";
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum IpcError {
-    /// The pipeline config is invalid.
+    /// The config, the node, a service or a port could not be set up.
     #[error(transparent)]
-    Config(#[from] shared::config::ConfigLoadError),
-    /// The node could not be created.
-    #[error("creating the iceoryx2 node: {0:?}")]
-    Node(iceoryx2::node::NodeCreationFailure),
-    /// A service could not be opened or created.
-    #[error("opening service {service}: {reason}")]
-    Service {
-        /// The service name.
-        service: String,
-        /// iceoryx2's error, formatted.
-        reason: String,
-    },
-    /// A port could not be created.
-    #[error("creating a {port} on {service}: {reason}")]
-    Port {
-        /// Which kind of port.
-        port: &'static str,
-        /// The service name.
-        service: String,
-        /// iceoryx2's error, formatted.
-        reason: String,
-    },
+    Open(#[from] PortOpenError),
     /// Receiving a frame failed.
     #[error("receiving a frame: {0:?}")]
     Receive(iceoryx2::port::ReceiveError),
@@ -64,21 +45,6 @@ pub enum IpcError {
     },
 }
 
-fn service_failed(service: &str, e: impl core::fmt::Debug) -> IpcError {
-    IpcError::Service {
-        service: service.to_string(),
-        reason: format!("{e:?}"),
-    }
-}
-
-fn port_failed(port: &'static str, service: &str, e: impl core::fmt::Debug) -> IpcError {
-    IpcError::Port {
-        port,
-        service: service.to_string(),
-        reason: format!("{e:?}"),
-    }
-}
-
 fn publish_failed(topic: &'static str, e: impl core::fmt::Debug) -> IpcError {
     IpcError::Publish {
         topic,
@@ -90,71 +56,6 @@ fn publish_failed(topic: &'static str, e: impl core::fmt::Debug) -> IpcError {
 /// logger, so only iceoryx2's level filter is set here (from `IOX2_LOG_LEVEL`, default warn).
 pub fn route_iceoryx2_log() {
     set_log_level_from_env_or(LogLevel::Warn);
-}
-
-/// A node with the pipeline's iceoryx2 config.
-pub fn node(ipc: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, IpcError> {
-    let config = ipc.iceoryx2_config()?;
-    let mut builder = NodeBuilder::new().config(&config);
-    if let Ok(node_name) = NodeName::new(name) {
-        builder = builder.name(&node_name);
-    }
-    builder.create::<ipc::Service>().map_err(IpcError::Node)
-}
-
-fn service_name(ipc: &IpcConfig, topic: &str) -> Result<(String, ServiceName), IpcError> {
-    let name = ipc.service_name(topic);
-    let service = ServiceName::new(&name).map_err(|e| service_failed(&name, e))?;
-    Ok((name, service))
-}
-
-fn event(
-    node: &Node<ipc::Service>,
-    ipc: &IpcConfig,
-    topic: &str,
-) -> Result<
-    (
-        String,
-        iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
-    ),
-    IpcError,
-> {
-    let (name, service) = service_name(ipc, topic)?;
-    let factory = node
-        .service_builder(&service)
-        .event()
-        .max_listeners(qos::EVENT_MAX_PORTS)
-        .max_notifiers(qos::EVENT_MAX_PORTS)
-        .max_nodes(qos::MAX_NODES)
-        .notifier_dead_event(EventId::new(qos::EVENT_NOTIFIER_DEAD))
-        .open_or_create()
-        .map_err(|e| service_failed(&name, e))?;
-    Ok((name, factory))
-}
-
-fn notifier(
-    node: &Node<ipc::Service>,
-    ipc: &IpcConfig,
-    topic: &str,
-) -> Result<Notifier<ipc::Service>, IpcError> {
-    let (name, factory) = event(node, ipc, topic)?;
-    factory
-        .notifier_builder()
-        .default_event_id(EventId::new(qos::EVENT_SAMPLE))
-        .create()
-        .map_err(|e| port_failed("notifier", &name, e))
-}
-
-fn listener(
-    node: &Node<ipc::Service>,
-    ipc: &IpcConfig,
-    topic: &str,
-) -> Result<Listener<ipc::Service>, IpcError> {
-    let (name, factory) = event(node, ipc, topic)?;
-    factory
-        .listener_builder()
-        .create()
-        .map_err(|e| port_failed("listener", &name, e))
 }
 
 /// A frame copied out of shared memory, with the slice length as received.
@@ -195,95 +96,45 @@ impl core::fmt::Debug for ServiceIpc {
 impl ServiceIpc {
     /// Creates the node and every port of the service.
     pub fn create(ipc: &IpcConfig) -> Result<Self, IpcError> {
-        let node = node(ipc, "swathclean-serve")?;
+        let node = ports::node(ipc, "swathclean-serve")?;
 
         // The listener before the subscriber, so that a frame the subscriber takes is never
         // notified before someone listens (`run` also drains frames on every wake-up).
-        let frames_listener = listener(&node, ipc, topics::FRAMES)?;
-        let (name, service) = service_name(ipc, topics::FRAMES)?;
-        let frames = node
-            .service_builder(&service)
-            .publish_subscribe::<[Beam]>()
-            .user_header::<PingHeader>()
-            .enable_safe_overflow(true)
-            .history_size(0)
-            .subscriber_max_buffer_size(qos::FRAMES_BUFFER)
-            .max_subscribers(qos::FRAMES_MAX_SUBSCRIBERS)
-            .max_publishers(qos::FRAMES_MAX_PUBLISHERS)
-            .max_nodes(qos::MAX_NODES)
-            .open_or_create()
-            .map_err(|e| service_failed(&name, e))?
+        let frames_listener = ports::listener(&node, ipc, topics::FRAMES)?;
+        let frames = ports::frames(&node, ipc)?
             .subscriber_builder()
             .buffer_size(qos::FRAMES_BUFFER)
             .create()
-            .map_err(|e| port_failed("subscriber", &name, e))?;
-
-        let (name, service) = service_name(ipc, topics::TILES)?;
-        let tiles = node
-            .service_builder(&service)
-            .publish_subscribe::<[Cell]>()
-            .user_header::<TileHeader>()
-            .enable_safe_overflow(true)
-            .history_size(0)
-            .subscriber_max_buffer_size(qos::TILES_BUFFER)
-            .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
-            .max_publishers(1)
-            .max_nodes(qos::MAX_NODES)
-            .open_or_create()
-            .map_err(|e| service_failed(&name, e))?
+            .map_err(|e| ports::port_failed("subscriber", topics::FRAMES, e))?;
+        let tiles = ports::tiles(&node, ipc)?
             .publisher_builder()
             .initial_max_slice_len(qos::TILES_INITIAL_CELLS)
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
-            .map_err(|e| port_failed("publisher", &name, e))?;
-
-        let (name, service) = service_name(ipc, topics::FLAGS)?;
-        let flags = node
-            .service_builder(&service)
-            .publish_subscribe::<[SoundingVerdict]>()
-            .user_header::<FlagsHeader>()
-            .enable_safe_overflow(true)
-            .history_size(0)
-            .subscriber_max_buffer_size(qos::TILES_BUFFER)
-            .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
-            .max_publishers(1)
-            .max_nodes(qos::MAX_NODES)
-            .open_or_create()
-            .map_err(|e| service_failed(&name, e))?
+            .map_err(|e| ports::port_failed("publisher", topics::TILES, e))?;
+        let flags = ports::flags(&node, ipc)?
             .publisher_builder()
             .initial_max_slice_len(qos::FLAGS_INITIAL_SOUNDINGS)
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
-            .map_err(|e| port_failed("publisher", &name, e))?;
-
-        let (name, service) = service_name(ipc, topics::STATUS)?;
-        let status = node
-            .service_builder(&service)
-            .publish_subscribe::<ServiceStatus>()
-            .enable_safe_overflow(true)
-            .history_size(qos::STATUS_HISTORY)
-            .subscriber_max_buffer_size(qos::STATUS_BUFFER)
-            .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
-            .max_publishers(1)
-            .max_nodes(qos::MAX_NODES)
-            .open_or_create()
-            .map_err(|e| service_failed(&name, e))?
+            .map_err(|e| ports::port_failed("publisher", topics::FLAGS, e))?;
+        let status = ports::status(&node, ipc)?
             .publisher_builder()
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
-            .map_err(|e| port_failed("publisher", &name, e))?;
+            .map_err(|e| ports::port_failed("publisher", topics::STATUS, e))?;
 
         Ok(Self {
             frames,
             frames_listener,
-            done_listener: listener(&node, ipc, WORKER_DONE)?,
+            done_listener: ports::listener(&node, ipc, WORKER_DONE)?,
             tiles,
             flags,
             status,
-            tiles_notifier: notifier(&node, ipc, topics::TILES)?,
-            status_notifier: notifier(&node, ipc, topics::STATUS)?,
+            tiles_notifier: ports::notifier(&node, ipc, topics::TILES)?,
+            status_notifier: ports::notifier(&node, ipc, topics::STATUS)?,
             node,
         })
     }
@@ -391,8 +242,8 @@ impl core::fmt::Debug for WorkerWaker {
 impl WorkerWaker {
     /// Creates the worker's node (named after `worker`) and notifier.
     pub fn create(ipc: &IpcConfig, worker: usize) -> Result<Self, IpcError> {
-        let node = node(ipc, &format!("swathclean-worker-{worker}"))?;
-        let notifier = notifier(&node, ipc, WORKER_DONE)?;
+        let node = ports::node(ipc, &format!("swathclean-worker-{worker}"))?;
+        let notifier = ports::notifier(&node, ipc, WORKER_DONE)?;
         Ok(Self {
             notifier,
             _node: node,

@@ -499,7 +499,7 @@ pub mod command {
     use super::{DEFAULT_SYNC_EVERY, LogReader, LogWriter, PingRecord, Record};
     use anyhow::{Context as _, anyhow, bail};
     use client::publisher::PingPublisher;
-    use client::subscriber::StatusSubscriber;
+    use client::subscriber::{Room, StatusSubscriber};
     use iceoryx2::port::listener::Listener;
     use iceoryx2::port::subscriber::Subscriber;
     use iceoryx2::prelude::*;
@@ -563,6 +563,9 @@ pub mod command {
     /// replayed as this long, before scaling by the speed.
     pub const MAX_REPLAYED_GAP: Duration = Duration::from_secs(10);
 
+    /// With `--speed max`, at most this many pings unread or in the service's work at once.
+    const MAX_IN_FLIGHT: u64 = 1024;
+
     fn ipc_config(prefix: &str, iceoryx2_config: Option<&PathBuf>) -> IpcConfig {
         let mut ipc = IpcConfig::with_prefix(prefix);
         if let Some(path) = iceoryx2_config {
@@ -578,41 +581,17 @@ pub mod command {
         _node: Node<ipc::Service>,
     }
 
-    /// Opens the frames services with the QoS numbers `service::ipc` uses, so that the driver,
-    /// the service and the recorder may start in any order.
+    /// Opens the frames services through `client::ports` (the QoS every process uses), so
+    /// that the driver, the service and the recorder may start in any order.
     fn open_frames(ipc: &IpcConfig) -> anyhow::Result<FramesRx> {
-        let node = crate::ipc::node(ipc, "swathclean-record")?;
-        let name = ipc.service_name(topics::FRAMES);
-        let service = ServiceName::new(&name).map_err(|e| anyhow!("service name {name}: {e:?}"))?;
+        let node = client::ports::node(ipc, "swathclean-record")?;
         // The listener before the subscriber, as in `service::ipc`.
-        let listener = node
-            .service_builder(&service)
-            .event()
-            .max_listeners(qos::EVENT_MAX_PORTS)
-            .max_notifiers(qos::EVENT_MAX_PORTS)
-            .max_nodes(qos::MAX_NODES)
-            .notifier_dead_event(EventId::new(qos::EVENT_NOTIFIER_DEAD))
-            .open_or_create()
-            .map_err(|e| anyhow!("opening event service {name}: {e:?}"))?
-            .listener_builder()
-            .create()
-            .map_err(|e| anyhow!("creating a listener on {name}: {e:?}"))?;
-        let subscriber = node
-            .service_builder(&service)
-            .publish_subscribe::<[Beam]>()
-            .user_header::<PingHeader>()
-            .enable_safe_overflow(true)
-            .history_size(0)
-            .subscriber_max_buffer_size(qos::FRAMES_BUFFER)
-            .max_subscribers(qos::FRAMES_MAX_SUBSCRIBERS)
-            .max_publishers(qos::FRAMES_MAX_PUBLISHERS)
-            .max_nodes(qos::MAX_NODES)
-            .open_or_create()
-            .map_err(|e| anyhow!("opening service {name}: {e:?}"))?
+        let listener = client::ports::listener(&node, ipc, topics::FRAMES)?;
+        let subscriber = client::ports::frames(&node, ipc)?
             .subscriber_builder()
             .buffer_size(qos::FRAMES_BUFFER)
             .create()
-            .map_err(|e| anyhow!("creating a subscriber on {name}: {e:?}"))?;
+            .map_err(|e| client::ports::port_failed("subscriber", topics::FRAMES, e))?;
         Ok(FramesRx {
             subscriber,
             listener,
@@ -721,13 +700,6 @@ pub mod command {
         Ok(Speed::Scaled(x))
     }
 
-    fn accounted(status: &ServiceStatus) -> u64 {
-        status.pings_in_tiles
-            + status.rejected_malformed
-            + status.rejected_out_of_order
-            + status.dropped_overload
-    }
-
     /// Runs `swathclean replay`.
     pub fn run_replay(args: &ReplayArgs) -> anyhow::Result<()> {
         let speed = parse_speed(&args.speed)?;
@@ -796,35 +768,15 @@ pub mod command {
                 }
                 (Speed::Max, Some(status)) => {
                     // Keep the service's frame buffer and its work in flight bounded.
-                    let sent = publisher.stats().sent;
-                    let window = (qos::FRAMES_BUFFER / 2) as u64;
-                    let mut progress = None;
-                    let mut stalled_since = Instant::now();
-                    loop {
-                        let latest = status.latest()?.unwrap_or_default();
-                        let received = latest.pings_received.saturating_sub(base.pings_received);
-                        let done = accounted(&latest).saturating_sub(accounted(&base));
-                        let in_buffer = sent.saturating_sub(received);
-                        let in_flight = received.saturating_sub(done);
-                        if in_buffer < window && in_flight + in_buffer < 1024 {
-                            break;
-                        }
-                        if progress != Some((received, done)) {
-                            progress = Some((received, done));
-                            stalled_since = Instant::now();
-                        } else if stalled_since.elapsed() > timeout {
-                            bail!(
-                                "the service took no ping for {} s (status: {latest:?})",
-                                args.wait_timeout_s
-                            );
-                        }
-                        if publisher.node().wait(Duration::ZERO).is_err() {
-                            interrupted = true;
-                            break;
-                        }
-                        status.wait(Duration::from_millis(50))?;
-                    }
-                    if interrupted {
+                    let room = status.wait_for_room(
+                        publisher.node(),
+                        &base,
+                        publisher.stats().sent,
+                        MAX_IN_FLIGHT,
+                        timeout,
+                    )?;
+                    if room == Room::Interrupted {
+                        interrupted = true;
                         break;
                     }
                 }

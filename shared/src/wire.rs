@@ -240,6 +240,17 @@ pub struct ServiceStatus {
     pub sonar_silences: u64,
 }
 
+impl ServiceStatus {
+    /// Pings that have reached an end: in a tile, rejected (malformed or out of order) or
+    /// dropped under overload. `pings_received - pings_accounted()` are still pending.
+    pub fn pings_accounted(&self) -> u64 {
+        self.pings_in_tiles
+            + self.rejected_malformed
+            + self.rejected_out_of_order
+            + self.dropped_overload
+    }
+}
+
 const _: () = assert!(core::mem::size_of::<ServiceStatus>() == 128);
 const _: () = assert!(core::mem::align_of::<ServiceStatus>() == 8);
 

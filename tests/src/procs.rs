@@ -72,41 +72,12 @@ impl TestPipeline {
 
 impl Drop for TestPipeline {
     fn drop(&mut self) {
-        remove_iceoryx2_files(&self.prefix);
+        client::ports::remove_iceoryx2_files(&self.prefix);
         if std::thread::panicking() {
             // Keep the children's logs of a failed test for the post-mortem.
             eprintln!("logs of the failed test kept in {}", self.dir.display());
         } else {
             let _ = std::fs::remove_dir_all(&self.dir);
-        }
-    }
-}
-
-/// Removes `/dev/shm/<prefix>_*` and iceoryx2's node and service files of the prefix.
-pub fn remove_iceoryx2_files(prefix: &str) {
-    let file_prefix = format!("{prefix}_");
-    for dir in [
-        "/dev/shm",
-        "/tmp/iceoryx2",
-        "/tmp/iceoryx2/services",
-        "/tmp/iceoryx2/nodes",
-    ] {
-        let Ok(entries) = std::fs::read_dir(dir) else {
-            continue;
-        };
-        for entry in entries.flatten() {
-            if entry
-                .file_name()
-                .to_string_lossy()
-                .starts_with(&file_prefix)
-            {
-                let path = entry.path();
-                let _ = if path.is_dir() {
-                    std::fs::remove_dir_all(&path)
-                } else {
-                    std::fs::remove_file(&path)
-                };
-            }
         }
     }
 }

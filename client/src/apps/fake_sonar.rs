@@ -13,11 +13,11 @@
 
 use crate::publisher::PingPublisher;
 use crate::sim::{SceneConfig, simulate};
-use crate::subscriber::StatusSubscriber;
+use crate::subscriber::{Room, StatusSubscriber};
 use crate::truth::TruthFile;
 use anyhow::Context as _;
 use clap::Parser;
-use shared::config::{IpcConfig, qos};
+use shared::config::IpcConfig;
 use shared::wire::ServiceStatus;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -84,13 +84,6 @@ pub fn main() -> ExitCode {
 }
 
 /// Pings the service has put in a tile or counted as rejected or dropped.
-fn accounted(status: &ServiceStatus) -> u64 {
-    status.pings_in_tiles
-        + status.rejected_malformed
-        + status.rejected_out_of_order
-        + status.dropped_overload
-}
-
 fn now_ns() -> u64 {
     SystemTime::now()
         .duration_since(SystemTime::UNIX_EPOCH)
@@ -196,35 +189,15 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             (None, Some(status)) => {
                 // Pace to the service: keep its frame buffer and its work in flight bounded.
-                let window = (qos::FRAMES_BUFFER / 2) as u64;
-                let mut progress = None;
-                let mut stalled_since = Instant::now();
-                loop {
-                    let latest = status.latest()?.unwrap_or_default();
-                    // Only this session's pings: the service may have received others before.
-                    let received = latest.pings_received.saturating_sub(base.pings_received);
-                    let accounted = accounted(&latest).saturating_sub(accounted(&base));
-                    let in_buffer = seq.saturating_sub(received);
-                    let in_flight = received.saturating_sub(accounted);
-                    if in_buffer < window && in_flight + in_buffer < args.max_in_flight {
-                        break;
-                    }
-                    if progress != Some((received, accounted)) {
-                        progress = Some((received, accounted));
-                        stalled_since = Instant::now();
-                    } else if stalled_since.elapsed() > Duration::from_secs(args.wait_timeout_s) {
-                        anyhow::bail!(
-                            "the service took no ping for {} s (status: {latest:?})",
-                            args.wait_timeout_s
-                        );
-                    }
-                    if publisher.node().wait(Duration::ZERO).is_err() {
-                        interrupted = true;
-                        break;
-                    }
-                    status.wait(Duration::from_millis(50))?;
-                }
-                if interrupted {
+                let room = status.wait_for_room(
+                    publisher.node(),
+                    &base,
+                    seq,
+                    args.max_in_flight,
+                    Duration::from_secs(args.wait_timeout_s),
+                )?;
+                if room == Room::Interrupted {
+                    interrupted = true;
                     break;
                 }
             }

@@ -9,6 +9,7 @@
 
 use super::ipc::unix_ns;
 use anyhow::{Context, Result, bail};
+pub use client::ports::remove_iceoryx2_files;
 use client::publisher::PingPublisher;
 use client::subscriber::TileSubscriber;
 use serde::Serialize;
@@ -98,36 +99,6 @@ pub fn shm_footprint(prefix: &str) -> (u64, u64) {
         }
     }
     total
-}
-
-/// Removes what iceoryx2 left of `prefix`: `/dev/shm/<prefix>_*` and the node and service files
-/// under the default root path.
-pub fn remove_iceoryx2_files(prefix: &str) {
-    let file_prefix = format!("{prefix}_");
-    for dir in [
-        "/dev/shm",
-        "/tmp/iceoryx2",
-        "/tmp/iceoryx2/services",
-        "/tmp/iceoryx2/nodes",
-    ] {
-        let Ok(entries) = std::fs::read_dir(dir) else {
-            continue;
-        };
-        for entry in entries.flatten() {
-            if entry
-                .file_name()
-                .to_string_lossy()
-                .starts_with(&file_prefix)
-            {
-                let path = entry.path();
-                let _ = if path.is_dir() {
-                    std::fs::remove_dir_all(&path)
-                } else {
-                    std::fs::remove_file(&path)
-                };
-            }
-        }
-    }
 }
 
 /// A child process stopped with SIGTERM (then SIGKILL) and reaped on drop.

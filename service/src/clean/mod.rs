@@ -61,9 +61,10 @@ pub struct CleanParams {
     pub noise_var_floor: f64,
     /// Floor of the x and y noise variances, as a fraction of their robust scale squared.
     /// Horizontal positions are often exact on the grid (beam geometry without noise); with
-    /// nothing to bound their precision they dominate the likelihood and the iteration breeds
-    /// degenerate, mutually cancelling components instead of pruning them (measured: rank 23
-    /// instead of 10 on the reference scene at 1e-5, 13 at 1e-3, 10 at 3e-3 with z unchanged).
+    /// nothing to bound their precision they dominate the likelihood and the iteration keeps
+    /// degenerate, mutually cancelling components instead of pruning them. With 1e-3 the
+    /// reference scene's test (`block::tests::reference_scene_meets_the_bar`) finds rank 12;
+    /// with the z floor of 1e-5 for x and y too it stayed at 23.
     pub horizontal_var_floor: f64,
     /// A sounding is an outlier when `|<S>|` exceeds this many noise standard deviations.
     pub outlier_sigmas: f64,

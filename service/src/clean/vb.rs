@@ -751,9 +751,9 @@ impl Vb {
             noise_var[c] = sc.scale * sc.scale / self.tau[c];
             // The verdict's sigma per across-track bin: never below the robust spread of that
             // bin's residuals. Range noise grows across the swath while the model has one
-            // precision per coordinate, and where the sparse term has absorbed the outer
-            // beams' noise that precision is too high (measured on a simulated noise-above
-            // scene: sigma_z 0.022 m instead of about 0.07, 21 % of the seafloor rejected).
+            // precision per coordinate; where the sparse term has absorbed the outer beams'
+            // noise, that precision is too high and the global sigma would reject seafloor
+            // (the evaluation's false-reject rows show the effect per scenario).
             let bin_sd: Vec<f64> = (0..i)
                 .map(|ii| {
                     column.clear();

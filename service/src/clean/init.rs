@@ -109,30 +109,47 @@ pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool], floor: [f64; 3]) -> Ve
     const HALF: usize = 2;
     let (m_len, i_len) = (y[0].nrows(), y[0].ncols());
     let mut keep = mask.to_vec();
-    let mut window: Vec<f64> = Vec::with_capacity((2 * HALF + 1).pow(2));
+    let mut window = SortedWindow::new();
     let mut resid = vec![0.0; m_len * i_len];
     let mut abs: Vec<f64> = Vec::with_capacity(m_len * i_len);
     for (c, yc) in y.iter().enumerate() {
         abs.clear();
-        for m in 0..m_len {
-            for i in 0..i_len {
+        // Down each bin column, the 5 x 5 window slides one ping at a time: the ping leaving
+        // it is removed from a sorted buffer and the one entering inserted, so every median
+        // costs a few short moves instead of a selection over 25 values.
+        for i in 0..i_len {
+            let cols = i.saturating_sub(HALF)..(i + HALF + 1).min(i_len);
+            let slices: Vec<&[f64]> = cols.clone().map(|ii| yc.col_as_slice(ii)).collect();
+            let row_values = |mm: usize| {
+                let row_mask = &mask[mm * i_len + cols.start..mm * i_len + cols.end];
+                slices
+                    .iter()
+                    .zip(row_mask)
+                    .filter(|&(_, &o)| o)
+                    .map(move |(col, _)| col[mm])
+            };
+            window.clear();
+            for mm in 0..HALF.min(m_len) {
+                row_values(mm).for_each(|v| window.insert(v));
+            }
+            for m in 0..m_len {
+                if m > HALF {
+                    row_values(m - HALF - 1).for_each(|v| window.remove(v));
+                }
+                if m + HALF < m_len {
+                    row_values(m + HALF).for_each(|v| window.insert(v));
+                }
                 let k = m * i_len + i;
-                if !mask[k] {
-                    continue;
+                if mask[k] {
+                    resid[k] = yc[(m, i)] - window.median();
                 }
-                window.clear();
-                for mm in m.saturating_sub(HALF)..(m + HALF + 1).min(m_len) {
-                    for ii in i.saturating_sub(HALF)..(i + HALF + 1).min(i_len) {
-                        if mask[mm * i_len + ii] {
-                            window.push(yc[(mm, ii)]);
-                        }
-                    }
-                }
-                let med = super::scale::median_in_place(&mut window);
-                resid[k] = yc[(m, i)] - med;
-                abs.push(resid[k].abs());
             }
         }
+        abs.extend(
+            (0..m_len * i_len)
+                .filter(|&k| mask[k])
+                .map(|k| resid[k].abs()),
+        );
         let sigma = (1.4826 * super::scale::median_in_place(&mut abs)).max(floor[c]);
         for k in 0..m_len * i_len {
             if mask[k] && resid[k].abs() > SUSPECT_SIGMAS * sigma {
@@ -145,6 +162,54 @@ pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool], floor: [f64; 3]) -> Ve
         return mask.to_vec();
     }
     keep
+}
+
+/// A multiset of at most 25 values kept sorted (by `f64::total_cmp`), for a sliding median.
+/// Plain loops over a fixed array: at this size they beat a binary search and a `memmove`.
+struct SortedWindow {
+    v: [f64; 25],
+    n: usize,
+}
+
+impl SortedWindow {
+    fn new() -> Self {
+        Self { v: [0.0; 25], n: 0 }
+    }
+
+    fn clear(&mut self) {
+        self.n = 0;
+    }
+
+    fn insert(&mut self, x: f64) {
+        let mut k = self.n.min(self.v.len() - 1);
+        while k > 0 && self.v[k - 1].total_cmp(&x).is_gt() {
+            self.v[k] = self.v[k - 1];
+            k -= 1;
+        }
+        self.v[k] = x;
+        self.n = (self.n + 1).min(self.v.len());
+    }
+
+    /// Removes one copy of `x` (nothing if it is not there).
+    fn remove(&mut self, x: f64) {
+        if let Some(at) = self.v[..self.n]
+            .iter()
+            .position(|y| y.total_cmp(&x).is_eq())
+        {
+            self.v.copy_within(at + 1..self.n, at);
+            self.n -= 1;
+        }
+    }
+
+    /// The median as `scale::median_in_place` defines it (mean of the middle two for an even
+    /// count; 0 when empty).
+    fn median(&self) -> f64 {
+        match self.n {
+            0 => 0.0,
+            n if n % 2 == 1 => self.v[n / 2],
+            n => 0.5 * (self.v[n / 2 - 1] + self.v[n / 2]),
+        }
+    }
 }
 
 /// Leading `k` eigenvectors (columns, by decreasing eigenvalue) of the symmetric operator
@@ -257,10 +322,24 @@ fn hadamard_gram(a: &Mat<f64>, b: &Mat<f64>) -> Mat<f64> {
 
 /// The initial factors of rank `r` for the filled slices `f` (see the module docs).
 pub(crate) fn initial_factors(f: &[Mat<f64>; 3], r: usize, seed: u64) -> InitFactors {
-    let (m_len, i_len) = (f[0].nrows(), f[0].ncols());
     let mut rng = StdRng::seed_from_u64(seed);
+    let a2 = across_track_start(f, r, &mut rng);
+    let a3 = coordinate_start(f, r, &mut rng);
+    fit_start(f, a2, a3)
+}
 
-    // A2: leading eigenvectors of sum_c F_cᵀ F_c, applied without forming it.
+/// One ALS sweep from `a2`, `a3` on the filled data, then balanced column norms.
+fn fit_start(f: &[Mat<f64>; 3], mut a2: Mat<f64>, mut a3: Mat<f64>) -> InitFactors {
+    let mut a1 = Mat::<f64>::zeros(f[0].nrows(), a2.ncols());
+    als_sweep(f, &mut a1, &mut a2, &mut a3);
+    balance_columns(&mut a1, &mut a2, &mut a3);
+    InitFactors { a1, a2, a3 }
+}
+
+/// `A2` of rank `r`: the leading eigenvectors of `Σ_c F_cᵀ F_c` (applied without forming it),
+/// padded with small random columns where the data have fewer directions.
+fn across_track_start(f: &[Mat<f64>; 3], r: usize, rng: &mut StdRng) -> Mat<f64> {
+    let (m_len, i_len) = (f[0].nrows(), f[0].ncols());
     let apply = |q: &Mat<f64>| -> Mat<f64> {
         let mut out = Mat::<f64>::zeros(i_len, q.ncols());
         let mut tmp = Mat::<f64>::zeros(m_len, q.ncols());
@@ -284,17 +363,22 @@ pub(crate) fn initial_factors(f: &[Mat<f64>; 3], r: usize, seed: u64) -> InitFac
         }
         out
     };
-    let lead = leading_eigvecs(i_len, r, &apply, &mut rng);
+    let lead = leading_eigvecs(i_len, r, &apply, rng);
     let mut a2 = Mat::<f64>::from_fn(i_len, r, |_, _| {
-        PAD * sample_normal(&mut rng) / (i_len as f64).sqrt()
+        PAD * sample_normal(rng) / (i_len as f64).sqrt()
     });
     for j in 0..lead.ncols() {
         for i in 0..i_len {
             a2[(i, j)] = lead[(i, j)];
         }
     }
+    a2
+}
 
-    // A3: eigenvectors of the 3 x 3 coordinate Gram, padded with small random columns.
+/// `A3` of rank `r`: the eigenvectors of the 3 x 3 coordinate Gram, padded with small random
+/// columns.
+fn coordinate_start(f: &[Mat<f64>; 3], r: usize, rng: &mut StdRng) -> Mat<f64> {
+    let i_len = f[0].ncols();
     let mut c3 = Mat::<f64>::zeros(3, 3);
     for c in 0..3 {
         for d in c..3 {
@@ -307,7 +391,7 @@ pub(crate) fn initial_factors(f: &[Mat<f64>; 3], r: usize, seed: u64) -> InitFac
             c3[(d, c)] = s;
         }
     }
-    let mut a3 = Mat::<f64>::from_fn(3, r, |_, _| PAD * sample_normal(&mut rng));
+    let mut a3 = Mat::<f64>::from_fn(3, r, |_, _| PAD * sample_normal(rng));
     if let Ok(evd) = c3.self_adjoint_eigen(Side::Lower) {
         for j in 0..r.min(3) {
             for c in 0..3 {
@@ -315,12 +399,7 @@ pub(crate) fn initial_factors(f: &[Mat<f64>; 3], r: usize, seed: u64) -> InitFac
             }
         }
     }
-
-    // One ALS sweep on the filled data.
-    let mut a1 = Mat::<f64>::zeros(m_len, r);
-    als_sweep(f, &mut a1, &mut a2, &mut a3);
-    balance_columns(&mut a1, &mut a2, &mut a3);
-    InitFactors { a1, a2, a3 }
+    a3
 }
 
 /// One ALS sweep on the filled slices `f`: `A1`, then `A2`, then `A3`, each the exact
@@ -472,6 +551,47 @@ pub(crate) fn balance_columns(a1: &mut Mat<f64>, a2: &mut Mat<f64>, a3: &mut Mat
             for v in mat.col_as_slice_mut(j) {
                 *v *= s;
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The sliding window gives exactly the median of the gathered 5 x 5 neighbourhood, with
+    /// holes, repeated values and the block's edges.
+    #[test]
+    fn sliding_median_matches_the_direct_one() {
+        let mut rng = StdRng::seed_from_u64(3);
+        for (m_len, i_len) in [(1, 1), (3, 7), (17, 9), (40, 33)] {
+            let y = Mat::<f64>::from_fn(m_len, i_len, |_, _| {
+                (sample_normal(&mut rng) * 4.0).round() / 4.0
+            });
+            let mask: Vec<bool> = (0..m_len * i_len)
+                .map(|_| sample_normal(&mut rng) > -1.0)
+                .collect();
+            let mut window = SortedWindow::new();
+            for i in 0..i_len {
+                for m in 0..m_len {
+                    let mut direct = Vec::new();
+                    window.clear();
+                    for mm in m.saturating_sub(2)..(m + 3).min(m_len) {
+                        for ii in i.saturating_sub(2)..(i + 3).min(i_len) {
+                            if mask[mm * i_len + ii] {
+                                direct.push(y[(mm, ii)]);
+                                window.insert(y[(mm, ii)]);
+                            }
+                        }
+                    }
+                    let expected = super::super::scale::median_in_place(&mut direct);
+                    assert_eq!(window.median().to_bits(), expected.to_bits());
+                }
+            }
+            // And through `init_mask`'s sliding order: removing what was inserted empties it.
+            let y3 = [y.clone(), y.clone(), y];
+            let keep = init_mask(&y3, &mask, [0.0; 3]);
+            assert!(keep.iter().zip(&mask).all(|(&k, &o)| !k || o));
         }
     }
 }

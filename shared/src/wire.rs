@@ -71,7 +71,7 @@ const _: () = assert!(core::mem::align_of::<Beam>() == 4);
 
 /// Why a block stopped iterating (`TileHeader::stop_reason`).
 pub mod stop_reason {
-    /// The relative change of the fit fell below the tolerance.
+    /// The change of the fit fell below the tolerance (`CleanParams::tol_sigmas`).
     pub const CONVERGED: u32 = 0;
     /// The iteration cap was reached first.
     pub const ITERATION_CAP: u32 = 1;

@@ -49,8 +49,10 @@ pub struct CleanParams {
     pub init_rank: usize,
     /// Iteration cap.
     pub max_iters: usize,
-    /// Stop when the relative change of the fit falls below this.
-    pub tol: f64,
+    /// Stop when the RMS change of `⟨X⟩` in one iteration falls below this many noise standard
+    /// deviations, in every coordinate: the fit then moves by a small fraction of what the
+    /// data can resolve.
+    pub tol_sigmas: f64,
     /// Iterations during which the ARD precisions are held at their initial value.
     pub ard_warmup_iters: usize,
     /// First iteration of the empirical-Bayes update of the outlier hyper-prior.
@@ -79,7 +81,7 @@ impl Default for CleanParams {
         Self {
             init_rank: 32,
             max_iters: 200,
-            tol: 1e-5,
+            tol_sigmas: 2e-3,
             ard_warmup_iters: 20,
             eb_start_iter: 5,
             prune_rel_energy: 1e-6,
@@ -95,7 +97,7 @@ impl Default for CleanParams {
 /// Why the iteration stopped. Not converging is a result, not an error.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StopReason {
-    /// The relative change of the fit fell below `tol`.
+    /// The change of the fit fell below `tol_sigmas`.
     Converged,
     /// `max_iters` was reached.
     IterationCap,
@@ -145,7 +147,8 @@ pub struct Factorization {
     pub iterations: usize,
     /// Why it stopped.
     pub stop: StopReason,
-    /// Relative change of `<X>` at the last iteration.
+    /// RMS change of `<X>` at the last iteration, in noise standard deviations (the worst
+    /// coordinate).
     pub last_change: f64,
 }
 

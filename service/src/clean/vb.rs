@@ -25,6 +25,12 @@ use faer::{Accum, Mat, Par};
 
 /// Initial (and weakest) value of every Gamma hyper-parameter (DESIGN.md section 4).
 const HYPER0: f64 = 1e-6;
+/// Range of an outlier precision γ. Far beyond any value that changes `⟨S⟩` (γ = 1e60 pins S
+/// at 0 as surely as infinity would), and it keeps `sum_ln_masked` inside the normal range.
+const GAMMA_MIN: f64 = 1e-60;
+/// Partial sums kept apart in the element-wise passes so that they vectorise.
+const LANES: usize = 4;
+const GAMMA_MAX: f64 = 1e60;
 /// Ceiling of an ARD precision: a component this tightly held to zero is dead.
 const LAMBDA_MAX: f64 = 1e12;
 
@@ -46,10 +52,13 @@ struct Vb {
     s1: Vec<f64>,
     s2: Vec<f64>,
     s3: Vec<f64>,
-    psi1: Mat<f64>,
-    psi2: Mat<f64>,
-    g1: Mat<f64>,
-    g2: Mat<f64>,
+    /// Second moments, one column per factor row (`P x M`, `P x I`): the packed moments of a
+    /// row are contiguous, which is how they are written and read row by row.
+    psi1t: Mat<f64>,
+    psi2t: Mat<f64>,
+    /// Mask-weighted sums of second moments, transposed the same way (`P x I`, `P x M`).
+    g1t: Mat<f64>,
+    g2t: Mat<f64>,
     /// `Ỹ_c = O ⊛ (Y_c − ⟨S_c⟩)`.
     yt: [Mat<f64>; 3],
     zt: [Mat<f64>; 3],
@@ -59,8 +68,10 @@ struct Vb {
     tmp_mr: Mat<f64>,
     s_mean: [Mat<f64>; 3],
     gamma: [Mat<f64>; 3],
-    /// `Σ_Ω Var S_c` from the last outlier update.
-    var_s_sum: [f64; 3],
+    /// Sums over the observed entries, per coordinate, from the last pass over them (the
+    /// outlier update, or `residual_sums` without one): the inputs of the noise update and of
+    /// empirical Bayes, gathered in the same pass so the tensor is read once per iteration.
+    sums: [EntrySums; 3],
     h: Vec<f64>,
     lambda: Vec<f64>,
     tau: [f64; 3],
@@ -73,6 +84,20 @@ struct Vb {
     work: Vec<f64>,
     rhs: Vec<f64>,
     w3: Vec<f64>,
+}
+
+/// Per-coordinate sums over the observed entries (see `Vb::sums`).
+#[derive(Debug, Clone, Copy, Default)]
+struct EntrySums {
+    /// `Σ (y − ⟨x⟩ − ⟨s⟩)²`.
+    sq: f64,
+    /// `Σ ⟨x⟩²`.
+    x2: f64,
+    /// `Σ Var S`.
+    var_s: f64,
+    /// `Σ γ` and `Σ ln γ`.
+    gamma: f64,
+    ln_gamma: f64,
 }
 
 /// Packed index of `(a, b)`, `a <= b`, in an `r x r` upper triangle stored row by row.
@@ -178,9 +203,9 @@ pub(super) fn run(
         if vb.robust && it >= params.eb_start_iter {
             vb.update_outlier_prior();
         }
-        vb.prune(params.prune_rel_energy);
+        vb.prune(params.prune_rel_energy, it >= params.ard_warmup_iters);
         iterations = it + 1;
-        if it + 1 >= min_iters && last_change < params.tol {
+        if it + 1 >= min_iters && last_change < params.tol_sigmas {
             stop = StopReason::Converged;
             break;
         }
@@ -221,10 +246,10 @@ impl Vb {
             s1: vec![0.0; m * r0 * r0],
             s2: vec![0.0; i * r0 * r0],
             s3: vec![0.0; 3 * r0 * r0],
-            psi1: Mat::zeros(m, p0),
-            psi2: Mat::zeros(i, p0),
-            g1: Mat::zeros(i, p0),
-            g2: Mat::zeros(m, p0),
+            psi1t: Mat::zeros(p0, m),
+            psi2t: Mat::zeros(p0, i),
+            g1t: Mat::zeros(p0, i),
+            g2t: Mat::zeros(p0, m),
             yt,
             zt: std::array::from_fn(|_| Mat::zeros(m, r0)),
             tt: std::array::from_fn(|_| Mat::zeros(i, r0)),
@@ -233,7 +258,7 @@ impl Vb {
             tmp_mr: Mat::zeros(m, r0),
             s_mean: std::array::from_fn(|_| zeros_mi()),
             gamma: std::array::from_fn(|_| Mat::from_fn(m, i, |_, _| 1.0)),
-            var_s_sum: [0.0; 3],
+            sums: [EntrySums::default(); 3],
             h: vec![0.0; p0],
             lambda: vec![1.0; r0],
             tau: [1.0; 3],
@@ -291,15 +316,50 @@ impl Vb {
         }
     }
 
-    /// Packed second moments `Ψ = μμᵀ + Σ` of every row of `a` into `psi`.
-    fn second_moments(r: usize, a: &Mat<f64>, s: &[f64], psi: &mut Mat<f64>) {
+    /// Packed second moments `Ψ = μμᵀ + Σ` of every row of `a` into the columns of `psit`;
+    /// `mu` is scratch of length `r`.
+    fn second_moments(r: usize, a: &Mat<f64>, s: &[f64], psit: &mut Mat<f64>, mu: &mut [f64]) {
         for row in 0..a.nrows() {
             let cov = &s[row * r * r..(row + 1) * r * r];
+            for (p, v) in mu[..r].iter_mut().enumerate() {
+                *v = a[(row, p)];
+            }
+            let out = psit.col_as_slice_mut(row);
+            let mut k = 0;
             for p in 0..r {
-                let ap = a[(row, p)];
-                for q in p..r {
-                    psi[(row, pidx(r, p, q))] = ap * a[(row, q)] + cov[p * r + q];
+                let ap = mu[p];
+                let (cov_p, mu_p) = (&cov[p * r + p..(p + 1) * r], &mu[p..r]);
+                for (o, (&c, &aq)) in out[k..k + r - p].iter_mut().zip(cov_p.iter().zip(mu_p)) {
+                    *o = ap * aq + c;
                 }
+                k += r - p;
+            }
+        }
+    }
+
+    /// `gt[:, rows] = (mask · Ψ)ᵀ` for the active `p` packed columns: `gt` is `P x rows(mask)`,
+    /// `psit` is `P x cols(mask)`.
+    fn masked_sum(p: usize, mask: faer::MatRef<'_, f64>, psit: &Mat<f64>, gt: &mut Mat<f64>) {
+        matmul(
+            gt.as_mut().subrows_mut(0, p).transpose_mut(),
+            Accum::Replace,
+            mask,
+            psit.as_ref().subrows(0, p).transpose(),
+            1.0,
+            Par::Seq,
+        );
+    }
+
+    /// `h = Σ_i Ψ²_i ⊛ g1_i` for the active `p` packed columns.
+    fn mode3_gram(&mut self, p: usize) {
+        self.h[..p].fill(0.0);
+        for ii in 0..self.i {
+            let (x, y) = (
+                &self.psi2t.col_as_slice(ii)[..p],
+                &self.g1t.col_as_slice(ii)[..p],
+            );
+            for (h, (a, b)) in self.h[..p].iter_mut().zip(x.iter().zip(y)) {
+                *h += a * b;
             }
         }
     }
@@ -327,15 +387,8 @@ impl Vb {
     fn update_mode1(&mut self) {
         let r = self.r;
         let p = packed_len(r);
-        Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2);
-        matmul(
-            self.g2.as_mut().subcols_mut(0, p),
-            Accum::Replace,
-            self.o.as_ref(),
-            self.psi2.as_ref().subcols(0, p),
-            1.0,
-            Par::Seq,
-        );
+        Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2t, &mut self.rhs);
+        Self::masked_sum(p, self.o.as_ref(), &self.psi2t, &mut self.g2t);
         for c in 0..3 {
             matmul(
                 self.zt[c].as_mut().subcols_mut(0, r),
@@ -348,9 +401,10 @@ impl Vb {
         }
         self.compute_w3();
         for mm in 0..self.m {
+            let g = self.g2t.col_as_slice(mm);
             for a in 0..r {
                 for b in a..r {
-                    let v = self.g2[(mm, pidx(r, a, b))] * self.w3[a * r + b];
+                    let v = g[pidx(r, a, b)] * self.w3[a * r + b];
                     self.prec[a * r + b] = v;
                     self.prec[b * r + a] = v;
                 }
@@ -374,15 +428,8 @@ impl Vb {
     fn update_mode2(&mut self) {
         let r = self.r;
         let p = packed_len(r);
-        Self::second_moments(r, &self.a1, &self.s1, &mut self.psi1);
-        matmul(
-            self.g1.as_mut().subcols_mut(0, p),
-            Accum::Replace,
-            self.o.transpose(),
-            self.psi1.as_ref().subcols(0, p),
-            1.0,
-            Par::Seq,
-        );
+        Self::second_moments(r, &self.a1, &self.s1, &mut self.psi1t, &mut self.rhs);
+        Self::masked_sum(p, self.o.transpose(), &self.psi1t, &mut self.g1t);
         for c in 0..3 {
             matmul(
                 self.tt[c].as_mut().subcols_mut(0, r),
@@ -394,9 +441,10 @@ impl Vb {
             );
         }
         for ii in 0..self.i {
+            let g = self.g1t.col_as_slice(ii);
             for a in 0..r {
                 for b in a..r {
-                    let v = self.g1[(ii, pidx(r, a, b))] * self.w3[a * r + b];
+                    let v = g[pidx(r, a, b)] * self.w3[a * r + b];
                     self.prec[a * r + b] = v;
                     self.prec[b * r + a] = v;
                 }
@@ -420,11 +468,8 @@ impl Vb {
     fn update_mode3(&mut self) {
         let r = self.r;
         let p = packed_len(r);
-        Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2);
-        for k in 0..p {
-            let (x, y) = (self.psi2.col_as_slice(k), self.g1.col_as_slice(k));
-            self.h[k] = x.iter().zip(y).map(|(a, b)| a * b).sum();
-        }
+        Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2t, &mut self.rhs);
+        self.mode3_gram(p);
         for c in 0..3 {
             let t = self.tau[c];
             for a in 0..r {
@@ -450,10 +495,12 @@ impl Vb {
         }
     }
 
-    /// Recomputes `⟨X_c⟩ = A¹ diag(μ³_c) A²ᵀ`; returns the largest relative change over the
-    /// coordinates.
+    /// Recomputes `⟨X_c⟩ = A¹ diag(μ³_c) A²ᵀ`; returns the largest change over the
+    /// coordinates of the RMS change per cell, in noise standard deviations of that coordinate
+    /// (`1/√τ_c`).
     fn reconstruct_all(&mut self) -> f64 {
         let r = self.r;
+        let n_cells = (self.m * self.i).max(1) as f64;
         let mut worst: f64 = 0.0;
         for c in 0..3 {
             for a in 0..r {
@@ -471,23 +518,20 @@ impl Vb {
                 1.0,
                 Par::Seq,
             );
-            let (mut num, mut den) = (0.0, 0.0);
+            let mut num = [0.0; LANES];
             for ii in 0..self.i {
                 let (new, old) = (self.x_new.col_as_slice(ii), self.x[c].col_as_slice(ii));
-                for (a, b) in new.iter().zip(old) {
-                    num += (a - b) * (a - b);
-                    den += b * b;
+                for (k, (a, b)) in new.iter().zip(old).enumerate() {
+                    num[k % LANES] += (a - b) * (a - b);
                 }
             }
             std::mem::swap(&mut self.x[c], &mut self.x_new);
-            let rel = if den > 0.0 {
-                (num / den).sqrt()
-            } else if num > 0.0 {
-                1.0
+            let change = (num.iter().sum::<f64>() / n_cells * self.tau[c]).sqrt();
+            worst = worst.max(if change.is_nan() {
+                f64::INFINITY
             } else {
-                0.0
-            };
-            worst = worst.max(rel);
+                change
+            });
         }
         worst
     }
@@ -517,13 +561,13 @@ impl Vb {
         }
     }
 
-    /// Outlier means, variances and precisions on the observed entries, then `Ỹ`; also the
-    /// sums of `Var S` per coordinate for the noise update.
+    /// Outlier means, variances and precisions on the observed entries, then `Ỹ`; in the same
+    /// pass the sums the noise update and empirical Bayes need (`sums`).
     fn update_outliers(&mut self) {
         let (ag, bg) = (self.a_gamma + 0.5, self.b_gamma);
         for c in 0..3 {
             let t = self.tau[c];
-            let mut var_sum = 0.0;
+            let mut acc = EntrySums::default();
             for ii in 0..self.i {
                 // Column-major and branch-free: `o` is 1 on the mask, 0 off it, and `y` is 0
                 // off it, so off-mask entries get s = 0, Ỹ = 0 and keep their γ.
@@ -533,17 +577,51 @@ impl Vb {
                 let sm = self.s_mean[c].col_as_slice_mut(ii);
                 let g = self.gamma[c].col_as_slice_mut(ii);
                 let yt = self.yt[c].col_as_slice_mut(ii);
-                for mm in 0..o.len() {
+                // Four lanes of partial sums, so the loop vectorises (a single running float sum
+                // cannot be reordered by the compiler).
+                let mut lanes = [[0.0f64; LANES]; 4];
+                for (k, mm) in (0..o.len()).enumerate() {
+                    let l = k % LANES;
                     let var = 1.0 / (g[mm] + t);
+                    let xo = o[mm] * x[mm];
                     let s = o[mm] * t * var * (y[mm] - x[mm]);
                     sm[mm] = s;
-                    let g_new = ag / (bg + 0.5 * (s * s + var));
+                    let g_new = (ag / (bg + 0.5 * (s * s + var))).clamp(GAMMA_MIN, GAMMA_MAX);
                     g[mm] += o[mm] * (g_new - g[mm]);
                     yt[mm] = y[mm] - s;
-                    var_sum += o[mm] * var;
+                    let e = y[mm] - xo - s;
+                    lanes[0][l] += e * e;
+                    lanes[1][l] += xo * xo;
+                    lanes[2][l] += o[mm] * var;
+                    lanes[3][l] += o[mm] * g[mm];
+                }
+                let total = |k: usize| lanes[k].iter().sum::<f64>();
+                acc.sq += total(0);
+                acc.x2 += total(1);
+                acc.var_s += total(2);
+                acc.gamma += total(3);
+                acc.ln_gamma += sum_ln_masked(o, g);
+            }
+            self.sums[c] = acc;
+        }
+    }
+
+    /// The noise update's sums without an outlier term (the non-robust model).
+    fn residual_sums(&mut self) {
+        for c in 0..3 {
+            let mut acc = EntrySums::default();
+            for ii in 0..self.i {
+                let o = self.o.col_as_slice(ii);
+                let y = self.y[c].col_as_slice(ii);
+                let xs = self.x[c].col_as_slice(ii);
+                for mm in 0..o.len() {
+                    let x = o[mm] * xs[mm];
+                    let e = y[mm] - x;
+                    acc.sq += e * e;
+                    acc.x2 += x * x;
                 }
             }
-            self.var_s_sum[c] = var_sum;
+            self.sums[c] = acc;
         }
     }
 
@@ -551,22 +629,12 @@ impl Vb {
     /// with `Σ_Ω E[x²] = ⟨Ψ³_c, H⟩` and the variance floor.
     fn update_noise(&mut self) {
         let r = self.r;
+        if !self.robust {
+            self.residual_sums();
+        }
         for c in 0..3 {
-            let (mut sq, mut x2) = (0.0, 0.0);
-            for ii in 0..self.i {
-                let o = self.o.col_as_slice(ii);
-                let y = self.y[c].col_as_slice(ii);
-                let xs = self.x[c].col_as_slice(ii);
-                let sm = self.s_mean[c].col_as_slice(ii);
-                for mm in 0..o.len() {
-                    let x = o[mm] * xs[mm];
-                    let e = y[mm] - x - sm[mm];
-                    sq += e * e;
-                    x2 += x * x;
-                }
-            }
-            // `Var S` as it was when `⟨S⟩` was computed, summed by `update_outliers`.
-            let var_s = if self.robust { self.var_s_sum[c] } else { 0.0 };
+            // Gathered by `update_outliers` (`Var S` as it was when `⟨S⟩` was computed).
+            let EntrySums { sq, x2, var_s, .. } = self.sums[c];
             let mut ex2 = 0.0;
             for a in 0..r {
                 for b in a..r {
@@ -618,15 +686,9 @@ impl Vb {
         if n == 0 {
             return;
         }
-        let (mut sum_g, mut sum_ln_g) = (0.0, 0.0);
-        for c in 0..3 {
-            for ii in 0..self.i {
-                let o = self.o.col_as_slice(ii);
-                let g = self.gamma[c].col_as_slice(ii);
-                sum_g += o.iter().zip(g).map(|(o, g)| o * g).sum::<f64>();
-                sum_ln_g += sum_ln_masked(o, g);
-            }
-        }
+        // Gathered by `update_outliers`.
+        let sum_g: f64 = self.sums.iter().map(|s| s.gamma).sum();
+        let sum_ln_g: f64 = self.sums.iter().map(|s| s.ln_gamma).sum();
         // γ = a_N / b_N  =>  ln b_N = ln a_N − ln γ.
         let sum_ln_b = n as f64 * a_n.ln() - sum_ln_g;
         let mean_g = sum_g / n as f64;
@@ -640,8 +702,27 @@ impl Vb {
         }
     }
 
-    /// Removes components whose energy `‖a¹_r‖²‖a²_r‖²‖a³_r‖²` is below `rel` of the largest.
-    fn prune(&mut self, rel: f64) {
+    /// Each component's energy on the observed entries in units of the noise variance, over
+    /// `(√M + √I)²`: the energy that the best rank-one fit to pure noise captures (the edge of
+    /// the Marchenko-Pastur law). Below 1 a component explains no more than noise would.
+    fn noise_energy(&self) -> Vec<f64> {
+        let frac = self.n_obs as f64 / (self.m * self.i) as f64;
+        let edge = ((self.m as f64).sqrt() + (self.i as f64).sqrt()).powi(2);
+        (0..self.r)
+            .map(|a| {
+                let n1 = self.a1.col(a).squared_norm_l2();
+                let n2 = self.a2.col(a).squared_norm_l2();
+                let n3: f64 = (0..3).map(|c| self.tau[c] * self.a3[(c, a)].powi(2)).sum();
+                frac * n1 * n2 * n3 / edge
+            })
+            .collect()
+    }
+
+    /// Removes components whose energy `‖a¹_r‖²‖a²_r‖²‖a³_r‖²` is below `rel` of the largest,
+    /// and with `below_noise` (after the ARD warm-up) those whose energy is below what a fit to
+    /// pure noise would capture (`noise_energy` under 1): ARD drives such components to zero
+    /// anyway, over tens of iterations, while they cost every iteration `R²` work.
+    fn prune(&mut self, rel: f64, below_noise: bool) {
         let r = self.r;
         let energy: Vec<f64> = (0..r)
             .map(|a| {
@@ -652,8 +733,11 @@ impl Vb {
             })
             .collect();
         let max = energy.iter().copied().fold(0.0, f64::max);
+        let noise = self.noise_energy();
         let keep: Vec<usize> = (0..r)
-            .filter(|&a| energy[a] >= rel * max && energy[a].is_finite())
+            .filter(|&a| {
+                energy[a] >= rel * max && energy[a].is_finite() && (!below_noise || noise[a] >= 1.0)
+            })
             .collect();
         if keep.len() == r || keep.is_empty() {
             return;
@@ -685,21 +769,11 @@ impl Vb {
         }
         self.r = nr;
         // `h` belongs to the old rank: recompute it for the noise update of the next iteration.
-        Self::second_moments(nr, &self.a1, &self.s1, &mut self.psi1);
-        Self::second_moments(nr, &self.a2, &self.s2, &mut self.psi2);
+        Self::second_moments(nr, &self.a1, &self.s1, &mut self.psi1t, &mut self.rhs);
+        Self::second_moments(nr, &self.a2, &self.s2, &mut self.psi2t, &mut self.rhs);
         let p = packed_len(nr);
-        matmul(
-            self.g1.as_mut().subcols_mut(0, p),
-            Accum::Replace,
-            self.o.transpose(),
-            self.psi1.as_ref().subcols(0, p),
-            1.0,
-            Par::Seq,
-        );
-        for k in 0..p {
-            let (x, y) = (self.psi2.col_as_slice(k), self.g1.col_as_slice(k));
-            self.h[k] = x.iter().zip(y).map(|(a, b)| a * b).sum();
-        }
+        Self::masked_sum(p, self.o.transpose(), &self.psi1t, &mut self.g1t);
+        self.mode3_gram(p);
     }
 
     /// Undoes the scaling and assembles the result.
@@ -715,26 +789,22 @@ impl Vb {
         let n_cells = m * i;
         // Var X_z per cell: E[x²] = Σ_p w_p Ψ¹_m[p] Ψ²_i[p] Ψ³_z[p] (one GEMM), minus ⟨x⟩².
         let p = packed_len(r);
-        Self::second_moments(r, &self.a1, &self.s1, &mut self.psi1);
-        Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2);
-        let mut weighted = Mat::<f64>::zeros(m, p);
+        Self::second_moments(r, &self.a1, &self.s1, &mut self.psi1t, &mut self.rhs);
+        Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2t, &mut self.rhs);
+        let mut w = vec![0.0; p];
         for a in 0..r {
             for b in a..r {
-                let k = pidx(r, a, b);
                 let psi3 = self.a3[(2, a)] * self.a3[(2, b)] + self.s3[2 * r * r + a * r + b];
-                let w = if a == b { psi3 } else { 2.0 * psi3 };
-                let (src, dst) = (self.psi1.col_as_slice(k), weighted.col_as_slice_mut(k));
-                for (d, s) in dst.iter_mut().zip(src) {
-                    *d = w * s;
-                }
+                w[pidx(r, a, b)] = if a == b { psi3 } else { 2.0 * psi3 };
             }
         }
+        let weighted = Mat::<f64>::from_fn(m, p, |row, k| w[k] * self.psi1t[(k, row)]);
         let mut ex2 = Mat::<f64>::zeros(m, i);
         matmul(
             ex2.as_mut(),
             Accum::Replace,
             weighted.as_ref(),
-            self.psi2.as_ref().subcols(0, p).transpose(),
+            self.psi2t.as_ref().subrows(0, p),
             1.0,
             Par::Seq,
         );
@@ -811,24 +881,59 @@ fn sanitize(v: f64) -> f64 {
     if v.is_finite() { v } else { 0.0 }
 }
 
-/// `Σ ln g` over the entries where `o` is 1, with one `ln` per 32 entries: the mantissas are
-/// multiplied (32 factors in [1, 2) cannot overflow) and the exponents summed exactly.
+/// `Σ ln g` over the entries where `o` is 1 (each `g` in `[GAMMA_MIN, GAMMA_MAX]`, as the
+/// outlier update keeps it), without one `ln` per entry: four running products take two factors
+/// each per 8 entries and are then brought back to `[1, 2)`, their binary exponents summed
+/// exactly; a product of two factors times a value below 2 cannot leave the normal range.
 fn sum_ln_masked(o: &[f64], g: &[f64]) -> f64 {
-    let (mut total, mut exp_sum) = (0.0, 0i64);
-    for (oc, gc) in o.chunks(32).zip(g.chunks(32)) {
-        let mut prod = 1.0f64;
-        for (&o, &g) in oc.iter().zip(gc) {
-            // 1 off the mask (and for a non-normal γ, which the update never produces).
-            let v = if o != 0.0 && g.is_normal() && g > 0.0 {
-                g
-            } else {
-                1.0
-            };
-            let bits = v.to_bits();
-            exp_sum += ((bits >> 52) & 0x7ff) as i64 - 1023;
-            prod *= f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
+    const MANTISSA: u64 = 0x000f_ffff_ffff_ffff;
+    const ONE: u64 = 0x3ff0_0000_0000_0000;
+    let mut acc = [1.0f64; 4];
+    let mut exp_sum = 0i64;
+    for (oc, gc) in o.chunks(8).zip(g.chunks(8)) {
+        for (j, (&o, &g)) in oc.iter().zip(gc).enumerate() {
+            acc[j % 4] *= if o != 0.0 { g } else { 1.0 };
         }
-        total += prod.ln();
+        for a in &mut acc {
+            let bits = a.to_bits();
+            exp_sum += ((bits >> 52) & 0x7ff) as i64 - 1023;
+            *a = f64::from_bits((bits & MANTISSA) | ONE);
+        }
     }
-    total + exp_sum as f64 * std::f64::consts::LN_2
+    // Each is in [1, 2): their product is below 16.
+    (acc[0] * acc[1] * acc[2] * acc[3]).ln() + exp_sum as f64 * std::f64::consts::LN_2
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{RngExt, SeedableRng, rngs::StdRng};
+
+    /// The running products give `Σ ln γ` over the mask to rounding, across the whole range
+    /// the outlier update allows, for any length (partial chunks included).
+    #[test]
+    fn sum_of_logs_matches_the_direct_sum() {
+        let mut rng = StdRng::seed_from_u64(5);
+        for len in [0, 1, 7, 8, 9, 31, 256, 1000] {
+            let g: Vec<f64> = (0..len)
+                .map(|_| 10f64.powf(rng.random_range(-60.0..60.0)))
+                .map(|v: f64| v.clamp(GAMMA_MIN, GAMMA_MAX))
+                .collect();
+            let o: Vec<f64> = (0..len)
+                .map(|_| if rng.random::<f64>() < 0.8 { 1.0 } else { 0.0 })
+                .collect();
+            let direct: f64 = o
+                .iter()
+                .zip(&g)
+                .filter(|&(&o, _)| o != 0.0)
+                .map(|(_, g)| g.ln())
+                .sum();
+            let fast = sum_ln_masked(&o, &g);
+            let scale = o.iter().sum::<f64>().max(1.0) * 140.0;
+            assert!(
+                (fast - direct).abs() <= 1e-12 * scale,
+                "len {len}: {fast} vs {direct}"
+            );
+        }
+    }
 }

@@ -719,6 +719,9 @@ impl Dense {
     }
 }
 
+/// The reference code's stopping rule: relative change of the fit below this.
+const REFERENCE_TOL: f64 = 1e-5;
+
 /// Runs the dense baseline on `tensor` (the layout of `service::clean::Tensor`).
 pub fn factorize_dense(tensor: &Tensor<'_>, params: &DenseParams) -> DenseRun {
     let t0 = Instant::now();
@@ -812,7 +815,7 @@ pub fn factorize_dense(tensor: &Tensor<'_>, params: &DenseParams) -> DenseRun {
         }
         d.prune(cp.prune_rel_energy);
         iter_seconds.push(t.elapsed().as_secs_f64());
-        if it + 1 >= cp.ard_warmup_iters + 5 && change < cp.tol {
+        if it + 1 >= cp.ard_warmup_iters + 5 && change < REFERENCE_TOL {
             converged = true;
             break;
         }

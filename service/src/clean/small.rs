@@ -20,10 +20,8 @@ pub(crate) fn cholesky_in_place(r: usize, a: &mut [f64]) -> usize {
     let tiny = scale * 1e-13;
     let mut repaired = 0;
     for j in 0..r {
-        let mut d = a[j * r + j];
-        for k in 0..j {
-            d -= a[j * r + k] * a[j * r + k];
-        }
+        let row_j = j * r..j * r + j;
+        let mut d = a[j * r + j] - dot(&a[row_j.clone()], &a[row_j.clone()]);
         if d.is_nan() || d <= tiny {
             d = tiny;
             repaired += 1;
@@ -31,10 +29,7 @@ pub(crate) fn cholesky_in_place(r: usize, a: &mut [f64]) -> usize {
         let l = d.sqrt();
         a[j * r + j] = l;
         for i in j + 1..r {
-            let mut s = a[i * r + j];
-            for k in 0..j {
-                s -= a[i * r + k] * a[j * r + k];
-            }
+            let s = a[i * r + j] - dot(&a[i * r..i * r + j], &a[row_j.clone()]);
             a[i * r + j] = s / l;
         }
         for i in 0..j {
@@ -44,14 +39,30 @@ pub(crate) fn cholesky_in_place(r: usize, a: &mut [f64]) -> usize {
     repaired
 }
 
+/// `Σ a_k b_k` in four lanes, so that it vectorises (a single running sum cannot be reordered
+/// by the compiler).
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    let mut acc = [0.0; 4];
+    for (x, y) in ca.zip(cb) {
+        for l in 0..4 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
 /// Solves `L L^T x = b` in place for the lower Cholesky factor `l` (row-major `r x r`).
 pub(crate) fn cholesky_solve_in_place(r: usize, l: &[f64], b: &mut [f64]) {
     for i in 0..r {
-        let mut s = b[i];
-        for k in 0..i {
-            s -= l[i * r + k] * b[k];
-        }
-        b[i] = s / l[i * r + i];
+        b[i] = (b[i] - dot(&l[i * r..i * r + i], &b[..i])) / l[i * r + i];
     }
     for i in (0..r).rev() {
         let mut s = b[i];
@@ -63,29 +74,39 @@ pub(crate) fn cholesky_solve_in_place(r: usize, l: &[f64], b: &mut [f64]) {
 }
 
 /// Writes `(L L^T)^-1` into row-major `inv` from the lower Cholesky factor `l`, using `work`
-/// (length `r * r`) for `L^-1`.
+/// (length `r * r`) for `W = L^-1`. Both steps run along rows, so every inner loop is a
+/// contiguous `axpy`: row `i` of `W` is `(e_i - Σ_{k<i} L_ik W_k) / L_ii`, and `Wᵀ W` is the
+/// sum over `k` of the outer products of the rows `W_k`.
 pub(crate) fn cholesky_inverse_in_place(r: usize, l: &[f64], work: &mut [f64], inv: &mut [f64]) {
-    // work = L^-1 (lower triangular), by forward substitution column by column.
-    work[..r * r].fill(0.0);
-    for j in 0..r {
-        work[j * r + j] = 1.0 / l[j * r + j];
-        for i in j + 1..r {
-            let mut s = 0.0;
-            for k in j..i {
-                s -= l[i * r + k] * work[k * r + j];
+    let work = &mut work[..r * r];
+    work.fill(0.0);
+    for i in 0..r {
+        let (done, rest) = work.split_at_mut(i * r);
+        let row = &mut rest[..r];
+        row[i] = 1.0;
+        for (k, &lik) in l[i * r..i * r + i].iter().enumerate() {
+            for (x, &w) in row[..=k].iter_mut().zip(&done[k * r..=k * r + k]) {
+                *x -= lik * w;
             }
-            work[i * r + j] = s / l[i * r + i];
+        }
+        let d = 1.0 / l[i * r + i];
+        for x in &mut row[..=i] {
+            *x *= d;
         }
     }
-    // inv = L^-T L^-1.
-    for a in 0..r {
-        for b in a..r {
-            let mut s = 0.0;
-            for k in b..r {
-                s += work[k * r + a] * work[k * r + b];
+    let inv = &mut inv[..r * r];
+    inv.fill(0.0);
+    for k in 0..r {
+        let wk = &work[k * r..=k * r + k];
+        for (a, &wa) in wk.iter().enumerate() {
+            for (x, &w) in inv[a * r + a..=a * r + k].iter_mut().zip(&wk[a..]) {
+                *x += wa * w;
             }
-            inv[a * r + b] = s;
-            inv[b * r + a] = s;
+        }
+    }
+    for a in 0..r {
+        for b in a + 1..r {
+            inv[b * r + a] = inv[a * r + b];
         }
     }
 }

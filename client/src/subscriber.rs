@@ -265,6 +265,39 @@ impl TileSubscriber {
         Ok(())
     }
 
+    /// Moves every flags sample that has arrived into `pending_flags` (bounded).
+    fn drain_flags(&mut self) -> Result<(), TileReceiveError> {
+        while let Some(sample) = self
+            .flags
+            .receive()
+            .map_err(|e| TileReceiveError::Receive {
+                topic: shared::topics::FLAGS,
+                reason: format!("{e:?}"),
+            })?
+        {
+            let header = *sample.user_header();
+            if header.layout_version != LAYOUT_VERSION {
+                self.stats.wrong_layout += 1;
+                continue;
+            }
+            self.pending_flags
+                .push_back((header, sample.payload().to_vec()));
+            // Bounded: flags whose tile was lost never find a partner.
+            while self.pending_flags.len() > 2 * shared::config::qos::TILES_BUFFER {
+                self.pending_flags.pop_front();
+            }
+        }
+        Ok(())
+    }
+
+    /// Removes and returns the pending flags of the tile with `header`, if they have arrived.
+    fn take_flags(&mut self, header: &TileHeader) -> Option<(FlagsHeader, Vec<SoundingVerdict>)> {
+        self.pending_flags
+            .iter()
+            .position(|(f, _)| f.tile_seq == header.tile_seq && f.session_id == header.session_id)
+            .and_then(|i| self.pending_flags.remove(i))
+    }
+
     fn drain(&mut self) -> Result<(), TileReceiveError> {
         let receive_failed = |topic, e: &dyn core::fmt::Debug| TileReceiveError::Receive {
             topic,
@@ -285,23 +318,7 @@ impl TileSubscriber {
             self.ready.push_back(TileEvent::Status(status));
         }
         // Flags are published before their tile, so take them first.
-        while let Some(sample) = self
-            .flags
-            .receive()
-            .map_err(|e| receive_failed(shared::topics::FLAGS, &e))?
-        {
-            let header = *sample.user_header();
-            if header.layout_version != LAYOUT_VERSION {
-                self.stats.wrong_layout += 1;
-                continue;
-            }
-            self.pending_flags
-                .push_back((header, sample.payload().to_vec()));
-            // Bounded: flags whose tile was lost never find a partner.
-            while self.pending_flags.len() > 2 * shared::config::qos::TILES_BUFFER {
-                self.pending_flags.pop_front();
-            }
-        }
+        self.drain_flags()?;
         while let Some(sample) = self
             .tiles
             .receive()
@@ -313,13 +330,13 @@ impl TileSubscriber {
                 continue;
             }
             let gap = self.sequence_gap(header.tile_seq);
-            let flags = self
-                .pending_flags
-                .iter()
-                .position(|(f, _)| {
-                    f.tile_seq == header.tile_seq && f.session_id == header.session_id
-                })
-                .and_then(|i| self.pending_flags.remove(i));
+            let mut flags = self.take_flags(&header);
+            if flags.is_none() {
+                // This tile's flags were published before it, but may have arrived after the
+                // flags were drained above (two tiles published back to back): drain again.
+                self.drain_flags()?;
+                flags = self.take_flags(&header);
+            }
             // Older flags can no longer find their tile.
             self.pending_flags
                 .retain(|(f, _)| f.tile_seq > header.tile_seq);

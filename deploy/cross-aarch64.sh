@@ -38,6 +38,16 @@ while [[ $# -gt 0 ]]; do
     esac
 done
 
+# Zero pings would pass every check below without running anything.
+if ! [[ $pings =~ ^[1-9][0-9]*$ ]]; then
+    echo "cross-aarch64: --pings must be a positive number, not $pings" >&2
+    exit 2
+fi
+if ! [[ $iteration_cap =~ ^[0-9]+$ ]]; then
+    echo "cross-aarch64: --iteration-cap must be a number, not $iteration_cap" >&2
+    exit 2
+fi
+
 missing=()
 for tool in aarch64-linux-gnu-gcc qemu-aarch64; do
     command -v "$tool" >/dev/null || missing+=("$tool")
@@ -148,7 +158,8 @@ in_tiles=$(count pings_in_tiles)
 tiles=$(count tiles)
 missed=$(count tiles_missed)
 echo "qemu run: ${run_s} s; $pings pings asked, ${published:-?} published, ${received:-?} received, ${in_tiles:-?} in ${tiles:-?} tiles, ${missed:-?} tiles missed"
-if [[ $failed -ne 0 || $published != "$pings" || $received != "$pings" || $in_tiles != "$pings" || $missed != 0 ]]; then
+if [[ $failed -ne 0 || $published != "$pings" || $received != "$pings" || $in_tiles != "$pings" ||
+    $missed != 0 || ${tiles:-0} -lt 1 ]]; then
     echo "cross-aarch64: FAILED (not every ping in a tile, or a process failed; logs in $out)" >&2
     exit 1
 fi

@@ -365,7 +365,11 @@ pub fn spectrum(params: &EvalParams, terrain: Terrain) -> Vec<f64> {
 }
 
 /// The scores of every method on scenario `s` with seed `seed`, and the estimates (for pictures).
-fn run_scene(s: &Scenario, seed: u64) -> (Scene, Vec<(Score, Estimate)>) {
+/// Per method: its score, its estimate and its wall-clock seconds (progress output only: the
+/// tables stay a pure function of the parameters).
+type MethodRun = (Score, Estimate, f64);
+
+fn run_scene(s: &Scenario, seed: u64) -> (Scene, Vec<MethodRun>) {
     let config = SceneConfig {
         seed,
         ..s.config.clone()
@@ -374,8 +378,10 @@ fn run_scene(s: &Scenario, seed: u64) -> (Scene, Vec<(Score, Estimate)>) {
     let out = Method::ALL
         .iter()
         .map(|m| {
+            let started = std::time::Instant::now();
             let e = m.run(scene.input());
-            (score(&scene.survey, &scene.grid, &e), e)
+            let seconds = started.elapsed().as_secs_f64();
+            (score(&scene.survey, &scene.grid, &e), e, seconds)
         })
         .collect();
     (scene, out)
@@ -384,7 +390,7 @@ fn run_scene(s: &Scenario, seed: u64) -> (Scene, Vec<(Score, Estimate)>) {
 fn picture_of(
     s: &Scenario,
     scene: &Scene,
-    estimates: &[(Score, Estimate)],
+    estimates: &[MethodRun],
     baseline: Method,
 ) -> Option<Picture> {
     let g = &scene.grid;
@@ -431,7 +437,7 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
     let jobs: Vec<(usize, u64)> = (0..scenarios.len())
         .flat_map(|s| (0..params.seeds as u64).map(move |seed| (s, seed)))
         .collect();
-    type JobOut = (Vec<Score>, Option<(Scene, Vec<(Score, Estimate)>)>);
+    type JobOut = (Vec<Score>, Option<(Scene, Vec<MethodRun>)>);
     let slots: Vec<Mutex<Option<JobOut>>> = jobs.iter().map(|_| Mutex::new(None)).collect();
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
@@ -443,14 +449,23 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
                     let Some(&(s, seed)) = jobs.get(j) else { break };
                     let started = std::time::Instant::now();
                     let (scene, out) = run_scene(&scenarios[s], seed);
-                    let scores: Vec<Score> = out.iter().map(|(sc, _)| *sc).collect();
+                    let scores: Vec<Score> = out.iter().map(|(sc, _, _)| *sc).collect();
                     let d = done.fetch_add(1, Ordering::Relaxed) + 1;
+                    let at = |m: Method| Method::ALL.iter().position(|&x| x == m).unwrap_or(0);
+                    let (ours, detail, median) = (
+                        at(Method::Ours),
+                        at(Method::OursDetail),
+                        at(Method::Median),
+                    );
                     progress(&format!(
-                        "[{d}/{}] {} seed {seed}: ours {:.4} m, median {:.4} m ({:.1} s)",
+                        "[{d}/{}] {} seed {seed}: ours {:.4} m ({:.2} s), ours-detail {:.4} m ({:.2} s), median {:.4} m ({:.1} s)",
                         jobs.len(),
                         scenarios[s].name,
-                        scores[0].rmse_all_m,
-                        scores[3].rmse_all_m,
+                        scores[ours].rmse_all_m,
+                        out[ours].2,
+                        scores[detail].rmse_all_m,
+                        out[detail].2,
+                        scores[median].rmse_all_m,
                         started.elapsed().as_secs_f64()
                     ));
                     let keep = (params.pictures && seed == 0).then_some((scene, out));
@@ -516,12 +531,13 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
     }
 }
 
-/// Index (in `Method::ALL`) of the filter baseline (neither ours nor ours-no-S) with the lowest
-/// mean z RMSE over all cells.
+/// Index (in `Method::ALL`) of the filter baseline (none of ours) with the lowest mean z RMSE
+/// over all cells.
 fn best_baseline_excluding_ours(methods: &[MethodResult]) -> usize {
-    let mut best = 2;
-    for (m, r) in methods.iter().enumerate().skip(2) {
-        if r.rmse_all.mean < methods[best].rmse_all.mean {
+    let filters = || (0..methods.len()).filter(|&m| !Method::ALL[m].is_ours());
+    let mut best = filters().next().unwrap_or(0);
+    for m in filters() {
+        if methods[m].rmse_all.mean < methods[best].rmse_all.mean {
             best = m;
         }
     }
@@ -573,7 +589,8 @@ fn table(out: &mut String, results: &[&ScenarioResult], value: &dyn Fn(&MethodRe
     out.push('\n');
 }
 
-/// How ours compares with the best baseline, per scenario.
+/// How ours compares with the best baseline (any other row) and with the best filter
+/// (none of ours), per scenario.
 fn verdicts(out: &mut String, results: &[&ScenarioResult]) {
     for r in results {
         let best = best_baseline(&r.methods);
@@ -585,11 +602,15 @@ fn verdicts(out: &mut String, results: &[&ScenarioResult]) {
         } else {
             "**a baseline wins**"
         };
+        let filter = best_baseline_excluding_ours(&r.methods);
+        let theirs_f = r.methods[filter].rmse_all.mean;
         let _ = writeln!(
             out,
-            "- {}: {word}: ours {ours:.4} m vs {} {theirs:.4} m ({change:+.0} %)",
+            "- {}: {word}: ours {ours:.4} m vs {} {theirs:.4} m ({change:+.0} %); best filter {} {theirs_f:.4} m ({:+.0} %)",
             r.scenario.label,
-            best.name()
+            best.name(),
+            Method::ALL[filter].name(),
+            100.0 * (ours - theirs_f) / theirs_f,
         );
     }
     out.push('\n');

@@ -23,6 +23,9 @@
 //! reference code.
 #![allow(non_snake_case)]
 
+pub use detail::DetailPrior;
+
+mod detail;
 mod init;
 mod scale;
 mod small;
@@ -70,8 +73,14 @@ pub struct CleanParams {
     pub outlier_sigmas: f64,
     /// Model sparse outliers (`false` gives the non-robust BCPF baseline).
     pub robust: bool,
-    /// Seed of the small random padding of the initial factors.
+    /// Seed of the small random padding of the initial factors (and of the detail fit's
+    /// trace probes).
     pub seed: u64,
+    /// The local scale of z (issue 8): a detail field with a Gaussian Markov random field prior
+    /// of this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank
+    /// only. Off by default: in the evaluation it wins on rough terrain at 10 % missing but
+    /// loses at 22 % and on the smooth reference scene (`swathclean-eval`, row `ours-detail`).
+    pub detail: Option<DetailPrior>,
 }
 
 impl Default for CleanParams {
@@ -88,6 +97,7 @@ impl Default for CleanParams {
             outlier_sigmas: 3.0,
             robust: true,
             seed: 0x5eed,
+            detail: None,
         }
     }
 }

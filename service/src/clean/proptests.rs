@@ -133,6 +133,76 @@ fn clean_fully_observed_tensor_is_returned_within_noise() {
     assert!((0.01..0.03).contains(&sigma_z), "noise estimate {sigma_z}");
 }
 
+/// Adds rough detail that no low rank holds: plane waves of 3-8 cell wavelengths in random
+/// directions, `amp` metres RMS in all, to z.
+fn roughen(p: &mut Planted, seed: u64, amp: f64) {
+    let mut rng = StdRng::seed_from_u64(seed ^ 0xde7a11);
+    let n = p.m * p.i;
+    let waves: Vec<(f64, f64, f64)> = (0..12)
+        .map(|_| {
+            let (len, dir) = (rng.random_range(3.0..8.0), rng.random_range(0.0..6.3));
+            let k = 6.3 / len;
+            (
+                k * f64::cos(dir),
+                k * f64::sin(dir),
+                rng.random_range(0.0..6.3),
+            )
+        })
+        .collect();
+    let a = amp * (2.0 / waves.len() as f64).sqrt();
+    for mm in 0..p.m {
+        for ii in 0..p.i {
+            let z: f64 = waves
+                .iter()
+                .map(|&(ku, kv, ph)| a * (ku * mm as f64 + kv * ii as f64 + ph).sin())
+                .sum();
+            p.truth[2 * n + mm * p.i + ii] += z;
+            p.values[2 * n + mm * p.i + ii] += z;
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 6,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed),
+        ..ProptestConfig::default()
+    })]
+
+    /// Issue 8: with the detail term on, a low-rank field plus rough detail with spikes keeps
+    /// every spike flagged, rejects almost no clean cell, stays finite, and masked-out values
+    /// never influence the fit. (Whether the term lowers the error here is not asserted: on
+    /// this planted field it does not, 0.088 against 0.080 m at seed 0; see the evaluation.)
+    #[test]
+    fn detail_term_keeps_spikes_flagged_and_ignores_masked_values(
+        seed in 0u64..1000,
+        prior in prop::sample::select(vec![DetailPrior::Gradient, DetailPrior::Curvature]),
+        junk in -1e6f64..1e6,
+    ) {
+        let mut p = planted(seed, 48, 40, 3, 0.05, 0.15, 0.03);
+        roughen(&mut p, seed, 0.2);
+        let params = CleanParams { detail: Some(prior), ..CleanParams::default() };
+        let t = Tensor { m: p.m, i: p.i, values: &p.values, mask: &p.mask };
+        let with = factorize(&t, &params, &mut |_| true);
+        prop_assert!(with.x.iter().chain(&with.var_x_z).chain(&with.s).all(|v| v.is_finite()));
+        let n = p.m * p.i;
+        let observed = || (0..n).filter(|&k| p.mask[k]);
+        let missed = observed().filter(|&k| p.spiked[k] && !with.outlier[2 * n + k]).count();
+        prop_assert_eq!(missed, 0, "spikes not flagged");
+        let clean = observed().filter(|&k| !p.spiked[k]).count();
+        let false_rejects = observed().filter(|&k| !p.spiked[k] && with.outlier[2 * n + k]).count();
+        prop_assert!(false_rejects * 100 <= clean, "{} of {} clean cells rejected", false_rejects, clean);
+        let mut changed = p.values.clone();
+        for k in (0..n).filter(|&k| !p.mask[k]) {
+            for c in 0..3 {
+                changed[c * n + k] = junk * (c as f64 + 1.0);
+            }
+        }
+        let t = Tensor { m: p.m, i: p.i, values: &changed, mask: &p.mask };
+        prop_assert_eq!(&with, &factorize(&t, &params, &mut |_| true));
+    }
+}
+
 proptest! {
     // A fixed seed: the same cases on every run and every machine (failures found while
     // developing are kept in proptest-regressions/ and replayed first).

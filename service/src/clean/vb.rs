@@ -13,13 +13,14 @@
 //!
 //! No buffer is allocated inside the loop; pruning shrinks the active rank within the buffers.
 
+use super::detail::DetailState;
 use super::init::{init_mask, refine_mask, start_from};
 use super::scale::{Scale, robust_scale};
 use super::small::{
     cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place, packed_len,
 };
 use super::special::{digamma, gamma_shape_mle};
-use super::{CleanParams, Factorization, StopReason, Tensor};
+use super::{CleanParams, DetailPrior, Factorization, StopReason, Tensor};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, Par};
 
@@ -159,6 +160,9 @@ pub(super) fn run(
     let mut iterations = 0;
     let mut last_change = f64::INFINITY;
     let min_iters = params.ard_warmup_iters + 5;
+    let mut detail = params
+        .detail
+        .map(|prior| DetailLoop::new(&vb, prior, params.seed));
     for it in 0..params.max_iters {
         if !keep_going(it) {
             stop = StopReason::Deadline;
@@ -168,10 +172,16 @@ pub(super) fn run(
         vb.update_mode2();
         vb.update_mode3();
         last_change = vb.reconstruct_all();
+        if let Some(det) = detail.as_mut() {
+            vb.detail_step(det);
+        }
         if vb.robust {
             vb.update_outliers();
         }
         vb.update_noise();
+        if let Some(det) = &detail {
+            vb.detail_noise(det.tr_o);
+        }
         if it >= params.ard_warmup_iters {
             vb.update_ard();
         }
@@ -185,13 +195,21 @@ pub(super) fn run(
             break;
         }
     }
-    vb.finish(
+    let var_d = detail.map(|det| vb.detail_finish(det));
+    let mut f = vb.finish(
         &scales,
         params.outlier_sigmas,
         iterations,
         stop,
         last_change,
-    )
+    );
+    if let Some(var_d) = var_d {
+        let s2 = scales[2].scale * scales[2].scale;
+        for (v, dv) in f.var_x_z.iter_mut().zip(var_d) {
+            *v = sanitize(*v + dv * s2);
+        }
+    }
+    f
 }
 
 impl Vb {
@@ -803,6 +821,72 @@ impl Vb {
                 0.0
             },
         }
+    }
+}
+
+/// The local scale of z inside the iteration (`detail.rs`): `q(d)` and its precisions, and the
+/// observed z as it was (scaled, row-major); while it runs, `y_z` holds `y_z − d̄`, so the
+/// factor, outlier and noise updates all fit the data less the detail.
+struct DetailLoop {
+    state: DetailState,
+    y_z: Vec<f64>,
+    target: Vec<f64>,
+    /// `Σ_Ω Var d` from the last step, for the noise update.
+    tr_o: f64,
+}
+
+impl DetailLoop {
+    fn new(vb: &Vb, prior: DetailPrior, seed: u64) -> Self {
+        let (m, i) = (vb.m, vb.i);
+        let y_z = (0..m * i).map(|k| vb.y[2][(k / i, k % i)]).collect();
+        Self {
+            state: DetailState::new(m, i, &vb.mask, prior, seed),
+            y_z,
+            target: vec![0.0; m * i],
+            tr_o: 0.0,
+        }
+    }
+}
+
+impl Vb {
+    /// One step of the detail: `q(d)` and `κ` against `y_z − ⟨x_z⟩ − ⟨s_z⟩`, then `y_z` becomes
+    /// the data less the new `d̄` (on the mask; off it `y` stays 0).
+    fn detail_step(&mut self, det: &mut DetailLoop) {
+        let i = self.i;
+        for (k, t) in det.target.iter_mut().enumerate() {
+            let (mm, ii) = (k / i, k % i);
+            *t = det.y_z[k] - self.x[2][(mm, ii)] - self.s_mean[2][(mm, ii)];
+        }
+        det.tr_o = det.state.update(&det.target, self.tau[2]);
+        let d = det.state.mean();
+        for k in (0..d.len()).filter(|&k| self.mask[k]) {
+            self.y[2][(k / i, k % i)] = det.y_z[k] - d[k];
+        }
+    }
+
+    /// The noise update of z with the detail's share: `τ_z = A / B` becomes
+    /// `A / (B + ½ Σ_Ω Var d)`.
+    fn detail_noise(&mut self, tr_o: f64) {
+        let a = HYPER0 + 0.5 * self.n_obs as f64;
+        let t = a / (a / self.tau[2] + 0.5 * tr_o);
+        if t.is_finite() && t > 0.0 {
+            self.tau[2] = t;
+        }
+    }
+
+    /// Ends the detail: `⟨X_z⟩` gains `d̄` and `y_z` is the data again, so `finish` judges the
+    /// verdicts against low rank plus detail. Returns `Var d` per cell, row-major, scaled.
+    fn detail_finish(&mut self, mut det: DetailLoop) -> Vec<f64> {
+        let i = self.i;
+        let d = det.state.mean();
+        for (k, &dv) in d.iter().enumerate() {
+            let (mm, ii) = (k / i, k % i);
+            self.x[2][(mm, ii)] += dv;
+            if self.mask[k] {
+                self.y[2][(mm, ii)] = det.y_z[k];
+            }
+        }
+        det.state.variance()
     }
 }
 

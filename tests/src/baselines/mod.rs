@@ -44,6 +44,8 @@ pub struct Estimate {
 pub enum Method {
     /// Ours: robust VB CP (the service's defaults).
     Ours,
+    /// Ours with the local detail term (issue 8).
+    OursDetail,
     /// Ours without the sparse term S (BCPF, non-robust).
     OursNonRobust,
     /// No cleaning: holes filled from the nearest observed cell.
@@ -58,8 +60,9 @@ pub enum Method {
 
 impl Method {
     /// Every method, ours first.
-    pub const ALL: [Method; 6] = [
+    pub const ALL: [Method; 7] = [
         Self::Ours,
+        Self::OursDetail,
         Self::OursNonRobust,
         Self::Nearest,
         Self::Median,
@@ -71,6 +74,7 @@ impl Method {
     pub fn name(self) -> &'static str {
         match self {
             Self::Ours => "ours",
+            Self::OursDetail => "ours-detail",
             Self::OursNonRobust => "ours-no-S",
             Self::Nearest => "no-cleaning",
             Self::Median => "median",
@@ -79,11 +83,17 @@ impl Method {
         }
     }
 
+    /// Whether the method is one of ours (a variant of the factorisation), not a filter.
+    pub fn is_ours(self) -> bool {
+        matches!(self, Self::Ours | Self::OursDetail | Self::OursNonRobust)
+    }
+
     /// Runs the method.
     pub fn run(self, input: Input<'_>) -> Estimate {
         match self {
-            Self::Ours => ours::run(input, true),
-            Self::OursNonRobust => ours::run(input, false),
+            Self::Ours => ours::run(input, ours::Variant::Default),
+            Self::OursDetail => ours::run(input, ours::Variant::Detail),
+            Self::OursNonRobust => ours::run(input, ours::Variant::NonRobust),
             Self::Nearest => nearest::run(input),
             Self::Median => median::run(input),
             Self::Sor => sor::run(input),

@@ -1,27 +1,45 @@
 //! Ours, through the same entry point the service uses (`service::block::clean_block`), with the
-//! service's defaults; and the same factorisation with the sparse term switched off (BCPF).
+//! service's defaults; the same with the local detail term (issue 8); and the same with the
+//! sparse term switched off (BCPF).
 //!
 //! The block is the whole scene, tensorised with the default `GridParams`, so its cells are the
 //! same cells every baseline fills.
 
 use super::{Estimate, Input};
 use service::block::{BlockParams, clean_block};
-use service::clean::CleanParams;
+use service::clean::{CleanParams, DetailPrior};
 
-/// The parameters of ours (`robust`) or of the non-robust baseline.
-pub fn params(robust: bool) -> BlockParams {
+/// Which variant of ours.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Variant {
+    /// The service's defaults.
+    Default,
+    /// The defaults with the local detail term (issue 8).
+    Detail,
+    /// The defaults without the sparse term.
+    NonRobust,
+}
+
+/// The parameters of a variant.
+pub fn params(variant: Variant) -> BlockParams {
+    let defaults = CleanParams::default();
     BlockParams {
         clean: CleanParams {
-            robust,
-            ..Default::default()
+            robust: variant != Variant::NonRobust,
+            detail: if variant == Variant::Detail {
+                Some(DetailPrior::Curvature)
+            } else {
+                defaults.detail
+            },
+            ..defaults
         },
         ..Default::default()
     }
 }
 
-/// Runs ours (`robust`) or the non-robust baseline.
-pub fn run(input: Input<'_>, robust: bool) -> Estimate {
-    let block = clean_block(input.pings, &params(robust), &mut |_| true);
+/// Runs a variant of ours.
+pub fn run(input: Input<'_>, variant: Variant) -> Estimate {
+    let block = clean_block(input.pings, &params(variant), &mut |_| true);
     assert_eq!(
         block.cells.len(),
         input.grid.n_pings * input.grid.n_bins,

@@ -55,15 +55,60 @@ pub type Flags = PortFactory<ipc::Service, [SoundingVerdict], FlagsHeader>;
 pub type Status = PortFactory<ipc::Service, ServiceStatus, ()>;
 
 /// A node with the pipeline's iceoryx2 config (never read from the working directory).
+///
+/// Then restricts the pipeline's shared-memory files to their owner (`restrict_shm_files`).
 pub fn node(ipc: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, PortOpenError> {
     let config = ipc.iceoryx2_config()?;
     let mut builder = NodeBuilder::new().config(&config);
     if let Ok(node_name) = NodeName::new(name) {
         builder = builder.name(&node_name);
     }
-    builder
+    let node = builder
         .create::<ipc::Service>()
-        .map_err(PortOpenError::Node)
+        .map_err(PortOpenError::Node)?;
+    restrict_shm_files(&ipc.file_prefix());
+    Ok(node)
+}
+
+/// Where POSIX shared memory lives on Linux (`shm_open` names are files here).
+const SHM_DIR: &str = "/dev/shm";
+
+/// Removes group and other permissions from `/dev/shm/<file_prefix>*` files that have them.
+///
+/// iceoryx2 0.10 creates every segment `0600` except its node-counter segment
+/// (`<prefix>_node.<version>.global_mgmt`), which `GlobalManagementSegment::open_or_create`
+/// creates with `enable_global_access(true)`: the storage `fchmod`s it to `0666` after creating
+/// it, so no umask applies, and no config key or builder option turns this off. Every swathclean
+/// process runs as the one service user, so owner access is all any of them needs; this runs
+/// after each node creation, which is when the segment is created. Until the first process has
+/// run it, the segment is `0666` for a moment; it holds only iceoryx2's node counter. A file of
+/// another owner cannot be changed and is reported.
+pub fn restrict_shm_files(file_prefix: &str) {
+    use std::os::unix::fs::PermissionsExt as _;
+    let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        if !entry.file_name().to_string_lossy().starts_with(file_prefix) {
+            continue;
+        }
+        let Ok(metadata) = entry.metadata() else {
+            continue;
+        };
+        let mode = metadata.permissions().mode() & 0o777;
+        if !metadata.is_file() || mode & 0o077 == 0 {
+            continue;
+        }
+        let path = entry.path();
+        match std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode & 0o700)) {
+            Ok(()) => {
+                tracing::debug!(path = %path.display(), from = format!("{mode:o}"), "shared memory restricted to its owner")
+            }
+            Err(e) => {
+                tracing::warn!(path = %path.display(), mode = format!("{mode:o}"), error = %e, "shared memory open to other users, cannot restrict it")
+            }
+        }
+    }
 }
 
 fn service_name(ipc: &IpcConfig, topic: &str) -> Result<(String, ServiceName), PortOpenError> {

@@ -255,4 +255,110 @@ mod tests {
             ],
         );
     }
+
+    mod fuzz {
+        use super::super::*;
+        use proptest::prelude::*;
+        use shared::ping::{beam, header};
+        use shared::wire::Beam;
+
+        fn any_f32() -> impl Strategy<Value = f32> {
+            prop_oneof![-100.0f32..100.0, any::<u32>().prop_map(f32::from_bits)]
+        }
+
+        fn any_f64() -> impl Strategy<Value = f64> {
+            prop_oneof![-1.0e7f64..1.0e7, any::<u64>().prop_map(f64::from_bits)]
+        }
+
+        fn any_beam() -> impl Strategy<Value = Beam> {
+            (
+                any::<u32>(),
+                any_f32(),
+                any_f32(),
+                any_f32(),
+                any_f32(),
+                any::<u8>(),
+            )
+                .prop_map(|(beam, across_m, dx_m, dy_m, dz_m, quality)| Beam {
+                    beam,
+                    across_m,
+                    dx_m,
+                    dy_m,
+                    dz_m,
+                    intensity: 0.0,
+                    quality,
+                    reserved: [0; 3],
+                })
+        }
+
+        /// A frame as a foreign publisher might send it: every header field arbitrary, biased
+        /// towards plausible values so that the stream rules are exercised too.
+        fn any_frame() -> impl Strategy<Value = Ping> {
+            let beams = prop_oneof![
+                20 => proptest::collection::vec(any_beam(), 0..6),
+                1 => Just(vec![beam(0, 0.0, [0.0; 3]); MAX_BEAMS + 1]),
+            ];
+            (
+                prop_oneof![8 => Just(LAYOUT_VERSION), 1 => any::<u32>()],
+                prop_oneof![8 => Just(None), 1 => any::<u32>().prop_map(Some)],
+                0u64..3,
+                prop_oneof![0u64..12, any::<u64>()],
+                any::<u64>(),
+                (any_f64(), any_f64(), any_f64()),
+                beams,
+            )
+                .prop_map(
+                    |(version, n_beams, session, seq, time_ns, origin, beams)| {
+                        let mut h = header(session, seq, time_ns, [origin.0, origin.1, origin.2]);
+                        h.layout_version = version;
+                        h.n_beams = n_beams.unwrap_or(beams.len() as u32);
+                        Ping { header: h, beams }
+                    },
+                )
+        }
+
+        proptest! {
+            #![proptest_config(ProptestConfig {
+                cases: 256,
+                rng_seed: proptest::test_runner::RngSeed::Fixed(0x7a11_da7e),
+                ..ProptestConfig::default()
+            })]
+
+            /// Any frame stream: no panic, and every verdict follows the rules against a model
+            /// of the stream (session and last sequence number of the accepted frames).
+            #[test]
+            fn random_frames_never_panic_and_follow_the_rules(
+                frames in proptest::collection::vec(any_frame(), 1..40)
+            ) {
+                let mut validator = FrameValidator::new();
+                let mut last: Option<(u64, u64)> = None;
+                for frame in &frames {
+                    let h = frame.header;
+                    let layout = check_layout(&h, frame.beams.len());
+                    match validator.check(frame) {
+                        FrameCheck::Accept(notes) => {
+                            prop_assert!(layout.is_ok());
+                            prop_assert!(notes.invalid_beams as usize <= frame.beams.len());
+                            match last {
+                                Some((session, seq)) if session == h.session_id => {
+                                    prop_assert!(h.seq > seq && !notes.new_session);
+                                    prop_assert_eq!(notes.gap, h.seq - seq - 1);
+                                }
+                                _ => prop_assert!(notes.new_session && notes.gap == 0),
+                            }
+                            last = Some((h.session_id, h.seq));
+                        }
+                        FrameCheck::Reject(reason) if reason.is_malformed() => {
+                            prop_assert_eq!(layout, Err(reason));
+                        }
+                        FrameCheck::Reject(reason) => {
+                            prop_assert!(layout.is_ok());
+                            let (session, seq) = last.expect("out of order needs an earlier frame");
+                            prop_assert!(session == h.session_id && h.seq <= seq, "{:?}", reason);
+                        }
+                    }
+                }
+            }
+        }
+    }
 }

@@ -5,12 +5,11 @@
 use client::subscriber::{StatusSubscriber, TileEvent};
 use shared::config::IpcConfig;
 use std::time::Duration;
-use tests::procs::{ChildGuard, TestPipeline, args, wait_for};
+use tests::procs::{ChildGuard, Driver, LONG, TestPipeline, args, wait_for, wait_status};
 
 const SERVICE: &str = env!("CARGO_BIN_EXE_it-service");
 const SONAR: &str = env!("CARGO_BIN_EXE_it-fake-sonar");
 const TAP: &str = env!("CARGO_BIN_EXE_it-tile-tap");
-const LONG: Duration = Duration::from_secs(600);
 
 const PINGS: usize = 160;
 const BEAMS: usize = 96;
@@ -64,7 +63,7 @@ fn sonar(p: &TestPipeline, rate: &str, tile_subscribers: usize) -> ChildGuard {
     )
 }
 
-fn summary(p: &TestPipeline, name: &str) -> serde_json::Value {
+pub(crate) fn summary(p: &TestPipeline, name: &str) -> serde_json::Value {
     let text = std::fs::read_to_string(p.path(&format!("{name}-summary.json"))).unwrap();
     serde_json::from_str(&text).unwrap()
 }
@@ -243,68 +242,13 @@ fn paced_and_as_fast_as_possible_give_the_same_tiles() {
     assert_eq!(paced_cells, fast_cells);
 }
 
-/// A driver in the test process: pings of 16 beams over a gently sloping seafloor.
-struct Driver {
-    publisher: client::publisher::PingPublisher,
-}
-
-impl Driver {
-    fn new(p: &TestPipeline) -> Self {
-        let ipc = IpcConfig::with_prefix(&p.prefix);
-        Self {
-            publisher: client::publisher::PingPublisher::create(&ipc, "test-driver").unwrap(),
-        }
-    }
-
-    fn beams(seq: u64) -> Vec<shared::wire::Beam> {
-        (0..16u32)
-            .map(|b| {
-                let across = b as f32 - 7.5;
-                let z = -20.0 + 0.05 * across + 0.01 * (seq as f32 * 0.3).sin();
-                shared::ping::beam(b, across, [0.0, across, z])
-            })
-            .collect()
-    }
-
-    /// Publishes ping `seq` of `session` stamped `time_ns`, with `beams` (the default ones if `None`).
-    fn send(
-        &mut self,
-        session: u64,
-        seq: u64,
-        time_ns: u64,
-        beams: Option<Vec<shared::wire::Beam>>,
-    ) {
-        let header =
-            shared::ping::header(session, seq, time_ns, [500_000.0 + seq as f64, 4.0e6, 0.0]);
-        let beams = beams.unwrap_or_else(|| Self::beams(seq));
-        self.publisher.publish(&header, &beams).unwrap();
-    }
-}
-
-fn service_with(p: &TestPipeline, config: &std::path::Path) -> ChildGuard {
+pub(crate) fn service_with(p: &TestPipeline, config: &std::path::Path) -> ChildGuard {
     ChildGuard::spawn(
         "service",
         SERVICE,
         &args(&["serve", "--config", config.to_str().unwrap()]),
         &p.dir,
     )
-}
-
-/// Waits for a status that satisfies `done`; returns it.
-fn wait_status(
-    status: &mut StatusSubscriber,
-    what: &str,
-    mut done: impl FnMut(&shared::wire::ServiceStatus) -> bool,
-) -> shared::wire::ServiceStatus {
-    let mut found = None;
-    wait_for(what, LONG, || {
-        found = status
-            .wait(Duration::from_millis(100))
-            .unwrap()
-            .filter(|s| done(s));
-        found.is_some()
-    });
-    found.unwrap()
 }
 
 fn accounted(s: &shared::wire::ServiceStatus) -> u64 {

@@ -5,4 +5,5 @@
 )]
 
 mod config_files;
+mod faults;
 mod pipeline;

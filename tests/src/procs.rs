@@ -2,12 +2,20 @@
 //! are removed on drop), child processes in guards that stop and reap them on drop, and waits
 //! that always have a deadline.
 
+use client::publisher::{PingPublishError, PingPublisher};
+use client::subscriber::StatusSubscriber;
+use shared::config::IpcConfig;
+use shared::wire::{Beam, ServiceStatus};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 static NEXT_ID: AtomicU64 = AtomicU64::new(0);
+
+/// The deadline of every wait in the tests: far beyond any expected duration, so that only a
+/// hang fails a test.
+pub const LONG: Duration = Duration::from_secs(600);
 
 /// A per-test iceoryx2 prefix and scratch directory; both are removed on drop.
 #[derive(Debug)]
@@ -46,10 +54,22 @@ impl TestPipeline {
         overlap_pings: usize,
         sonar_silence_ms: u64,
     ) -> PathBuf {
+        self.service_config_with(block_pings, overlap_pings, sonar_silence_ms, "")
+    }
+
+    /// Writes a service config with small blocks, the given silence deadline and `extra` TOML
+    /// sections (e.g. `"[workers]\ncount = 1\n"`), returns its path.
+    pub fn service_config_with(
+        &self,
+        block_pings: usize,
+        overlap_pings: usize,
+        sonar_silence_ms: u64,
+        extra: &str,
+    ) -> PathBuf {
         let path = self.path("service.toml");
         let text = format!(
             "[ipc]\nprefix = \"{}\"\n[swath]\nblock-pings = {block_pings}\noverlap-pings = {overlap_pings}\n\
-             [timing]\nsonar-silence-ms = {sonar_silence_ms}\nhousekeeping-ms = 200\n",
+             [timing]\nsonar-silence-ms = {sonar_silence_ms}\nhousekeeping-ms = 200\n{extra}",
             self.prefix
         );
         std::fs::write(&path, text).unwrap();
@@ -132,6 +152,11 @@ impl ChildGuard {
         }
     }
 
+    /// The child's process id, while it has not been reaped.
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
     /// Sends SIGTERM and returns at once (use `wait` to reap).
     pub fn terminate(&self) {
         if let Some(child) = &self.child {
@@ -177,4 +202,68 @@ pub fn wait_for(what: &str, timeout: Duration, mut condition: impl FnMut() -> bo
 /// Strings from `&str`s, for argument lists.
 pub fn args(list: &[&str]) -> Vec<String> {
     list.iter().map(|s| (*s).to_string()).collect()
+}
+
+/// Waits for a status that satisfies `done`; returns it.
+pub fn wait_status(
+    status: &mut StatusSubscriber,
+    what: &str,
+    mut done: impl FnMut(&ServiceStatus) -> bool,
+) -> ServiceStatus {
+    let mut found = None;
+    wait_for(what, LONG, || {
+        found = status
+            .wait(Duration::from_millis(100))
+            .unwrap()
+            .filter(|s| done(s));
+        found.is_some()
+    });
+    found.unwrap()
+}
+
+/// A driver in the test process: pings of 16 beams over a gently sloping seafloor.
+pub struct Driver {
+    /// The ping publisher (its `stats` count what was sent).
+    pub publisher: PingPublisher,
+}
+
+impl Driver {
+    /// A publisher on the test's prefix.
+    pub fn new(p: &TestPipeline) -> Self {
+        let ipc = IpcConfig::with_prefix(&p.prefix);
+        Self {
+            publisher: PingPublisher::create(&ipc, "test-driver").unwrap(),
+        }
+    }
+
+    /// The 16 default beams of ping `seq`.
+    pub fn beams(seq: u64) -> Vec<Beam> {
+        (0..16u32)
+            .map(|b| {
+                let across = b as f32 - 7.5;
+                let z = -20.0 + 0.05 * across + 0.01 * (seq as f32 * 0.3).sin();
+                shared::ping::beam(b, across, [0.0, across, z])
+            })
+            .collect()
+    }
+
+    /// Publishes ping `seq` of `session` stamped `time_ns`, with `beams` (the default ones if
+    /// `None`); returns what the publisher returned (it never blocks).
+    pub fn try_send(
+        &mut self,
+        session: u64,
+        seq: u64,
+        time_ns: u64,
+        beams: Option<Vec<Beam>>,
+    ) -> Result<(), PingPublishError> {
+        let header =
+            shared::ping::header(session, seq, time_ns, [500_000.0 + seq as f64, 4.0e6, 0.0]);
+        let beams = beams.unwrap_or_else(|| Self::beams(seq));
+        self.publisher.publish(&header, &beams)
+    }
+
+    /// Like `try_send`, and panics if the ping was not sent.
+    pub fn send(&mut self, session: u64, seq: u64, time_ns: u64, beams: Option<Vec<Beam>>) {
+        self.try_send(session, seq, time_ns, beams).unwrap();
+    }
 }

@@ -4,6 +4,7 @@
 
 pub mod apps;
 pub mod ports;
+pub mod process;
 pub mod publisher;
 pub mod subscriber;
 pub mod truth;

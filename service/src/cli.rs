@@ -29,13 +29,7 @@ enum Command {
 
 /// Entry point of the `swathclean` binary.
 pub fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    client::process::init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Clean(args) => crate::batch::command::run(&args),

@@ -78,21 +78,7 @@ impl ChildGuard {
 
     /// SIGTERM, up to `grace` to exit, then SIGKILL; always reaps.
     fn stop(&mut self, grace: Duration) -> Option<std::process::ExitStatus> {
-        let mut child = self.child.take()?;
-        // std has no SIGTERM and this crate has no `unsafe`: ask kill(1).
-        let _ = Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
-            .stderr(Stdio::null())
-            .status();
-        let deadline = Instant::now() + grace;
-        while Instant::now() < deadline {
-            if let Ok(Some(status)) = child.try_wait() {
-                return Some(status);
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let _ = child.kill();
-        child.wait().ok()
+        client::process::terminate(&mut self.child.take()?, grace)
     }
 }
 

@@ -18,6 +18,7 @@ use crate::ipc::{ServiceIpc, WorkerWaker};
 use crate::swath::{Assembler, Block, SwathParams};
 use crate::validate::{FrameCheck, FrameValidator};
 use anyhow::Context as _;
+use client::process::now_ns;
 use crossbeam_channel::{Receiver, Sender, TrySendError};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
@@ -28,7 +29,7 @@ use shared::wire::{
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 /// `swathclean serve`: clean pings from the frames topic into tiles.
 #[derive(Debug, Clone, clap::Args)]
@@ -106,12 +107,6 @@ enum Wake {
     SonarSilent,
     WorkerDone,
     Housekeeping,
-}
-
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 fn worker(

@@ -160,27 +160,13 @@ impl ChildGuard {
     /// Sends SIGTERM and returns at once (use `wait` to reap).
     pub fn terminate(&self) {
         if let Some(child) = &self.child {
-            let _ = Command::new("kill")
-                .args(["-TERM", &child.id().to_string()])
-                .status();
+            client::process::send_sigterm(child);
         }
     }
 
     /// SIGTERM, up to `grace` to exit, then SIGKILL; reaps and returns the exit status.
     pub fn stop(&mut self, grace: Duration) -> Option<ExitStatus> {
-        let mut child = self.child.take()?;
-        let _ = Command::new("kill")
-            .args(["-TERM", &child.id().to_string()])
-            .status();
-        let deadline = Instant::now() + grace;
-        while Instant::now() < deadline {
-            if let Ok(Some(status)) = child.try_wait() {
-                return Some(status);
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        let _ = child.kill();
-        child.wait().ok()
+        client::process::terminate(&mut self.child.take()?, grace)
     }
 }
 

@@ -11,6 +11,7 @@
     reason = "a command-line tool that reports on stdout"
 )]
 
+use crate::process::now_ns;
 use crate::publisher::PingPublisher;
 use crate::sim::{SceneConfig, simulate};
 use crate::subscriber::{Room, StatusSubscriber};
@@ -21,7 +22,7 @@ use shared::config::IpcConfig;
 use shared::wire::ServiceStatus;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 /// Publish a simulated survey on `<prefix>/sonar/frames`.
 #[derive(Debug, Parser)]
@@ -67,13 +68,7 @@ struct Args {
 
 /// Entry point of `fake-sonar` (the binary and the tests' shim both call it).
 pub fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    crate::process::init_logging();
     match run(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -81,13 +76,6 @@ pub fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
-}
-
-/// Pings the service has put in a tile or counted as rejected or dropped.
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 fn run(args: Args) -> anyhow::Result<()> {

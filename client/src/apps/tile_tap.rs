@@ -11,6 +11,7 @@
     reason = "a command-line tool that reports on stdout"
 )]
 
+use crate::process::now_ns;
 use crate::sim::{Survey, simulate};
 use crate::subscriber::{Tile, TileEvent, TileSubscriber};
 use crate::truth::TruthFile;
@@ -23,7 +24,7 @@ use std::collections::HashMap;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::{Duration, Instant, SystemTime};
+use std::time::{Duration, Instant};
 
 /// Subscribe to `<prefix>/sonar/tiles` and report on every tile.
 #[derive(Debug, Parser)]
@@ -66,13 +67,7 @@ struct Args {
 
 /// Entry point of `tile-tap` (the binary and the tests' shim both call it).
 pub fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    crate::process::init_logging();
     match run(Args::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -80,12 +75,6 @@ pub fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
-}
-
-fn now_ns() -> u64 {
-    SystemTime::now()
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
 }
 
 /// A tile and when it arrived.

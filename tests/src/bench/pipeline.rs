@@ -107,18 +107,7 @@ pub struct Reaped(pub Child);
 impl Reaped {
     /// SIGTERM, up to `grace` to exit, then SIGKILL; reaps.
     pub fn stop(&mut self, grace: Duration) {
-        let _ = Command::new("kill")
-            .args(["-TERM", &self.0.id().to_string()])
-            .status();
-        let deadline = Instant::now() + grace;
-        while Instant::now() < deadline {
-            if let Ok(Some(_)) = self.0.try_wait() {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = self.0.kill();
-        let _ = self.0.wait();
+        client::process::terminate(&mut self.0, grace);
     }
 }
 

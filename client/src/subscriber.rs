@@ -270,10 +270,7 @@ impl TileSubscriber {
         while let Some(sample) = self
             .flags
             .receive()
-            .map_err(|e| TileReceiveError::Receive {
-                topic: shared::topics::FLAGS,
-                reason: format!("{e:?}"),
-            })?
+            .map_err(|e| receive_failed(shared::topics::FLAGS, &e))?
         {
             let header = *sample.user_header();
             if header.layout_version != LAYOUT_VERSION {
@@ -299,10 +296,6 @@ impl TileSubscriber {
     }
 
     fn drain(&mut self) -> Result<(), TileReceiveError> {
-        let receive_failed = |topic, e: &dyn core::fmt::Debug| TileReceiveError::Receive {
-            topic,
-            reason: format!("{e:?}"),
-        };
         while let Some(sample) = self
             .status
             .receive()
@@ -441,10 +434,7 @@ impl StatusSubscriber {
         while let Some(sample) = self
             .status
             .receive()
-            .map_err(|e| TileReceiveError::Receive {
-                topic: shared::topics::STATUS,
-                reason: format!("{e:?}"),
-            })?
+            .map_err(|e| receive_failed(shared::topics::STATUS, &e))?
         {
             if sample.payload().layout_version == LAYOUT_VERSION {
                 self.last = Some(*sample.payload());
@@ -539,4 +529,12 @@ pub enum PaceError {
         /// Its last status.
         status: Box<ServiceStatus>,
     },
+}
+
+/// The error of a failed `receive` on `topic`.
+fn receive_failed(topic: &'static str, e: &dyn core::fmt::Debug) -> TileReceiveError {
+    TileReceiveError::Receive {
+        topic,
+        reason: format!("{e:?}"),
+    }
 }

@@ -723,17 +723,12 @@ impl Vb {
     /// Each component's energy on the observed entries in units of the noise variance, over
     /// `(√M + √I)²`: the energy that the best rank-one fit to pure noise captures (the edge of
     /// the Marchenko-Pastur law). Below 1 a component explains no more than noise would.
-    fn noise_energy(&self) -> Vec<f64> {
+    /// `n12` is `‖a¹_r‖²‖a²_r‖²` of component `a`.
+    fn noise_energy(&self, a: usize, n12: f64) -> f64 {
         let frac = self.n_obs as f64 / (self.m * self.i) as f64;
         let edge = ((self.m as f64).sqrt() + (self.i as f64).sqrt()).powi(2);
-        (0..self.r)
-            .map(|a| {
-                let n1 = self.a1.col(a).squared_norm_l2();
-                let n2 = self.a2.col(a).squared_norm_l2();
-                let n3: f64 = (0..3).map(|c| self.tau[c] * self.a3[(c, a)].powi(2)).sum();
-                frac * n1 * n2 * n3 / edge
-            })
-            .collect()
+        let n3: f64 = (0..3).map(|c| self.tau[c] * self.a3[(c, a)].powi(2)).sum();
+        frac * n12 * n3 / edge
     }
 
     /// Removes components whose energy `‖a¹_r‖²‖a²_r‖²‖a³_r‖²` is below `rel` of the largest,
@@ -742,19 +737,19 @@ impl Vb {
     /// anyway, over tens of iterations, while they cost every iteration `R²` work.
     fn prune(&mut self, rel: f64, below_noise: bool) {
         let r = self.r;
-        let energy: Vec<f64> = (0..r)
+        // Per component: `‖a¹‖²‖a²‖²‖a³‖²`, and whether it stands above the noise.
+        let energy: Vec<(f64, bool)> = (0..r)
             .map(|a| {
-                let n1 = self.a1.col(a).squared_norm_l2();
-                let n2 = self.a2.col(a).squared_norm_l2();
-                let n3 = self.a3.col(a).squared_norm_l2();
-                n1 * n2 * n3
+                let n12 = self.a1.col(a).squared_norm_l2() * self.a2.col(a).squared_norm_l2();
+                let above_noise = !below_noise || self.noise_energy(a, n12) >= 1.0;
+                (n12 * self.a3.col(a).squared_norm_l2(), above_noise)
             })
             .collect();
-        let max = energy.iter().copied().fold(0.0, f64::max);
-        let noise = self.noise_energy();
+        let max = energy.iter().map(|e| e.0).fold(0.0, f64::max);
         let keep: Vec<usize> = (0..r)
             .filter(|&a| {
-                energy[a] >= rel * max && energy[a].is_finite() && (!below_noise || noise[a] >= 1.0)
+                let (e, above_noise) = energy[a];
+                e >= rel * max && e.is_finite() && above_noise
             })
             .collect();
         if keep.len() == r || keep.is_empty() {

@@ -27,6 +27,8 @@ pub use detail::DetailPrior;
 
 mod detail;
 mod init;
+mod lanes;
+mod masksum;
 mod scale;
 mod small;
 mod special;

@@ -4,6 +4,8 @@
 //! At these sizes a plain loop beats a general blocked routine and never allocates; the large
 //! products of an iteration go through faer's GEMM instead (see `vb.rs`).
 
+use super::lanes::dot;
+
 /// Number of entries of a packed symmetric `r x r` matrix (upper triangle, row by row).
 pub(crate) fn packed_len(r: usize) -> usize {
     r * (r + 1) / 2
@@ -12,6 +14,7 @@ pub(crate) fn packed_len(r: usize) -> usize {
 /// Factorises the symmetric positive-definite row-major `a` (`r x r`) in place into its lower
 /// Cholesky factor. A pivot that is not positive (round-off on a nearly singular matrix) is
 /// replaced by a tiny positive value relative to the diagonal; returns how many were.
+#[inline(always)]
 pub(crate) fn cholesky_in_place(r: usize, a: &mut [f64]) -> usize {
     let scale = (0..r)
         .map(|k| a[k * r + k].abs())
@@ -39,27 +42,8 @@ pub(crate) fn cholesky_in_place(r: usize, a: &mut [f64]) -> usize {
     repaired
 }
 
-/// `Σ a_k b_k` in four lanes, so that it vectorises (a single running sum cannot be reordered
-/// by the compiler).
-#[inline]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
-    let tail: f64 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    let mut acc = [0.0; 4];
-    for (x, y) in ca.zip(cb) {
-        for l in 0..4 {
-            acc[l] += x[l] * y[l];
-        }
-    }
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
-}
-
 /// Solves `L L^T x = b` in place for the lower Cholesky factor `l` (row-major `r x r`).
+#[inline(always)]
 pub(crate) fn cholesky_solve_in_place(r: usize, l: &[f64], b: &mut [f64]) {
     for i in 0..r {
         b[i] = (b[i] - dot(&l[i * r..i * r + i], &b[..i])) / l[i * r + i];
@@ -77,6 +61,7 @@ pub(crate) fn cholesky_solve_in_place(r: usize, l: &[f64], b: &mut [f64]) {
 /// (length `r * r`) for `W = L^-1`. Both steps run along rows, so every inner loop is a
 /// contiguous `axpy`: row `i` of `W` is `(e_i - Σ_{k<i} L_ik W_k) / L_ii`, and `Wᵀ W` is the
 /// sum over `k` of the outer products of the rows `W_k`.
+#[inline(always)]
 pub(crate) fn cholesky_inverse_in_place(r: usize, l: &[f64], work: &mut [f64], inv: &mut [f64]) {
     let work = &mut work[..r * r];
     work.fill(0.0);

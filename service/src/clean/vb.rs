@@ -1,8 +1,8 @@
 //! The mean-field variational-Bayes iteration (DESIGN.md section 4), Gauss-Seidel over the modes.
 //!
 //! Each iteration, with `P = R (R + 1) / 2` packed second-moment columns:
-//! 1. `g2 = O · Ψ²` (one `M x I x P` GEMM), `z_c = Ỹ_c · A²` for the three coordinates, where
-//!    `Ỹ = O ⊛ (Y − ⟨S⟩)`; then every mode-1 row: `Σ_m = (g2_m ⊛ W3 + Λ)⁻¹` with
+//! 1. `g2 = O · Ψ²` (one `M x I x P` GEMM, or by index lists of the missing cells:
+//!    `masksum.rs`), `z_c = Ỹ_c · A²` for the three coordinates, where `Ỹ = O ⊛ (Y − ⟨S⟩)`; then every mode-1 row: `Σ_m = (g2_m ⊛ W3 + Λ)⁻¹` with
 //!    `W3 = Σ_c τ_c Ψ³_c`, `μ_m = Σ_m Σ_c τ_c μ³_c ⊛ z_c[m]`.
 //! 2. `g1 = Oᵀ · Ψ¹`, `t_c = Ỹ_cᵀ · A¹`; every mode-2 row the same way.
 //! 3. `H = Σ_i Ψ²_i ⊛ g1_i` (= Σ_{m,i} O_{mi} Ψ¹_m ⊛ Ψ²_i); mode-3 rows `Σ_c = (τ_c H + Λ)⁻¹`,
@@ -15,6 +15,8 @@
 
 use super::detail::DetailState;
 use super::init::{init_mask, refine_mask, start_from};
+use super::lanes::{dist2, dot, dot3, vectorized};
+use super::masksum::SparseRows;
 use super::scale::{Scale, robust_scale};
 use super::small::{
     cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place, packed_len,
@@ -29,8 +31,6 @@ const HYPER0: f64 = 1e-6;
 /// Range of an outlier precision γ. Far beyond any value that changes `⟨S⟩` (γ = 1e60 pins S
 /// at 0 as surely as infinity would), and it keeps `sum_ln_masked` inside the normal range.
 const GAMMA_MIN: f64 = 1e-60;
-/// Partial sums kept apart in the element-wise passes so that they vectorise.
-const LANES: usize = 4;
 const GAMMA_MAX: f64 = 1e60;
 /// Ceiling of an ARD precision: a component this tightly held to zero is dead.
 const LAMBDA_MAX: f64 = 1e12;
@@ -46,6 +46,11 @@ struct Vb {
     y: [Mat<f64>; 3],
     o: Mat<f64>,
     mask: Vec<bool>,
+    /// The mask's rows (pings) and columns (bins) as index lists, and the scratch of their
+    /// sums (`masksum.rs`).
+    rows_m: SparseRows,
+    rows_i: SparseRows,
+    total: Vec<f64>,
     a1: Mat<f64>,
     a2: Mat<f64>,
     a3: Mat<f64>,
@@ -85,6 +90,9 @@ struct Vb {
     work: Vec<f64>,
     rhs: Vec<f64>,
     w3: Vec<f64>,
+    /// Per-column scratch (length `m`) of the outlier pass.
+    col_e: Vec<f64>,
+    col_v: Vec<f64>,
 }
 
 /// Per-coordinate sums over the observed entries (see `Vb::sums`).
@@ -257,6 +265,9 @@ impl Vb {
             r: r0,
             n_obs,
             o,
+            rows_m: SparseRows::new(mask, m, i, false),
+            rows_i: SparseRows::new(mask, i, m, true),
+            total: vec![0.0; p0],
             mask: mask.to_vec(),
             a1: init.a1,
             a2: init.a2,
@@ -292,6 +303,8 @@ impl Vb {
             work: vec![0.0; r0 * r0],
             rhs: vec![0.0; r0],
             w3: vec![0.0; r0 * r0],
+            col_e: vec![0.0; m],
+            col_v: vec![0.0; m],
             y,
         }
     }
@@ -336,6 +349,7 @@ impl Vb {
 
     /// Packed second moments `Ψ = μμᵀ + Σ` of every row of `a` into the columns of `psit`;
     /// `mu` is scratch of length `r`.
+    #[inline(always)]
     fn second_moments(r: usize, a: &Mat<f64>, s: &[f64], psit: &mut Mat<f64>, mu: &mut [f64]) {
         for row in 0..a.nrows() {
             let cov = &s[row * r * r..(row + 1) * r * r];
@@ -356,8 +370,20 @@ impl Vb {
     }
 
     /// `gt[:, rows] = (mask · Ψ)ᵀ` for the active `p` packed columns: `gt` is `P x rows(mask)`,
-    /// `psit` is `P x cols(mask)`.
-    fn masked_sum(p: usize, mask: faer::MatRef<'_, f64>, psit: &Mat<f64>, gt: &mut Mat<f64>) {
+    /// `psit` is `P x cols(mask)`; by the index lists of `rows` (the same mask) when they are
+    /// cheaper than the product (`masksum.rs`).
+    fn masked_sum(
+        p: usize,
+        mask: faer::MatRef<'_, f64>,
+        rows: &SparseRows,
+        psit: &Mat<f64>,
+        gt: &mut Mat<f64>,
+        total: &mut [f64],
+    ) {
+        if rows.sparse() {
+            rows.sum(p, psit, total, gt);
+            return;
+        }
         matmul(
             gt.as_mut().subrows_mut(0, p).transpose_mut(),
             Accum::Replace,
@@ -365,6 +391,19 @@ impl Vb {
             psit.as_ref().subrows(0, p).transpose(),
             1.0,
             Par::Seq,
+        );
+    }
+
+    /// `g1 = Oᵀ · Ψ¹` for the active `p` packed columns.
+    #[inline(always)]
+    fn sum_g1(&mut self, p: usize) {
+        Self::masked_sum(
+            p,
+            self.o.transpose(),
+            &self.rows_i,
+            &self.psi1t,
+            &mut self.g1t,
+            &mut self.total,
         );
     }
 
@@ -384,6 +423,7 @@ impl Vb {
 
     /// Solves one factor row: precision `prec` (full, row-major) and right-hand side `rhs`;
     /// writes the mean into `a[row]` and the covariance into `s[row]`.
+    #[inline(always)]
     fn solve_row(
         r: usize,
         prec: &mut [f64],
@@ -402,11 +442,21 @@ impl Vb {
         }
     }
 
-    fn update_mode1(&mut self) {
+    vectorized!(Vb, fn update_mode1(&mut self) -> () => mode1_pass);
+
+    #[inline(always)]
+    fn mode1_pass(&mut self) {
         let r = self.r;
         let p = packed_len(r);
         Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2t, &mut self.rhs);
-        Self::masked_sum(p, self.o.as_ref(), &self.psi2t, &mut self.g2t);
+        Self::masked_sum(
+            p,
+            self.o.as_ref(),
+            &self.rows_m,
+            &self.psi2t,
+            &mut self.g2t,
+            &mut self.total,
+        );
         for c in 0..3 {
             matmul(
                 self.zt[c].as_mut().subcols_mut(0, r),
@@ -443,11 +493,14 @@ impl Vb {
         }
     }
 
-    fn update_mode2(&mut self) {
+    vectorized!(Vb, fn update_mode2(&mut self) -> () => mode2_pass);
+
+    #[inline(always)]
+    fn mode2_pass(&mut self) {
         let r = self.r;
         let p = packed_len(r);
         Self::second_moments(r, &self.a1, &self.s1, &mut self.psi1t, &mut self.rhs);
-        Self::masked_sum(p, self.o.transpose(), &self.psi1t, &mut self.g1t);
+        self.sum_g1(p);
         for c in 0..3 {
             matmul(
                 self.tt[c].as_mut().subcols_mut(0, r),
@@ -513,10 +566,13 @@ impl Vb {
         }
     }
 
+    vectorized!(Vb, fn reconstruct_all(&mut self) -> f64 => reconstruct_pass);
+
     /// Recomputes `⟨X_c⟩ = A¹ diag(μ³_c) A²ᵀ`; returns the largest change over the
     /// coordinates of the RMS change per cell, in noise standard deviations of that coordinate
     /// (`1/√τ_c`).
-    fn reconstruct_all(&mut self) -> f64 {
+    #[inline(always)]
+    fn reconstruct_pass(&mut self) -> f64 {
         let r = self.r;
         let n_cells = (self.m * self.i).max(1) as f64;
         let mut worst: f64 = 0.0;
@@ -536,15 +592,11 @@ impl Vb {
                 1.0,
                 Par::Seq,
             );
-            let mut num = [0.0; LANES];
-            for ii in 0..self.i {
-                let (new, old) = (self.x_new.col_as_slice(ii), self.x[c].col_as_slice(ii));
-                for (k, (a, b)) in new.iter().zip(old).enumerate() {
-                    num[k % LANES] += (a - b) * (a - b);
-                }
-            }
+            let num: f64 = (0..self.i)
+                .map(|ii| dist2(self.x_new.col_as_slice(ii), self.x[c].col_as_slice(ii)))
+                .sum();
             std::mem::swap(&mut self.x[c], &mut self.x_new);
-            let change = (num.iter().sum::<f64>() / n_cells * self.tau[c]).sqrt();
+            let change = (num / n_cells * self.tau[c]).sqrt();
             worst = worst.max(if change.is_nan() {
                 f64::INFINITY
             } else {
@@ -579,45 +631,38 @@ impl Vb {
         }
     }
 
+    vectorized!(Vb, fn update_outliers(&mut self) -> () => outlier_pass);
+
     /// Outlier means, variances and precisions on the observed entries, then `Ỹ`; in the same
     /// pass the sums the noise update and empirical Bayes need (`sums`).
-    fn update_outliers(&mut self) {
+    #[inline(always)]
+    fn outlier_pass(&mut self) {
         let (ag, bg) = (self.a_gamma + 0.5, self.b_gamma);
         for c in 0..3 {
             let t = self.tau[c];
             let mut acc = EntrySums::default();
             for ii in 0..self.i {
-                // Column-major and branch-free: `o` is 1 on the mask, 0 off it, and `y` is 0
-                // off it, so off-mask entries get s = 0, Ỹ = 0 and keep their γ.
                 let o = self.o.col_as_slice(ii);
-                let y = self.y[c].col_as_slice(ii);
-                let x = self.x[c].col_as_slice(ii);
-                let sm = self.s_mean[c].col_as_slice_mut(ii);
                 let g = self.gamma[c].col_as_slice_mut(ii);
-                let yt = self.yt[c].col_as_slice_mut(ii);
-                // Four lanes of partial sums, so the loop vectorises (a single running float sum
-                // cannot be reordered by the compiler).
-                let mut lanes = [[0.0f64; LANES]; 4];
-                for (k, mm) in (0..o.len()).enumerate() {
-                    let l = k % LANES;
-                    let var = 1.0 / (g[mm] + t);
-                    let xo = o[mm] * x[mm];
-                    let s = o[mm] * t * var * (y[mm] - x[mm]);
-                    sm[mm] = s;
-                    let g_new = (ag / (bg + 0.5 * (s * s + var))).clamp(GAMMA_MIN, GAMMA_MAX);
-                    g[mm] += o[mm] * (g_new - g[mm]);
-                    yt[mm] = y[mm] - s;
-                    let e = y[mm] - xo - s;
-                    lanes[0][l] += e * e;
-                    lanes[1][l] += xo * xo;
-                    lanes[2][l] += o[mm] * var;
-                    lanes[3][l] += o[mm] * g[mm];
-                }
-                let total = |k: usize| lanes[k].iter().sum::<f64>();
-                acc.sq += total(0);
-                acc.x2 += total(1);
-                acc.var_s += total(2);
-                acc.gamma += total(3);
+                let lanes = outlier_column(
+                    OutlierColumn {
+                        o,
+                        y: self.y[c].col_as_slice(ii),
+                        x: self.x[c].col_as_slice(ii),
+                        s: self.s_mean[c].col_as_slice_mut(ii),
+                        g: &mut *g,
+                        yt: self.yt[c].col_as_slice_mut(ii),
+                        e: &mut self.col_e,
+                        v: &mut self.col_v,
+                    },
+                    t,
+                    ag,
+                    bg,
+                );
+                acc.sq += lanes[0];
+                acc.x2 += lanes[1];
+                acc.var_s += lanes[2];
+                acc.gamma += lanes[3];
                 acc.ln_gamma += sum_ln_masked(o, g);
             }
             self.sums[c] = acc;
@@ -785,7 +830,7 @@ impl Vb {
         Self::second_moments(nr, &self.a1, &self.s1, &mut self.psi1t, &mut self.rhs);
         Self::second_moments(nr, &self.a2, &self.s2, &mut self.psi2t, &mut self.rhs);
         let p = packed_len(nr);
-        Self::masked_sum(p, self.o.transpose(), &self.psi1t, &mut self.g1t);
+        self.sum_g1(p);
         self.mode3_gram(p);
     }
 
@@ -955,32 +1000,93 @@ impl Vb {
     }
 }
 
+/// One column of the outlier update (`Vb::update_outliers`): inputs `o`, `y`, `x`, outputs
+/// `s` (⟨S⟩), `g` (γ, updated in place) and `yt` (Ỹ), and scratch `e`, `v`, all of one length.
+struct OutlierColumn<'a> {
+    o: &'a [f64],
+    y: &'a [f64],
+    x: &'a [f64],
+    s: &'a mut [f64],
+    g: &'a mut [f64],
+    yt: &'a mut [f64],
+    e: &'a mut [f64],
+    v: &'a mut [f64],
+}
+
+/// Updates one column and returns its sums `[Σ e², Σ ⟨x⟩², Σ Var S, Σ γ]` over the mask.
+///
+/// Branch-free: `o` is 1 on the mask, 0 off it, and `y` is 0 off it, so off-mask entries get
+/// s = 0, Ỹ = 0 and keep their γ. The element-wise part has no sum in it, so it vectorises;
+/// the residual `e` and `Var S` go to scratch and are summed in lanes after.
+#[inline(always)]
+fn outlier_column(col: OutlierColumn<'_>, t: f64, ag: f64, bg: f64) -> [f64; 4] {
+    let OutlierColumn {
+        o,
+        y,
+        x,
+        s,
+        g,
+        yt,
+        e,
+        v,
+    } = col;
+    let n = o.len();
+    let (y, x, s, g, yt) = (&y[..n], &x[..n], &mut s[..n], &mut g[..n], &mut yt[..n]);
+    let (e, v) = (&mut e[..n], &mut v[..n]);
+    for mm in 0..n {
+        let var = 1.0 / (g[mm] + t);
+        let sm = o[mm] * t * var * (y[mm] - x[mm]);
+        s[mm] = sm;
+        let g_new = (ag / (bg + 0.5 * (sm * sm + var))).clamp(GAMMA_MIN, GAMMA_MAX);
+        g[mm] += o[mm] * (g_new - g[mm]);
+        yt[mm] = y[mm] - sm;
+        e[mm] = y[mm] - o[mm] * x[mm] - sm;
+        v[mm] = var;
+    }
+    // `o` is 0 or 1, so `Σ (o x)² = Σ o x²`.
+    [dot(e, e), dot3(o, x, x), dot(o, v), dot(o, g)]
+}
+
 /// Maps a non-finite value (only possible after an overflow on absurd input) to 0.
 fn sanitize(v: f64) -> f64 {
     if v.is_finite() { v } else { 0.0 }
 }
 
 /// `Σ ln g` over the entries where `o` is 1 (each `g` in `[GAMMA_MIN, GAMMA_MAX]`, as the
-/// outlier update keeps it), without one `ln` per entry: four running products take two factors
-/// each per 8 entries and are then brought back to `[1, 2)`, their binary exponents summed
-/// exactly; a product of two factors times a value below 2 cannot leave the normal range.
+/// outlier update keeps it), without one `ln` per entry: eight running products take one
+/// factor each per 8 entries and are then brought back to `[1, 2)`, their binary exponents
+/// summed exactly; a factor times a value below 2 cannot leave the normal range. Fixed lanes
+/// and no branch, so it vectorises.
+#[inline(always)]
 fn sum_ln_masked(o: &[f64], g: &[f64]) -> f64 {
     const MANTISSA: u64 = 0x000f_ffff_ffff_ffff;
     const ONE: u64 = 0x3ff0_0000_0000_0000;
-    let mut acc = [1.0f64; 4];
-    let mut exp_sum = 0i64;
-    for (oc, gc) in o.chunks(8).zip(g.chunks(8)) {
-        for (j, (&o, &g)) in oc.iter().zip(gc).enumerate() {
-            acc[j % 4] *= if o != 0.0 { g } else { 1.0 };
-        }
-        for a in &mut acc {
+    const W: usize = 8;
+    let mut acc = [1.0f64; W];
+    let mut exps = [0i64; W];
+    let renormalise = |acc: &mut [f64; W], exps: &mut [i64; W]| {
+        for (a, e) in acc.iter_mut().zip(exps.iter_mut()) {
             let bits = a.to_bits();
-            exp_sum += ((bits >> 52) & 0x7ff) as i64 - 1023;
+            *e += ((bits >> 52) & 0x7ff) as i64 - 1023;
             *a = f64::from_bits((bits & MANTISSA) | ONE);
         }
+    };
+    let (co, cg) = (o.chunks_exact(W), g.chunks_exact(W));
+    let (ro, rg) = (co.remainder(), cg.remainder());
+    // `o` is 0 or 1, so `g o + (1 − o)` is exactly `g` or 1, without a branch.
+    for (oc, gc) in co.zip(cg) {
+        for l in 0..W {
+            acc[l] *= gc[l] * oc[l] + (1.0 - oc[l]);
+        }
+        renormalise(&mut acc, &mut exps);
     }
-    // Each is in [1, 2): their product is below 16.
-    (acc[0] * acc[1] * acc[2] * acc[3]).ln() + exp_sum as f64 * std::f64::consts::LN_2
+    for (l, (&o, &g)) in ro.iter().zip(rg).enumerate() {
+        acc[l] *= g * o + (1.0 - o);
+    }
+    renormalise(&mut acc, &mut exps);
+    // Each is in [1, 2): their product is below 256.
+    let prod: f64 = acc.iter().product();
+    prod.ln() + exps.iter().sum::<i64>() as f64 * std::f64::consts::LN_2
 }
 
 #[cfg(test)]

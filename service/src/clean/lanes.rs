@@ -1,0 +1,108 @@
+//! Element-wise kernels of the iteration, and the run-time choice of vector instructions.
+//!
+//! The binary is built for the baseline of its target (x86-64 without AVX, so it runs on any
+//! vehicle computer), while faer picks AVX2 or AVX-512 at run time for its products. The
+//! passes of our own over whole columns and factor rows get the same: `vectorized` runs a
+//! closure through `pulp::Arch::dispatch` (the SIMD layer faer itself uses), which compiles
+//! the inlined body once per instruction set and calls the best one the CPU has. What the
+//! closure calls must be inlined into it to profit (`#[inline(always)]`).
+//!
+//! Float sums are kept in several independent lanes: a single running sum cannot be reordered
+//! by the compiler and would never vectorise.
+
+/// `vectorized!(Type, fn name(&mut self) -> Ret => body)` defines the method `name` that runs
+/// `self.body()` compiled for the best vector instruction set of this CPU (through
+/// `pulp::Arch::dispatch`). `body` must be `#[inline(always)]`, and so must what it calls in
+/// its hot loops: what is not inlined into the dispatched function runs on the baseline
+/// instructions (a closure or a function pointer is not reliably inlined, hence a macro).
+macro_rules! vectorized {
+    ($ty:ty, $(#[$meta:meta])* fn $name:ident(&mut self) -> $ret:ty => $body:ident) => {
+        $(#[$meta])*
+        fn $name(&mut self) -> $ret {
+            struct Op<'a>(&'a mut $ty);
+            impl pulp::WithSimd for Op<'_> {
+                type Output = $ret;
+                #[inline(always)]
+                fn with_simd<S: pulp::Simd>(self, _: S) -> $ret {
+                    self.0.$body()
+                }
+            }
+            pulp::Arch::new().dispatch(Op(self))
+        }
+    };
+}
+pub(super) use vectorized;
+
+const LANES: usize = 8;
+
+/// `Σ a_k b_k`.
+#[inline(always)]
+pub(super) fn dot(a: &[f64], b: &[f64]) -> f64 {
+    pair_sum(a, b, |x, y| x * y)
+}
+
+/// `Σ a_k b_k c_k`.
+#[inline(always)]
+pub(super) fn dot3(a: &[f64], b: &[f64], c: &[f64]) -> f64 {
+    let n = a.len().min(b.len()).min(c.len());
+    let (a, b, c) = (&a[..n], &b[..n], &c[..n]);
+    let full = n / LANES * LANES;
+    let mut acc = [0.0; LANES];
+    for k in (0..full).step_by(LANES) {
+        for l in 0..LANES {
+            acc[l] += a[k + l] * b[k + l] * c[k + l];
+        }
+    }
+    let tail: f64 = (full..n).map(|k| a[k] * b[k] * c[k]).sum();
+    fold(acc) + tail
+}
+
+/// `Σ (a_k − b_k)²`.
+#[inline(always)]
+pub(super) fn dist2(a: &[f64], b: &[f64]) -> f64 {
+    pair_sum(a, b, |x, y| (x - y) * (x - y))
+}
+
+/// `Σ f(a_k, b_k)` over the common length, in `LANES` partial sums.
+#[inline(always)]
+fn pair_sum(a: &[f64], b: &[f64], f: impl Fn(f64, f64) -> f64) -> f64 {
+    let n = a.len().min(b.len());
+    let (ca, cb) = (a[..n].chunks_exact(LANES), b[..n].chunks_exact(LANES));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(&x, &y)| f(x, y))
+        .sum();
+    let mut acc = [0.0; LANES];
+    for (x, y) in ca.zip(cb) {
+        for l in 0..LANES {
+            acc[l] += f(x[l], y[l]);
+        }
+    }
+    fold(acc) + tail
+}
+
+#[inline(always)]
+fn fold(acc: [f64; LANES]) -> f64 {
+    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sums_match_the_plain_loops_for_every_length() {
+        for n in 0..40 {
+            let a: Vec<f64> = (0..n).map(|k| (k as f64 * 0.37).sin()).collect();
+            let b: Vec<f64> = (0..n).map(|k| (k as f64 * 0.11).cos()).collect();
+            let d: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+            let e: f64 = a.iter().zip(&b).map(|(x, y)| (x - y).powi(2)).sum();
+            let t: f64 = a.iter().zip(&b).map(|(x, y)| x * y * y).sum();
+            assert!((dot3(&a, &b, &b) - t).abs() <= 1e-12 * (1.0 + t.abs()));
+            assert!((dot(&a, &b) - d).abs() <= 1e-12 * (1.0 + d.abs()));
+            assert!((dist2(&a, &b) - e).abs() <= 1e-12 * (1.0 + e));
+        }
+    }
+}

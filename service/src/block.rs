@@ -123,11 +123,10 @@ pub fn clean_block(
     let f = clean::factorize(&tensor, &params.clean, keep_going);
     let n_cells = g.n_pings * g.n_bins;
     let no_data = f.stop == StopReason::NoData;
-    let noise_z = f.noise_var[2];
 
     let mut cells = Vec::with_capacity(n_cells);
     for k in 0..n_cells {
-        let sigma_z = (f.var_x_z[k] + noise_z).sqrt();
+        let sigma_z = (f.var_x_z[k] + f.noise_var_z_bin[k % g.n_bins]).sqrt();
         let class = if no_data {
             CellClass::Empty
         } else if !g.mask[k] {

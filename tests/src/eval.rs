@@ -34,6 +34,8 @@ pub struct EvalParams {
     pub pictures: bool,
     /// Missing percentages of the rough-terrain completion rows.
     pub rough_missing_pct: Vec<usize>,
+    /// Variants of ours left out (their rows are omitted); never `Method::Ours` itself.
+    pub without: Vec<Method>,
 }
 
 impl EvalParams {
@@ -48,6 +50,7 @@ impl EvalParams {
             only: Vec::new(),
             pictures: true,
             rough_missing_pct: vec![10, 16, 22],
+            without: Vec::new(),
         }
     }
 
@@ -369,7 +372,7 @@ pub fn spectrum(params: &EvalParams, terrain: Terrain) -> Vec<f64> {
 /// tables stay a pure function of the parameters).
 type MethodRun = (Score, Estimate, f64);
 
-fn run_scene(s: &Scenario, seed: u64) -> (Scene, Vec<MethodRun>) {
+fn run_scene(s: &Scenario, seed: u64, without: &[Method]) -> (Scene, Vec<MethodRun>) {
     let config = SceneConfig {
         seed,
         ..s.config.clone()
@@ -378,6 +381,9 @@ fn run_scene(s: &Scenario, seed: u64) -> (Scene, Vec<MethodRun>) {
     let out = Method::ALL
         .iter()
         .map(|m| {
+            if without.contains(m) && *m != Method::Ours {
+                return (Score::not_run(), Estimate::default(), 0.0);
+            }
             let started = std::time::Instant::now();
             let e = m.run(scene.input());
             let seconds = started.elapsed().as_secs_f64();
@@ -448,23 +454,26 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
                     let j = next.fetch_add(1, Ordering::Relaxed);
                     let Some(&(s, seed)) = jobs.get(j) else { break };
                     let started = std::time::Instant::now();
-                    let (scene, out) = run_scene(&scenarios[s], seed);
+                    let (scene, out) = run_scene(&scenarios[s], seed, &params.without);
                     let scores: Vec<Score> = out.iter().map(|(sc, _, _)| *sc).collect();
                     let d = done.fetch_add(1, Ordering::Relaxed) + 1;
                     let at = |m: Method| Method::ALL.iter().position(|&x| x == m).unwrap_or(0);
-                    let (ours, detail, median) = (
+                    let (ours, detail, bin, median) = (
                         at(Method::Ours),
                         at(Method::OursDetail),
+                        at(Method::OursPooledNoise),
                         at(Method::Median),
                     );
                     progress(&format!(
-                        "[{d}/{}] {} seed {seed}: ours {:.4} m ({:.2} s), ours-detail {:.4} m ({:.2} s), median {:.4} m ({:.1} s)",
+                        "[{d}/{}] {} seed {seed}: ours {:.4} m ({:.2} s), ours-detail {:.4} m ({:.2} s), ours-pooled-noise {:.4} m ({:.2} s), median {:.4} m ({:.1} s)",
                         jobs.len(),
                         scenarios[s].name,
                         scores[ours].rmse_all_m,
                         out[ours].2,
                         scores[detail].rmse_all_m,
                         out[detail].2,
+                        scores[bin].rmse_all_m,
+                        out[bin].2,
                         scores[median].rmse_all_m,
                         started.elapsed().as_secs_f64()
                     ));
@@ -575,6 +584,13 @@ fn table(out: &mut String, results: &[&ScenarioResult], value: &dyn Fn(&MethodRe
     }
     out.push('\n');
     for (m, method) in Method::ALL.iter().enumerate() {
+        // A variant left out (`EvalParams::without`) has no finite score anywhere.
+        if results
+            .iter()
+            .all(|r| !r.methods[m].rmse_all.mean.is_finite())
+        {
+            continue;
+        }
         let name = if m == 0 {
             format!("**{}**", method.name())
         } else {
@@ -857,6 +873,26 @@ mod tests {
             only: vec!["missing-16".into(), "all".into()],
             pictures: true,
             rough_missing_pct: vec![16],
+            without: Vec::new(),
+        }
+    }
+
+    /// A variant left out has no row and no score, and every other row is still there.
+    #[test]
+    fn a_variant_left_out_has_no_row() {
+        let params = EvalParams {
+            only: vec!["missing-16".into()],
+            pictures: false,
+            without: vec![Method::OursDetail],
+            ..tiny()
+        };
+        let report = run(&params, &|_: &str| {});
+        let md = markdown(&params, &report);
+        assert!(!md.contains("| ours-detail |"), "{md}");
+        for m in Method::ALL.iter().filter(|&&m| m != Method::OursDetail) {
+            let n = m.name();
+            let row = md.contains(&format!("| {n} |")) || md.contains(&format!("| **{n}** |"));
+            assert!(row, "{n} missing");
         }
     }
 

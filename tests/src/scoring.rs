@@ -33,6 +33,21 @@ pub struct Score {
     pub false_reject_rate: f64,
 }
 
+impl Score {
+    /// The score of a method that was not run: every figure NaN.
+    pub fn not_run() -> Self {
+        Self {
+            rmse_all_m: f64::NAN,
+            rmse_missing_m: f64::NAN,
+            rmse_at_input_xy_m: f64::NAN,
+            xy_shift_m: f64::NAN,
+            precision: f64::NAN,
+            recall: f64::NAN,
+            false_reject_rate: f64::NAN,
+        }
+    }
+}
+
 fn rmse(sum2: f64, n: usize) -> f64 {
     if n == 0 {
         f64::NAN

@@ -80,6 +80,15 @@ pub struct CleanParams {
     /// Seed of the small random padding of the initial factors (and of the detail fit's
     /// trace probes).
     pub seed: u64,
+    /// One noise precision per coordinate and across-track bin (`true`, the default) instead
+    /// of one per coordinate (DESIGN.md section 4 as written): sonar range noise grows across
+    /// the swath, and with one precision the sparse term absorbs the outer beams' noise while
+    /// the inner beams are smoothed too little. Each bin's precision has a Gamma prior centred
+    /// on the pooled one, so a bin with few soundings keeps the pooled value. In the evaluation
+    /// (row `ours-pooled-noise` is `false`) it lowers z RMSE on 13 of 18 scenarios and false
+    /// rejects wherever there are any, at a cost of 0.0189 -> 0.0196 m on the homoscedastic
+    /// reference scene and on two of the four rough ones.
+    pub noise_per_bin: bool,
     /// The local scale of z (issue 8): a detail field with a Gaussian Markov random field prior
     /// of this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank
     /// only. Off by default: in the evaluation it wins on rough terrain at 10 % missing but
@@ -101,6 +110,7 @@ impl Default for CleanParams {
             outlier_sigmas: 3.0,
             robust: true,
             seed: 0x5eed,
+            noise_per_bin: true,
             detail: None,
         }
     }
@@ -153,6 +163,9 @@ pub struct Factorization {
     pub outlier: Vec<bool>,
     /// Noise variance `1 / tau_c` per coordinate.
     pub noise_var: [f64; 3],
+    /// Noise variance of z per across-track bin, `i` (all `noise_var[2]` unless
+    /// `CleanParams::noise_per_bin`).
+    pub noise_var_z_bin: Vec<f64>,
     /// Final rank.
     pub rank: usize,
     /// Iterations run.

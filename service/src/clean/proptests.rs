@@ -203,6 +203,57 @@ proptest! {
     }
 }
 
+/// Range noise grows across the swath: with one precision per bin the fit finds each bin's
+/// noise level, and it smooths the quiet bins more than one pooled precision allows.
+#[test]
+fn per_bin_noise_follows_noise_growing_across_track() {
+    let (m, i) = (80, 60);
+    let sd = |ii: usize| 0.02 + 0.10 * ii as f64 / (i - 1) as f64;
+    for seed in 0..3 {
+        let mut p = planted(seed, m, i, 3, 0.0, 0.1, 0.0);
+        let mut rng = StdRng::seed_from_u64(100 + seed);
+        let n = m * i;
+        for k in 0..n {
+            let noise = Normal::new(0.0, sd(k % i)).unwrap();
+            p.values[2 * n + k] += noise.sample(&mut rng);
+        }
+        let t = Tensor {
+            m,
+            i,
+            values: &p.values,
+            mask: &p.mask,
+        };
+        let pooled_params = CleanParams {
+            noise_per_bin: false,
+            ..CleanParams::default()
+        };
+        let pooled = factorize(&t, &pooled_params, &mut |_| true);
+        let binned = factorize(&t, &CleanParams::default(), &mut |_| true);
+        let tracked = (0..i)
+            .filter(|&ii| {
+                let ratio = binned.noise_var_z_bin[ii].sqrt() / sd(ii);
+                (0.75..1.33).contains(&ratio)
+            })
+            .count();
+        eprintln!(
+            "seed {seed}: {tracked} of {i} bins within 25 %, z rmse pooled {:.4} binned {:.4}, iterations {} / {}",
+            rmse_z(&p, &pooled),
+            rmse_z(&p, &binned),
+            pooled.iterations,
+            binned.iterations
+        );
+        // 54-55 of 60 here; one pooled sigma would put about 40 % of the bins in the band.
+        assert!(tracked * 10 >= i * 8, "seed {seed}: {tracked} of {i} bins");
+        assert!(
+            pooled
+                .noise_var_z_bin
+                .iter()
+                .all(|&v| v == pooled.noise_var[2])
+        );
+        assert!(rmse_z(&p, &binned) <= rmse_z(&p, &pooled) * 1.02);
+    }
+}
+
 proptest! {
     // A fixed seed: the same cases on every run and every machine (failures found while
     // developing are kept in proptest-regressions/ and replayed first).
@@ -267,6 +318,7 @@ proptest! {
         seed in 0u64..1000,
         magnitude in prop::sample::select(vec![1e-9, 1.0, 1e3, 1e9]),
         observed in 0.0f64..1.0,
+        noise_per_bin in any::<bool>(),
     ) {
         let mut rng = StdRng::seed_from_u64(seed);
         let n = m * i;
@@ -274,8 +326,9 @@ proptest! {
         let mut mask: Vec<bool> = (0..n).map(|_| rng.random::<f64>() < observed).collect();
         mask[rng.random_range(0..n)] = true;
         let t = Tensor { m, i, values: &values, mask: &mask };
-        let f = factorize(&t, &CleanParams::default(), &mut |_| true);
-        prop_assert!(f.x.iter().chain(&f.var_x_z).chain(&f.s).chain(&f.noise_var).all(|v| v.is_finite()));
+        let params = CleanParams { noise_per_bin, ..CleanParams::default() };
+        let f = factorize(&t, &params, &mut |_| true);
+        prop_assert!(f.x.iter().chain(&f.var_x_z).chain(&f.s).chain(&f.noise_var).chain(&f.noise_var_z_bin).all(|v| v.is_finite()));
         prop_assert_eq!(f.x.len(), 3 * n);
         prop_assert!(f.rank >= 1);
     }

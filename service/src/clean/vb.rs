@@ -32,6 +32,10 @@ const HYPER0: f64 = 1e-6;
 /// at 0 as surely as infinity would), and it keeps `sum_ln_masked` inside the normal range.
 const GAMMA_MIN: f64 = 1e-60;
 const GAMMA_MAX: f64 = 1e60;
+/// Shape of the Gamma prior of a per-bin noise precision around the pooled one (half the
+/// observations it is worth). Small against the ~100-1000 soundings of a bin in a block, large
+/// enough that a bin with a handful keeps the pooled value.
+const NOISE_BIN_PRIOR: f64 = 4.0;
 /// Ceiling of an ARD precision: a component this tightly held to zero is dead.
 const LAMBDA_MAX: f64 = 1e12;
 
@@ -78,9 +82,30 @@ struct Vb {
     /// outlier update, or `residual_sums` without one): the inputs of the noise update and of
     /// empirical Bayes, gathered in the same pass so the tensor is read once per iteration.
     sums: [EntrySums; 3],
+    /// `q_i = Ψ²_i ⊛ g1_i` per bin (`P x I`), and `H = Σ_i q_i`.
+    qt: Mat<f64>,
     h: Vec<f64>,
+    /// `H_c = Σ_i τ_ci q_i`, one `P` block per coordinate.
+    h_c: Vec<f64>,
     lambda: Vec<f64>,
+    /// Pooled noise precision per coordinate (what the stopping rule and pruning use).
     tau: [f64; 3],
+    /// Noise precision per coordinate and across-track bin, `τ_ci`; all equal to `tau[c]`
+    /// unless `noise_per_bin`.
+    tau_bin: [Vec<f64>; 3],
+    noise_per_bin: bool,
+    /// Observed entries per bin.
+    n_bin: Vec<f64>,
+    /// Per-bin sums `[Σ e², Σ ⟨x⟩², Σ Var S]` of the last pass over the entries, per coordinate.
+    bin_sums: [Vec<[f64; 3]>; 3],
+    /// Packed `W3_i = Σ_c τ_ci Ψ³_c` per bin (`P x I`), and `Ψ²_i ⊛ W3_i` (`P x I`).
+    w3t: Mat<f64>,
+    psi2w: Mat<f64>,
+    /// Packed `Ψ³_c` of the three coordinates, plain and with doubled off-diagonals.
+    psi3p: Vec<f64>,
+    wpsi3: Vec<f64>,
+    /// `A²` with row `i` scaled by `τ_ci` (`I x R`).
+    a2s: Mat<f64>,
     tau_max: [f64; 3],
     a_gamma: f64,
     b_gamma: f64,
@@ -89,7 +114,6 @@ struct Vb {
     prec: Vec<f64>,
     work: Vec<f64>,
     rhs: Vec<f64>,
-    w3: Vec<f64>,
     /// Per-column scratch (length `m`) of the outlier pass.
     col_e: Vec<f64>,
     col_v: Vec<f64>,
@@ -130,6 +154,7 @@ pub(super) fn run(
             s: vec![0.0; 3 * n_cells],
             outlier: vec![false; 3 * n_cells],
             noise_var: [0.0; 3],
+            noise_var_z_bin: vec![0.0; i],
             rank: 0,
             iterations: 0,
             stop: StopReason::NoData,
@@ -288,9 +313,22 @@ impl Vb {
             s_mean: std::array::from_fn(|_| zeros_mi()),
             gamma: std::array::from_fn(|_| Mat::from_fn(m, i, |_, _| 1.0)),
             sums: [EntrySums::default(); 3],
+            qt: Mat::zeros(p0, i),
             h: vec![0.0; p0],
+            h_c: vec![0.0; 3 * p0],
             lambda: vec![1.0; r0],
             tau: [1.0; 3],
+            tau_bin: std::array::from_fn(|_| vec![1.0; i]),
+            noise_per_bin: params.noise_per_bin,
+            n_bin: (0..i)
+                .map(|ii| (0..m).filter(|&mm| mask[mm * i + ii]).count() as f64)
+                .collect(),
+            bin_sums: std::array::from_fn(|_| vec![[0.0; 3]; i]),
+            w3t: Mat::zeros(p0, i),
+            psi2w: Mat::zeros(p0, i),
+            psi3p: vec![0.0; 3 * p0],
+            wpsi3: vec![0.0; 3 * p0],
+            a2s: Mat::zeros(i, r0),
             tau_max: [
                 1.0 / params.horizontal_var_floor.max(1e-300),
                 1.0 / params.horizontal_var_floor.max(1e-300),
@@ -302,7 +340,6 @@ impl Vb {
             prec: vec![0.0; r0 * r0],
             work: vec![0.0; r0 * r0],
             rhs: vec![0.0; r0],
-            w3: vec![0.0; r0 * r0],
             col_e: vec![0.0; m],
             col_v: vec![0.0; m],
             y,
@@ -329,19 +366,44 @@ impl Vb {
             } else {
                 self.tau_max[c]
             };
+            self.tau_bin[c].fill(self.tau[c]);
         }
     }
 
-    /// `W3 = Σ_c τ_c Ψ³_c`, full row-major `r x r`.
+    /// Packed `W3_i = Σ_c τ_ci Ψ³_c` of every bin into the columns of `w3t`.
+    #[inline(always)]
     fn compute_w3(&mut self) {
         let r = self.r;
-        self.w3[..r * r].fill(0.0);
+        let p = packed_len(r);
+        self.fill_psi3();
+        let psi3 = &self.psi3p;
+        for ii in 0..self.i {
+            let out = &mut self.w3t.col_as_slice_mut(ii)[..p];
+            let t = [
+                self.tau_bin[0][ii],
+                self.tau_bin[1][ii],
+                self.tau_bin[2][ii],
+            ];
+            for (k, o) in out.iter_mut().enumerate() {
+                *o = t[0] * psi3[k] + t[1] * psi3[p + k] + t[2] * psi3[2 * p + k];
+            }
+        }
+    }
+
+    /// Packed `Ψ³_c = μ³_c μ³_cᵀ + Σ³_c` of the three coordinates into `psi3p`, and into `wpsi3`
+    /// the same with the off-diagonal entries doubled: `⟨Ψ³_c, q⟩` over the full symmetric
+    /// matrices is the dot product of that with the packed `q`.
+    fn fill_psi3(&mut self) {
+        let r = self.r;
+        let p = packed_len(r);
         for c in 0..3 {
-            let t = self.tau[c];
+            let mut k = c * p;
             for a in 0..r {
-                for b in 0..r {
-                    let psi = self.a3[(c, a)] * self.a3[(c, b)] + self.s3[c * r * r + a * r + b];
-                    self.w3[a * r + b] += t * psi;
+                for b in a..r {
+                    let v = self.a3[(c, a)] * self.a3[(c, b)] + self.s3[c * r * r + a * r + b];
+                    self.psi3p[k] = v;
+                    self.wpsi3[k] = if a == b { v } else { 2.0 * v };
+                    k += 1;
                 }
             }
         }
@@ -407,16 +469,28 @@ impl Vb {
         );
     }
 
-    /// `h = Σ_i Ψ²_i ⊛ g1_i` for the active `p` packed columns.
+    /// `q_i = Ψ²_i ⊛ g1_i`, `H = Σ_i q_i` and `H_c = Σ_i τ_ci q_i` for the active `p` packed
+    /// columns.
     fn mode3_gram(&mut self, p: usize) {
         self.h[..p].fill(0.0);
+        self.h_c.fill(0.0);
         for ii in 0..self.i {
             let (x, y) = (
                 &self.psi2t.col_as_slice(ii)[..p],
                 &self.g1t.col_as_slice(ii)[..p],
             );
-            for (h, (a, b)) in self.h[..p].iter_mut().zip(x.iter().zip(y)) {
-                *h += a * b;
+            let q = &mut self.qt.col_as_slice_mut(ii)[..p];
+            for (q, (a, b)) in q.iter_mut().zip(x.iter().zip(y)) {
+                *q = a * b;
+            }
+            for (h, q) in self.h[..p].iter_mut().zip(&*q) {
+                *h += q;
+            }
+            for c in 0..3 {
+                let t = self.tau_bin[c][ii];
+                for (h, q) in self.h_c[c * p..(c + 1) * p].iter_mut().zip(&*q) {
+                    *h += t * q;
+                }
             }
         }
     }
@@ -449,37 +523,51 @@ impl Vb {
         let r = self.r;
         let p = packed_len(r);
         Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2t, &mut self.rhs);
+        // Σ_i O_mi Ψ²_i ⊛ W3_i: the bins' weights go in before the mask's sum.
+        self.compute_w3();
+        for ii in 0..self.i {
+            let (x, w) = (
+                &self.psi2t.col_as_slice(ii)[..p],
+                &self.w3t.col_as_slice(ii)[..p],
+            );
+            for (o, (a, b)) in self.psi2w.col_as_slice_mut(ii)[..p]
+                .iter_mut()
+                .zip(x.iter().zip(w))
+            {
+                *o = a * b;
+            }
+        }
         Self::masked_sum(
             p,
             self.o.as_ref(),
             &self.rows_m,
-            &self.psi2t,
+            &self.psi2w,
             &mut self.g2t,
             &mut self.total,
         );
         for c in 0..3 {
+            // z_c = Ỹ_c · (τ_c· ⊛ A²).
+            for a in 0..r {
+                let (src, dst) = (self.a2.col_as_slice(a), self.a2s.col_as_slice_mut(a));
+                for ((d, s), t) in dst.iter_mut().zip(src).zip(&self.tau_bin[c]) {
+                    *d = t * s;
+                }
+            }
             matmul(
                 self.zt[c].as_mut().subcols_mut(0, r),
                 Accum::Replace,
                 self.yt[c].as_ref(),
-                self.a2.as_ref().subcols(0, r),
+                self.a2s.as_ref().subcols(0, r),
                 1.0,
                 Par::Seq,
             );
         }
-        self.compute_w3();
         for mm in 0..self.m {
             let g = self.g2t.col_as_slice(mm);
+            unpack_into(r, g, None, &mut self.prec);
             for a in 0..r {
-                for b in a..r {
-                    let v = g[pidx(r, a, b)] * self.w3[a * r + b];
-                    self.prec[a * r + b] = v;
-                    self.prec[b * r + a] = v;
-                }
                 self.prec[a * r + a] += self.lambda[a];
-                self.rhs[a] = (0..3)
-                    .map(|c| self.tau[c] * self.a3[(c, a)] * self.zt[c][(mm, a)])
-                    .sum();
+                self.rhs[a] = (0..3).map(|c| self.a3[(c, a)] * self.zt[c][(mm, a)]).sum();
             }
             Self::solve_row(
                 r,
@@ -513,15 +601,11 @@ impl Vb {
         }
         for ii in 0..self.i {
             let g = self.g1t.col_as_slice(ii);
+            unpack_into(r, g, Some(self.w3t.col_as_slice(ii)), &mut self.prec);
             for a in 0..r {
-                for b in a..r {
-                    let v = g[pidx(r, a, b)] * self.w3[a * r + b];
-                    self.prec[a * r + b] = v;
-                    self.prec[b * r + a] = v;
-                }
                 self.prec[a * r + a] += self.lambda[a];
                 self.rhs[a] = (0..3)
-                    .map(|c| self.tau[c] * self.a3[(c, a)] * self.tt[c][(ii, a)])
+                    .map(|c| self.tau_bin[c][ii] * self.a3[(c, a)] * self.tt[c][(ii, a)])
                     .sum();
             }
             Self::solve_row(
@@ -542,17 +626,12 @@ impl Vb {
         Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2t, &mut self.rhs);
         self.mode3_gram(p);
         for c in 0..3 {
-            let t = self.tau[c];
+            unpack_into(r, &self.h_c[c * p..(c + 1) * p], None, &mut self.prec);
             for a in 0..r {
-                for b in a..r {
-                    let v = t * self.h[pidx(r, a, b)];
-                    self.prec[a * r + b] = v;
-                    self.prec[b * r + a] = v;
-                }
                 self.prec[a * r + a] += self.lambda[a];
                 let tc = self.tt[c].col_as_slice(a);
                 let a2 = self.a2.col_as_slice(a);
-                self.rhs[a] = t * a2.iter().zip(tc).map(|(u, v)| u * v).sum::<f64>();
+                self.rhs[a] = dot3(a2, tc, &self.tau_bin[c]);
             }
             Self::solve_row(
                 r,
@@ -613,8 +692,8 @@ impl Vb {
     fn init_outliers(&mut self, start: &[bool]) {
         const GAMMA_START: f64 = 10.0;
         for c in 0..3 {
-            let t = self.tau[c];
             for ii in 0..self.i {
+                let t = self.tau_bin[c][ii];
                 for mm in 0..self.m {
                     let k = mm * self.i + ii;
                     if !self.mask[k] {
@@ -639,9 +718,9 @@ impl Vb {
     fn outlier_pass(&mut self) {
         let (ag, bg) = (self.a_gamma + 0.5, self.b_gamma);
         for c in 0..3 {
-            let t = self.tau[c];
             let mut acc = EntrySums::default();
             for ii in 0..self.i {
+                let t = self.tau_bin[c][ii];
                 let o = self.o.col_as_slice(ii);
                 let g = self.gamma[c].col_as_slice_mut(ii);
                 let lanes = outlier_column(
@@ -659,6 +738,7 @@ impl Vb {
                     ag,
                     bg,
                 );
+                self.bin_sums[c][ii] = [lanes[0], lanes[1], lanes[2]];
                 acc.sq += lanes[0];
                 acc.x2 += lanes[1];
                 acc.var_s += lanes[2];
@@ -677,35 +757,36 @@ impl Vb {
                 let o = self.o.col_as_slice(ii);
                 let y = self.y[c].col_as_slice(ii);
                 let xs = self.x[c].col_as_slice(ii);
+                let (mut sq, mut x2) = (0.0, 0.0);
                 for mm in 0..o.len() {
                     let x = o[mm] * xs[mm];
                     let e = y[mm] - x;
-                    acc.sq += e * e;
-                    acc.x2 += x * x;
+                    sq += e * e;
+                    x2 += x * x;
                 }
+                self.bin_sums[c][ii] = [sq, x2, 0.0];
+                acc.sq += sq;
+                acc.x2 += x2;
             }
             self.sums[c] = acc;
         }
     }
 
     /// Noise precision per coordinate: `τ_c = (a₀ + |Ω|/2) / (b₀ + ½ Σ_Ω E[(y − x − s)²])`,
-    /// with `Σ_Ω E[x²] = ⟨Ψ³_c, H⟩` and the variance floor.
+    /// with `Σ_Ω E[x²] = ⟨Ψ³_c, H⟩` and the variance floor. With `noise_per_bin`, then one
+    /// per bin from the bin's own sums under a Gamma prior of mean `τ_c` worth
+    /// `2 NOISE_BIN_PRIOR` observations: a bin with few soundings keeps the pooled value.
     fn update_noise(&mut self) {
-        let r = self.r;
+        let p = packed_len(self.r);
         if !self.robust {
             self.residual_sums();
         }
+        self.fill_psi3();
         for c in 0..3 {
             // Gathered by `update_outliers` (`Var S` as it was when `⟨S⟩` was computed).
             let EntrySums { sq, x2, var_s, .. } = self.sums[c];
-            let mut ex2 = 0.0;
-            for a in 0..r {
-                for b in a..r {
-                    let psi = self.a3[(c, a)] * self.a3[(c, b)] + self.s3[c * r * r + a * r + b];
-                    let w = if a == b { 1.0 } else { 2.0 };
-                    ex2 += w * psi * self.h[pidx(r, a, b)];
-                }
-            }
+            let w = &self.wpsi3[c * p..(c + 1) * p];
+            let ex2 = dot(w, &self.h[..p]);
             let var_x = (ex2 - x2).max(0.0);
             let denom = HYPER0 + 0.5 * (sq + var_x + var_s);
             let tau = (HYPER0 + 0.5 * self.n_obs as f64) / denom;
@@ -714,6 +795,23 @@ impl Vb {
             } else {
                 self.tau_max[c]
             };
+            if !self.noise_per_bin {
+                self.tau_bin[c].fill(self.tau[c]);
+                continue;
+            }
+            let pooled = self.tau[c];
+            for ii in 0..self.i {
+                let [sq, x2, var_s] = self.bin_sums[c][ii];
+                let ex2 = dot(w, &self.qt.col_as_slice(ii)[..p]);
+                let var_x = (ex2 - x2).max(0.0);
+                let denom = NOISE_BIN_PRIOR / pooled + 0.5 * (sq + var_x + var_s);
+                let tau = (NOISE_BIN_PRIOR + 0.5 * self.n_bin[ii]) / denom;
+                self.tau_bin[c][ii] = if tau.is_finite() {
+                    tau.min(self.tau_max[c])
+                } else {
+                    pooled
+                };
+            }
         }
     }
 
@@ -875,15 +973,15 @@ impl Vb {
         let mut column: Vec<f64> = Vec::with_capacity(m);
         for c in 0..3 {
             let sc = scales[c];
-            let sd = (1.0 / self.tau[c]).sqrt();
             noise_var[c] = sc.scale * sc.scale / self.tau[c];
-            // The verdict's sigma per across-track bin: never below the robust spread of that
-            // bin's residuals. Range noise grows across the swath while the model has one
-            // precision per coordinate; where the sparse term has absorbed the outer beams'
-            // noise, that precision is too high and the global sigma would reject seafloor
-            // (the evaluation's false-reject rows show the effect per scenario).
+            // The verdict's sigma per across-track bin: the bin's noise sigma, never below the
+            // robust spread of that bin's residuals. Range noise grows across the swath; where
+            // the sparse term has absorbed the outer beams' noise, the fitted precision is too
+            // high and its sigma alone would reject seafloor (the evaluation's false-reject
+            // rows show the effect per scenario, with one precision per bin or per coordinate).
             let bin_sd: Vec<f64> = (0..i)
                 .map(|ii| {
+                    let sd = (1.0 / self.tau_bin[c][ii]).sqrt();
                     column.clear();
                     column.extend(
                         (0..m)
@@ -922,6 +1020,10 @@ impl Vb {
             s,
             outlier,
             noise_var: noise_var.map(sanitize),
+            noise_var_z_bin: self.tau_bin[2]
+                .iter()
+                .map(|t| sanitize(scales[2].scale * scales[2].scale / t))
+                .collect(),
             rank: r,
             iterations,
             stop,
@@ -980,7 +1082,12 @@ impl Vb {
         let a = HYPER0 + 0.5 * self.n_obs as f64;
         let t = a / (a / self.tau[2] + 0.5 * tr_o);
         if t.is_finite() && t > 0.0 {
+            // The detail's trace term is spread over the bins in proportion.
+            let ratio = t / self.tau[2];
             self.tau[2] = t;
+            for tb in &mut self.tau_bin[2] {
+                *tb *= ratio;
+            }
         }
     }
 
@@ -1045,6 +1152,24 @@ fn outlier_column(col: OutlierColumn<'_>, t: f64, ag: f64, bg: f64) -> [f64; 4] 
     }
     // `o` is 0 or 1, so `Σ (o x)² = Σ o x²`.
     [dot(e, e), dot3(o, x, x), dot(o, v), dot(o, g)]
+}
+
+/// Writes the full row-major `r x r` matrix of the packed `g` (times the packed `w` entry by
+/// entry, if given) into `out`.
+#[inline(always)]
+fn unpack_into(r: usize, g: &[f64], w: Option<&[f64]>, out: &mut [f64]) {
+    let mut k = 0;
+    for a in 0..r {
+        for b in a..r {
+            let v = match w {
+                Some(w) => g[k] * w[k],
+                None => g[k],
+            };
+            out[a * r + b] = v;
+            out[b * r + a] = v;
+            k += 1;
+        }
+    }
 }
 
 /// Maps a non-finite value (only possible after an overflow on absurd input) to 0.

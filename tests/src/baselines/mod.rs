@@ -27,7 +27,7 @@ pub struct Input<'a> {
 }
 
 /// A cleaner's answer: one world position per cell, one verdict per sounding.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Estimate {
     /// Easting per cell, row-major by (ping, bin), metres.
     pub x: Vec<f64>,
@@ -46,6 +46,8 @@ pub enum Method {
     Ours,
     /// Ours with the local detail term (issue 8).
     OursDetail,
+    /// Ours with one noise precision per coordinate, not per across-track bin.
+    OursPooledNoise,
     /// Ours without the sparse term S (BCPF, non-robust).
     OursNonRobust,
     /// No cleaning: holes filled from the nearest observed cell.
@@ -60,9 +62,10 @@ pub enum Method {
 
 impl Method {
     /// Every method, ours first.
-    pub const ALL: [Method; 7] = [
+    pub const ALL: [Method; 8] = [
         Self::Ours,
         Self::OursDetail,
+        Self::OursPooledNoise,
         Self::OursNonRobust,
         Self::Nearest,
         Self::Median,
@@ -75,6 +78,7 @@ impl Method {
         match self {
             Self::Ours => "ours",
             Self::OursDetail => "ours-detail",
+            Self::OursPooledNoise => "ours-pooled-noise",
             Self::OursNonRobust => "ours-no-S",
             Self::Nearest => "no-cleaning",
             Self::Median => "median",
@@ -85,7 +89,15 @@ impl Method {
 
     /// Whether the method is one of ours (a variant of the factorisation), not a filter.
     pub fn is_ours(self) -> bool {
-        matches!(self, Self::Ours | Self::OursDetail | Self::OursNonRobust)
+        matches!(
+            self,
+            Self::Ours | Self::OursDetail | Self::OursPooledNoise | Self::OursNonRobust
+        )
+    }
+
+    /// The method of this `name()`.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| m.name() == name)
     }
 
     /// Runs the method.
@@ -93,6 +105,7 @@ impl Method {
         match self {
             Self::Ours => ours::run(input, ours::Variant::Default),
             Self::OursDetail => ours::run(input, ours::Variant::Detail),
+            Self::OursPooledNoise => ours::run(input, ours::Variant::PooledNoise),
             Self::OursNonRobust => ours::run(input, ours::Variant::NonRobust),
             Self::Nearest => nearest::run(input),
             Self::Median => median::run(input),

@@ -1,6 +1,6 @@
 //! Ours, through the same entry point the service uses (`service::block::clean_block`), with the
-//! service's defaults; the same with the local detail term (issue 8); and the same with the
-//! sparse term switched off (BCPF).
+//! service's defaults; the same with the local detail term (issue 8); with one noise precision
+//! per coordinate instead of per bin; and the same with the sparse term switched off (BCPF).
 //!
 //! The block is the whole scene, tensorised with the default `GridParams`, so its cells are the
 //! same cells every baseline fills.
@@ -16,6 +16,9 @@ pub enum Variant {
     Default,
     /// The defaults with the local detail term (issue 8).
     Detail,
+    /// The defaults with one noise precision per coordinate (DESIGN.md section 4 as written)
+    /// instead of per coordinate and across-track bin.
+    PooledNoise,
     /// The defaults without the sparse term.
     NonRobust,
 }
@@ -26,6 +29,7 @@ pub fn params(variant: Variant) -> BlockParams {
     BlockParams {
         clean: CleanParams {
             robust: variant != Variant::NonRobust,
+            noise_per_bin: variant != Variant::PooledNoise && defaults.noise_per_bin,
             detail: if variant == Variant::Detail {
                 Some(DetailPrior::Curvature)
             } else {

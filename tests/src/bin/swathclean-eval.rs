@@ -24,6 +24,10 @@ struct Args {
     /// Only these scenarios (names as in eval.json, comma separated).
     #[arg(long, value_delimiter = ',')]
     only: Vec<String>,
+    /// Leave out these variants of ours (e.g. `ours-detail`, much the slowest); `ours` itself
+    /// always runs.
+    #[arg(long, value_delimiter = ',')]
+    without: Vec<String>,
     /// Worker threads (the tables do not depend on it).
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -40,6 +44,14 @@ fn run(args: &Args) -> anyhow::Result<()> {
     }
     params.threads = args.threads.max(1);
     params.only.clone_from(&args.only);
+    for name in &args.without {
+        match tests::baselines::Method::from_name(name) {
+            Some(m) if m.is_ours() && m != tests::baselines::Method::Ours => params.without.push(m),
+            _ => anyhow::bail!(
+                "--without {name:?}: not a variant of ours (ours-detail, ours-pooled-noise, ours-no-S)"
+            ),
+        }
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let started = std::time::Instant::now();

@@ -3,8 +3,10 @@
 //!
 //! `Y_Omega = X + S + E` on the observed entries: `X = [[A1, A2, A3]]` is the low-rank seafloor
 //! with an automatic (ARD) rank, `S` sparse outliers with one precision per entry, `E` Gaussian
-//! noise with one precision per coordinate. The factorisation is pure: data in, value out; no
-//! IPC, threads, clocks or I/O (the caller owns time through the `keep_going` callback).
+//! noise with one precision per coordinate and across-track bin (range noise grows across the
+//! swath; `CleanParams::noise_per_bin`, or one per coordinate as DESIGN.md section 4 writes it).
+//! The factorisation is pure: data in, value out; no IPC, threads, clocks or I/O (the caller
+//! owns time through the `keep_going` callback).
 //!
 //! | symbol here | paper / DESIGN.md | meaning |
 //! |---|---|---|
@@ -13,7 +15,7 @@
 //! | `psi1`, `psi2` | Ψ = μμᵀ + Σ | second moments, packed upper triangle, one row per factor row |
 //! | `g1`, `g2` | Σ_m O_{mi} Ψ¹_m, Σ_i O_{mi} Ψ²_i | mask-weighted sums of second moments (one GEMM each) |
 //! | `lambda` | λ_r, Λ = diag(λ) | ARD precision of component r, shared by the three modes |
-//! | `tau` | τ_c | noise precision of coordinate c |
+//! | `tau`, `tau_bin` | τ_c, τ_ci | noise precision of coordinate c (pooled); of c in bin i |
 //! | `s_mean`, `gamma` | ⟨S⟩, γ_j | sparse outlier means and per-entry precisions |
 //! | `a_gamma`, `b_gamma` | a_γ, b_γ | hyper-prior of γ, set by empirical Bayes |
 //!
@@ -91,8 +93,9 @@ pub struct CleanParams {
     pub noise_per_bin: bool,
     /// The local scale of z (issue 8): a detail field with a Gaussian Markov random field prior
     /// of this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank
-    /// only. Off by default: in the evaluation it wins on rough terrain at 10 % missing but
-    /// loses at 22 % and on the smooth reference scene (`swathclean-eval`, row `ours-detail`).
+    /// only. Off by default: in the evaluation (`swathclean-eval`, row `ours-detail`) it wins
+    /// on rough terrain at 10-16 % missing and on the reference scene, but loses at 22 % and
+    /// with all faults together, at about 12 times the time per block.
     pub detail: Option<DetailPrior>,
 }
 

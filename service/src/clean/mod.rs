@@ -88,8 +88,8 @@ pub struct CleanParams {
     /// the inner beams are smoothed too little. Each bin's precision has a Gamma prior centred
     /// on the pooled one, so a bin with few soundings keeps the pooled value. In the evaluation
     /// (row `ours-pooled-noise` is `false`) it lowers z RMSE on 13 of 18 scenarios and false
-    /// rejects wherever there are any, at a cost of 0.0189 -> 0.0196 m on the homoscedastic
-    /// reference scene and on two of the four rough ones.
+    /// rejects wherever there are any; it costs a little on the homoscedastic reference scene
+    /// (0.0189 -> 0.0196 m), on two of the four rough ones and with 10 static objects.
     pub noise_per_bin: bool,
     /// The local scale of z (issue 8): a detail field with a Gaussian Markov random field prior
     /// of this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank

@@ -110,14 +110,23 @@ fn raw_ports(node: &Node<ipc::Service>, send: &str, recv: &str) -> Result<RawPor
 
 impl RawPorts {
     fn send(&self, payload: &[Beam]) -> Result<()> {
+        self.send_stamped(payload, None)
+    }
+
+    /// Sends `payload`, with `stamp` (ns on the realtime clock) written into its first beam's
+    /// `dx_m` / `dy_m` bits, so the receiver can time the single hop on the clock the frames
+    /// use.
+    fn send_stamped(&self, payload: &[Beam], stamp: Option<u64>) -> Result<()> {
         let sample = self
             .publisher
             .loan_slice_uninit(payload.len())
             .map_err(|e| anyhow!("loan: {e:?}"))?;
-        sample
-            .write_from_slice(payload)
-            .send()
-            .map_err(|e| anyhow!("send: {e:?}"))?;
+        let mut sample = sample.write_from_slice(payload);
+        if let (Some(ns), Some(first)) = (stamp, sample.payload_mut().first_mut()) {
+            first.dx_m = f32::from_bits((ns >> 32) as u32);
+            first.dy_m = f32::from_bits(ns as u32);
+        }
+        sample.send().map_err(|e| anyhow!("send: {e:?}"))?;
         self.notifier
             .notify()
             .map_err(|e| anyhow!("notify: {e:?}"))?;
@@ -159,13 +168,15 @@ fn wait_on(listener: &Listener<ipc::Service>, timeout: Duration) -> Result<Woken
 }
 
 /// The child side of the bare ping-pong (`__pong PREFIX`): echoes every ping until an empty one
-/// arrives, a signal, or 10 s without a ping.
-pub fn run_pong(prefix: &str) -> Result<()> {
+/// arrives, a signal, or 10 s without a ping. Returns, per ping, its one-way latency in µs:
+/// receipt here less the sender's stamp, on the host's realtime clock (as the frames are timed).
+pub fn run_pong(prefix: &str) -> Result<Vec<f64>> {
     let node = bare_node(prefix, "bench-pong")?;
     let ports = raw_ports(&node, RAW_PONG, RAW_PING)?;
+    let mut one_way = Vec::new();
     loop {
         match wait_on(&ports.listener, Duration::from_secs(10))? {
-            Woken::Stop | Woken::Timeout => return Ok(()),
+            Woken::Stop | Woken::Timeout => return Ok(one_way),
             Woken::Event => {}
         }
         while let Some(sample) = ports
@@ -173,10 +184,16 @@ pub fn run_pong(prefix: &str) -> Result<()> {
             .receive()
             .map_err(|e| anyhow!("receive: {e:?}"))?
         {
-            if sample.payload().is_empty() {
-                return Ok(());
-            }
+            let now = unix_ns();
+            let Some(first) = sample.payload().first() else {
+                return Ok(one_way);
+            };
+            let stamp = (u64::from(first.dx_m.to_bits()) << 32) | u64::from(first.dy_m.to_bits());
             ports.send(sample.payload())?;
+            // Unstamped (0): the connection round trips before the measurement.
+            if stamp != 0 {
+                one_way.push(now.saturating_sub(stamp) as f64 / 1e3);
+            }
         }
     }
 }
@@ -193,9 +210,15 @@ impl RawPinger {
     pub fn create(prefix: &str, n_beams: usize) -> Result<Self> {
         let node = bare_node(prefix, "bench-ping")?;
         let ports = raw_ports(&node, RAW_PING, RAW_PONG)?;
+        let mut payload = beams(n_beams);
+        // The stamp's place; 0 means unstamped.
+        if let Some(first) = payload.first_mut() {
+            first.dx_m = 0.0;
+            first.dy_m = 0.0;
+        }
         Ok(Self {
             ports,
-            payload: beams(n_beams),
+            payload,
             _node: node,
         })
     }
@@ -205,7 +228,10 @@ impl RawPinger {
     pub fn connect(&self, timeout: Duration) -> Result<bool> {
         let deadline = Instant::now() + timeout;
         while Instant::now() < deadline {
-            if self.round_trip(Duration::from_millis(100))?.is_some() {
+            if self
+                .round_trip(Duration::from_millis(100), false)?
+                .is_some()
+            {
                 return Ok(true);
             }
         }
@@ -215,7 +241,8 @@ impl RawPinger {
     /// One round trip: send, sleep on the pong listener until the echo arrives. Microseconds,
     /// or `None` after `timeout` without an echo. The `WaitSet` is set up before the clock
     /// starts, as a long-running receiver would have it.
-    pub fn round_trip(&self, timeout: Duration) -> Result<Option<f64>> {
+    /// With `stamped`, the echo side also times the single hop (`run_pong`).
+    pub fn round_trip(&self, timeout: Duration, stamped: bool) -> Result<Option<f64>> {
         let listener = &self.ports.listener;
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
@@ -224,7 +251,8 @@ impl RawPinger {
             .attach_notification(listener)
             .map_err(|e| anyhow!("attaching a listener: {e:?}"))?;
         let t0 = Instant::now();
-        self.ports.send(&self.payload)?;
+        self.ports
+            .send_stamped(&self.payload, stamped.then(unix_ns))?;
         let deadline = t0 + timeout;
         loop {
             if let Some(sample) = self
@@ -303,6 +331,9 @@ pub struct IpcResult {
     pub frame_us: Vec<f64>,
     /// Bare iceoryx2 round trip, µs, per echo received.
     pub raw_rtt_us: Vec<f64>,
+    /// Bare iceoryx2 one way, µs, per ping the echo side received: its receipt less the
+    /// sender's stamp, one wake-up, on the realtime clock the frames are timed with.
+    pub raw_one_way_us: Vec<f64>,
 }
 
 /// Runs the frame measurement and the raw ping-pong interleaved at `rate_hz`: each period, one
@@ -357,7 +388,7 @@ pub fn measure(
             frames_sent += 1;
         }
         std::thread::sleep((tick + period / 2).saturating_duration_since(Instant::now()));
-        if let Some(rtt) = pinger.round_trip(Duration::from_millis(200))? {
+        if let Some(rtt) = pinger.round_trip(Duration::from_millis(200), true)? {
             raw_rtt_us.push(rtt);
         }
     }
@@ -365,15 +396,18 @@ pub fn measure(
     let _ = driver.publish(&end, &payload[..1]);
     pinger.finish()?;
     let output = wait_output(rx, Duration::from_secs(15))?;
-    drop(pong);
     let frame_us: Vec<f64> =
         serde_json::from_slice(&output).context("parsing the frames receiver's output")?;
+    let output = wait_output(pong, Duration::from_secs(15))?;
+    let raw_one_way_us: Vec<f64> =
+        serde_json::from_slice(&output).context("parsing the echo side's output")?;
     Ok(IpcResult {
         rate_hz,
         n_beams,
         frames_sent,
         frame_us,
         raw_rtt_us,
+        raw_one_way_us,
     })
 }
 

@@ -69,7 +69,11 @@ fn run() -> Result<()> {
             println!("{}", serde_json::to_string(&result)?);
             return Ok(());
         }
-        Some("__pong") => return ipc::run_pong(args.get(1).context("__pong needs a prefix")?),
+        Some("__pong") => {
+            let one_way = ipc::run_pong(args.get(1).context("__pong needs a prefix")?)?;
+            println!("{}", serde_json::to_string(&one_way)?);
+            return Ok(());
+        }
         Some("__frames-rx") => {
             let latencies = ipc::run_frames_rx(args.get(1).context("__frames-rx needs a prefix")?)?;
             println!("{}", serde_json::to_string(&latencies)?);
@@ -333,11 +337,13 @@ impl Report {
         pipeline::remove_iceoryx2_files(&ipc_prefix);
         let ipc = ipc?;
         eprintln!(
-            "  frames p50 {:.0} us p99 {:.0} us ({} of {}), raw round trip p50 {:.0} us p99 {:.0} us",
+            "  frames p50 {:.0} us p99 {:.0} us ({} of {}), raw one way p50 {:.0} us p99 {:.0} us, raw round trip p50 {:.0} us p99 {:.0} us",
             percentile(&ipc.frame_us, 50.0),
             percentile(&ipc.frame_us, 99.0),
             ipc.frame_us.len(),
             ipc.frames_sent,
+            percentile(&ipc.raw_one_way_us, 50.0),
+            percentile(&ipc.raw_one_way_us, 99.0),
             percentile(&ipc.raw_rtt_us, 50.0),
             percentile(&ipc.raw_rtt_us, 99.0)
         );
@@ -659,7 +665,8 @@ impl Report {
 impl Report {
     fn render_ipc(&self, md: &mut String) -> Value {
         let r = &self.ipc;
-        let one_way: Vec<f64> = r.raw_rtt_us.iter().map(|v| v / 2.0).collect();
+        let half_rtt: Vec<f64> = r.raw_rtt_us.iter().map(|v| v / 2.0).collect();
+        let one_way = &r.raw_one_way_us;
         let payload =
             size_of::<shared::wire::PingHeader>() + r.n_beams * size_of::<shared::wire::Beam>();
         let (f50, f99, fmax) = (
@@ -668,9 +675,9 @@ impl Report {
             percentile(&r.frame_us, 100.0),
         );
         let (o50, o99, omax) = (
-            percentile(&one_way, 50.0),
-            percentile(&one_way, 99.0),
-            percentile(&one_way, 100.0),
+            percentile(one_way, 50.0),
+            percentile(one_way, 99.0),
+            percentile(one_way, 100.0),
         );
         let _ = writeln!(
             md,
@@ -684,7 +691,10 @@ impl Report {
              the same machine load. Frame: `client::publisher::PingPublisher` in the benchmark \
              process to `service::ipc::ServiceIpc` (the service's own receive path) in a child, \
              header stamp to receipt on the host's realtime clock. Raw: bare iceoryx2 pub/sub + \
-             event of the same `[Beam]` payload, echoed by a child; one way = round trip / 2.\n"
+             event of the same `[Beam]` payload, echoed by a child; one way = the child's \
+             receipt less the sender's stamp on the same realtime clock (one wake-up, as a \
+             frame), beside half the round trip (which averages two wake-ups, so its tail is \
+             lighter).\n"
         );
         let _ = writeln!(
             md,
@@ -700,6 +710,14 @@ impl Report {
             md,
             "| raw iceoryx2, one way (baseline) | {o50:.0} | {o99:.0} | {omax:.0} | {} |",
             one_way.len()
+        );
+        let _ = writeln!(
+            md,
+            "| raw iceoryx2, half the round trip | {:.0} | {:.0} | {:.0} | {} |",
+            percentile(&half_rtt, 50.0),
+            percentile(&half_rtt, 99.0),
+            percentile(&half_rtt, 100.0),
+            half_rtt.len()
         );
         let _ = writeln!(
             md,
@@ -727,7 +745,9 @@ impl Report {
             "raw_iceoryx2_p50_us": o50,
             "raw_iceoryx2_p99_us": o99,
             "raw_iceoryx2_max_us": omax,
-            "raw_iceoryx2_is": "one way = event-driven round trip / 2, same payload, same run",
+            "raw_iceoryx2_is": "one way: the echo side's receipt less the sender's stamp, realtime clock, one wake-up, same payload, same run",
+            "raw_iceoryx2_half_rtt_p50_us": percentile(&half_rtt, 50.0),
+            "raw_iceoryx2_half_rtt_p99_us": percentile(&half_rtt, 99.0),
             "raw_iceoryx2_rtt_p50_us": percentile(&r.raw_rtt_us, 50.0),
             "raw_iceoryx2_rtt_p99_us": percentile(&r.raw_rtt_us, 99.0),
         })

@@ -78,10 +78,10 @@ struct Vb {
     tmp_mr: Mat<f64>,
     s_mean: [Mat<f64>; 3],
     gamma: [Mat<f64>; 3],
-    /// Sums over the observed entries, per coordinate, from the last pass over them (the
-    /// outlier update, or `residual_sums` without one): the inputs of the noise update and of
-    /// empirical Bayes, gathered in the same pass so the tensor is read once per iteration.
-    sums: [EntrySums; 3],
+    /// `Σ γ` and `Σ ln γ` over the observed entries, per coordinate, from the last outlier
+    /// update: the inputs of empirical Bayes, gathered in that pass so the tensor is read once
+    /// per iteration.
+    sums: [GammaSums; 3],
     /// `q_i = Ψ²_i ⊛ g1_i` per bin (`P x I`), and `H = Σ_i q_i`.
     qt: Mat<f64>,
     h: Vec<f64>,
@@ -96,7 +96,9 @@ struct Vb {
     noise_per_bin: bool,
     /// Observed entries per bin.
     n_bin: Vec<f64>,
-    /// Per-bin sums `[Σ e², Σ ⟨x⟩², Σ Var S]` of the last pass over the entries, per coordinate.
+    /// Per-bin sums `[Σ (y − ⟨x⟩ − ⟨s⟩)², Σ ⟨x⟩², Σ Var S]` over the observed entries, per
+    /// coordinate, from the last pass over them (the outlier update, or `residual_sums`
+    /// without one): the inputs of the noise update, per bin and (summed) pooled.
     bin_sums: [Vec<[f64; 3]>; 3],
     /// Packed `W3_i = Σ_c τ_ci Ψ³_c` per bin (`P x I`), and `Ψ²_i ⊛ W3_i` (`P x I`).
     w3t: Mat<f64>,
@@ -119,24 +121,12 @@ struct Vb {
     col_v: Vec<f64>,
 }
 
-/// Per-coordinate sums over the observed entries (see `Vb::sums`).
+/// Per-coordinate sums of the outlier precisions over the observed entries (see `Vb::sums`).
 #[derive(Debug, Clone, Copy, Default)]
-struct EntrySums {
-    /// `Σ (y − ⟨x⟩ − ⟨s⟩)²`.
-    sq: f64,
-    /// `Σ ⟨x⟩²`.
-    x2: f64,
-    /// `Σ Var S`.
-    var_s: f64,
+struct GammaSums {
     /// `Σ γ` and `Σ ln γ`.
     gamma: f64,
     ln_gamma: f64,
-}
-
-/// Packed index of `(a, b)`, `a <= b`, in an `r x r` upper triangle stored row by row.
-#[inline]
-fn pidx(r: usize, a: usize, b: usize) -> usize {
-    a * r - a * (a + 1) / 2 + b
 }
 
 pub(super) fn run(
@@ -312,7 +302,7 @@ impl Vb {
             tmp_mr: Mat::zeros(m, r0),
             s_mean: std::array::from_fn(|_| zeros_mi()),
             gamma: std::array::from_fn(|_| Mat::from_fn(m, i, |_, _| 1.0)),
-            sums: [EntrySums::default(); 3],
+            sums: [GammaSums::default(); 3],
             qt: Mat::zeros(p0, i),
             h: vec![0.0; p0],
             h_c: vec![0.0; 3 * p0],
@@ -713,12 +703,12 @@ impl Vb {
     vectorized!(Vb, fn update_outliers(&mut self) -> () => outlier_pass);
 
     /// Outlier means, variances and precisions on the observed entries, then `Ỹ`; in the same
-    /// pass the sums the noise update and empirical Bayes need (`sums`).
+    /// pass the sums the noise update and empirical Bayes need (`bin_sums`, `sums`).
     #[inline(always)]
     fn outlier_pass(&mut self) {
         let (ag, bg) = (self.a_gamma + 0.5, self.b_gamma);
         for c in 0..3 {
-            let mut acc = EntrySums::default();
+            let mut acc = GammaSums::default();
             for ii in 0..self.i {
                 let t = self.tau_bin[c][ii];
                 let o = self.o.col_as_slice(ii);
@@ -739,9 +729,6 @@ impl Vb {
                     bg,
                 );
                 self.bin_sums[c][ii] = [lanes[0], lanes[1], lanes[2]];
-                acc.sq += lanes[0];
-                acc.x2 += lanes[1];
-                acc.var_s += lanes[2];
                 acc.gamma += lanes[3];
                 acc.ln_gamma += sum_ln_masked(o, g);
             }
@@ -752,7 +739,6 @@ impl Vb {
     /// The noise update's sums without an outlier term (the non-robust model).
     fn residual_sums(&mut self) {
         for c in 0..3 {
-            let mut acc = EntrySums::default();
             for ii in 0..self.i {
                 let o = self.o.col_as_slice(ii);
                 let y = self.y[c].col_as_slice(ii);
@@ -765,10 +751,7 @@ impl Vb {
                     x2 += x * x;
                 }
                 self.bin_sums[c][ii] = [sq, x2, 0.0];
-                acc.sq += sq;
-                acc.x2 += x2;
             }
-            self.sums[c] = acc;
         }
     }
 
@@ -784,7 +767,9 @@ impl Vb {
         self.fill_psi3();
         for c in 0..3 {
             // Gathered by `update_outliers` (`Var S` as it was when `⟨S⟩` was computed).
-            let EntrySums { sq, x2, var_s, .. } = self.sums[c];
+            let [sq, x2, var_s] = self.bin_sums[c].iter().fold([0.0; 3], |acc, b| {
+                [acc[0] + b[0], acc[1] + b[1], acc[2] + b[2]]
+            });
             let w = &self.wpsi3[c * p..(c + 1) * p];
             let ex2 = dot(w, &self.h[..p]);
             let var_x = (ex2 - x2).max(0.0);
@@ -947,13 +932,8 @@ impl Vb {
         let p = packed_len(r);
         Self::second_moments(r, &self.a1, &self.s1, &mut self.psi1t, &mut self.rhs);
         Self::second_moments(r, &self.a2, &self.s2, &mut self.psi2t, &mut self.rhs);
-        let mut w = vec![0.0; p];
-        for a in 0..r {
-            for b in a..r {
-                let psi3 = self.a3[(2, a)] * self.a3[(2, b)] + self.s3[2 * r * r + a * r + b];
-                w[pidx(r, a, b)] = if a == b { psi3 } else { 2.0 * psi3 };
-            }
-        }
+        self.fill_psi3();
+        let w = &self.wpsi3[2 * p..3 * p];
         let weighted = Mat::<f64>::from_fn(m, p, |row, k| w[k] * self.psi1t[(k, row)]);
         let mut ex2 = Mat::<f64>::zeros(m, i);
         matmul(

@@ -458,7 +458,7 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
                     let scores: Vec<Score> = out.iter().map(|(sc, _, _)| *sc).collect();
                     let d = done.fetch_add(1, Ordering::Relaxed) + 1;
                     let at = |m: Method| Method::ALL.iter().position(|&x| x == m).unwrap_or(0);
-                    let (ours, detail, bin, median) = (
+                    let (ours, detail, pooled, median) = (
                         at(Method::Ours),
                         at(Method::OursDetail),
                         at(Method::OursPooledNoise),
@@ -472,8 +472,8 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
                         out[ours].2,
                         scores[detail].rmse_all_m,
                         out[detail].2,
-                        scores[bin].rmse_all_m,
-                        out[bin].2,
+                        scores[pooled].rmse_all_m,
+                        out[pooled].2,
                         scores[median].rmse_all_m,
                         started.elapsed().as_secs_f64()
                     ));

@@ -458,25 +458,28 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
                     let scores: Vec<Score> = out.iter().map(|(sc, _, _)| *sc).collect();
                     let d = done.fetch_add(1, Ordering::Relaxed) + 1;
                     let at = |m: Method| Method::ALL.iter().position(|&x| x == m).unwrap_or(0);
-                    let (ours, detail, pooled, median) = (
-                        at(Method::Ours),
-                        at(Method::OursDetail),
-                        at(Method::OursPooledNoise),
-                        at(Method::Median),
-                    );
-                    progress(&format!(
-                        "[{d}/{}] {} seed {seed}: ours {:.4} m ({:.2} s), ours-detail {:.4} m ({:.2} s), ours-pooled-noise {:.4} m ({:.2} s), median {:.4} m ({:.1} s)",
-                        jobs.len(),
-                        scenarios[s].name,
-                        scores[ours].rmse_all_m,
-                        out[ours].2,
-                        scores[detail].rmse_all_m,
-                        out[detail].2,
-                        scores[pooled].rmse_all_m,
-                        out[pooled].2,
+                    // Every variant of ours that ran, then the median filter for scale.
+                    let ran = Method::ALL
+                        .iter()
+                        .enumerate()
+                        .filter(|&(_, m)| m.is_ours() && !params.without.contains(m));
+                    let mut line =
+                        format!("[{d}/{}] {} seed {seed}:", jobs.len(), scenarios[s].name);
+                    for (k, m) in ran {
+                        line += &format!(
+                            " {} {:.4} m ({:.2} s),",
+                            m.name(),
+                            scores[k].rmse_all_m,
+                            out[k].2
+                        );
+                    }
+                    let median = at(Method::Median);
+                    line += &format!(
+                        " median {:.4} m; scene {:.1} s",
                         scores[median].rmse_all_m,
                         started.elapsed().as_secs_f64()
-                    ));
+                    );
+                    progress(&line);
                     let keep = (params.pictures && seed == 0).then_some((scene, out));
                     if let Ok(mut slot) = slots[j].lock() {
                         *slot = Some((scores, keep));

@@ -83,6 +83,47 @@ fn pair_sum(a: &[f64], b: &[f64], f: impl Fn(f64, f64) -> f64) -> f64 {
     fold(acc) + tail
 }
 
+/// `eˣ` for `x` in `[-708, 708]` (clamped there), to a few ulps, with no branch and no call,
+/// so a loop over it vectorises (the libm `exp` is a call per element). `x = k ln 2 + r` with
+/// `|r| <= ln 2 / 2` (Cody-Waite, `ln 2` in two parts), `eʳ` by its Taylor polynomial to degree
+/// 12 (truncation below 1e-15 relative there) and `2ᵏ` built in the exponent bits; over the
+/// clamped range `k` stays in the normal exponents.
+#[inline(always)]
+pub(super) fn exp(x: f64) -> f64 {
+    const LOG2_E: f64 = std::f64::consts::LOG2_E;
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    // 1.5 * 2^52: adding it rounds to an integer held in the low mantissa bits.
+    const ROUND: f64 = 6_755_399_441_055_744.0;
+    let x = x.clamp(-708.0, 708.0);
+    let t = x * LOG2_E + ROUND;
+    let k = t - ROUND;
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    // Horner on 1/n!, n = 12 down to 0.
+    const C: [f64; 13] = [
+        1.0 / 479_001_600.0,
+        1.0 / 39_916_800.0,
+        1.0 / 3_628_800.0,
+        1.0 / 362_880.0,
+        1.0 / 40_320.0,
+        1.0 / 5_040.0,
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ];
+    let mut p = C[0];
+    for &c in &C[1..] {
+        p = p * r + c;
+    }
+    // The integer k sits in the low bits of `t`; 2^k has the biased exponent k + 1023.
+    let ki = t.to_bits().wrapping_sub(ROUND.to_bits()) as i64;
+    p * f64::from_bits((ki.wrapping_add(1023) as u64) << 52)
+}
+
 #[inline(always)]
 fn fold(acc: [f64; LANES]) -> f64 {
     ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
@@ -91,6 +132,22 @@ fn fold(acc: [f64; LANES]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Within a few ulps of libm's `exp` over the whole range, and clamped beyond it.
+    #[test]
+    fn exp_matches_libm() {
+        let mut worst: f64 = 0.0;
+        for k in -707_999..=708_000 {
+            let x = k as f64 * 1e-3 - 1.234e-4;
+            let (a, b) = (exp(x), x.exp());
+            worst = worst.max(((a - b) / b).abs());
+        }
+        assert!(worst < 1e-14, "worst relative error {worst:e}");
+        assert_eq!(exp(-1e4), exp(-708.0));
+        assert!(exp(-708.0) > 0.0);
+        assert!(exp(1e4).is_finite() && exp(1e4) == exp(708.0));
+        assert_eq!(exp(0.0), 1.0);
+    }
 
     #[test]
     fn sums_match_the_plain_loops_for_every_length() {

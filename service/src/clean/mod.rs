@@ -2,7 +2,9 @@
 //! 3.3-3.4, with the product decisions of DESIGN.md section 4).
 //!
 //! `Y_Omega = X + S + E` on the observed entries: `X = [[A1, A2, A3]]` is the low-rank seafloor
-//! with an automatic (ARD) rank, `S` sparse outliers with one precision per entry, `E` Gaussian
+//! with an automatic (ARD) rank, `S` sparse outliers under a spike-and-slab prior (each entry
+//! is exactly zero or drawn from one wide slab per coordinate; `CleanParams::outlier_prior`, or
+//! one Gamma-distributed precision per entry as DESIGN.md section 4 writes it), `E` Gaussian
 //! noise with one precision per coordinate and across-track bin (range noise grows across the
 //! swath; `CleanParams::noise_per_bin`, or one per coordinate as DESIGN.md section 4 writes it).
 //! The factorisation is pure: data in, value out; no IPC, threads, clocks or I/O (the caller
@@ -16,8 +18,10 @@
 //! | `g1`, `g2` | Σ_m O_{mi} Ψ¹_m, Σ_i O_{mi} Ψ²_i | mask-weighted sums of second moments (one GEMM each) |
 //! | `lambda` | λ_r, Λ = diag(λ) | ARD precision of component r, shared by the three modes |
 //! | `tau`, `tau_bin` | τ_c, τ_ci | noise precision of coordinate c (pooled); of c in bin i |
-//! | `s_mean`, `gamma` | ⟨S⟩, γ_j | sparse outlier means and per-entry precisions |
-//! | `a_gamma`, `b_gamma` | a_γ, b_γ | hyper-prior of γ, set by empirical Bayes |
+//! | `s_mean` | ⟨S⟩ | sparse outlier means |
+//! | `pi`, `gamma_s` | π_c, γ_c | spike and slab: outlier probability and slab precision of c |
+//! | `gamma` | γ_j | Gamma prior: per-entry outlier precisions |
+//! | `a_gamma`, `b_gamma` | a_γ, b_γ | Gamma prior: hyper-prior of γ, set by empirical Bayes |
 //!
 //! The mask is separable (it depends on (m, i) only), so every sum over observed entries of a
 //! second-moment product is a matrix product of the mask with packed second moments: one
@@ -62,7 +66,8 @@ pub struct CleanParams {
     pub tol_sigmas: f64,
     /// Iterations during which the ARD precisions are held at their initial value.
     pub ard_warmup_iters: usize,
-    /// First iteration of the empirical-Bayes update of the outlier hyper-prior.
+    /// First iteration of the empirical-Bayes update of the outlier hyper-prior (Gamma prior
+    /// only: the spike and slab updates its two numbers from the first iteration).
     pub eb_start_iter: usize,
     /// Components whose energy falls below this fraction of the largest are pruned.
     pub prune_rel_energy: f64,
@@ -87,10 +92,13 @@ pub struct CleanParams {
     /// the swath, and with one precision the sparse term absorbs the outer beams' noise while
     /// the inner beams are smoothed too little. Each bin's precision has a Gamma prior centred
     /// on the pooled one, so a bin with few soundings keeps the pooled value. In the evaluation
-    /// (row `ours-pooled-noise` is `false`) it lowers z RMSE on 13 of 18 scenarios and false
-    /// rejects wherever there are any; it costs a little on the homoscedastic reference scene
-    /// (0.0189 -> 0.0196 m), on two of the four rough ones and with 10 static objects.
+    /// (row `ours-pooled-noise` is `false`) it lowers z RMSE on 12 of 18 scenarios and false
+    /// rejects everywhere; it costs a little on the homoscedastic reference scene (0.0183 ->
+    /// 0.0188 m), on the three rough completion scenes, at 22 % missing and with 10 static
+    /// objects.
     pub noise_per_bin: bool,
+    /// The prior of the sparse outliers `S` (see `OutlierPrior`).
+    pub outlier_prior: OutlierPrior,
     /// The local scale of z (issue 8): a detail field with a Gaussian Markov random field prior
     /// of this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank
     /// only. Off by default: in the evaluation (`swathclean-eval`, row `ours-detail`) it wins
@@ -114,9 +122,30 @@ impl Default for CleanParams {
             robust: true,
             seed: 0x5eed,
             noise_per_bin: true,
+            outlier_prior: OutlierPrior::SpikeSlab,
             detail: None,
         }
     }
+}
+
+/// The prior of each sparse outlier entry `S_j ~ N(0, γ_j⁻¹)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OutlierPrior {
+    /// `γ_j ~ Ga(a_γ, b_γ)` per entry with empirical Bayes on `(a_γ, b_γ)` (DESIGN.md
+    /// section 4 as written; the evaluation's row `ours-gamma-prior`). The Student-t marginal
+    /// it gives S takes the scale of the noise: S absorbs part of the Gaussian noise on every
+    /// entry, the noise estimate falls short (σ_z 0.033 m for 0.05 on a 256 x 512 block of the
+    /// reference seafloor, 0.012 m at 1000 x 500, still falling at the 200-iteration cap) and
+    /// the fit keeps part of the noise.
+    Gamma,
+    /// Spike and slab: `S_j = 0` (the spike) with probability `1 − π_c`, else
+    /// `S_j ~ N(0, γ_c⁻¹)` (one slab precision per coordinate c); VB learns `π_c` (at most
+    /// 1/2: outliers are the minority) and `γ_c`, and keeps the posterior probability `ρ_j`
+    /// that entry j is in the slab. An inlier's residual is far likelier under the noise alone
+    /// than under noise plus a wide slab, so its `ρ_j` and `⟨S_j⟩` are nil and the noise
+    /// estimate is the noise (σ_z 0.049-0.050 m on the same blocks). In the evaluation it
+    /// halves z RMSE on rough terrain with all faults and lowers it with objects and fish.
+    SpikeSlab,
 }
 
 /// Why the iteration stopped. Not converging is a result, not an error.

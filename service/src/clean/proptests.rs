@@ -119,6 +119,49 @@ fn planted_low_rank_plus_sparse_is_recovered() {
     }
 }
 
+/// With the spike and slab the noise estimate is the noise that was added and the sparse
+/// term stays off the inliers: the Gamma prior of DESIGN.md section 4 lets `S` take part of
+/// the Gaussian noise, so its noise estimate falls short (printed beside, for the record).
+#[test]
+fn spike_and_slab_keeps_the_noise_estimate_honest() {
+    for seed in 0..6 {
+        let p = planted(seed, 80, 60, 3, 0.05, 0.1, 0.05);
+        let t = Tensor {
+            m: p.m,
+            i: p.i,
+            values: &p.values,
+            mask: &p.mask,
+        };
+        let run = |prior| {
+            let params = CleanParams {
+                outlier_prior: prior,
+                ..CleanParams::default()
+            };
+            factorize(&t, &params, &mut |_| true)
+        };
+        let (slab, gamma) = (run(OutlierPrior::SpikeSlab), run(OutlierPrior::Gamma));
+        let n = p.m * p.i;
+        let inliers: Vec<usize> = (0..n).filter(|&k| p.mask[k] && !p.spiked[k]).collect();
+        let s_rms = |f: &Factorization| {
+            (inliers.iter().map(|&k| f.s[2 * n + k].powi(2)).sum::<f64>() / inliers.len() as f64)
+                .sqrt()
+        };
+        let (sd_slab, sd_gamma) = (slab.noise_var[2].sqrt(), gamma.noise_var[2].sqrt());
+        eprintln!(
+            "seed {seed}: noise sd {sd_slab:.4} (gamma prior {sd_gamma:.4}), inlier S rms {:.4} ({:.4}), z rmse {:.4} ({:.4})",
+            s_rms(&slab),
+            s_rms(&gamma),
+            rmse_z(&p, &slab),
+            rmse_z(&p, &gamma)
+        );
+        assert!(
+            (0.045..0.055).contains(&sd_slab),
+            "seed {seed}: noise sd {sd_slab} for 0.05"
+        );
+        assert!(s_rms(&slab) < 0.005, "seed {seed}: S on the inliers");
+    }
+}
+
 #[test]
 fn clean_fully_observed_tensor_is_returned_within_noise() {
     let p = planted(11, 50, 30, 2, 0.02, 0.0, 0.0);

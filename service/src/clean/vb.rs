@@ -7,22 +7,24 @@
 //! 2. `g1 = Oᵀ · Ψ¹`, `t_c = Ỹ_cᵀ · A¹`; every mode-2 row the same way.
 //! 3. `H = Σ_i Ψ²_i ⊛ g1_i` (= Σ_{m,i} O_{mi} Ψ¹_m ⊛ Ψ²_i); mode-3 rows `Σ_c = (τ_c H + Λ)⁻¹`,
 //!    `μ_c = τ_c Σ_c Σ_i μ²_i ⊛ t_c[i]`.
-//! 4. `⟨X_c⟩ = A¹ diag(μ³_c) A²ᵀ`; the outlier means and precisions, the noise precisions (using
-//!    `Σ_Ω E[x²] = ⟨Ψ³_c, H⟩`), the ARD precisions after the warm-up, empirical Bayes on the
-//!    outlier hyper-prior, and pruning of dead components.
+//! 4. `⟨X_c⟩ = A¹ diag(μ³_c) A²ᵀ`; the outliers (spike and slab: the responsibilities `ρ_j`
+//!    and `⟨S_j⟩ = ρ_j μ_j`; Gamma prior: means and precisions), the noise precisions (using
+//!    `Σ_Ω E[x²] = ⟨Ψ³_c, H⟩`), the ARD precisions after the warm-up, the outlier prior's
+//!    hyper-parameters (`π_c`, `γ_c`, or empirical Bayes on `(a_γ, b_γ)`), and pruning of dead
+//!    components.
 //!
 //! No buffer is allocated inside the loop; pruning shrinks the active rank within the buffers.
 
 use super::detail::DetailState;
 use super::init::{init_mask, refine_mask, start_from};
-use super::lanes::{dist2, dot, dot3, vectorized};
+use super::lanes::{dist2, dot, dot3, exp, vectorized};
 use super::masksum::SparseRows;
 use super::scale::{Scale, robust_scale};
 use super::small::{
     cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place, packed_len,
 };
 use super::special::{digamma, gamma_shape_mle};
-use super::{CleanParams, DetailPrior, Factorization, StopReason, Tensor};
+use super::{CleanParams, DetailPrior, Factorization, OutlierPrior, StopReason, Tensor};
 use faer::linalg::matmul::matmul;
 use faer::{Accum, Mat, Par};
 
@@ -38,6 +40,15 @@ const GAMMA_MAX: f64 = 1e60;
 const NOISE_BIN_PRIOR: f64 = 4.0;
 /// Ceiling of an ARD precision: a component this tightly held to zero is dead.
 const LAMBDA_MAX: f64 = 1e12;
+/// Range of the spike and slab's outlier probability: outliers are the minority, and an
+/// entry never gets a zero prior chance of being one.
+const PI_MIN: f64 = 1e-6;
+const PI_MAX: f64 = 0.5;
+/// The slab is at least as wide as the noise (`γ_c <= τ_c`). Without it, a coordinate with no
+/// outliers (x and y, mostly) lets its slab narrow below the noise, where it no longer tells
+/// outliers from noise, and `π_c` and `γ_c` drift over hundreds of iterations (traced on the
+/// demo's first block: `γ_x` from 9e3 to 1.5e5, 150 times `τ_x`).
+const SLAB_MAX: f64 = 1.0;
 
 /// The variational posterior and its work buffers.
 struct Vb {
@@ -111,6 +122,13 @@ struct Vb {
     tau_max: [f64; 3],
     a_gamma: f64,
     b_gamma: f64,
+    /// Spike and slab (`OutlierPrior::SpikeSlab`, `gamma` then unused and empty): the outlier
+    /// probability `π_c` and slab precision `γ_c` per coordinate, and the sums of the last
+    /// outlier pass that update them.
+    spike: bool,
+    pi: [f64; 3],
+    gamma_s: [f64; 3],
+    slab_sums: [SlabSums; 3],
     robust: bool,
     // Per-row scratch.
     prec: Vec<f64>,
@@ -119,6 +137,8 @@ struct Vb {
     /// Per-column scratch (length `m`) of the outlier pass.
     col_e: Vec<f64>,
     col_v: Vec<f64>,
+    /// The responsibilities `ρ` of one column (spike and slab).
+    col_rho: Vec<f64>,
 }
 
 /// Per-coordinate sums of the outlier precisions over the observed entries (see `Vb::sums`).
@@ -127,6 +147,14 @@ struct GammaSums {
     /// `Σ γ` and `Σ ln γ`.
     gamma: f64,
     ln_gamma: f64,
+}
+
+/// Per-coordinate sums of the spike and slab over the observed entries: `Σ ρ` and `Σ E[S²]`,
+/// the inputs of `Vb::update_slab`.
+#[derive(Debug, Clone, Copy, Default)]
+struct SlabSums {
+    rho: f64,
+    es2: f64,
 }
 
 pub(super) fn run(
@@ -233,7 +261,7 @@ pub(super) fn run(
         if it >= params.ard_warmup_iters {
             vb.update_ard();
         }
-        if vb.robust && it >= params.eb_start_iter {
+        if vb.robust && (vb.spike || it >= params.eb_start_iter) {
             vb.update_outlier_prior();
         }
         vb.prune(params.prune_rel_energy, it >= params.ard_warmup_iters);
@@ -301,7 +329,13 @@ impl Vb {
             x_new: zeros_mi(),
             tmp_mr: Mat::zeros(m, r0),
             s_mean: std::array::from_fn(|_| zeros_mi()),
-            gamma: std::array::from_fn(|_| Mat::from_fn(m, i, |_, _| 1.0)),
+            gamma: std::array::from_fn(|_| {
+                if params.outlier_prior == OutlierPrior::SpikeSlab {
+                    Mat::new()
+                } else {
+                    Mat::from_fn(m, i, |_, _| 1.0)
+                }
+            }),
             sums: [GammaSums::default(); 3],
             qt: Mat::zeros(p0, i),
             h: vec![0.0; p0],
@@ -326,12 +360,17 @@ impl Vb {
             ],
             a_gamma: HYPER0,
             b_gamma: HYPER0,
+            spike: params.outlier_prior == OutlierPrior::SpikeSlab,
+            pi: [0.0; 3],
+            gamma_s: [1.0; 3],
+            slab_sums: [SlabSums::default(); 3],
             robust: params.robust,
             prec: vec![0.0; r0 * r0],
             work: vec![0.0; r0 * r0],
             rhs: vec![0.0; r0],
             col_e: vec![0.0; m],
             col_v: vec![0.0; m],
+            col_rho: vec![0.0; m],
             y,
         }
     }
@@ -675,12 +714,16 @@ impl Vb {
         worst
     }
 
-    /// Outlier means, variances and precisions on the observed entries, then `Ỹ`.
-    /// Initial outlier precisions: the start's suspects get the precision of their residual
+    /// The outlier prior's start (`init_slab` for the spike and slab). Gamma prior, initial
+    /// outlier precisions: the start's suspects get the precision of their residual
     /// (their S is free to take it), every other cell `GAMMA_START` times the noise precision
     /// (its S starts near zero and grows only where the data insist).
     fn init_outliers(&mut self, start: &[bool]) {
         const GAMMA_START: f64 = 10.0;
+        if self.spike {
+            self.init_slab(start);
+            return;
+        }
         for c in 0..3 {
             for ii in 0..self.i {
                 let t = self.tau_bin[c][ii];
@@ -700,39 +743,76 @@ impl Vb {
         }
     }
 
+    /// The spike and slab's start: per coordinate, the outlier probability is the suspects'
+    /// share and the slab's variance their mean squared residual (with none, a slab ten
+    /// noise sigmas wide and a probability of 1e-4).
+    fn init_slab(&mut self, start: &[bool]) {
+        for c in 0..3 {
+            let (mut n, mut ss) = (0.0, 0.0);
+            for ii in 0..self.i {
+                for mm in 0..self.m {
+                    let k = mm * self.i + ii;
+                    if self.mask[k] && !start[k] {
+                        n += 1.0;
+                        ss += (self.y[c][(mm, ii)] - self.x[c][(mm, ii)]).powi(2);
+                    }
+                }
+            }
+            self.pi[c] = (n / self.n_obs.max(1) as f64).clamp(PI_MIN, PI_MAX);
+            let floor = 100.0 / self.tau[c];
+            self.gamma_s[c] = if n > 0.0 {
+                1.0 / (ss / n).max(floor)
+            } else {
+                1.0 / floor
+            };
+        }
+    }
+
     vectorized!(Vb, fn update_outliers(&mut self) -> () => outlier_pass);
 
-    /// Outlier means, variances and precisions on the observed entries, then `Ỹ`; in the same
-    /// pass the sums the noise update and empirical Bayes need (`bin_sums`, `sums`).
+    /// Outlier means and variances on the observed entries (and the precisions, or the
+    /// responsibilities), then `Ỹ`; in the same pass the sums the noise update and the outlier
+    /// prior's update need (`bin_sums`, and `sums` or `slab_sums`).
     #[inline(always)]
     fn outlier_pass(&mut self) {
         let (ag, bg) = (self.a_gamma + 0.5, self.b_gamma);
         for c in 0..3 {
-            let mut acc = GammaSums::default();
+            let (gs, logit_pi) = (self.gamma_s[c], (self.pi[c] / (1.0 - self.pi[c])).ln());
+            let (mut gamma_acc, mut slab_acc) = (GammaSums::default(), SlabSums::default());
             for ii in 0..self.i {
                 let t = self.tau_bin[c][ii];
                 let o = self.o.col_as_slice(ii);
-                let g = self.gamma[c].col_as_slice_mut(ii);
-                let lanes = outlier_column(
-                    OutlierColumn {
-                        o,
-                        y: self.y[c].col_as_slice(ii),
-                        x: self.x[c].col_as_slice(ii),
-                        s: self.s_mean[c].col_as_slice_mut(ii),
-                        g: &mut *g,
-                        yt: self.yt[c].col_as_slice_mut(ii),
-                        e: &mut self.col_e,
-                        v: &mut self.col_v,
-                    },
-                    t,
-                    ag,
-                    bg,
-                );
+                // The Gamma prior updates its γ in place; the spike and slab's ρ is scratch.
+                let g = if self.spike {
+                    &mut self.col_rho[..]
+                } else {
+                    self.gamma[c].col_as_slice_mut(ii)
+                };
+                let col = OutlierColumn {
+                    o,
+                    y: self.y[c].col_as_slice(ii),
+                    x: self.x[c].col_as_slice(ii),
+                    s: self.s_mean[c].col_as_slice_mut(ii),
+                    g: &mut *g,
+                    yt: self.yt[c].col_as_slice_mut(ii),
+                    e: &mut self.col_e,
+                    v: &mut self.col_v,
+                };
+                let lanes = if self.spike {
+                    let lanes = slab_column(col, t, gs, logit_pi);
+                    slab_acc.rho += lanes[3];
+                    slab_acc.es2 += lanes[4];
+                    lanes
+                } else {
+                    let lanes = outlier_column(col, t, ag, bg);
+                    gamma_acc.gamma += lanes[3];
+                    gamma_acc.ln_gamma += sum_ln_masked(o, g);
+                    [lanes[0], lanes[1], lanes[2], lanes[3], 0.0]
+                };
                 self.bin_sums[c][ii] = [lanes[0], lanes[1], lanes[2]];
-                acc.gamma += lanes[3];
-                acc.ln_gamma += sum_ln_masked(o, g);
             }
-            self.sums[c] = acc;
+            self.sums[c] = gamma_acc;
+            self.slab_sums[c] = slab_acc;
         }
     }
 
@@ -827,6 +907,10 @@ impl Vb {
     /// Empirical Bayes on `(a_γ, b_γ)`, jointly over the three coordinates:
     /// `b = a / mean γ`, and `ln a − ψ(a) = ln(mean γ) − mean(ψ(a_N) − ln b_N)`.
     fn update_outlier_prior(&mut self) {
+        if self.spike {
+            self.update_slab();
+            return;
+        }
         let a_n = self.a_gamma + 0.5;
         let n = 3 * self.n_obs;
         if n == 0 {
@@ -844,6 +928,24 @@ impl Vb {
             if a.is_finite() && b.is_finite() && b > 0.0 {
                 self.a_gamma = a;
                 self.b_gamma = b;
+            }
+        }
+    }
+
+    /// The spike and slab's hyper-parameters per coordinate: `π_c = Σ ρ / |Ω|` (under a flat
+    /// Beta prior, at most `PI_MAX`: outliers are the minority) and
+    /// `γ_c = (h + ½ Σ ρ) / (h + ½ Σ E[S²])`, the slab precision of the entries it holds.
+    fn update_slab(&mut self) {
+        let n = self.n_obs as f64;
+        for c in 0..3 {
+            let SlabSums { rho, es2 } = self.slab_sums[c];
+            let pi = (rho + 1.0) / (n + 2.0);
+            if pi.is_finite() {
+                self.pi[c] = pi.clamp(PI_MIN, PI_MAX);
+            }
+            let g = (HYPER0 + 0.5 * rho) / (HYPER0 + 0.5 * es2);
+            if g.is_finite() && g > 0.0 {
+                self.gamma_s[c] = g.min(SLAB_MAX * self.tau[c]);
             }
         }
     }
@@ -1100,6 +1202,37 @@ struct OutlierColumn<'a> {
     v: &'a mut [f64],
 }
 
+/// The slices of one column, each cut to the length of `o`, so that the loops over them carry
+/// no bounds checks.
+type ColumnSlices<'a> = (
+    &'a [f64],
+    &'a [f64],
+    &'a [f64],
+    &'a mut [f64],
+    &'a mut [f64],
+    &'a mut [f64],
+    &'a mut [f64],
+    &'a mut [f64],
+);
+
+impl<'a> OutlierColumn<'a> {
+    /// `(o, y, x, s, g, yt, e, v)`, each of the length of `o`.
+    #[inline(always)]
+    fn trimmed(self) -> ColumnSlices<'a> {
+        let n = self.o.len();
+        (
+            self.o,
+            &self.y[..n],
+            &self.x[..n],
+            &mut self.s[..n],
+            &mut self.g[..n],
+            &mut self.yt[..n],
+            &mut self.e[..n],
+            &mut self.v[..n],
+        )
+    }
+}
+
 /// Updates one column and returns its sums `[Σ e², Σ ⟨x⟩², Σ Var S, Σ γ]` over the mask.
 ///
 /// Branch-free: `o` is 1 on the mask, 0 off it, and `y` is 0 off it, so off-mask entries get
@@ -1107,19 +1240,8 @@ struct OutlierColumn<'a> {
 /// the residual `e` and `Var S` go to scratch and are summed in lanes after.
 #[inline(always)]
 fn outlier_column(col: OutlierColumn<'_>, t: f64, ag: f64, bg: f64) -> [f64; 4] {
-    let OutlierColumn {
-        o,
-        y,
-        x,
-        s,
-        g,
-        yt,
-        e,
-        v,
-    } = col;
+    let (o, y, x, s, g, yt, e, v) = col.trimmed();
     let n = o.len();
-    let (y, x, s, g, yt) = (&y[..n], &x[..n], &mut s[..n], &mut g[..n], &mut yt[..n]);
-    let (e, v) = (&mut e[..n], &mut v[..n]);
     for mm in 0..n {
         let var = 1.0 / (g[mm] + t);
         let sm = o[mm] * t * var * (y[mm] - x[mm]);
@@ -1132,6 +1254,39 @@ fn outlier_column(col: OutlierColumn<'_>, t: f64, ag: f64, bg: f64) -> [f64; 4] 
     }
     // `o` is 0 or 1, so `Σ (o x)² = Σ o x²`.
     [dot(e, e), dot3(o, x, x), dot(o, v), dot(o, g)]
+}
+
+/// The spike and slab's column update (`Vb::update_outliers` with `OutlierPrior::SpikeSlab`):
+/// as `outlier_column`, with `g` scratch that receives the responsibilities `ρ`. Given the slab, `S_j` has
+/// variance `v = 1/(γ_c + τ)` and mean `μ = τ v (y − ⟨x⟩)`; the log odds of the slab are
+/// `logit π + ½ ln(γ_c v) + ½ μ²/v`; `⟨S⟩ = ρ μ`, `E[S²] = ρ (μ² + v)`. Returns
+/// `[Σ e², Σ ⟨x⟩², Σ Var S, Σ ρ, Σ E[S²]]` over the mask.
+#[inline(always)]
+fn slab_column(col: OutlierColumn<'_>, t: f64, gs: f64, logit_pi: f64) -> [f64; 5] {
+    let (o, y, x, s, g, yt, e, v) = col.trimmed();
+    let n = o.len();
+    let var = 1.0 / (gs + t);
+    let l0 = logit_pi + 0.5 * (gs * var).ln();
+    let half_inv_var = 0.5 / var;
+    for mm in 0..n {
+        let mu = t * var * (y[mm] - x[mm]);
+        let lo = l0 + half_inv_var * mu * mu;
+        let rho = o[mm] / (1.0 + exp(-lo));
+        let sm = rho * mu;
+        g[mm] = rho;
+        s[mm] = sm;
+        yt[mm] = y[mm] - sm;
+        e[mm] = y[mm] - o[mm] * x[mm] - sm;
+        v[mm] = rho * ((1.0 - rho) * mu * mu + var);
+    }
+    let var_s = dot(o, v);
+    [
+        dot(e, e),
+        dot3(o, x, x),
+        var_s,
+        dot(o, g),
+        var_s + dot(s, s),
+    ]
 }
 
 /// Writes the full row-major `r x r` matrix of the packed `g` (times the packed `w` entry by

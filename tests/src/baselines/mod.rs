@@ -48,6 +48,8 @@ pub enum Method {
     OursDetail,
     /// Ours with one noise precision per coordinate, not per across-track bin.
     OursPooledNoise,
+    /// Ours with the Gamma prior of each outlier precision, not the spike and slab.
+    OursGammaPrior,
     /// Ours without the sparse term S (BCPF, non-robust).
     OursNonRobust,
     /// No cleaning: holes filled from the nearest observed cell.
@@ -62,10 +64,11 @@ pub enum Method {
 
 impl Method {
     /// Every method, ours first.
-    pub const ALL: [Method; 8] = [
+    pub const ALL: [Method; 9] = [
         Self::Ours,
         Self::OursDetail,
         Self::OursPooledNoise,
+        Self::OursGammaPrior,
         Self::OursNonRobust,
         Self::Nearest,
         Self::Median,
@@ -79,6 +82,7 @@ impl Method {
             Self::Ours => "ours",
             Self::OursDetail => "ours-detail",
             Self::OursPooledNoise => "ours-pooled-noise",
+            Self::OursGammaPrior => "ours-gamma-prior",
             Self::OursNonRobust => "ours-no-S",
             Self::Nearest => "no-cleaning",
             Self::Median => "median",
@@ -91,7 +95,11 @@ impl Method {
     pub fn is_ours(self) -> bool {
         matches!(
             self,
-            Self::Ours | Self::OursDetail | Self::OursPooledNoise | Self::OursNonRobust
+            Self::Ours
+                | Self::OursDetail
+                | Self::OursPooledNoise
+                | Self::OursGammaPrior
+                | Self::OursNonRobust
         )
     }
 
@@ -106,6 +114,7 @@ impl Method {
             Self::Ours => ours::run(input, ours::Variant::Default),
             Self::OursDetail => ours::run(input, ours::Variant::Detail),
             Self::OursPooledNoise => ours::run(input, ours::Variant::PooledNoise),
+            Self::OursGammaPrior => ours::run(input, ours::Variant::GammaPrior),
             Self::OursNonRobust => ours::run(input, ours::Variant::NonRobust),
             Self::Nearest => nearest::run(input),
             Self::Median => median::run(input),

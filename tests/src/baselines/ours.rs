@@ -1,13 +1,14 @@
 //! Ours, through the same entry point the service uses (`service::block::clean_block`), with the
 //! service's defaults; the same with the local detail term (issue 8); with one noise precision
-//! per coordinate instead of per bin; and the same with the sparse term switched off (BCPF).
+//! per coordinate instead of per bin; with the Gamma outlier prior instead of the spike and
+//! slab; and the same with the sparse term switched off (BCPF).
 //!
 //! The block is the whole scene, tensorised with the default `GridParams`, so its cells are the
 //! same cells every baseline fills.
 
 use super::{Estimate, Input};
 use service::block::{BlockParams, clean_block};
-use service::clean::{CleanParams, DetailPrior};
+use service::clean::{CleanParams, DetailPrior, OutlierPrior};
 
 /// Which variant of ours.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -19,6 +20,9 @@ pub enum Variant {
     /// The defaults with one noise precision per coordinate (DESIGN.md section 4 as written)
     /// instead of per coordinate and across-track bin.
     PooledNoise,
+    /// The defaults with the Gamma prior of each outlier precision (DESIGN.md section 4 as
+    /// written) instead of the spike and slab.
+    GammaPrior,
     /// The defaults without the sparse term.
     NonRobust,
 }
@@ -30,6 +34,11 @@ pub fn params(variant: Variant) -> BlockParams {
         clean: CleanParams {
             robust: variant != Variant::NonRobust,
             noise_per_bin: variant != Variant::PooledNoise && defaults.noise_per_bin,
+            outlier_prior: if variant == Variant::GammaPrior {
+                OutlierPrior::Gamma
+            } else {
+                defaults.outlier_prior
+            },
             detail: if variant == Variant::Detail {
                 Some(DetailPrior::Curvature)
             } else {

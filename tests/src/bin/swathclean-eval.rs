@@ -48,7 +48,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
         match tests::baselines::Method::from_name(name) {
             Some(m) if m.is_ours() && m != tests::baselines::Method::Ours => params.without.push(m),
             _ => anyhow::bail!(
-                "--without {name:?}: not a variant of ours (ours-detail, ours-pooled-noise, ours-no-S)"
+                "--without {name:?}: not a variant of ours (ours-detail, ours-pooled-noise, ours-gamma-prior, ours-no-S)"
             ),
         }
     }

@@ -916,6 +916,40 @@ mod tests {
         assert_eq!(a.pictures[0].png, b.pictures[0].png);
     }
 
+    /// Issue 8: on rough terrain with all faults, the detail field started at once follows the
+    /// schools and objects before the sparse term takes them; started at `detail_start_iter`
+    /// it leaves them to the sparse term (seed 1 of the quick evaluation's scene: 1.87 m from
+    /// iteration 0, 0.19 m from 10, 0.21 m without the detail).
+    #[test]
+    fn late_detail_start_leaves_the_schools_to_the_sparse_term() {
+        let s = scenarios(&EvalParams::quick())
+            .into_iter()
+            .find(|s| s.name == "rough-all")
+            .expect("the quick evaluation has rough-all");
+        let scene = Scene::new(&SceneConfig {
+            seed: 1,
+            ..s.config.clone()
+        });
+        let rmse = |variant, start: Option<usize>| {
+            let mut params = crate::baselines::ours::params(variant);
+            if let Some(start) = start {
+                params.clean.detail_start_iter = start;
+            }
+            let e = crate::baselines::ours::run_with(scene.input(), &params);
+            score(&scene.survey, &scene.grid, &e).rmse_all_m
+        };
+        use crate::baselines::ours::Variant;
+        let (late, early, plain) = (
+            rmse(Variant::Detail, None),
+            rmse(Variant::Detail, Some(0)),
+            rmse(Variant::Default, None),
+        );
+        assert!(
+            late < 0.5 * early && late < 1.2 * plain,
+            "detail from iteration 10: {late} m, from 0: {early} m, without: {plain} m"
+        );
+    }
+
     #[test]
     fn scenarios_cover_both_tables() {
         let s = scenarios(&EvalParams::quick());

@@ -39,8 +39,10 @@ const KAPPA_START: f64 = 0.1;
 /// Hutchinson probes.
 const N_PROBES: usize = 4;
 /// Relative residual at which a CG solve stops (mean, probes); every solve starts from the
-/// previous iteration's solution.
-const CG_TOL: f64 = 1e-5;
+/// previous iteration's solution, and the outer iteration refines it further. At 1e-5 the mean
+/// took 100-300 CG steps in every outer iteration; 1e-3 gave the same evaluation figures
+/// (rough scenes and reference, within 0.006 m) in about 35 % less time.
+const CG_TOL: f64 = 1e-3;
 const CG_TOL_PROBE: f64 = 1e-3;
 /// CG iteration cap per solve.
 const CG_MAX_ITERS: usize = 400;

@@ -102,9 +102,17 @@ pub struct CleanParams {
     /// The local scale of z (issue 8): a detail field with a Gaussian Markov random field prior
     /// of this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank
     /// only. Off by default: in the evaluation (`swathclean-eval`, row `ours-detail`) it wins
-    /// on rough terrain at 10-16 % missing and on the reference scene, but loses at 22 % and
-    /// with all faults together, at about 12 times the time per block.
+    /// on rough terrain at 10-16 % missing and on the reference scene and matches the low rank
+    /// with all faults together, but loses to the bilateral filter at 22 % missing, at 8-25
+    /// times the time per block.
     pub detail: Option<DetailPrior>,
+    /// First iteration of the detail field (with `detail`). Started at once, the field
+    /// follows fish schools and objects before the sparse term has taken them (they are
+    /// smooth, coherent blobs): with all faults on rough terrain z RMSE was 1.54 m against the
+    /// low rank's 0.57. Started at iteration 5, 10 or 20 it was 0.570, 0.568, 0.568 m, and
+    /// 0.0665 / 0.0946-0.0975 m at 10 / 16 % missing; at 22 % missing the late start costs
+    /// (0.149 m from iteration 0, 0.197-0.201 m later).
+    pub detail_start_iter: usize,
 }
 
 impl Default for CleanParams {
@@ -124,6 +132,7 @@ impl Default for CleanParams {
             noise_per_bin: true,
             outlier_prior: OutlierPrior::SpikeSlab,
             detail: None,
+            detail_start_iter: 10,
         }
     }
 }

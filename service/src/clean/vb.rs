@@ -248,14 +248,15 @@ pub(super) fn run(
         vb.update_mode2();
         vb.update_mode3();
         last_change = vb.reconstruct_all();
-        if let Some(det) = detail.as_mut() {
+        let detail_on = it >= params.detail_start_iter;
+        if let Some(det) = detail.as_mut().filter(|_| detail_on) {
             vb.detail_step(det);
         }
         if vb.robust {
             vb.update_outliers();
         }
         vb.update_noise();
-        if let Some(det) = &detail {
+        if let Some(det) = detail.as_ref().filter(|_| detail_on) {
             vb.detail_noise(det.tr_o);
         }
         if it >= params.ard_warmup_iters {

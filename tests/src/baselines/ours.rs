@@ -52,7 +52,12 @@ pub fn params(variant: Variant) -> BlockParams {
 
 /// Runs a variant of ours.
 pub fn run(input: Input<'_>, variant: Variant) -> Estimate {
-    let block = clean_block(input.pings, &params(variant), &mut |_| true);
+    run_with(input, &params(variant))
+}
+
+/// Runs ours with `params`.
+pub fn run_with(input: Input<'_>, params: &BlockParams) -> Estimate {
+    let block = clean_block(input.pings, params, &mut |_| true);
     assert_eq!(
         block.cells.len(),
         input.grid.n_pings * input.grid.n_bins,

@@ -24,6 +24,7 @@
 //!
 //! Pure: no IPC, threads, clocks or I/O; every buffer is allocated in [`DetailState::new`].
 
+use super::lanes::{dot, dot3};
 use rand::{RngExt, SeedableRng, rngs::StdRng};
 
 /// Weakest value of every Gamma hyper-parameter (as in `vb`).
@@ -96,6 +97,7 @@ impl Operator {
     }
 
     /// `out = A x`; `t` is scratch of the grid's size.
+    #[inline(always)]
     fn apply(&self, x: &[f64], out: &mut [f64], t: &mut [f64]) {
         for ((o, &w), &v) in out.iter_mut().zip(&self.o).zip(x) {
             *o = (self.tau * w + RIDGE) * v;
@@ -137,6 +139,7 @@ fn diff_diag(n: usize, coefs: &[f64]) -> Vec<f64> {
 }
 
 /// `t = D_a x`: row `k` of each bin's chain at `t[k * i + ii]`.
+#[inline(always)]
 fn diff_along(m: usize, i: usize, coefs: &[f64], x: &[f64], t: &mut [f64]) {
     for k in 0..diff_rows(m, coefs.len()) {
         let row = &mut t[k * i..(k + 1) * i];
@@ -151,6 +154,7 @@ fn diff_along(m: usize, i: usize, coefs: &[f64], x: &[f64], t: &mut [f64]) {
 }
 
 /// `out += κ D_aᵀ t`.
+#[inline(always)]
 fn diff_along_transpose_add(
     m: usize,
     i: usize,
@@ -171,18 +175,27 @@ fn diff_along_transpose_add(
     }
 }
 
-/// `t = D_c x`: row `k` of ping `mm`'s chain at `t[mm * i + k]`.
+/// `t = D_c x`: row `k` of ping `mm`'s chain at `t[mm * i + k]`. Coefficient by coefficient
+/// over the whole row, so the inner loop is a vector `axpy`.
+#[inline(always)]
 fn diff_across(m: usize, i: usize, coefs: &[f64], x: &[f64], t: &mut [f64]) {
     let rows = diff_rows(i, coefs.len());
+    if rows == 0 {
+        return;
+    }
     for mm in 0..m {
-        let (src, dst) = (&x[mm * i..(mm + 1) * i], &mut t[mm * i..(mm + 1) * i]);
-        for k in 0..rows {
-            dst[k] = coefs.iter().zip(&src[k..]).map(|(c, v)| c * v).sum();
+        let (src, dst) = (&x[mm * i..(mm + 1) * i], &mut t[mm * i..mm * i + rows]);
+        dst.fill(0.0);
+        for (s, &c) in coefs.iter().enumerate() {
+            for (d, &v) in dst.iter_mut().zip(&src[s..s + rows]) {
+                *d += c * v;
+            }
         }
     }
 }
 
 /// `out += κ D_cᵀ t`.
+#[inline(always)]
 fn diff_across_transpose_add(
     m: usize,
     i: usize,
@@ -192,19 +205,18 @@ fn diff_across_transpose_add(
     out: &mut [f64],
 ) {
     let rows = diff_rows(i, coefs.len());
+    if rows == 0 {
+        return;
+    }
     for mm in 0..m {
-        let (src, dst) = (&t[mm * i..(mm + 1) * i], &mut out[mm * i..(mm + 1) * i]);
-        for k in 0..rows {
-            let w = kappa * src[k];
-            for (d, c) in dst[k..].iter_mut().zip(coefs) {
-                *d += c * w;
+        let (src, dst) = (&t[mm * i..mm * i + rows], &mut out[mm * i..(mm + 1) * i]);
+        for (s, &c) in coefs.iter().enumerate() {
+            let w = kappa * c;
+            for (d, &v) in dst[s..s + rows].iter_mut().zip(src) {
+                *d += w * v;
             }
         }
     }
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 /// Work buffers of one CG solve, each the grid's size.
@@ -233,6 +245,7 @@ impl CgWork {
 
 /// Solves `A x = b` by Jacobi-preconditioned conjugate gradients from the `x` given; stops at a
 /// relative residual `tol` or after `CG_MAX_ITERS`. Returns the iterations run.
+#[inline(always)]
 fn pcg(op: &Operator, b: &[f64], x: &mut [f64], tol: f64, w: &mut CgWork) -> usize {
     op.apply(x, &mut w.r, &mut w.t);
     for (r, &bv) in w.r.iter_mut().zip(b) {
@@ -337,6 +350,29 @@ impl DetailState {
     /// on the mask) and the noise precision `τ`. Returns `tr(O Σ_d) = Σ_Ω Var d` for the noise
     /// update.
     pub(super) fn update(&mut self, target: &[f64], tau: f64) -> f64 {
+        // The CG solves run on the best vector instructions of this CPU, as `vb`'s passes do
+        // (`lanes::vectorized`, here with arguments).
+        struct Op<'a> {
+            state: &'a mut DetailState,
+            target: &'a [f64],
+            tau: f64,
+        }
+        impl pulp::WithSimd for Op<'_> {
+            type Output = f64;
+            #[inline(always)]
+            fn with_simd<S: pulp::Simd>(self, _: S) -> f64 {
+                self.state.update_pass(self.target, self.tau)
+            }
+        }
+        pulp::Arch::new().dispatch(Op {
+            state: self,
+            target,
+            tau,
+        })
+    }
+
+    #[inline(always)]
+    fn update_pass(&mut self, target: &[f64], tau: f64) -> f64 {
         let (m, i) = (self.op.m, self.op.i);
         if !self.started {
             // The start of κ: weak (a smoother of a fraction of a cell), so that d first
@@ -359,12 +395,7 @@ impl DetailState {
         let (mut tr_o, mut tr_dir) = (0.0, [0.0; 2]);
         for (z, w) in self.probes.iter().zip(self.sols.iter_mut()) {
             pcg(&self.op, z, w, CG_TOL_PROBE, &mut self.work);
-            tr_o += z
-                .iter()
-                .zip(w.iter())
-                .zip(&self.op.o)
-                .map(|((a, b), o)| a * b * o)
-                .sum::<f64>();
+            tr_o += dot3(z, w, &self.op.o);
             diff_along(m, i, coefs, z, &mut self.dz);
             diff_along(m, i, coefs, w, &mut self.dw);
             tr_dir[0] += dot(&self.dz[..rows_a], &self.dw[..rows_a]);
@@ -421,6 +452,7 @@ impl DetailState {
 }
 
 /// `Σ a·b` over the valid rows of an across-track difference.
+#[inline(always)]
 fn across_dot(m: usize, i: usize, len: usize, a: &[f64], b: &[f64]) -> f64 {
     let rows = diff_rows(i, len);
     (0..m)

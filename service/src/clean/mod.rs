@@ -103,7 +103,7 @@ pub struct CleanParams {
     /// of this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank
     /// only. Off by default: in the evaluation (`swathclean-eval`, row `ours-detail`) it wins
     /// on rough terrain at 10-16 % missing and on the reference scene and matches the low rank
-    /// with all faults together, but loses to the bilateral filter at 22 % missing, at 8-25
+    /// with all faults together, but loses to the bilateral filter at 22 % missing, at 3-13
     /// times the time per block.
     pub detail: Option<DetailPrior>,
     /// First iteration of the detail field (with `detail`). Started at once, the field

@@ -105,14 +105,19 @@ impl Flag {
         self != Self::Accepted
     }
 
-    /// The LAS 1.4 classification: 40 bathymetric point, 45 water column, 7 low noise, 18 high noise.
-    pub fn las_class(self) -> u8 {
+    /// The ASPRS LAS 1.4 classification of a sounding with this verdict (point formats 6-10):
+    /// 40 bathymetric point, 18 high noise (noise above the seafloor, and an outlier above
+    /// it: `residual_m` >= 0), 7 low noise (noise below, an outlier below, an invalid
+    /// sounding). Class 45 (water column) is never given: the cleaner does not tell
+    /// water-column noise from other noise above the seafloor. `swathclean clean` writes these
+    /// classes (with 2, ground, for accepted points in formats 0-5, where 40 does not fit).
+    pub fn las_class(self, residual_m: f64) -> u8 {
         match self {
             Self::Accepted => 40,
-            Self::NoiseAbove => 45,
-            Self::NoiseBelow => 7,
+            Self::NoiseAbove => 18,
+            Self::NoiseBelow | Self::Invalid => 7,
+            Self::Outlier if residual_m < 0.0 => 7,
             Self::Outlier => 18,
-            Self::Invalid => 18,
         }
     }
 
@@ -142,10 +147,12 @@ mod tests {
 
     #[test]
     fn las_classes_are_the_known_ones() {
-        assert_eq!(Flag::Accepted.las_class(), 40);
-        assert_eq!(Flag::NoiseAbove.las_class(), 45);
-        assert_eq!(Flag::NoiseBelow.las_class(), 7);
-        assert_eq!(Flag::Outlier.las_class(), 18);
+        assert_eq!(Flag::Accepted.las_class(0.0), 40);
+        assert_eq!(Flag::NoiseAbove.las_class(3.0), 18);
+        assert_eq!(Flag::NoiseBelow.las_class(-3.0), 7);
+        assert_eq!(Flag::Outlier.las_class(12.0), 18);
+        assert_eq!(Flag::Outlier.las_class(-12.0), 7);
+        assert_eq!(Flag::Invalid.las_class(f64::NAN), 7);
         assert_eq!(Flag::Accepted.mb_flag(), 0);
         assert_ne!(Flag::NoiseBelow.mb_flag(), 0);
     }

@@ -639,12 +639,8 @@ pub fn read(mut r: impl Read + Seek) -> Result<LasInput, LasReadError> {
 /// table in the module documentation). `residual_m` is the signed residual (positive above).
 pub fn sounding_class(flag: Flag, residual_m: f64, point_format: u8) -> u8 {
     match flag {
-        Flag::Accepted if point_format >= 6 => CLASS_BATHYMETRIC,
-        Flag::Accepted => CLASS_GROUND,
-        Flag::NoiseAbove => CLASS_HIGH_NOISE,
-        Flag::NoiseBelow | Flag::Invalid => CLASS_LOW_NOISE,
-        Flag::Outlier if residual_m < 0.0 => CLASS_LOW_NOISE,
-        Flag::Outlier => CLASS_HIGH_NOISE,
+        Flag::Accepted if point_format < 6 => CLASS_GROUND,
+        _ => flag.las_class(residual_m),
     }
 }
 

@@ -10,7 +10,8 @@
 //! inherits them (measured on the planted property test: z RMSE up to 2 m instead of 0.02 m).
 //!
 //! A random start and the reference code's sqrt(s)-scaled vectors with N(0, 1) padding both fail
-//! in the measured prototype; R0 = 32 from this start is the most stable.
+//! in the measured prototype, where R0 = 32 from this start was the most stable (with the
+//! Gamma outlier prior; with the spike and slab 16 is, see `CleanParams::init_rank`).
 
 use super::small::{cholesky_in_place, cholesky_solve_in_place};
 use faer::linalg::matmul::matmul;

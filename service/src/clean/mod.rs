@@ -56,7 +56,13 @@ pub struct Tensor<'a> {
 /// Knobs of the factorisation. The defaults need no tuning (DESIGN.md section 4).
 #[derive(Debug, Clone, PartialEq)]
 pub struct CleanParams {
-    /// Initial CP rank R0; ARD prunes it.
+    /// Initial CP rank R0; ARD prunes it. 16: in the full evaluation (5 seeds of 256 x 256
+    /// blocks; `swathclean-eval --init-rank 32` beside the default) R0 = 32 was worse on 15
+    /// of 20 scenarios at 2.2 times the time, and more than 1.5 times worse than R0 = 16 on
+    /// 17 of the 70 smooth-terrain scenes (missing 10 %, seed 1: 0.146 against 0.014 m), never
+    /// the other way; it is better only at rough-terrain completion, where the extra
+    /// components follow the detail (R0 = 16 is 5-63 % worse there). DESIGN.md's "R0 = 32 is
+    /// the most stable" was measured with the Gamma outlier prior.
     pub init_rank: usize,
     /// Iteration cap.
     pub max_iters: usize,
@@ -102,23 +108,24 @@ pub struct CleanParams {
     /// The local scale of z (issue 8): a detail field with a Gaussian Markov random field prior
     /// of this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank
     /// only. Off by default: in the evaluation (`swathclean-eval`, row `ours-detail`) it wins
-    /// on rough terrain at 10-16 % missing and on the reference scene and matches the low rank
-    /// with all faults together, but loses to the bilateral filter at 22 % missing, at 3-13
-    /// times the time per block.
+    /// on rough terrain at 10-16 % missing and is close to the low rank with all faults
+    /// together, but loses to the bilateral filter at 22 % missing, at 5-36 times the time per
+    /// block.
     pub detail: Option<DetailPrior>,
     /// First iteration of the detail field (with `detail`). Started at once, the field
     /// follows fish schools and objects before the sparse term has taken them (they are
-    /// smooth, coherent blobs): with all faults on rough terrain z RMSE was 1.54 m against the
-    /// low rank's 0.57. Started at iteration 5, 10 or 20 it was 0.570, 0.568, 0.568 m, and
-    /// 0.0665 / 0.0946-0.0975 m at 10 / 16 % missing; at 22 % missing the late start costs
-    /// (0.149 m from iteration 0, 0.197-0.201 m later).
+    /// smooth, coherent blobs). Measured from R0 = 32 (quick evaluation): with all faults on
+    /// rough terrain z RMSE was 1.54 m against the low rank's 0.57; started at iteration 5,
+    /// 10 or 20 it was 0.570, 0.568, 0.568 m, and 0.0665 / 0.0946-0.0975 m at 10 / 16 %
+    /// missing; at 22 % missing the late start costs (0.149 m from iteration 0, 0.197-0.201 m
+    /// later). From R0 = 16 the difference is smaller (`tests::eval`'s test of it).
     pub detail_start_iter: usize,
 }
 
 impl Default for CleanParams {
     fn default() -> Self {
         Self {
-            init_rank: 32,
+            init_rank: 16,
             max_iters: 200,
             tol_sigmas: 2e-3,
             ard_warmup_iters: 20,

@@ -110,17 +110,28 @@ impl Method {
 
     /// Runs the method.
     pub fn run(self, input: Input<'_>) -> Estimate {
-        match self {
-            Self::Ours => ours::run(input, ours::Variant::Default),
-            Self::OursDetail => ours::run(input, ours::Variant::Detail),
-            Self::OursPooledNoise => ours::run(input, ours::Variant::PooledNoise),
-            Self::OursGammaPrior => ours::run(input, ours::Variant::GammaPrior),
-            Self::OursNonRobust => ours::run(input, ours::Variant::NonRobust),
-            Self::Nearest => nearest::run(input),
-            Self::Median => median::run(input),
-            Self::Sor => sor::run(input),
-            Self::Bilateral => bilateral::run(input),
+        self.run_from_rank(input, None)
+    }
+
+    /// Runs the method; a variant of ours starts from `init_rank` instead of its default, if
+    /// given (the evaluation's `--init-rank`).
+    pub fn run_from_rank(self, input: Input<'_>, init_rank: Option<usize>) -> Estimate {
+        let variant = match self {
+            Self::Nearest => return nearest::run(input),
+            Self::Median => return median::run(input),
+            Self::Sor => return sor::run(input),
+            Self::Bilateral => return bilateral::run(input),
+            Self::Ours => ours::Variant::Default,
+            Self::OursDetail => ours::Variant::Detail,
+            Self::OursPooledNoise => ours::Variant::PooledNoise,
+            Self::OursGammaPrior => ours::Variant::GammaPrior,
+            Self::OursNonRobust => ours::Variant::NonRobust,
+        };
+        let mut params = ours::params(variant);
+        if let Some(r) = init_rank {
+            params.clean.init_rank = r;
         }
+        ours::run_with(input, &params)
     }
 }
 

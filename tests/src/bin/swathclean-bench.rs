@@ -24,8 +24,8 @@ use tests::bench::{self, SolveJob, SolveResult, Solver, ipc, percentile};
 
 /// The headline block (DESIGN.md: a block of 256 pings of 512 bins).
 const BLOCK: (usize, usize) = (256, 512);
-/// The core's default initial rank.
-const R0: usize = 32;
+/// The core's default initial rank (`CleanParams::default().init_rank`).
+const R0: usize = 16;
 /// The core's default iteration cap.
 const MAX_ITERS: usize = 200;
 /// Iteration cap of the scaling rows larger than the block in `--quick`.
@@ -289,8 +289,8 @@ impl Report {
             vec![
                 ((64, 128), 16),
                 ((64, 128), 32),
-                ((128, 256), 32),
-                ((256, 512), 16),
+                ((128, 256), 16),
+                ((256, 512), 32),
                 ((512, 512), 16),
                 ((512, 512), 32),
                 ((1000, 500), 16),
@@ -455,7 +455,7 @@ impl Report {
         let _ = writeln!(md, "|---|---|---|---|");
         let _ = writeln!(
             md,
-            "| per iteration at R0 = {} ({n} iterations, pruning off, empirical Bayes on) | {:.2} ms | {:.1} ms | **{:.1}x** |",
+            "| per iteration at R0 = {} ({n} iterations, pruning off, outlier prior updated from the first) | {:.2} ms | {:.1} ms | **{:.1}x** |",
             f.job.rank,
             1e3 * fast_r0_iter,
             1e3 * dense_r0_iter,
@@ -507,7 +507,7 @@ impl Report {
         let _ = writeln!(
             md,
             "Per-iteration rows: separate timing runs of both solvers on the same block with \
-             pruning off (so each stays at its rank) and empirical Bayes from the first \
+             pruning off (so each stays at its rank) and the outlier prior updated from the first \
              iteration (the work of every late iteration), mean of {} iterations each. The dense baseline is \
              not run to the end at this size (minutes); its whole-run time is extrapolated to \
              our run's iteration count: *high* at R0 = {} throughout, *low* at the final rank \

@@ -28,6 +28,10 @@ struct Args {
     /// always runs.
     #[arg(long, value_delimiter = ',')]
     without: Vec<String>,
+    /// Start every variant of ours from this initial rank instead of its default (an
+    /// experiment: the header of eval.md says so).
+    #[arg(long)]
+    init_rank: Option<usize>,
     /// Worker threads (the tables do not depend on it).
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -44,6 +48,7 @@ fn run(args: &Args) -> anyhow::Result<()> {
     }
     params.threads = args.threads.max(1);
     params.only.clone_from(&args.only);
+    params.init_rank = args.init_rank;
     for name in &args.without {
         match tests::baselines::Method::from_name(name) {
             Some(m) if m.is_ours() && m != tests::baselines::Method::Ours => params.without.push(m),

@@ -891,15 +891,20 @@ mod tests {
         }
     }
 
-    /// A variant left out has no row and no score, and every other row is still there.
-    #[test]
-    fn a_variant_left_out_has_no_row() {
-        let params = EvalParams {
+    /// `tiny` on one scenario, without the detail variant and pictures.
+    fn one_scene_without_detail() -> EvalParams {
+        EvalParams {
             only: vec!["missing-16".into()],
             pictures: false,
             without: vec![Method::OursDetail],
             ..tiny()
-        };
+        }
+    }
+
+    /// A variant left out has no row and no score, and every other row is still there.
+    #[test]
+    fn a_variant_left_out_has_no_row() {
+        let params = one_scene_without_detail();
         let report = run(&params, &|_: &str| {});
         let md = markdown(&params, &report);
         assert!(!md.contains("| ours-detail |"), "{md}");
@@ -913,12 +918,7 @@ mod tests {
     /// `--init-rank` reaches every variant of ours, and the tables say so.
     #[test]
     fn init_rank_reaches_ours_and_is_stated() {
-        let base = EvalParams {
-            only: vec!["missing-16".into()],
-            pictures: false,
-            without: vec![Method::OursDetail],
-            ..tiny()
-        };
+        let base = one_scene_without_detail();
         let other = EvalParams {
             init_rank: Some(3),
             ..base.clone()

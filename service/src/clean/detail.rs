@@ -24,7 +24,7 @@
 //!
 //! Pure: no IPC, threads, clocks or I/O; every buffer is allocated in [`DetailState::new`].
 
-use super::lanes::{dot, dot3};
+use super::lanes::{dot, dot3, vectorized};
 use rand::{RngExt, SeedableRng, rngs::StdRng};
 
 /// Weakest value of every Gamma hyper-parameter (as in `vb`).
@@ -40,9 +40,9 @@ const KAPPA_START: f64 = 0.1;
 /// Hutchinson probes.
 const N_PROBES: usize = 4;
 /// Relative residual at which a CG solve stops (mean, probes); every solve starts from the
-/// previous iteration's solution, and the outer iteration refines it further. At 1e-5 the mean
-/// took 100-300 CG steps in every outer iteration; 1e-3 gave the same evaluation figures
-/// (rough scenes and reference, within 0.006 m) in about 35 % less time.
+/// previous iteration's solution, and the outer iteration refines it further. Against 1e-5,
+/// 1e-3 gave the same evaluation figures (rough scenes and reference, within 0.006 m) in
+/// about 35 % less time.
 const CG_TOL: f64 = 1e-3;
 const CG_TOL_PROBE: f64 = 1e-3;
 /// CG iteration cap per solve.
@@ -346,30 +346,14 @@ impl DetailState {
         &self.d
     }
 
-    /// One VB step of `q(d)` and `κ` given the target `t = y − ⟨x⟩ − ⟨s⟩` (row-major, read only
-    /// on the mask) and the noise precision `τ`. Returns `tr(O Σ_d) = Σ_Ω Var d` for the noise
-    /// update.
-    pub(super) fn update(&mut self, target: &[f64], tau: f64) -> f64 {
-        // The CG solves run on the best vector instructions of this CPU, as `vb`'s passes do
-        // (`lanes::vectorized`, here with arguments).
-        struct Op<'a> {
-            state: &'a mut DetailState,
-            target: &'a [f64],
-            tau: f64,
-        }
-        impl pulp::WithSimd for Op<'_> {
-            type Output = f64;
-            #[inline(always)]
-            fn with_simd<S: pulp::Simd>(self, _: S) -> f64 {
-                self.state.update_pass(self.target, self.tau)
-            }
-        }
-        pulp::Arch::new().dispatch(Op {
-            state: self,
-            target,
-            tau,
-        })
-    }
+    vectorized!(
+        DetailState,
+        /// One VB step of `q(d)` and `κ` given the target `t = y − ⟨x⟩ − ⟨s⟩` (row-major, read
+        /// only on the mask) and the noise precision `τ`. Returns `tr(O Σ_d) = Σ_Ω Var d` for
+        /// the noise update. The CG solves run on the best vector instructions of this CPU, as
+        /// `vb`'s passes do.
+        pub(super) fn update(&mut self, target: &'a [f64], tau: f64) -> f64 => update_pass
+    );
 
     #[inline(always)]
     fn update_pass(&mut self, target: &[f64], tau: f64) -> f64 {

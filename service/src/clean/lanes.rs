@@ -10,24 +10,29 @@
 //! Float sums are kept in several independent lanes: a single running sum cannot be reordered
 //! by the compiler and would never vectorise.
 
-/// `vectorized!(Type, fn name(&mut self) -> Ret => body)` defines the method `name` that runs
-/// `self.body()` compiled for the best vector instruction set of this CPU (through
-/// `pulp::Arch::dispatch`). `body` must be `#[inline(always)]`, and so must what it calls in
-/// its hot loops: what is not inlined into the dispatched function runs on the baseline
+/// `vectorized!(Type, fn name(&mut self, arg: T, ...) -> Ret => body)` defines the method
+/// `name` that runs `self.body(arg, ...)` compiled for the best vector instruction set of this
+/// CPU (through `pulp::Arch::dispatch`). A borrowed argument's type names the lifetime `'a`
+/// (`target: &'a [f64]`). `body` must be `#[inline(always)]`, and so must what it calls in its
+/// hot loops: what is not inlined into the dispatched function runs on the baseline
 /// instructions (a closure or a function pointer is not reliably inlined, hence a macro).
 macro_rules! vectorized {
-    ($ty:ty, $(#[$meta:meta])* fn $name:ident(&mut self) -> $ret:ty => $body:ident) => {
+    ($ty:ty, $(#[$meta:meta])* $vis:vis fn $name:ident(&mut self $(, $arg:ident: $argty:ty)*) -> $ret:ty => $body:ident) => {
         $(#[$meta])*
-        fn $name(&mut self) -> $ret {
-            struct Op<'a>(&'a mut $ty);
+        #[allow(clippy::needless_lifetimes)]
+        $vis fn $name<'a>(&'a mut self $(, $arg: $argty)*) -> $ret {
+            struct Op<'a> {
+                this: &'a mut $ty,
+                $($arg: $argty,)*
+            }
             impl pulp::WithSimd for Op<'_> {
                 type Output = $ret;
                 #[inline(always)]
                 fn with_simd<S: pulp::Simd>(self, _: S) -> $ret {
-                    self.0.$body()
+                    self.this.$body($(self.$arg),*)
                 }
             }
-            pulp::Arch::new().dispatch(Op(self))
+            pulp::Arch::new().dispatch(Op { this: self $(, $arg)* })
         }
     };
 }

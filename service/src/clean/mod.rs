@@ -114,7 +114,8 @@ pub struct CleanParams {
     pub detail: Option<DetailPrior>,
     /// First iteration of the detail field (with `detail`). Started at once, the field
     /// follows fish schools and objects before the sparse term has taken them (they are
-    /// smooth, coherent blobs). Measured from R0 = 32 (quick evaluation): with all faults on
+    /// smooth, coherent blobs). Measured from R0 = 32 (quick evaluation at `a3d687d`, the start
+    /// varied by hand): with all faults on
     /// rough terrain z RMSE was 1.54 m against the low rank's 0.57; started at iteration 5,
     /// 10 or 20 it was 0.570, 0.568, 0.568 m, and 0.0665 / 0.0946-0.0975 m at 10 / 16 %
     /// missing; at 22 % missing the late start costs (0.149 m from iteration 0, 0.197-0.201 m
@@ -150,17 +151,16 @@ pub enum OutlierPrior {
     /// `γ_j ~ Ga(a_γ, b_γ)` per entry with empirical Bayes on `(a_γ, b_γ)` (DESIGN.md
     /// section 4 as written; the evaluation's row `ours-gamma-prior`). The Student-t marginal
     /// it gives S takes the scale of the noise: S absorbs part of the Gaussian noise on every
-    /// entry, the noise estimate falls short (σ_z 0.033 m for 0.05 on a 256 x 512 block of the
-    /// reference seafloor, 0.012 m at 1000 x 500, still falling at the 200-iteration cap) and
-    /// the fit keeps part of the noise.
+    /// entry, the noise estimate falls short and the fit keeps part of the noise (the property
+    /// test `spike_and_slab_keeps_the_noise_estimate_honest` prints both priors' estimates).
     Gamma,
     /// Spike and slab: `S_j = 0` (the spike) with probability `1 − π_c`, else
     /// `S_j ~ N(0, γ_c⁻¹)` (one slab precision per coordinate c); VB learns `π_c` (at most
     /// 1/2: outliers are the minority) and `γ_c`, and keeps the posterior probability `ρ_j`
     /// that entry j is in the slab. An inlier's residual is far likelier under the noise alone
     /// than under noise plus a wide slab, so its `ρ_j` and `⟨S_j⟩` are nil and the noise
-    /// estimate is the noise (σ_z 0.049-0.050 m on the same blocks). In the evaluation it
-    /// halves z RMSE on rough terrain with all faults and lowers it with objects and fish.
+    /// estimate is the noise. In the quick evaluation it lowers z RMSE by 40 % on rough
+    /// terrain with all faults and by 9-20 % with objects and fish.
     SpikeSlab,
 }
 

@@ -46,8 +46,8 @@ const PI_MIN: f64 = 1e-6;
 const PI_MAX: f64 = 0.5;
 /// The slab is at least as wide as the noise (`γ_c <= τ_c`). Without it, a coordinate with no
 /// outliers (x and y, mostly) lets its slab narrow below the noise, where it no longer tells
-/// outliers from noise, and `π_c` and `γ_c` drift over hundreds of iterations (traced on the
-/// demo's first block: `γ_x` from 9e3 to 1.5e5, 150 times `τ_x`).
+/// outliers from noise, and `π_c` and `γ_c` drift over hundreds of iterations (seen in a
+/// trace of the demo's first block, where `γ_x` kept growing to far above `τ_x`).
 const SLAB_MAX: f64 = 1.0;
 
 /// The variational posterior and its work buffers.
@@ -745,8 +745,8 @@ impl Vb {
     }
 
     /// The spike and slab's start: per coordinate, the outlier probability is the suspects'
-    /// share and the slab's variance their mean squared residual (with none, a slab ten
-    /// noise sigmas wide and a probability of 1e-4).
+    /// share and the slab's variance their mean squared residual, at least 100 noise
+    /// variances (with no suspect: a slab ten noise sigmas wide and the probability `PI_MIN`).
     fn init_slab(&mut self, start: &[bool]) {
         for c in 0..3 {
             let (mut n, mut ss) = (0.0, 0.0);
@@ -799,18 +799,17 @@ impl Vb {
                     e: &mut self.col_e,
                     v: &mut self.col_v,
                 };
-                let lanes = if self.spike {
-                    let lanes = slab_column(col, t, gs, logit_pi);
-                    slab_acc.rho += lanes[3];
-                    slab_acc.es2 += lanes[4];
-                    lanes
+                self.bin_sums[c][ii] = if self.spike {
+                    let [sq, x2, var_s, rho, es2] = slab_column(col, t, gs, logit_pi);
+                    slab_acc.rho += rho;
+                    slab_acc.es2 += es2;
+                    [sq, x2, var_s]
                 } else {
-                    let lanes = outlier_column(col, t, ag, bg);
-                    gamma_acc.gamma += lanes[3];
+                    let [sq, x2, var_s, gamma] = outlier_column(col, t, ag, bg);
+                    gamma_acc.gamma += gamma;
                     gamma_acc.ln_gamma += sum_ln_masked(o, g);
-                    [lanes[0], lanes[1], lanes[2], lanes[3], 0.0]
+                    [sq, x2, var_s]
                 };
-                self.bin_sums[c][ii] = [lanes[0], lanes[1], lanes[2]];
             }
             self.sums[c] = gamma_acc;
             self.slab_sums[c] = slab_acc;

@@ -957,13 +957,14 @@ mod tests {
         assert_eq!(a.pictures[0].png, b.pictures[0].png);
     }
 
-    /// Issue 8: on rough terrain with all faults, the detail field started at once follows the
-    /// schools and objects before the sparse term takes them; started at `detail_start_iter`
-    /// it leaves them to the sparse term (seeds 0-2 of the quick evaluation's scene, summed:
-    /// 1.35 m from iteration 10, 1.60 m from 0, 1.31 m without the detail; from R0 = 32 the
-    /// difference was larger, 1.70 against 4.62 m).
+    /// Issue 8: on rough terrain with all faults the detail field must not follow the schools
+    /// and objects the sparse term should take, whether it starts at once or at
+    /// `detail_start_iter`: the fit with it is no worse than without. Seeds 0-2 of the quick
+    /// evaluation's scene, summed: 0.918 m from iteration 10, 0.926 m from 0, 0.979 m
+    /// without. (From the start of `d457330`, before the coarse suspect pass, the field
+    /// started at once did follow them: 1.60 m, against 1.35 m from iteration 10.)
     #[test]
-    fn late_detail_start_leaves_the_schools_to_the_sparse_term() {
+    fn detail_field_leaves_the_schools_to_the_sparse_term() {
         use crate::baselines::ours::{Variant, params, run_with};
         let s = scenarios(&EvalParams::quick())
             .into_iter()
@@ -994,9 +995,38 @@ mod tests {
             (late, early, plain) = (late + l, early + e, plain + p);
         }
         assert!(
-            late < 0.9 * early && late < 1.1 * plain,
+            late <= plain && early <= plain,
             "sums over 3 seeds: detail from iteration 10: {late} m, from 0: {early} m, without: {plain} m"
         );
+    }
+
+    /// A dense fish school is wider than the 5 x 5 window of the start's first suspect pass;
+    /// the start fitted through it bent a band of pings towards it and the iteration kept it
+    /// (the quick evaluation's moving-10 scene gave z RMSE 0.75-1.61 m with 5-10 schools
+    /// before the coarse pass of `service::clean::init`). Seeds 0-2 of the quick scene with
+    /// 10 schools: the fit stays within the noise and takes every fish.
+    #[test]
+    fn fish_schools_are_not_followed() {
+        use crate::baselines::ours::{Variant, params, run_with};
+        let s = scenarios(&EvalParams::quick())
+            .into_iter()
+            .find(|s| s.name == "moving-10")
+            .expect("the quick evaluation has moving-10");
+        for seed in 0..3 {
+            let scene = Scene::new(&SceneConfig {
+                seed,
+                ..s.config.clone()
+            });
+            let e = run_with(scene.input(), &params(Variant::Default));
+            let score = score(&scene.survey, &scene.grid, &e);
+            eprintln!(
+                "seed {seed}: z rmse {:.4} m, recall {:.4}, false rejects {:.4}",
+                score.rmse_all_m, score.recall, score.false_reject_rate
+            );
+            assert!(score.rmse_all_m < 0.03, "seed {seed}: {score:?}");
+            assert!(score.recall > 0.99, "seed {seed}: {score:?}");
+            assert!(score.false_reject_rate < 0.01, "seed {seed}: {score:?}");
+        }
     }
 
     #[test]

@@ -8,6 +8,12 @@
 //! re-judged against that fit ([`refine_mask`]) and the final start is fitted to what is left.
 //! Without this the rank-R0 least-squares start fits the spikes and the variational iteration
 //! inherits them (measured on the planted property test: z RMSE up to 2 m instead of 0.02 m).
+//! Blobs wider than the 5 x 5 window (a dense fish school) pass the local median; a coarse
+//! pass ([`coarse_suspects`]) marks them against a median of 16 x 16 tiles, and the caller
+//! makes a start with and one without them and keeps the one that fits the data better
+//! ([`second_fits_better`]): in the quick evaluation (`swathclean-eval --quick`) this took
+//! z RMSE with moving fish from 0.75 / 1.61 m to 0.015 m, with all faults from 0.70 to
+//! 0.13 m, on rough terrain with all faults from 0.44 to 0.33 m.
 //!
 //! A random start and the reference code's sqrt(s)-scaled vectors with N(0, 1) padding both fail
 //! in the measured prototype, where R0 = 32 from this start was the most stable (with the
@@ -106,10 +112,11 @@ pub(crate) fn fill_holes(y: &Mat<f64>, mask: &[bool]) -> Mat<f64> {
 /// outliers, kept out of the data the initial factors are fitted to (and only of that data; the
 /// model itself decides on every entry). Without this, the rank-R0 least-squares start fits the
 /// spikes and the variational iteration inherits them.
-pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool], floor: [f64; 3]) -> Vec<bool> {
+pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool], floor: [f64; 3]) -> Suspects {
     const HALF: usize = 2;
     let (m_len, i_len) = (y[0].nrows(), y[0].ncols());
     let mut keep = mask.to_vec();
+    let mut blobs = mask.to_vec();
     let mut window = SortedWindow::new();
     let mut resid = vec![0.0; m_len * i_len];
     let mut abs: Vec<f64> = Vec::with_capacity(m_len * i_len);
@@ -155,14 +162,152 @@ pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool], floor: [f64; 3]) -> Ve
         for k in 0..m_len * i_len {
             if mask[k] && resid[k].abs() > SUSPECT_SIGMAS * sigma {
                 keep[k] = false;
+                blobs[k] = false;
             }
+        }
+        // Blobs stand above or below the seafloor: z only. The horizontal coordinates are
+        // ramps across the swath, which a tile median follows only inside the block.
+        if c == 2 {
+            coarse_suspects(yc, mask, floor[c], &mut resid, &mut abs, &mut blobs);
         }
     }
     // A slice with nothing left to start from keeps its data.
-    if !keep.iter().any(|&k| k) {
-        return mask.to_vec();
+    let or_all = |keep: Vec<bool>| {
+        if keep.iter().any(|&k| k) {
+            keep
+        } else {
+            mask.to_vec()
+        }
+    };
+    let keep = or_all(keep);
+    let blobs = or_all(blobs);
+    Suspects {
+        blobs: (blobs != keep).then_some(blobs),
+        keep,
     }
-    keep
+}
+
+/// What [`init_mask`] found.
+pub(crate) struct Suspects {
+    /// Observed cells that are no spike against their 5 x 5 neighbourhood.
+    pub(crate) keep: Vec<bool>,
+    /// `keep` without the cells that also stand out from the coarse seafloor
+    /// ([`coarse_suspects`]); `None` when that removes nothing.
+    pub(crate) blobs: Option<Vec<bool>>,
+}
+
+/// Side of the square tiles of the coarse suspect pass, in cells.
+const COARSE_TILE: usize = 16;
+
+/// The coarse pass of [`init_mask`]: a 5 x 5 median cannot see a blob wider than its window
+/// (a dense fish school covers tens of pings and bins, and inside it the local median is a
+/// fish). Each `COARSE_TILE`-square tile's observed values give their median, a 5 x 5 median
+/// of those tile medians is the coarse seafloor (a window of 80 x 80 cells, twice the widest
+/// school), bilinear between tile centres; cells that stand out from it by more than
+/// `SUSPECT_SIGMAS` robust standard deviations of such residuals are suspects too. Where the
+/// relief varies within the window the spread of the residuals grows with it, so the bar
+/// rises with the terrain. A ping or bin with most of its cells against the coarse seafloor
+/// keeps them all (see the body). `resid` and `abs` are scratch.
+fn coarse_suspects(
+    yc: &Mat<f64>,
+    mask: &[bool],
+    floor: f64,
+    resid: &mut [f64],
+    abs: &mut Vec<f64>,
+    keep: &mut [bool],
+) {
+    const HALF: usize = 2;
+    let (m_len, i_len) = (yc.nrows(), yc.ncols());
+    let (tm, ti) = (m_len.div_ceil(COARSE_TILE), i_len.div_ceil(COARSE_TILE));
+    if tm.max(ti) < 3 {
+        // The block is no larger than a few tiles: the fine pass has seen it all.
+        return;
+    }
+    let mut values: Vec<f64> = Vec::with_capacity(COARSE_TILE * COARSE_TILE);
+    let tile_median: Vec<Option<f64>> = (0..tm * ti)
+        .map(|t| {
+            let (a, b) = (t / ti, t % ti);
+            values.clear();
+            for m in a * COARSE_TILE..((a + 1) * COARSE_TILE).min(m_len) {
+                for i in b * COARSE_TILE..((b + 1) * COARSE_TILE).min(i_len) {
+                    if mask[m * i_len + i] {
+                        values.push(yc[(m, i)]);
+                    }
+                }
+            }
+            (!values.is_empty()).then(|| super::scale::median_in_place(&mut values))
+        })
+        .collect();
+    let smooth: Vec<Option<f64>> = (0..tm * ti)
+        .map(|t| {
+            let (a, b) = (t / ti, t % ti);
+            values.clear();
+            for aa in a.saturating_sub(HALF)..(a + HALF + 1).min(tm) {
+                for bb in b.saturating_sub(HALF)..(b + HALF + 1).min(ti) {
+                    values.extend(tile_median[aa * ti + bb]);
+                }
+            }
+            (!values.is_empty()).then(|| super::scale::median_in_place(&mut values))
+        })
+        .collect();
+    // Bilinear between tile centres, over the corners that have a value.
+    let centre = |k: usize, n: usize| -> (usize, usize, f64) {
+        let u = ((k as f64 + 0.5) / COARSE_TILE as f64 - 0.5).max(0.0);
+        let lo = (u.floor() as usize).min(n - 1);
+        let hi = (lo + 1).min(n - 1);
+        (lo, hi, u - lo as f64)
+    };
+    abs.clear();
+    for m in 0..m_len {
+        let (a0, a1, fa) = centre(m, tm);
+        for i in 0..i_len {
+            let k = m * i_len + i;
+            resid[k] = f64::NAN;
+            if !mask[k] {
+                continue;
+            }
+            let (b0, b1, fb) = centre(i, ti);
+            let (mut sum, mut weight) = (0.0, 0.0);
+            for (aa, wa) in [(a0, 1.0 - fa), (a1, fa)] {
+                for (bb, wb) in [(b0, 1.0 - fb), (b1, fb)] {
+                    if let Some(v) = smooth[aa * ti + bb] {
+                        sum += wa * wb * v;
+                        weight += wa * wb;
+                    }
+                }
+            }
+            if weight > 0.0 {
+                resid[k] = yc[(m, i)] - sum / weight;
+                abs.push(resid[k].abs());
+            }
+        }
+    }
+    if abs.is_empty() {
+        return;
+    }
+    let sigma = (1.4826 * super::scale::median_in_place(abs)).max(floor);
+    // NaN (no coarse value) compares false: not a suspect.
+    let flagged = |k: usize| resid[k].abs() > SUSPECT_SIGMAS * sigma;
+    // Outliers are a minority of every ping and of every bin. Where the coarse seafloor has
+    // most of a ping or bin against it, the coarse seafloor is wrong there (a median lags a
+    // slope at the block's edge), not the data: such pings and bins keep their cells.
+    let (mut row_flags, mut row_obs) = (vec![0usize; m_len], vec![0usize; m_len]);
+    let (mut col_flags, mut col_obs) = (vec![0usize; i_len], vec![0usize; i_len]);
+    for k in (0..m_len * i_len).filter(|&k| mask[k]) {
+        let (m, i) = (k / i_len, k % i_len);
+        row_obs[m] += 1;
+        col_obs[i] += 1;
+        if flagged(k) {
+            row_flags[m] += 1;
+            col_flags[i] += 1;
+        }
+    }
+    for (k, keep) in keep.iter_mut().enumerate() {
+        let (m, i) = (k / i_len, k % i_len);
+        if flagged(k) && 2 * row_flags[m] <= row_obs[m] && 2 * col_flags[i] <= col_obs[i] {
+            *keep = false;
+        }
+    }
 }
 
 /// A multiset of at most 25 values kept sorted (by `f64::total_cmp`), for a sliding median.
@@ -486,26 +631,12 @@ pub(crate) fn refine_mask(
     init: &InitFactors,
     floor: [f64; 3],
 ) -> Vec<bool> {
-    let (m_len, i_len, r) = (y[0].nrows(), y[0].ncols(), init.a2.ncols());
+    let (m_len, i_len) = (y[0].nrows(), y[0].ncols());
     let mut keep = mask.to_vec();
-    let mut scaled = Mat::<f64>::zeros(i_len, r);
-    let mut recon = Mat::<f64>::zeros(m_len, i_len);
+    let mut recon = Reconstruction::new(init);
     let mut abs: Vec<f64> = Vec::with_capacity(m_len * i_len);
     for (c, yc) in y.iter().enumerate() {
-        for j in 0..r {
-            let w = init.a3[(c, j)];
-            for i in 0..i_len {
-                scaled[(i, j)] = w * init.a2[(i, j)];
-            }
-        }
-        matmul(
-            recon.as_mut(),
-            Accum::Replace,
-            init.a1.as_ref(),
-            scaled.transpose(),
-            1.0,
-            Par::Seq,
-        );
+        let recon = recon.slice(c);
         abs.clear();
         for m in 0..m_len {
             for i in 0..i_len {
@@ -528,6 +659,90 @@ pub(crate) fn refine_mask(
         return mask.to_vec();
     }
     keep
+}
+
+/// One coordinate slice at a time of the tensor a start describes.
+struct Reconstruction<'a> {
+    init: &'a InitFactors,
+    scaled: Mat<f64>,
+    recon: Mat<f64>,
+}
+
+impl<'a> Reconstruction<'a> {
+    fn new(init: &'a InitFactors) -> Self {
+        let (m_len, i_len, r) = (init.a1.nrows(), init.a2.nrows(), init.a2.ncols());
+        Self {
+            init,
+            scaled: Mat::zeros(i_len, r),
+            recon: Mat::zeros(m_len, i_len),
+        }
+    }
+
+    /// `A1 diag(A3[c, :]) A2ᵀ`, the `M x I` slice of coordinate `c`.
+    fn slice(&mut self, c: usize) -> &Mat<f64> {
+        let init = self.init;
+        for j in 0..init.a2.ncols() {
+            let w = init.a3[(c, j)];
+            for i in 0..init.a2.nrows() {
+                self.scaled[(i, j)] = w * init.a2[(i, j)];
+            }
+        }
+        matmul(
+            self.recon.as_mut(),
+            Accum::Replace,
+            init.a1.as_ref(),
+            self.scaled.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        &self.recon
+    }
+}
+
+/// The residuals of a start on the observed cells, per coordinate (in mask order).
+pub(crate) fn start_residuals(
+    y: &[Mat<f64>; 3],
+    mask: &[bool],
+    init: &InitFactors,
+) -> [Vec<f64>; 3] {
+    let i_len = y[0].ncols();
+    let mut recon = Reconstruction::new(init);
+    std::array::from_fn(|c| {
+        let recon = recon.slice(c);
+        mask.iter()
+            .enumerate()
+            .filter(|&(_, &o)| o)
+            .map(|(k, _)| y[c][(k / i_len, k % i_len)] - recon[(k / i_len, k % i_len)])
+            .collect()
+    })
+}
+
+/// Which of two starts fits the observed cells better, robustly (`true`: `b`): the sum over
+/// cells and coordinates of the squared residual in units of sigma, each capped at
+/// `SUSPECT_SIGMAS²` (a Gaussian with a flat floor for outliers, whatever their size). Sigma
+/// is the robust spread of the closer start's residuals (at least `floor`). A start that
+/// bends towards a blob of outliers pays the cap on the many cells around it that it no longer
+/// fits; one that ignores the blob pays it only on the blob.
+pub(crate) fn second_fits_better(a: &[Vec<f64>; 3], b: &[Vec<f64>; 3], floor: [f64; 3]) -> bool {
+    let cap = SUSPECT_SIGMAS * SUSPECT_SIGMAS;
+    let mut scratch = Vec::with_capacity(a[0].len());
+    let mut spread = |r: &[f64]| {
+        scratch.clear();
+        scratch.extend(r.iter().map(|v| v.abs()));
+        1.4826 * super::scale::median_in_place(&mut scratch)
+    };
+    let (mut loss_a, mut loss_b) = (0.0, 0.0);
+    for c in 0..3 {
+        let sigma = spread(&a[c])
+            .min(spread(&b[c]))
+            .max(floor[c])
+            .max(f64::MIN_POSITIVE);
+        let loss =
+            |r: &[f64]| -> f64 { r.iter().map(|v| (v * v / (sigma * sigma)).min(cap)).sum() };
+        loss_a += loss(&a[c]);
+        loss_b += loss(&b[c]);
+    }
+    loss_b < loss_a
 }
 
 /// Scales each component so that its three factor columns have equal norms (the product is
@@ -560,6 +775,39 @@ pub(crate) fn balance_columns(a1: &mut Mat<f64>, a2: &mut Mat<f64>, a3: &mut Mat
 mod tests {
     use super::*;
 
+    /// The coarse pass takes every fish of a dense school standing metres above a sloping
+    /// seafloor, which the 5 x 5 median lets through.
+    #[test]
+    fn coarse_pass_takes_the_school_the_local_median_misses() {
+        use rand::RngExt;
+        let (m_len, i_len) = (128, 192);
+        let mut rng = StdRng::seed_from_u64(11);
+        let mut fish = vec![false; m_len * i_len];
+        let z = Mat::<f64>::from_fn(m_len, i_len, |m, i| {
+            let floor = 0.02 * m as f64 - 0.01 * i as f64 + 0.05 * sample_normal(&mut rng);
+            let d2 = ((m as f64 - 40.0) / 12.0).powi(2) + ((i as f64 - 60.0) / 18.0).powi(2);
+            if d2 < 1.0 && rng.random::<f64>() < 0.8 {
+                fish[m * i_len + i] = true;
+                floor + 15.0 + 2.0 * (1.0 - d2).sqrt()
+            } else {
+                floor
+            }
+        });
+        let grid = |f: &dyn Fn(usize, usize) -> f64| Mat::<f64>::from_fn(m_len, i_len, f);
+        let y = [grid(&|_, i| i as f64), grid(&|m, _| m as f64), z];
+        let mask = vec![true; m_len * i_len];
+        let found = init_mask(&y, &mask, [1e-3; 3]);
+        let taken = |keep: &[bool]| (0..m_len * i_len).filter(|&k| fish[k] && !keep[k]).count();
+        let n_fish = fish.iter().filter(|&&f| f).count();
+        let by_median = taken(&found.keep);
+        assert!(
+            2 * by_median < n_fish,
+            "the 5 x 5 median alone takes {by_median} of {n_fish} fish: the test needs a school it cannot see"
+        );
+        let blobs = found.blobs.expect("the coarse pass finds the school");
+        assert_eq!(taken(&blobs), n_fish, "every fish is a suspect");
+    }
+
     /// The sliding window gives exactly the median of the gathered 5 x 5 neighbourhood, with
     /// holes, repeated values and the block's edges.
     #[test]
@@ -591,7 +839,7 @@ mod tests {
             }
             // And through `init_mask`'s sliding order: removing what was inserted empties it.
             let y3 = [y.clone(), y.clone(), y];
-            let keep = init_mask(&y3, &mask, [0.0; 3]);
+            let keep = init_mask(&y3, &mask, [0.0; 3]).keep;
             assert!(keep.iter().zip(&mask).all(|(&k, &o)| !k || o));
         }
     }

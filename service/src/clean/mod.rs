@@ -119,7 +119,9 @@ pub struct CleanParams {
     /// rough terrain z RMSE was 1.54 m against the low rank's 0.57; started at iteration 5,
     /// 10 or 20 it was 0.570, 0.568, 0.568 m, and 0.0665 / 0.0946-0.0975 m at 10 / 16 %
     /// missing; at 22 % missing the late start costs (0.149 m from iteration 0, 0.197-0.201 m
-    /// later). From R0 = 16 the difference is smaller (`tests::eval`'s test of it).
+    /// later). From R0 = 16 and the start's coarse suspect pass (which keeps the schools out
+    /// of the start) the difference is small: 0.918 m from iteration 10 against 0.926 m from
+    /// 0, summed over three seeds (`tests::eval`'s test `detail_field_leaves_the_schools_to_the_sparse_term`).
     pub detail_start_iter: usize,
 }
 

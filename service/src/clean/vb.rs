@@ -16,7 +16,7 @@
 //! No buffer is allocated inside the loop; pruning shrinks the active rank within the buffers.
 
 use super::detail::DetailState;
-use super::init::{init_mask, refine_mask, start_from};
+use super::init::{init_mask, refine_mask, second_fits_better, start_from, start_residuals};
 use super::lanes::{dist2, dot, dot3, exp, vectorized};
 use super::masksum::SparseRows;
 use super::scale::{Scale, robust_scale};
@@ -210,17 +210,37 @@ pub(super) fn run(
     let r0 = params.init_rank.clamp(1, 64);
     // The start: suspects (by the local median) left out of a first fit, suspects re-judged
     // against that fit (which follows the relief, so crests are not mistaken for spikes), and
-    // the final start fitted to the cells that are left.
+    // the final start fitted to the cells that are left. Where the coarse pass finds blobs
+    // the local median cannot see (fish schools), a second start is made without them too and
+    // the one that fits the data better, robustly, is taken: a start that follows a school
+    // bends a whole band of pings towards it, and the iteration never leaves it (the demo's
+    // scene lost 25 m there); a coarse pass fooled by the relief costs the other start.
     let floor = [
         params.horizontal_var_floor.sqrt(),
         params.horizontal_var_floor.sqrt(),
         params.noise_var_floor.sqrt(),
     ];
     let suspects = init_mask(&y, tensor.mask, floor);
-    let first = start_from(&y, &suspects, r0, params.seed);
-    let start_mask = refine_mask(&y, tensor.mask, &first, floor);
-    drop(first);
-    let init = start_from(&y, &start_mask, r0, params.seed);
+    let start = |keep: &[bool]| {
+        let first = start_from(&y, keep, r0, params.seed);
+        let start_mask = refine_mask(&y, tensor.mask, &first, floor);
+        drop(first);
+        let init = start_from(&y, &start_mask, r0, params.seed);
+        (start_mask, init)
+    };
+    let (mut start_mask, mut init) = start(&suspects.keep);
+    if let Some(blobs) = &suspects.blobs {
+        // Without the blobs the coarse pass found too: kept if it fits the data better.
+        let other = start(blobs);
+        let better = second_fits_better(
+            &start_residuals(&y, tensor.mask, &init),
+            &start_residuals(&y, tensor.mask, &other.1),
+            floor,
+        );
+        if better {
+            (start_mask, init) = other;
+        }
+    }
 
     let mut vb = Vb::new(tensor.mask, y, init, r0, n_obs, params);
     vb.reconstruct_all();

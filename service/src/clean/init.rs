@@ -808,6 +808,59 @@ mod tests {
         assert_eq!(taken(&blobs), n_fish, "every fish is a suspect");
     }
 
+    /// On strongly curved relief the tile median lags the surface at the block's edges, but no
+    /// ping and no bin loses most of its cells to the coarse pass: where it would, the coarse
+    /// seafloor is wrong, not the data.
+    #[test]
+    fn coarse_pass_never_takes_most_of_a_ping_or_bin() {
+        let (m_len, i_len) = (200, 100);
+        let mut rng = StdRng::seed_from_u64(5);
+        let z = Mat::<f64>::from_fn(m_len, i_len, |m, i| {
+            let (u, v) = (m as f64 / 20.0, i as f64 / 15.0);
+            0.2 * u.sin() * v.cos() + (m as f64 / 25.0).exp() + 0.05 * sample_normal(&mut rng)
+        });
+        let grid = |f: &dyn Fn(usize, usize) -> f64| Mat::<f64>::from_fn(m_len, i_len, f);
+        let y = [grid(&|_, i| i as f64), grid(&|m, _| m as f64), z];
+        let mask = vec![true; m_len * i_len];
+        let found = init_mask(&y, &mask, [1e-3; 3]);
+        let Some(blobs) = found.blobs else {
+            return; // nothing taken at all: nothing to check
+        };
+        let coarse = |k: usize| found.keep[k] && !blobs[k];
+        for m in 0..m_len {
+            let n = (0..i_len).filter(|&i| coarse(m * i_len + i)).count();
+            assert!(2 * n <= i_len, "ping {m}: {n} of {i_len} cells taken");
+        }
+        for i in 0..i_len {
+            let n = (0..m_len).filter(|&m| coarse(m * i_len + i)).count();
+            assert!(2 * n <= m_len, "bin {i}: {n} of {m_len} cells taken");
+        }
+    }
+
+    /// The choice between starts: one that bent a band of pings towards a blob (a metre off
+    /// on 5,000 cells) loses to one that leaves the blob (400 cells 14 m off) unfitted, and
+    /// the order of the arguments does not matter.
+    #[test]
+    fn the_start_that_leaves_the_blob_fits_better() {
+        let mut rng = StdRng::seed_from_u64(9);
+        let n = 60_000;
+        let noise = |rng: &mut StdRng| 0.05 * sample_normal(rng);
+        let mut bent: Vec<f64> = (0..n).map(|_| noise(&mut rng)).collect();
+        let mut left: Vec<f64> = (0..n).map(|_| noise(&mut rng)).collect();
+        for r in &mut bent[..5000] {
+            *r += 1.0;
+        }
+        for r in &mut left[5000..5400] {
+            *r += 14.0;
+        }
+        let exact = |len: usize| vec![0.0; len];
+        let a = [exact(n), exact(n), bent];
+        let b = [exact(n), exact(n), left];
+        let floor = [1e-3; 3];
+        assert!(second_fits_better(&a, &b, floor));
+        assert!(!second_fits_better(&b, &a, floor));
+    }
+
     /// The sliding window gives exactly the median of the gathered 5 x 5 neighbourhood, with
     /// holes, repeated values and the block's edges.
     #[test]

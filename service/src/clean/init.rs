@@ -10,8 +10,8 @@
 //! inherits them (measured on the planted property test: z RMSE up to 2 m instead of 0.02 m).
 //! Blobs wider than the 5 x 5 window (a dense fish school) pass the local median; a coarse
 //! pass ([`coarse_suspects`]) marks them against a median of 16 x 16 tiles, and the caller
-//! makes a start with and one without them and keeps the one that fits the data better
-//! ([`second_fits_better`]): in the quick evaluation (`swathclean-eval --quick`) this took
+//! makes a start with and one without them and takes the second where it fits the data
+//! clearly better ([`second_fits_better`]): in the quick evaluation (`swathclean-eval --quick`) this took
 //! z RMSE with moving fish from 0.75 / 1.61 m to 0.015 m, with all faults from 0.70 to
 //! 0.13 m, on rough terrain with all faults from 0.44 to 0.33 m.
 //!
@@ -195,6 +195,16 @@ pub(crate) struct Suspects {
     /// ([`coarse_suspects`]); `None` when that removes nothing.
     pub(crate) blobs: Option<Vec<bool>>,
 }
+
+/// The start without the coarse pass's blobs is taken only when its capped loss is below
+/// this fraction of the other's ([`second_fits_better`]). A real blob (a fish school) makes
+/// the difference large (a half to a fifth on the demo's blocks); where the coarse pass has
+/// only flagged relief both starts fit alike, and the one made from fewer guesses is kept.
+/// In the full evaluation (`swathclean-eval --out DIR`, 5 seeds of 256 x 256) 0.9 against
+/// 1.0 took smooth completion at 16 / 19 / 22 % missing from 0.0155 / 0.0160 / 0.0239 m back
+/// to 0.0146 / 0.0158 / 0.0197 m (0.0187 without the coarse pass) and rough completion back
+/// to its figures without the pass, with the schools' gains unchanged (moving 10: 0.013 m).
+const BLOB_START_MARGIN: f64 = 0.9;
 
 /// Side of the square tiles of the coarse suspect pass, in cells.
 const COARSE_TILE: usize = 16;
@@ -717,7 +727,8 @@ pub(crate) fn start_residuals(
     })
 }
 
-/// Which of two starts fits the observed cells better, robustly (`true`: `b`): the sum over
+/// Whether start `b` fits the observed cells clearly better than `a` (by `BLOB_START_MARGIN`),
+/// robustly: the sum over
 /// cells and coordinates of the squared residual in units of sigma, each capped at
 /// `SUSPECT_SIGMAS²` (a Gaussian with a flat floor for outliers, whatever their size). Sigma
 /// is the robust spread of the closer start's residuals (at least `floor`). A start that
@@ -742,7 +753,7 @@ pub(crate) fn second_fits_better(a: &[Vec<f64>; 3], b: &[Vec<f64>; 3], floor: [f
         loss_a += loss(&a[c]);
         loss_b += loss(&b[c]);
     }
-    loss_b < loss_a
+    loss_b < BLOB_START_MARGIN * loss_a
 }
 
 /// Scales each component so that its three factor columns have equal norms (the product is

@@ -212,7 +212,7 @@ pub(super) fn run(
     // against that fit (which follows the relief, so crests are not mistaken for spikes), and
     // the final start fitted to the cells that are left. Where the coarse pass finds blobs
     // the local median cannot see (fish schools), a second start is made without them too and
-    // the one that fits the data better, robustly, is taken: a start that follows a school
+    // taken where it fits the data clearly better, robustly: a start that follows a school
     // bends a whole band of pings towards it, and the iteration never leaves it (the demo's
     // scene lost 25 m there); a coarse pass fooled by the relief costs the other start.
     let floor = [
@@ -230,7 +230,7 @@ pub(super) fn run(
     };
     let (mut start_mask, mut init) = start(&suspects.keep);
     if let Some(blobs) = &suspects.blobs {
-        // Without the blobs the coarse pass found too: kept if it fits the data better.
+        // Without the blobs the coarse pass found too: taken if it fits the data clearly better.
         let other = start(blobs);
         let better = second_fits_better(
             &start_residuals(&y, tensor.mask, &init),

@@ -171,25 +171,24 @@ pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool], floor: [f64; 3]) -> Su
             coarse_suspects(yc, mask, floor[c], &mut resid, &mut abs, &mut blobs);
         }
     }
-    // A slice with nothing left to start from keeps its data.
-    let or_all = |keep: Vec<bool>| {
-        if keep.iter().any(|&k| k) {
-            keep
-        } else {
-            mask.to_vec()
-        }
+    // Nothing left to start from: the data as they are (and no second start: a coarse pass
+    // that takes every cell the fine one left has found no blob).
+    let keep = if keep.iter().any(|&k| k) {
+        keep
+    } else {
+        mask.to_vec()
     };
-    let keep = or_all(keep);
-    let blobs = or_all(blobs);
+    let some_left = blobs.iter().any(|&k| k);
     Suspects {
-        blobs: (blobs != keep).then_some(blobs),
+        blobs: (some_left && blobs != keep).then_some(blobs),
         keep,
     }
 }
 
 /// What [`init_mask`] found.
 pub(crate) struct Suspects {
-    /// Observed cells that are no spike against their 5 x 5 neighbourhood.
+    /// Observed cells that are no spike against their 5 x 5 neighbourhood (all observed cells
+    /// when every one of them is).
     pub(crate) keep: Vec<bool>,
     /// `keep` without the cells that also stand out from the coarse seafloor
     /// ([`coarse_suspects`]); `None` when that removes nothing.
@@ -731,7 +730,8 @@ pub(crate) fn start_residuals(
 /// robustly: the sum over
 /// cells and coordinates of the squared residual in units of sigma, each capped at
 /// `SUSPECT_SIGMAS²` (a Gaussian with a flat floor for outliers, whatever their size). Sigma
-/// is the robust spread of the closer start's residuals (at least `floor`). A start that
+/// is, per coordinate, the smaller robust spread of the two starts' residuals (at least
+/// `floor`). A start that
 /// bends towards a blob of outliers pays the cap on the many cells around it that it no longer
 /// fits; one that ignores the blob pays it only on the blob.
 pub(crate) fn second_fits_better(a: &[Vec<f64>; 3], b: &[Vec<f64>; 3], floor: [f64; 3]) -> bool {

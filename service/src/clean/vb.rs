@@ -221,24 +221,27 @@ pub(super) fn run(
         params.noise_var_floor.sqrt(),
     ];
     let suspects = init_mask(&y, tensor.mask, floor);
-    let start = |keep: &[bool]| {
+    // The cells a start is fitted to: those left by `keep`, re-judged against a first fit.
+    let start_cells = |keep: &[bool]| {
         let first = start_from(&y, keep, r0, params.seed);
-        let start_mask = refine_mask(&y, tensor.mask, &first, floor);
-        drop(first);
-        let init = start_from(&y, &start_mask, r0, params.seed);
-        (start_mask, init)
+        refine_mask(&y, tensor.mask, &first, floor)
     };
-    let (mut start_mask, mut init) = start(&suspects.keep);
+    let mut start_mask = start_cells(&suspects.keep);
+    let mut init = start_from(&y, &start_mask, r0, params.seed);
     if let Some(blobs) = &suspects.blobs {
-        // Without the blobs the coarse pass found too: taken if it fits the data clearly better.
-        let other = start(blobs);
-        let better = second_fits_better(
-            &start_residuals(&y, tensor.mask, &init),
-            &start_residuals(&y, tensor.mask, &other.1),
-            floor,
-        );
-        if better {
-            (start_mask, init) = other;
+        // Without the blobs the coarse pass found too: taken if it fits the data clearly
+        // better. Where the re-judged cells are the same, so is the start.
+        let other_mask = start_cells(blobs);
+        if other_mask != start_mask {
+            let other = start_from(&y, &other_mask, r0, params.seed);
+            let better = second_fits_better(
+                &start_residuals(&y, tensor.mask, &init),
+                &start_residuals(&y, tensor.mask, &other),
+                floor,
+            );
+            if better {
+                (start_mask, init) = (other_mask, other);
+            }
         }
     }
 

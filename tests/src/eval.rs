@@ -957,6 +957,15 @@ mod tests {
         assert_eq!(a.pictures[0].png, b.pictures[0].png);
     }
 
+    /// The quick evaluation's scenario `name`, simulated with `seed`.
+    fn quick_scene(name: &str, seed: u64) -> Scene {
+        let s = scenarios(&EvalParams::quick())
+            .into_iter()
+            .find(|s| s.name == name)
+            .unwrap_or_else(|| panic!("the quick evaluation has no {name}"));
+        Scene::new(&SceneConfig { seed, ..s.config })
+    }
+
     /// Issue 8: on rough terrain with all faults the detail field must not follow the schools
     /// and objects the sparse term should take, whether it starts at once or at
     /// `detail_start_iter`: the fit with it is no worse than without. Seeds 0-2 of the quick
@@ -966,16 +975,9 @@ mod tests {
     #[test]
     fn detail_field_leaves_the_schools_to_the_sparse_term() {
         use crate::baselines::ours::{Variant, params, run_with};
-        let s = scenarios(&EvalParams::quick())
-            .into_iter()
-            .find(|s| s.name == "rough-all")
-            .expect("the quick evaluation has rough-all");
         let (mut late, mut early, mut plain) = (0.0, 0.0, 0.0);
         for seed in 0..3 {
-            let scene = Scene::new(&SceneConfig {
-                seed,
-                ..s.config.clone()
-            });
+            let scene = quick_scene("rough-all", seed);
             let rmse = |variant, start: Option<usize>| {
                 let mut p = params(variant);
                 if let Some(start) = start {
@@ -1008,15 +1010,8 @@ mod tests {
     #[test]
     fn fish_schools_are_not_followed() {
         use crate::baselines::ours::{Variant, params, run_with};
-        let s = scenarios(&EvalParams::quick())
-            .into_iter()
-            .find(|s| s.name == "moving-10")
-            .expect("the quick evaluation has moving-10");
         for seed in 0..3 {
-            let scene = Scene::new(&SceneConfig {
-                seed,
-                ..s.config.clone()
-            });
+            let scene = quick_scene("moving-10", seed);
             let e = run_with(scene.input(), &params(Variant::Default));
             let score = score(&scene.survey, &scene.grid, &e);
             eprintln!(

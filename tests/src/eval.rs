@@ -969,8 +969,8 @@ mod tests {
     /// Issue 8: on rough terrain with all faults the detail field must not follow the schools
     /// and objects the sparse term should take, whether it starts at once or at
     /// `detail_start_iter`: the fit with it is no worse than without. Seeds 0-2 of the quick
-    /// evaluation's scene, summed: 0.918 m from iteration 10, 0.926 m from 0, 0.979 m
-    /// without. (From the start of `d457330`, before the coarse suspect pass, the field
+    /// evaluation's scene, summed: 0.908 m from iteration 10, 0.911 m from 0, 0.936 m
+    /// without (with the hole fill; 0.918 / 0.926 / 0.979 m before it). (From the start of `d457330`, before the coarse suspect pass, the field
     /// started at once did follow them: 1.60 m, against 1.35 m from iteration 10.)
     #[test]
     fn detail_field_leaves_the_schools_to_the_sparse_term() {
@@ -1021,6 +1021,36 @@ mod tests {
             assert!(score.rmse_all_m < 0.03, "seed {seed}: {score:?}");
             assert!(score.recall > 0.99, "seed {seed}: {score:?}");
             assert!(score.false_reject_rate < 0.01, "seed {seed}: {score:?}");
+        }
+    }
+
+    /// Issue 8: the low rank's extrapolation into a hole carries detail from the rest of the
+    /// block (on rough terrain it was worse than the filters' local fills); the hole fill
+    /// (`CleanParams::fill_holes`) weighs it against the cleaned surface around the hole. Over
+    /// seeds 0-2 of the quick scenes at 22 % missing, the missing cells' z RMSE (summed) must
+    /// beat both the low rank's fill and the bilateral filter's, on rough and on smooth
+    /// terrain. (Not seed by seed: on rough seed 0 the bilateral filter's holes are 0.211 m
+    /// against ours 0.214 m.)
+    #[test]
+    fn holes_are_filled_from_the_surface_around_them() {
+        for name in ["rough-missing-22", "missing-22"] {
+            let (mut ours, mut low_rank, mut bilateral) = (0.0, 0.0, 0.0);
+            for seed in 0..3 {
+                let scene = quick_scene(name, seed);
+                let missing = |m: Method| {
+                    score(&scene.survey, &scene.grid, &m.run(scene.input())).rmse_missing_m
+                };
+                ours += missing(Method::Ours);
+                low_rank += missing(Method::OursLowRankFill);
+                bilateral += missing(Method::Bilateral);
+            }
+            eprintln!(
+                "{name}, seeds 0-2 summed: missing cells z rmse {ours:.4} m, low-rank fill {low_rank:.4}, bilateral {bilateral:.4}"
+            );
+            assert!(
+                ours < low_rank && ours < bilateral,
+                "{name}: {ours} {low_rank} {bilateral}"
+            );
         }
     }
 

@@ -30,8 +30,10 @@
 #![allow(non_snake_case)]
 
 pub use detail::DetailPrior;
+pub use fill::HoleFill;
 
 mod detail;
+mod fill;
 mod init;
 mod lanes;
 mod masksum;
@@ -107,10 +109,11 @@ pub struct CleanParams {
     pub outlier_prior: OutlierPrior,
     /// The local scale of z (issue 8): a detail field with a Gaussian Markov random field prior
     /// of this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank
-    /// only. Off by default: in the evaluation (`swathclean-eval`, row `ours-detail`) it wins
-    /// on rough terrain at 10-16 % missing and is close to the low rank with all faults
-    /// together, but loses to the bilateral filter at 22 % missing, at 5-36 times the time per
-    /// block.
+    /// only. Off by default: in the quick evaluation (`swathclean-eval --quick`, row
+    /// `ours-detail`, with the hole fill) it beats every filter on rough terrain at 10-16 %
+    /// missing (z RMSE 0.066 / 0.092 m against the bilateral filter's 0.095 / 0.119) and is
+    /// close to the low rank with all faults together, but loses at 22 % missing (0.149
+    /// against 0.137 m), at 5-36 times the time per block.
     pub detail: Option<DetailPrior>,
     /// First iteration of the detail field (with `detail`). Started at once, the field
     /// follows fish schools and objects before the sparse term has taken them (they are
@@ -120,9 +123,18 @@ pub struct CleanParams {
     /// 10 or 20 it was 0.570, 0.568, 0.568 m, and 0.0665 / 0.0946-0.0975 m at 10 / 16 %
     /// missing; at 22 % missing the late start costs (0.149 m from iteration 0, 0.197-0.201 m
     /// later). From R0 = 16 and the start's coarse suspect pass (which keeps the schools out
-    /// of the start) the difference is small: 0.918 m from iteration 10 against 0.926 m from
-    /// 0, summed over three seeds (`tests::eval`'s test `detail_field_leaves_the_schools_to_the_sparse_term`).
+    /// of the start) the difference is small: 0.908 m from iteration 10 against 0.911 m from
+    /// 0, summed over three seeds, with the hole fill (`tests::eval`'s test
+    /// `detail_field_leaves_the_schools_to_the_sparse_term`).
     pub detail_start_iter: usize,
+    /// Weigh the low rank's z of each cell without a sounding against the posterior of a
+    /// first-order Gaussian Markov random field conditioned on the cleaned surface around it
+    /// (`fill.rs`), instead of the low rank's extrapolation alone; `x` and `y` stay the low
+    /// rank's. In the quick evaluation (`swathclean-eval --quick`, row `ours-low-rank-fill`
+    /// is `false`) it lowers z RMSE on the missing cells at 10-22 % missing from 0.019-0.039
+    /// to 0.016-0.017 m on smooth terrain and from 0.26-0.48 to 0.20-0.22 m on rough terrain,
+    /// where the low rank carried detail from the rest of the block into each hole.
+    pub fill_holes: bool,
 }
 
 impl Default for CleanParams {
@@ -143,6 +155,7 @@ impl Default for CleanParams {
             outlier_prior: OutlierPrior::SpikeSlab,
             detail: None,
             detail_start_iter: 10,
+            fill_holes: true,
         }
     }
 }
@@ -225,6 +238,8 @@ pub struct Factorization {
     /// RMS change of `<X>` at the last iteration, in noise standard deviations (the worst
     /// coordinate).
     pub last_change: f64,
+    /// What the hole fill did (`CleanParams::fill_holes`; all zero without it).
+    pub holes: HoleFill,
 }
 
 /// Factorises `tensor` (see the module docs). `keep_going(iteration)` is asked before every
@@ -244,7 +259,14 @@ pub fn factorize(
         "values must have 3 * m * i entries"
     );
     assert!(tensor.mask.len() == m * i, "mask must have m * i entries");
-    vb::run(tensor, params, keep_going)
+    let mut f = vb::run(tensor, params, keep_going);
+    if params.fill_holes && f.stop != StopReason::NoData {
+        let n = m * i;
+        let (x, y) = tensor.values[..2 * n].split_at(n);
+        let w = fill::edge_weights(x, y, tensor.mask, m, i);
+        f.holes = fill::fill(&mut f.x[2 * n..], &mut f.var_x_z, tensor.mask, m, i, w);
+    }
+    f
 }
 
 #[cfg(test)]

@@ -177,6 +177,7 @@ pub(super) fn run(
             iterations: 0,
             stop: StopReason::NoData,
             last_change: 0.0,
+            holes: Default::default(),
         };
     }
 
@@ -1137,6 +1138,7 @@ impl Vb {
             } else {
                 0.0
             },
+            holes: Default::default(),
         }
     }
 }

@@ -46,6 +46,8 @@ pub enum Method {
     Ours,
     /// Ours with the local detail term (issue 8).
     OursDetail,
+    /// Ours with the low rank's completion of the holes instead of the hole fill.
+    OursLowRankFill,
     /// Ours with one noise precision per coordinate, not per across-track bin.
     OursPooledNoise,
     /// Ours with the Gamma prior of each outlier precision, not the spike and slab.
@@ -64,9 +66,10 @@ pub enum Method {
 
 impl Method {
     /// Every method, ours first.
-    pub const ALL: [Method; 9] = [
+    pub const ALL: [Method; 10] = [
         Self::Ours,
         Self::OursDetail,
+        Self::OursLowRankFill,
         Self::OursPooledNoise,
         Self::OursGammaPrior,
         Self::OursNonRobust,
@@ -81,6 +84,7 @@ impl Method {
         match self {
             Self::Ours => "ours",
             Self::OursDetail => "ours-detail",
+            Self::OursLowRankFill => "ours-low-rank-fill",
             Self::OursPooledNoise => "ours-pooled-noise",
             Self::OursGammaPrior => "ours-gamma-prior",
             Self::OursNonRobust => "ours-no-S",
@@ -97,6 +101,7 @@ impl Method {
             self,
             Self::Ours
                 | Self::OursDetail
+                | Self::OursLowRankFill
                 | Self::OursPooledNoise
                 | Self::OursGammaPrior
                 | Self::OursNonRobust
@@ -123,6 +128,7 @@ impl Method {
             Self::Bilateral => return bilateral::run(input),
             Self::Ours => ours::Variant::Default,
             Self::OursDetail => ours::Variant::Detail,
+            Self::OursLowRankFill => ours::Variant::LowRankFill,
             Self::OursPooledNoise => ours::Variant::PooledNoise,
             Self::OursGammaPrior => ours::Variant::GammaPrior,
             Self::OursNonRobust => ours::Variant::NonRobust,

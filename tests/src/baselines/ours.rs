@@ -1,5 +1,6 @@
 //! Ours, through the same entry point the service uses (`service::block::clean_block`), with the
-//! service's defaults; the same with the local detail term (issue 8); with one noise precision
+//! service's defaults; the same with the local detail term (issue 8); with the low rank's
+//! completion of the holes instead of the hole fill; with one noise precision
 //! per coordinate instead of per bin; with the Gamma outlier prior instead of the spike and
 //! slab; and the same with the sparse term switched off (BCPF).
 //!
@@ -17,6 +18,9 @@ pub enum Variant {
     Default,
     /// The defaults with the local detail term (issue 8).
     Detail,
+    /// The defaults with the low rank's completion of the holes (`CleanParams::fill_holes`
+    /// off).
+    LowRankFill,
     /// The defaults with one noise precision per coordinate (DESIGN.md section 4 as written)
     /// instead of per coordinate and across-track bin.
     PooledNoise,
@@ -44,6 +48,7 @@ pub fn params(variant: Variant) -> BlockParams {
             } else {
                 defaults.detail
             },
+            fill_holes: variant != Variant::LowRankFill && defaults.fill_holes,
             ..defaults
         },
         ..Default::default()

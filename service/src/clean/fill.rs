@@ -1,0 +1,585 @@
+//! The completion of cells without a sounding (issue 8): the low rank's estimate of a hole
+//! weighed against the posterior of the surface there given the cleaned surface around it,
+//! under a first-order Gaussian Markov random field.
+//!
+//! The low rank extrapolates into a hole: a cell's value there is the product of its ping's and
+//! its bin's factor rows, each learnt from the cells of that ping and that bin elsewhere. On
+//! terrain that is not low rank (real seafloor, issue 8) that product carries detail from the
+//! rest of the block into the hole, streaks along a narrow hole's pings and bins. Measured on
+//! the quick evaluation's scenes at 22 % missing (seeds 0-2), the cells of the large holes
+//! (components of 30 cells or more) had z RMSE 0.51-1.29 m from the low rank on rough terrain
+//! and 0.03-0.07 m on smooth terrain, against 0.28-0.42 and 0.018-0.023 m from a harmonic
+//! interpolation of the same fit's observed cells.
+//!
+//! The field: the surface `z` has the prior `p(z) ∝ exp(−κ/2 Σ_edges w_e (z_u − z_v)²)` over
+//! the grid's 4-neighbour edges, with `w_e = 1 / h_e²` for the along- or across-track cell
+//! spacing `h_e` (the discrete Laplacian in metres, so that a plane is harmonic whatever the
+//! cell's aspect). Conditioned on the cleaned cells (`known`), the cells of each hole are
+//! Gaussian with precision `κ L_hh` (the weighted Laplacian restricted to the hole, positive
+//! definite since every hole borders a known cell): the mean is the harmonic interpolation of
+//! the surrounding values, independent of `κ`; the variance is `diag(L_hh⁻¹) / κ`, plus the
+//! surrounding cells' own posterior variance carried in by the same interpolation (an upper
+//! bound of what their average carries). `κ` is the maximum-likelihood precision of the known
+//! cells' edge differences; those include the terrain's slope, so `κ` errs low and the
+//! variance high.
+//!
+//! The two estimates of a hole cell, the low rank's `N(⟨x⟩, Var x)` and the field's, are
+//! multiplied as if independent (each weighed by the other's variance): where the low rank
+//! is sure of a hole (a tensor that is low rank, the property test
+//! `planted_low_rank_plus_sparse_is_recovered`) it keeps it, where it is not the field fills
+//! it. Both come from the same soundings, so the product's variance is a lower estimate.
+//!
+//! Each hole is solved exactly: a band Cholesky factor of `L_hh` in the ordering (ping-major or
+//! bin-major) of smaller bandwidth, and the diagonal of its inverse by Takahashi's recursion
+//! inside the band, `O(n b²)` for `n` cells of bandwidth `b`. A hole whose `n b²` passes
+//! [`MAX_HOLE_WORK`] keeps the low rank's completion.
+//!
+//! Pure: no IPC, threads, clocks or I/O.
+
+/// The largest `n b²` of a hole solved here (about 0.1 s): a 27 x 27 hole is 0.5e6, the
+/// nadir gap of a 256-ping block 12 bins wide 4e4; a square hole of 150 x 150 cells passes it.
+const MAX_HOLE_WORK: usize = 80_000_000;
+
+/// What the hole fill did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct HoleFill {
+    /// Holes (4-connected components of cells without a sounding).
+    pub holes: usize,
+    /// Cells filled.
+    pub cells: usize,
+    /// Holes too large to solve here (`n b²` above 8e7), which keep the low rank's completion.
+    pub skipped: usize,
+    /// The prior precision `κ` of a unit-weight edge difference, 1 / (input unit)².
+    pub kappa: f64,
+}
+
+/// Fills every unknown cell of the `m x i` grid `z` (row-major by ping, bin), whose low-rank
+/// estimate and its variance `z` and `var` hold, from the known ones: the product of the two
+/// estimates, with its variance in `var` (see the module docs). `w` are the weights of
+/// an along-track (between pings) and an across-track (between bins) edge. Known cells are
+/// never changed; with no known cell, or none unknown, nothing is.
+pub(crate) fn fill(
+    z: &mut [f64],
+    var: &mut [f64],
+    known: &[bool],
+    m: usize,
+    i: usize,
+    w: [f64; 2],
+) -> HoleFill {
+    assert!(z.len() == m * i && var.len() == m * i && known.len() == m * i);
+    let grid = Grid { m, i, w };
+    let mut report = HoleFill::default();
+    if known.iter().all(|&k| k) || !known.iter().any(|&k| k) {
+        return report;
+    }
+    let kappa = edge_precision(z, known, grid);
+    report.kappa = kappa;
+    let mut label = vec![usize::MAX; m * i];
+    let mut stack = Vec::new();
+    let mut cells = Vec::new();
+    let mut work = Work::default();
+    for start in 0..m * i {
+        if known[start] || label[start] != usize::MAX {
+            continue;
+        }
+        cells.clear();
+        label[start] = report.holes;
+        stack.push(start);
+        while let Some(k) = stack.pop() {
+            cells.push(k);
+            for (q, _) in grid.neighbours(k) {
+                if !known[q] && label[q] == usize::MAX {
+                    label[q] = report.holes;
+                    stack.push(q);
+                }
+            }
+        }
+        report.holes += 1;
+        if work.solve(&cells, z, var, known, grid, kappa) {
+            report.cells += cells.len();
+        } else {
+            report.skipped += 1;
+        }
+    }
+    report
+}
+
+/// The product of two Gaussian estimates `(mean, variance)` of one value, as if independent;
+/// an estimate of infinite or non-finite variance (or NaN mean) carries nothing.
+fn fuse(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
+    let usable = |e: (f64, f64)| e.0.is_finite() && e.1.is_finite() && e.1 >= 0.0;
+    match (usable(a), usable(b)) {
+        (true, true) if a.1 + b.1 > 0.0 => (
+            (a.0 * b.1 + b.0 * a.1) / (a.1 + b.1),
+            a.1 * b.1 / (a.1 + b.1),
+        ),
+        (true, true) => (0.5 * (a.0 + b.0), 0.0),
+        (true, false) => a,
+        (false, _) => b,
+    }
+}
+
+/// An `m x i` grid, row-major by (ping, bin), with the weights of an along-track and an
+/// across-track edge.
+#[derive(Debug, Clone, Copy)]
+struct Grid {
+    m: usize,
+    i: usize,
+    w: [f64; 2],
+}
+
+impl Grid {
+    /// The 4-neighbours of cell `k` with the weight of the edge to each.
+    fn neighbours(self, k: usize) -> impl Iterator<Item = (usize, f64)> {
+        let (m, i, w) = (self.m, self.i, self.w);
+        let (p, b) = (k / i, k % i);
+        [
+            (p > 0).then(|| (k - i, w[0])),
+            (p + 1 < m).then(|| (k + i, w[0])),
+            (b > 0).then(|| (k - 1, w[1])),
+            (b + 1 < i).then(|| (k + 1, w[1])),
+        ]
+        .into_iter()
+        .flatten()
+    }
+}
+
+/// Maximum-likelihood `κ` of independent weighted edge differences between known cells:
+/// `n_edges / Σ w_e (z_u − z_v)²`, floored so that a flat surface gives a finite value.
+fn edge_precision(z: &[f64], known: &[bool], grid: Grid) -> f64 {
+    let (mut n, mut ss) = (0usize, 0.0f64);
+    for k in 0..z.len() {
+        if !known[k] {
+            continue;
+        }
+        // Each edge once: to the next ping and the next bin.
+        for (q, we) in grid.neighbours(k).filter(|&(q, _)| q > k) {
+            if known[q] {
+                n += 1;
+                ss += we * (z[k] - z[q]).powi(2);
+            }
+        }
+    }
+    if n == 0 || ss <= 0.0 || !ss.is_finite() {
+        // No edge to learn from (scattered known cells) or a flat surface: a weak prior,
+        // one scale² per unit weight.
+        let scale = z
+            .iter()
+            .zip(known)
+            .filter(|&(_, &k)| k)
+            .fold(0.0f64, |a, (v, _)| a.max(v.abs()));
+        let w_max = grid.w[0].max(grid.w[1]).max(f64::MIN_POSITIVE);
+        return 1.0 / (w_max * scale.max(1.0).powi(2));
+    }
+    n as f64 / ss
+}
+
+/// Buffers of one hole's solve, reused from hole to hole.
+#[derive(Default)]
+struct Work {
+    /// Position of a grid cell in the hole's ordering (`usize::MAX` outside the hole).
+    pos: Vec<usize>,
+    /// Band storage of the factor and of the inverse: row `r`, column `c ∈ [r − b, r]` at
+    /// `r (b + 1) + c + b − r`.
+    l: Vec<f64>,
+    inv: Vec<f64>,
+    rhs: Vec<f64>,
+    rhs_var: Vec<f64>,
+}
+
+impl Work {
+    /// Solves one hole (its `cells`) in place. Returns `false` (and changes nothing) for a
+    /// hole too large for [`MAX_HOLE_WORK`].
+    fn solve(
+        &mut self,
+        cells: &[usize],
+        z: &mut [f64],
+        var: &mut [f64],
+        known: &[bool],
+        grid: Grid,
+        kappa: f64,
+    ) -> bool {
+        let (n, i) = (cells.len(), grid.i);
+        if self.pos.len() != z.len() {
+            self.pos = vec![usize::MAX; z.len()];
+        }
+        // Ping-major (the grid's own order) or bin-major, whichever has the smaller band.
+        let mut ping_major = cells.to_vec();
+        ping_major.sort_unstable();
+        let mut bin_major = cells.to_vec();
+        bin_major.sort_unstable_by_key(|&k| (k % i, k / i));
+        let (bw_p, bw_b) = (
+            self.bandwidth(&ping_major, grid),
+            self.bandwidth(&bin_major, grid),
+        );
+        let (order, b) = if bw_p <= bw_b {
+            (ping_major, bw_p)
+        } else {
+            (bin_major, bw_b)
+        };
+        if n.saturating_mul(b.saturating_mul(b).max(1)) > MAX_HOLE_WORK {
+            return false;
+        }
+        for (r, &k) in order.iter().enumerate() {
+            self.pos[k] = r;
+        }
+        let width = b + 1;
+        let at = |r: usize, c: usize| r * width + c + b - r;
+        self.l.clear();
+        self.l.resize(n * width, 0.0);
+        self.rhs.clear();
+        self.rhs.resize(n, 0.0);
+        self.rhs_var.clear();
+        self.rhs_var.resize(n, 0.0);
+        // L_hh and the right-hand sides (known neighbours' values and variances).
+        for (r, &k) in order.iter().enumerate() {
+            for (q, we) in grid.neighbours(k) {
+                self.l[at(r, r)] += we;
+                if known[q] {
+                    self.rhs[r] += we * z[q];
+                    self.rhs_var[r] += we * var[q];
+                } else {
+                    let c = self.pos[q];
+                    if c < r {
+                        self.l[at(r, c)] = -we;
+                    }
+                }
+            }
+        }
+        // Band Cholesky, row by row.
+        for r in 0..n {
+            for c in r.saturating_sub(b)..=r {
+                let lo = r.saturating_sub(b).max(c.saturating_sub(b));
+                let mut s = self.l[at(r, c)];
+                for k in lo..c {
+                    s -= self.l[at(r, k)] * self.l[at(c, k)];
+                }
+                self.l[at(r, c)] = if c == r {
+                    // Positive: L_hh is diagonally dominant, strictly on the hole's border.
+                    s.max(f64::MIN_POSITIVE).sqrt()
+                } else {
+                    s / self.l[at(c, c)]
+                };
+            }
+        }
+        // Mean and carried-in variance: two solves with the factor.
+        for v in [&mut self.rhs, &mut self.rhs_var] {
+            for r in 0..n {
+                let lo = r.saturating_sub(b);
+                let s: f64 = (lo..r)
+                    .zip(&v[lo..r])
+                    .map(|(c, vc)| self.l[at(r, c)] * vc)
+                    .sum();
+                v[r] = (v[r] - s) / self.l[at(r, r)];
+            }
+            for r in (0..n).rev() {
+                let hi = (r + b + 1).min(n);
+                let s: f64 = (r + 1..hi)
+                    .zip(&v[r + 1..hi])
+                    .map(|(q, vq)| self.l[at(q, r)] * vq)
+                    .sum();
+                v[r] = (v[r] - s) / self.l[at(r, r)];
+            }
+        }
+        // Diagonal of L_hh⁻¹ by Takahashi: for j from the last, Σ_ij (i in the band below j)
+        // then Σ_jj, from the factor's column j and the entries of Σ below and right of j.
+        self.inv.clear();
+        self.inv.resize(n * width, 0.0);
+        for j in (0..n).rev() {
+            let hi = (j + b + 1).min(n);
+            let ljj = self.l[at(j, j)];
+            for r in (j + 1..hi).rev() {
+                let mut s = 0.0;
+                for k in j + 1..hi {
+                    let sik = if r >= k {
+                        self.inv[at(r, k)]
+                    } else {
+                        self.inv[at(k, r)]
+                    };
+                    s += self.l[at(k, j)] * sik;
+                }
+                self.inv[at(r, j)] = -s / ljj;
+            }
+            let mut s = 0.0;
+            for k in j + 1..hi {
+                s += self.l[at(k, j)] * self.inv[at(k, j)];
+            }
+            self.inv[at(j, j)] = (1.0 / ljj - s) / ljj;
+        }
+        for (r, &k) in order.iter().enumerate() {
+            let zh = self.rhs[r];
+            let vh = self.inv[at(r, r)].max(0.0) / kappa + self.rhs_var[r].max(0.0);
+            (z[k], var[k]) = fuse((z[k], var[k]), (zh, vh));
+            self.pos[k] = usize::MAX;
+        }
+        true
+    }
+
+    /// The bandwidth of `order`: the largest distance in it between two neighbouring cells.
+    fn bandwidth(&mut self, order: &[usize], grid: Grid) -> usize {
+        for (r, &k) in order.iter().enumerate() {
+            self.pos[k] = r;
+        }
+        let mut b = 0;
+        for (r, &k) in order.iter().enumerate() {
+            for (q, _) in grid.neighbours(k) {
+                let c = self.pos[q];
+                if c != usize::MAX {
+                    b = b.max(r.abs_diff(c));
+                }
+            }
+        }
+        for &k in order {
+            self.pos[k] = usize::MAX;
+        }
+        b
+    }
+}
+
+/// The weights `1 / h²` of an along-track and an across-track edge, from the median distance
+/// between neighbouring observed cells' horizontal positions (`x`, `y`: `m x i` each), scaled
+/// so that the larger is 1. A direction with no pair of observed neighbours weighs 1.
+pub(crate) fn edge_weights(x: &[f64], y: &[f64], mask: &[bool], m: usize, i: usize) -> [f64; 2] {
+    let mut h = [0.0; 2];
+    for (dir, (step, count)) in [(i, m.saturating_sub(1) * i), (1, m * i)]
+        .into_iter()
+        .enumerate()
+    {
+        let mut d: Vec<f64> = (0..count)
+            .filter(|&k| dir == 0 || (k % i) + 1 < i)
+            .filter(|&k| mask[k] && mask[k + step])
+            .map(|k| (x[k + step] - x[k]).hypot(y[k + step] - y[k]))
+            .filter(|v| v.is_finite())
+            .collect();
+        h[dir] = if d.is_empty() {
+            f64::NAN
+        } else {
+            let mid = d.len() / 2;
+            *d.select_nth_unstable_by(mid, f64::total_cmp).1
+        };
+    }
+    let w = h.map(|h| {
+        if h.is_finite() && h > 0.0 {
+            1.0 / (h * h)
+        } else {
+            f64::NAN
+        }
+    });
+    let w_max = w
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .fold(0.0, f64::max);
+    if w_max <= 0.0 {
+        return [1.0, 1.0];
+    }
+    w.map(|v| if v.is_finite() { v / w_max } else { 1.0 })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Dense inverse of the weighted Laplacian restricted to `cells` (Gauss-Jordan).
+    fn dense_inverse_diag(cells: &[usize], m: usize, i: usize, w: [f64; 2]) -> Vec<f64> {
+        let n = cells.len();
+        let mut a = vec![0.0; n * n];
+        for (r, &k) in cells.iter().enumerate() {
+            for (q, we) in (Grid { m, i, w }).neighbours(k) {
+                a[r * n + r] += we;
+                if let Some(c) = cells.iter().position(|&v| v == q) {
+                    a[r * n + c] -= we;
+                }
+            }
+        }
+        let mut inv = vec![0.0; n * n];
+        for r in 0..n {
+            inv[r * n + r] = 1.0;
+        }
+        for p in 0..n {
+            let d = a[p * n + p];
+            for c in 0..n {
+                a[p * n + c] /= d;
+                inv[p * n + c] /= d;
+            }
+            for r in 0..n {
+                if r != p {
+                    let f = a[r * n + p];
+                    for c in 0..n {
+                        a[r * n + c] -= f * a[p * n + c];
+                        inv[r * n + c] -= f * inv[p * n + c];
+                    }
+                }
+            }
+        }
+        (0..n).map(|r| inv[r * n + r]).collect()
+    }
+
+    /// Variance 0 on known cells, infinite on the others: the low rank knows nothing there.
+    fn unknown_infinite(known: &[bool]) -> Vec<f64> {
+        known
+            .iter()
+            .map(|&k| if k { 0.0 } else { f64::INFINITY })
+            .collect()
+    }
+
+    #[test]
+    fn the_low_rank_and_the_field_are_weighed_by_their_variances() {
+        let (m, i) = (5, 5);
+        let mut known = vec![true; m * i];
+        known[12] = false;
+        let z0: Vec<f64> = (0..m * i).map(|k| (k % 3) as f64).collect();
+        // The field alone: the centre from its four neighbours.
+        let (mut z, mut var) = (z0.clone(), unknown_infinite(&known));
+        fill(&mut z, &mut var, &known, m, i, [1.0, 1.0]);
+        let (zh, vh) = (z[12], var[12]);
+        assert!((zh - (z0[7] + z0[17] + z0[11] + z0[13]) / 4.0).abs() < 1e-12);
+        assert!(vh > 0.0 && vh.is_finite());
+        // A low-rank estimate as sure as the field: the mean halfway, half the variance.
+        let (mut z, mut var) = (z0.clone(), unknown_infinite(&known));
+        (z[12], var[12]) = (zh + 1.0, vh);
+        fill(&mut z, &mut var, &known, m, i, [1.0, 1.0]);
+        assert!((z[12] - (zh + 0.5)).abs() < 1e-12 && (var[12] - vh / 2.0).abs() < 1e-12);
+        // A certain low-rank estimate wins.
+        let (mut z, mut var) = (z0.clone(), unknown_infinite(&known));
+        (z[12], var[12]) = (zh + 1.0, 0.0);
+        fill(&mut z, &mut var, &known, m, i, [1.0, 1.0]);
+        assert_eq!((z[12], var[12]), (zh + 1.0, 0.0));
+    }
+
+    #[test]
+    fn a_plane_is_filled_exactly_and_known_cells_are_left() {
+        let (m, i) = (20, 30);
+        let w = [0.25, 1.0];
+        // A plane in metres: pings 2 m apart, bins 1 m (w = 1 / h² scaled to the larger).
+        let plane = |k: usize| 3.0 + 0.1 * 2.0 * (k / i) as f64 - 0.05 * (k % i) as f64;
+        let mut known = vec![true; m * i];
+        for p in 4..12 {
+            for b in 5..14 {
+                known[p * i + b] = false;
+            }
+        }
+        for b in 3..27 {
+            known[17 * i + b] = false; // most of a ping
+        }
+        known[10 * i + 25] = false; // one cell
+        let mut z: Vec<f64> = (0..m * i)
+            .map(|k| if known[k] { plane(k) } else { 99.0 })
+            .collect();
+        let mut var = unknown_infinite(&known);
+        let r = fill(&mut z, &mut var, &known, m, i, w);
+        assert_eq!((r.holes, r.cells, r.skipped), (3, 72 + 24 + 1, 0));
+        for k in 0..m * i {
+            assert!(
+                (z[k] - plane(k)).abs() < 1e-9,
+                "cell {k}: {} vs {}",
+                z[k],
+                plane(k)
+            );
+            assert_eq!(var[k] == 0.0, known[k], "cell {k}: variance {}", var[k]);
+        }
+    }
+
+    #[test]
+    fn the_variance_is_the_exact_inverse_diagonal() {
+        let (m, i) = (9, 11);
+        let w = [1.0, 0.4];
+        let mut known = vec![true; m * i];
+        // An irregular hole, so that the band has gaps.
+        let hole = [
+            (1, 2),
+            (1, 3),
+            (2, 2),
+            (2, 3),
+            (2, 4),
+            (2, 5),
+            (3, 5),
+            (4, 5),
+            (4, 6),
+            (5, 6),
+            (5, 7),
+            (6, 3),
+            (6, 4),
+            (6, 5),
+            (6, 6),
+        ];
+        let cells: Vec<usize> = hole.iter().map(|&(p, b)| p * i + b).collect();
+        for &k in &cells {
+            known[k] = false;
+        }
+        let mut z: Vec<f64> = (0..m * i).map(|k| ((k * 37) % 11) as f64 * 0.1).collect();
+        let mut var = unknown_infinite(&known);
+        let r = fill(&mut z, &mut var, &known, m, i, w);
+        assert_eq!(r.holes, 1);
+        let mut sorted = cells.clone();
+        sorted.sort_unstable();
+        let diag = dense_inverse_diag(&sorted, m, i, w);
+        for (k, d) in sorted.iter().zip(diag) {
+            let want = d / r.kappa;
+            assert!(
+                (var[*k] - want).abs() < 1e-9 * want.max(1.0),
+                "cell {k}: {} vs {want}",
+                var[*k]
+            );
+        }
+        // The surface's values are inside the range of its surroundings (a maximum principle).
+        let (lo, hi) = (0..m * i)
+            .filter(|&k| known[k])
+            .fold((f64::MAX, f64::MIN), |(a, b), k| (a.min(z[k]), b.max(z[k])));
+        assert!(cells.iter().all(|&k| z[k] >= lo && z[k] <= hi));
+    }
+
+    #[test]
+    fn the_variance_grows_into_a_hole_and_carries_the_border_in() {
+        let (m, i) = (30, 30);
+        let mut known = vec![true; m * i];
+        for p in 5..25 {
+            for b in 5..25 {
+                known[p * i + b] = false;
+            }
+        }
+        let mut z: Vec<f64> = (0..m * i).map(|k| (k % 7) as f64 * 0.01).collect();
+        let mut var = unknown_infinite(&known);
+        fill(&mut z, &mut var, &known, m, i, [1.0, 1.0]);
+        let v = |p: usize, b: usize| var[p * i + b];
+        assert!(v(5, 5) < v(8, 8) && v(8, 8) < v(12, 12) && v(12, 12) < v(15, 15));
+        // Known cells with variance 1 carry at most 1 into the hole, with the prior's on top.
+        let before = var.clone();
+        let mut var1: Vec<f64> = known
+            .iter()
+            .map(|&k| if k { 1.0 } else { f64::INFINITY })
+            .collect();
+        fill(&mut z, &mut var1, &known, m, i, [1.0, 1.0]);
+        for k in (0..m * i).filter(|&k| !known[k]) {
+            assert!((var1[k] - before[k] - 1.0).abs() < 1e-9, "cell {k}");
+        }
+    }
+
+    #[test]
+    fn nothing_to_fill_or_nothing_to_fill_from_changes_nothing() {
+        let (m, i) = (4, 5);
+        for known in [vec![true; m * i], vec![false; m * i]] {
+            let mut z: Vec<f64> = (0..m * i).map(|k| k as f64).collect();
+            let mut var = vec![0.5; m * i];
+            let r = fill(&mut z, &mut var, &known, m, i, [1.0, 1.0]);
+            assert_eq!(r.holes, 0);
+            assert!(z.iter().enumerate().all(|(k, &v)| v == k as f64));
+            assert!(var.iter().all(|&v| v == 0.5));
+        }
+    }
+
+    #[test]
+    fn weights_follow_the_cell_spacing() {
+        let (m, i) = (6, 8);
+        // Pings 3 m apart, bins 1 m.
+        let x: Vec<f64> = (0..m * i).map(|k| (k % i) as f64).collect();
+        let y: Vec<f64> = (0..m * i).map(|k| 3.0 * (k / i) as f64).collect();
+        let mask = vec![true; m * i];
+        let w = edge_weights(&x, &y, &mask, m, i);
+        assert!(
+            (w[0] - 1.0 / 9.0).abs() < 1e-12 && (w[1] - 1.0).abs() < 1e-12,
+            "{w:?}"
+        );
+        assert_eq!(edge_weights(&x, &y, &vec![false; m * i], m, i), [1.0, 1.0]);
+    }
+}

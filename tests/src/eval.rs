@@ -969,8 +969,9 @@ mod tests {
     /// Issue 8: on rough terrain with all faults the detail field must not follow the schools
     /// and objects the sparse term should take, whether it starts at once or at
     /// `detail_start_iter`: the fit with it is no worse than without. Seeds 0-2 of the quick
-    /// evaluation's scene, summed: 0.908 m from iteration 10, 0.911 m from 0, 0.936 m
-    /// without (with the hole fill; 0.918 / 0.926 / 0.979 m before it). (From the start of `d457330`, before the coarse suspect pass, the field
+    /// evaluation's scene, summed: 0.909 m from iteration 10, 0.912 m from 0, 0.919 m
+    /// without (with the hole fill and the local detail; 0.918 / 0.926 / 0.979 m before
+    /// them). (From the start of `d457330`, before the coarse suspect pass, the field
     /// started at once did follow them: 1.60 m, against 1.35 m from iteration 10.)
     #[test]
     fn detail_field_leaves_the_schools_to_the_sparse_term() {
@@ -1052,6 +1053,41 @@ mod tests {
                 "{name}: {ours} {low_rank} {bilateral}"
             );
         }
+    }
+
+    /// Issue 8: on rough terrain the low rank leaves correlated detail in the residual, which
+    /// `CleanParams::local_detail` recovers. Over seeds 0-2 of the quick scene at 10 %
+    /// missing (where holes matter least), z RMSE on all cells, summed, must beat both ours
+    /// without it and the bilateral filter; on the smooth reference scene it must change
+    /// nothing that matters (within 0.001 m, summed).
+    #[test]
+    fn rough_detail_is_recovered_and_smooth_terrain_left_alone() {
+        let sum = |name: &str, m: Method| -> f64 {
+            (0..3)
+                .map(|seed| {
+                    let scene = quick_scene(name, seed);
+                    score(&scene.survey, &scene.grid, &m.run(scene.input())).rmse_all_m
+                })
+                .sum()
+        };
+        let (ours, no_local, bilateral) = (
+            sum("rough-missing-10", Method::Ours),
+            sum("rough-missing-10", Method::OursNoLocal),
+            sum("rough-missing-10", Method::Bilateral),
+        );
+        eprintln!(
+            "rough-missing-10, seeds 0-2 summed: z rmse {ours:.4} m, without the local detail {no_local:.4}, bilateral {bilateral:.4}"
+        );
+        assert!(
+            ours < no_local && ours < bilateral,
+            "{ours} {no_local} {bilateral}"
+        );
+        let (ours, no_local) = (
+            sum("reference", Method::Ours),
+            sum("reference", Method::OursNoLocal),
+        );
+        eprintln!("reference, seeds 0-2 summed: {ours:.4} m, without {no_local:.4}");
+        assert!((ours - no_local).abs() < 0.001, "{ours} {no_local}");
     }
 
     #[test]

@@ -31,11 +31,13 @@
 
 pub use detail::DetailPrior;
 pub use fill::HoleFill;
+pub use local::LocalDetail;
 
 mod detail;
 mod fill;
 mod init;
 mod lanes;
+mod local;
 mod masksum;
 mod scale;
 mod small;
@@ -123,8 +125,8 @@ pub struct CleanParams {
     /// 10 or 20 it was 0.570, 0.568, 0.568 m, and 0.0665 / 0.0946-0.0975 m at 10 / 16 %
     /// missing; at 22 % missing the late start costs (0.149 m from iteration 0, 0.197-0.201 m
     /// later). From R0 = 16 and the start's coarse suspect pass (which keeps the schools out
-    /// of the start) the difference is small: 0.908 m from iteration 10 against 0.911 m from
-    /// 0, summed over three seeds, with the hole fill (`tests::eval`'s test
+    /// of the start) the difference is small: 0.909 m from iteration 10 against 0.912 m from
+    /// 0, summed over three seeds, with the hole fill and the local detail (`tests::eval`'s test
     /// `detail_field_leaves_the_schools_to_the_sparse_term`).
     pub detail_start_iter: usize,
     /// Weigh the low rank's z of each cell without a sounding against the posterior of a
@@ -135,6 +137,14 @@ pub struct CleanParams {
     /// to 0.016-0.017 m on smooth terrain and from 0.26-0.48 to 0.20-0.22 m on rough terrain,
     /// where the low rank carried detail from the rest of the block into each hole.
     pub fill_holes: bool,
+    /// Add to z the detail the low rank leaves in the residual, by a Wiener smoother whose
+    /// prior (noise and detail variances, the detail's neighbour differences) is read off
+    /// the residual's variogram (`local.rs`), before the hole fill. A residual that is white
+    /// (terrain the low rank represents) gives no detail. In the quick evaluation (row
+    /// `ours-no-local` is `false`) it lowers z RMSE on rough terrain at 10 / 16 / 22 %
+    /// missing from 0.109 / 0.118 / 0.130 to 0.079 / 0.097 / 0.112 m, below the bilateral
+    /// filter's 0.095 / 0.119 / 0.137, and leaves the smooth scenes within 0.0003 m.
+    pub local_detail: bool,
 }
 
 impl Default for CleanParams {
@@ -156,6 +166,7 @@ impl Default for CleanParams {
             detail: None,
             detail_start_iter: 10,
             fill_holes: true,
+            local_detail: true,
         }
     }
 }
@@ -238,6 +249,8 @@ pub struct Factorization {
     /// RMS change of `<X>` at the last iteration, in noise standard deviations (the worst
     /// coordinate).
     pub last_change: f64,
+    /// What the local detail did (`CleanParams::local_detail`; all zero without it).
+    pub local: LocalDetail,
     /// What the hole fill did (`CleanParams::fill_holes`; all zero without it).
     pub holes: HoleFill,
 }
@@ -260,6 +273,31 @@ pub fn factorize(
     );
     assert!(tensor.mask.len() == m * i, "mask must have m * i entries");
     let mut f = vb::run(tensor, params, keep_going);
+    if params.local_detail && f.stop != StopReason::NoData {
+        let n = m * i;
+        let (y, x, s) = (&tensor.values[2 * n..], &f.x[2 * n..], &f.s[2 * n..]);
+        let r: Vec<f64> = (0..n)
+            .map(|k| {
+                if tensor.mask[k] {
+                    y[k] - x[k] - s[k]
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let used: Vec<bool> = (0..n)
+            .map(|k| tensor.mask[k] && !(0..3).any(|c| f.outlier[c * n + k]))
+            .collect();
+        f.local = local::add_detail(
+            &mut f.x[2 * n..],
+            &mut f.var_x_z,
+            &r,
+            &used,
+            tensor.mask,
+            m,
+            i,
+        );
+    }
     if params.fill_holes && f.stop != StopReason::NoData {
         let n = m * i;
         let (x, y) = tensor.values[..2 * n].split_at(n);

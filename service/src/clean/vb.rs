@@ -177,6 +177,7 @@ pub(super) fn run(
             iterations: 0,
             stop: StopReason::NoData,
             last_change: 0.0,
+            local: Default::default(),
             holes: Default::default(),
         };
     }
@@ -1138,6 +1139,7 @@ impl Vb {
             } else {
                 0.0
             },
+            local: Default::default(),
             holes: Default::default(),
         }
     }

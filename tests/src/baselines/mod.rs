@@ -48,6 +48,8 @@ pub enum Method {
     OursDetail,
     /// Ours with the low rank's completion of the holes instead of the hole fill.
     OursLowRankFill,
+    /// Ours without the local detail of the residual.
+    OursNoLocal,
     /// Ours with one noise precision per coordinate, not per across-track bin.
     OursPooledNoise,
     /// Ours with the Gamma prior of each outlier precision, not the spike and slab.
@@ -66,10 +68,11 @@ pub enum Method {
 
 impl Method {
     /// Every method, ours first.
-    pub const ALL: [Method; 10] = [
+    pub const ALL: [Method; 11] = [
         Self::Ours,
         Self::OursDetail,
         Self::OursLowRankFill,
+        Self::OursNoLocal,
         Self::OursPooledNoise,
         Self::OursGammaPrior,
         Self::OursNonRobust,
@@ -85,6 +88,7 @@ impl Method {
             Self::Ours => "ours",
             Self::OursDetail => "ours-detail",
             Self::OursLowRankFill => "ours-low-rank-fill",
+            Self::OursNoLocal => "ours-no-local",
             Self::OursPooledNoise => "ours-pooled-noise",
             Self::OursGammaPrior => "ours-gamma-prior",
             Self::OursNonRobust => "ours-no-S",
@@ -102,6 +106,7 @@ impl Method {
             Self::Ours
                 | Self::OursDetail
                 | Self::OursLowRankFill
+                | Self::OursNoLocal
                 | Self::OursPooledNoise
                 | Self::OursGammaPrior
                 | Self::OursNonRobust
@@ -129,6 +134,7 @@ impl Method {
             Self::Ours => ours::Variant::Default,
             Self::OursDetail => ours::Variant::Detail,
             Self::OursLowRankFill => ours::Variant::LowRankFill,
+            Self::OursNoLocal => ours::Variant::NoLocal,
             Self::OursPooledNoise => ours::Variant::PooledNoise,
             Self::OursGammaPrior => ours::Variant::GammaPrior,
             Self::OursNonRobust => ours::Variant::NonRobust,

@@ -1,6 +1,7 @@
 //! Ours, through the same entry point the service uses (`service::block::clean_block`), with the
 //! service's defaults; the same with the local detail term (issue 8); with the low rank's
-//! completion of the holes instead of the hole fill; with one noise precision
+//! completion of the holes instead of the hole fill; without the local detail of the
+//! residual; with one noise precision
 //! per coordinate instead of per bin; with the Gamma outlier prior instead of the spike and
 //! slab; and the same with the sparse term switched off (BCPF).
 //!
@@ -21,6 +22,9 @@ pub enum Variant {
     /// The defaults with the low rank's completion of the holes (`CleanParams::fill_holes`
     /// off).
     LowRankFill,
+    /// The defaults without the local detail of the residual (`CleanParams::local_detail`
+    /// off).
+    NoLocal,
     /// The defaults with one noise precision per coordinate (DESIGN.md section 4 as written)
     /// instead of per coordinate and across-track bin.
     PooledNoise,
@@ -49,6 +53,7 @@ pub fn params(variant: Variant) -> BlockParams {
                 defaults.detail
             },
             fill_holes: variant != Variant::LowRankFill && defaults.fill_holes,
+            local_detail: variant != Variant::NoLocal && defaults.local_detail,
             ..defaults
         },
         ..Default::default()

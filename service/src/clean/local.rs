@@ -1,0 +1,335 @@
+//! The local scale of z by empirical Bayes (issue 8): the detail the low rank leaves in the
+//! residual, recovered by a Wiener smoother whose prior is read off the residual's variogram.
+//!
+//! After the factorisation, the residual `r = y_z − ⟨x_z⟩ − ⟨s_z⟩` of the observed cells that
+//! are not outliers is noise plus whatever of the seafloor the low rank does not represent.
+//! The two differ in space: the noise is white, the detail is correlated from cell to cell.
+//! The residual's variogram `γ(h) = ½ E[(r_u − r_{u+h})²]` at lags 1 and 2 along each
+//! direction gives the noise (the nugget, `2γ(1) − γ(2)`, the linear extrapolation to lag 0;
+//! the smaller of the two directions' estimates) and the detail's own neighbour differences
+//! (`2(γ(1) − nugget)` per direction). Those set the prior of a detail field `d`, a first-order
+//! Gaussian Markov random field with precision `κ_dir` per direction for which the expected
+//! squared neighbour difference is the measured one (`κ = 1 / (2 δ)`, the effective resistance
+//! of a lattice edge), and its noise precision per bin (the bin's residual variance times the
+//! pooled noise fraction). The posterior mean solves `(T + κ_a L_a + κ_c L_c) d = T r` (T the
+//! noise precisions on the used cells), by Jacobi-preconditioned CG; the output on every
+//! observed cell is `⟨x_z⟩ + d`, and its variance gains `1 / A_jj`, the conditional variance
+//! of `d` there (a lower estimate of its marginal).
+//!
+//! On a residual that is white (a smooth seafloor the low rank represents) the nugget is the
+//! whole variance, the detail's share is nil and so is `d`; no parameter is tuned. The cells
+//! without a sounding are left to `fill`, which reads the corrected surface around them.
+//!
+//! Pure: no IPC, threads, clocks or I/O.
+
+/// What the local scale did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LocalDetail {
+    /// The detail's share of the residual variance, 0..1 (0: no detail, nothing changed).
+    pub share: f64,
+    /// The noise variance read off the variogram (the nugget), input unit².
+    pub nugget: f64,
+    /// The RMS of the detail added to the observed cells, input unit.
+    pub rms: f64,
+    /// CG iterations of the solve.
+    pub cg_iters: usize,
+}
+
+/// Relative residual at which the CG solve stops.
+const CG_TOL: f64 = 1e-6;
+/// CG iteration cap.
+const CG_MAX_ITERS: usize = 500;
+
+/// Adds the local detail to `z` (the `m x i` low-rank z, row-major) on the observed cells and
+/// its variance to `var` (see the module docs). `r` is the residual `y − ⟨x⟩ − ⟨s⟩` of every
+/// cell, read only where `used` (observed, not an outlier); `observed` are the cells that
+/// receive the detail (all observed cells, outliers included: their replacement is the low
+/// rank plus the detail around them).
+pub(crate) fn add_detail(
+    z: &mut [f64],
+    var: &mut [f64],
+    r: &[f64],
+    used: &[bool],
+    observed: &[bool],
+    m: usize,
+    i: usize,
+) -> LocalDetail {
+    let n = m * i;
+    assert!(z.len() == n && var.len() == n && r.len() == n && used.len() == n);
+    let mut report = LocalDetail::default();
+    // Variogram at lags 1 and 2 along (step i) and across (step 1) track.
+    let gamma = |step: usize, lag: usize| -> Option<f64> {
+        let (mut ss, mut cnt) = (0.0, 0usize);
+        for k in 0..n {
+            let q = k + step * lag;
+            let same_row = step == i || (k % i) + lag < i;
+            if q < n && same_row && used[k] && used[q] {
+                ss += (r[k] - r[q]).powi(2);
+                cnt += 1;
+            }
+        }
+        (cnt >= 16).then(|| 0.5 * ss / cnt as f64)
+    };
+    let var_r = {
+        let (mut ss, mut cnt) = (0.0, 0usize);
+        for k in (0..n).filter(|&k| used[k]) {
+            ss += r[k] * r[k];
+            cnt += 1;
+        }
+        if cnt < 16 {
+            return report;
+        }
+        ss / cnt as f64
+    };
+    let dirs = [i, 1];
+    let g: Vec<Option<(f64, f64)>> = dirs
+        .iter()
+        .map(|&step| Some((gamma(step, 1)?, gamma(step, 2)?)))
+        .collect();
+    let nugget = g
+        .iter()
+        .flatten()
+        .map(|&(g1, g2)| (2.0 * g1 - g2).clamp(0.0, g1))
+        .fold(f64::INFINITY, f64::min);
+    if !nugget.is_finite() || var_r <= 0.0 {
+        return report;
+    }
+    let share = (1.0 - nugget / var_r).clamp(0.0, 1.0);
+    report.nugget = nugget;
+    report.share = share;
+    if share <= 0.0 || nugget <= 0.0 {
+        return report;
+    }
+    // κ per direction from the detail's own neighbour differences; a direction without a
+    // measurable one is tied as tightly as the other.
+    let delta: Vec<Option<f64>> = g
+        .iter()
+        .map(|v| v.map(|(g1, _)| 2.0 * (g1 - nugget)).filter(|&d| d > 0.0))
+        .collect();
+    let fallback = delta
+        .iter()
+        .flatten()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    if !fallback.is_finite() {
+        return report;
+    }
+    let kappa = [0, 1].map(|d| 1.0 / (2.0 * delta[d].unwrap_or(fallback)));
+    // Noise precision per bin: the bin's residual variance times the noise fraction.
+    let mut bin_var = vec![(0.0, 0usize); i];
+    for k in (0..n).filter(|&k| used[k]) {
+        bin_var[k % i].0 += r[k] * r[k];
+        bin_var[k % i].1 += 1;
+    }
+    let tau_bin: Vec<f64> = bin_var
+        .iter()
+        .map(|&(ss, c)| {
+            let v = if c >= 8 { ss / c as f64 } else { var_r };
+            1.0 / ((1.0 - share) * v).max(nugget * 1e-3)
+        })
+        .collect();
+    let t: Vec<f64> = (0..n)
+        .map(|k| if used[k] { tau_bin[k % i] } else { 0.0 })
+        .collect();
+    let op = Op { m, i, t: &t, kappa };
+    let diag: Vec<f64> = (0..n).map(|k| op.diag(k)).collect();
+    let b: Vec<f64> = (0..n)
+        .map(|k| t[k] * if used[k] { r[k] } else { 0.0 })
+        .collect();
+    let mut d = vec![0.0; n];
+    report.cg_iters = pcg(&op, &diag, &b, &mut d);
+    let mut ss = 0.0;
+    let mut cnt = 0usize;
+    for k in (0..n).filter(|&k| observed[k]) {
+        z[k] += d[k];
+        var[k] += 1.0 / diag[k];
+        ss += d[k] * d[k];
+        cnt += 1;
+    }
+    report.rms = if cnt > 0 {
+        (ss / cnt as f64).sqrt()
+    } else {
+        0.0
+    };
+    report
+}
+
+/// `A = T + κ_a L_a + κ_c L_c + ε I` on the grid, matrix-free.
+struct Op<'a> {
+    m: usize,
+    i: usize,
+    t: &'a [f64],
+    kappa: [f64; 2],
+}
+
+impl Op<'_> {
+    /// A tiny ridge (relative to the prior) so that a component of cells with no used cell
+    /// is still definite.
+    fn ridge(&self) -> f64 {
+        1e-9 * (self.kappa[0] + self.kappa[1])
+    }
+
+    fn diag(&self, k: usize) -> f64 {
+        let (p, b) = (k / self.i, k % self.i);
+        let deg_a = f64::from(u8::from(p > 0) + u8::from(p + 1 < self.m));
+        let deg_c = f64::from(u8::from(b > 0) + u8::from(b + 1 < self.i));
+        self.t[k] + self.kappa[0] * deg_a + self.kappa[1] * deg_c + self.ridge()
+    }
+
+    fn apply(&self, x: &[f64], out: &mut [f64]) {
+        let (m, i) = (self.m, self.i);
+        let ridge = self.ridge();
+        for p in 0..m {
+            for b in 0..i {
+                let k = p * i + b;
+                let mut v = (self.t[k] + ridge) * x[k];
+                if p > 0 {
+                    v += self.kappa[0] * (x[k] - x[k - i]);
+                }
+                if p + 1 < m {
+                    v += self.kappa[0] * (x[k] - x[k + i]);
+                }
+                if b > 0 {
+                    v += self.kappa[1] * (x[k] - x[k - 1]);
+                }
+                if b + 1 < i {
+                    v += self.kappa[1] * (x[k] - x[k + 1]);
+                }
+                out[k] = v;
+            }
+        }
+    }
+}
+
+/// Jacobi-preconditioned conjugate gradients from `x`; returns the iterations run.
+fn pcg(op: &Op<'_>, diag: &[f64], b: &[f64], x: &mut [f64]) -> usize {
+    let n = b.len();
+    let mut r = vec![0.0; n];
+    let mut ap = vec![0.0; n];
+    op.apply(x, &mut ap);
+    for k in 0..n {
+        r[k] = b[k] - ap[k];
+    }
+    let b_norm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if b_norm == 0.0 {
+        return 0;
+    }
+    let mut zv: Vec<f64> = r.iter().zip(diag).map(|(r, d)| r / d).collect();
+    let mut p = zv.clone();
+    let mut rz: f64 = r.iter().zip(&zv).map(|(a, b)| a * b).sum();
+    for it in 0..CG_MAX_ITERS {
+        op.apply(&p, &mut ap);
+        let pap: f64 = p.iter().zip(&ap).map(|(a, b)| a * b).sum();
+        if pap <= 0.0 || !pap.is_finite() {
+            return it;
+        }
+        let alpha = rz / pap;
+        for k in 0..n {
+            x[k] += alpha * p[k];
+            r[k] -= alpha * ap[k];
+        }
+        let r_norm = r.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if r_norm <= CG_TOL * b_norm {
+            return it + 1;
+        }
+        for k in 0..n {
+            zv[k] = r[k] / diag[k];
+        }
+        let rz_new: f64 = r.iter().zip(&zv).map(|(a, b)| a * b).sum();
+        let beta = rz_new / rz;
+        rz = rz_new;
+        for k in 0..n {
+            p[k] = zv[k] + beta * p[k];
+        }
+    }
+    CG_MAX_ITERS
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{SeedableRng, rngs::StdRng};
+    use rand_distr::{Distribution, Normal};
+
+    const M: usize = 64;
+    const I: usize = 80;
+
+    /// White noise of `sigma`, seeded.
+    fn noise(seed: u64, sigma: f64) -> Vec<f64> {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let normal = Normal::new(0.0, sigma).unwrap();
+        (0..M * I).map(|_| normal.sample(&mut rng)).collect()
+    }
+
+    /// A smooth detail of about 0.06 RMS, wavelengths of 12-25 cells.
+    fn detail() -> Vec<f64> {
+        (0..M * I)
+            .map(|k| {
+                let (p, b) = ((k / I) as f64, (k % I) as f64);
+                0.1 * (p / 4.0).sin() * (b / 3.0).cos() + 0.05 * ((p + 2.0 * b) / 4.0).sin()
+            })
+            .collect()
+    }
+
+    fn rms(v: impl Iterator<Item = f64>) -> f64 {
+        let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x * x, n + 1));
+        (s / n as f64).sqrt()
+    }
+
+    #[test]
+    fn a_white_residual_gives_no_detail() {
+        for seed in 0..4 {
+            let r = noise(seed, 0.05);
+            let (mut z, mut var) = (vec![0.0; M * I], vec![0.0; M * I]);
+            let all = vec![true; M * I];
+            let rep = add_detail(&mut z, &mut var, &r, &all, &all, M, I);
+            // The nugget is the smaller of two noisy estimates, so a little share remains;
+            // what it adds stays far below the noise.
+            assert!(rep.share < 0.1, "seed {seed}: {rep:?}");
+            assert!(rms(z.iter().copied()) < 0.01, "seed {seed}: {rep:?}");
+        }
+    }
+
+    #[test]
+    fn a_correlated_detail_under_noise_is_recovered() {
+        let truth = detail();
+        for seed in 0..4 {
+            let e = noise(seed, 0.05);
+            let r: Vec<f64> = truth.iter().zip(&e).map(|(d, e)| d + e).collect();
+            // 15 % of the cells unused (holes, outliers), observed or not.
+            let used: Vec<bool> = (0..M * I).map(|k| (k * 7919) % 100 >= 15).collect();
+            let (mut z, mut var) = (vec![0.0; M * I], vec![0.0; M * I]);
+            let all = vec![true; M * I];
+            let rep = add_detail(&mut z, &mut var, &r, &used, &all, M, I);
+            let err = rms((0..M * I).map(|k| z[k] - truth[k]));
+            eprintln!("seed {seed}: {rep:?}, error {err:.4} against noise 0.05");
+            assert!(err < 0.025, "seed {seed}: error {err}, {rep:?}");
+            assert!(
+                (rep.nugget / 0.0025 - 1.0).abs() < 0.25,
+                "seed {seed}: {rep:?}"
+            );
+            assert!(var.iter().all(|&v| v > 0.0 && v < 0.0025));
+        }
+    }
+
+    #[test]
+    fn unused_cells_never_influence_and_unobserved_cells_are_left() {
+        let truth = detail();
+        let e = noise(9, 0.05);
+        let used: Vec<bool> = (0..M * I).map(|k| (k * 31) % 10 != 0).collect();
+        let observed: Vec<bool> = (0..M * I).map(|k| (k * 31) % 20 != 0).collect();
+        let run = |junk: f64| {
+            let r: Vec<f64> = (0..M * I)
+                .map(|k| if used[k] { truth[k] + e[k] } else { junk })
+                .collect();
+            let (mut z, mut var) = (vec![1.0; M * I], vec![0.5; M * I]);
+            add_detail(&mut z, &mut var, &r, &used, &observed, M, I);
+            (z, var)
+        };
+        let (a, b) = (run(0.0), run(1e6));
+        assert_eq!(a, b);
+        for k in (0..M * I).filter(|&k| !observed[k]) {
+            assert_eq!((a.0[k], a.1[k]), (1.0, 0.5), "cell {k}");
+        }
+    }
+}

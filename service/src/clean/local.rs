@@ -35,8 +35,9 @@ pub struct LocalDetail {
     pub cg_iters: usize,
 }
 
-/// Relative residual at which the CG solve stops.
-const CG_TOL: f64 = 1e-6;
+/// Relative residual at which the CG solve stops: the detail is needed to a small fraction
+/// of itself, and each CG iteration costs a pass over the block.
+const CG_TOL: f64 = 1e-4;
 /// CG iteration cap.
 const CG_MAX_ITERS: usize = 500;
 
@@ -132,7 +133,7 @@ pub(crate) fn add_detail(
         .map(|k| if used[k] { tau_bin[k % i] } else { 0.0 })
         .collect();
     let op = Op { m, i, t: &t, kappa };
-    let diag: Vec<f64> = (0..n).map(|k| op.diag(k)).collect();
+    let diag = op.diagonal();
     let b: Vec<f64> = (0..n)
         .map(|k| t[k] * if used[k] { r[k] } else { 0.0 })
         .collect();
@@ -154,7 +155,8 @@ pub(crate) fn add_detail(
     report
 }
 
-/// `A = T + κ_a L_a + κ_c L_c + ε I` on the grid, matrix-free.
+/// `A = T + κ_a L_a + κ_c L_c + ε I` on the grid, matrix-free: its diagonal, and the
+/// off-diagonal `−κ` to each 4-neighbour.
 struct Op<'a> {
     m: usize,
     i: usize,
@@ -163,39 +165,41 @@ struct Op<'a> {
 }
 
 impl Op<'_> {
-    /// A tiny ridge (relative to the prior) so that a component of cells with no used cell
-    /// is still definite.
-    fn ridge(&self) -> f64 {
-        1e-9 * (self.kappa[0] + self.kappa[1])
+    /// The diagonal `t + κ_a deg_a + κ_c deg_c + ε`, with a tiny ridge (relative to the
+    /// prior) so that a component of cells with no used cell is still definite.
+    fn diagonal(&self) -> Vec<f64> {
+        let ridge = 1e-9 * (self.kappa[0] + self.kappa[1]);
+        (0..self.m * self.i)
+            .map(|k| {
+                let (p, b) = (k / self.i, k % self.i);
+                let deg_a = f64::from(u8::from(p > 0) + u8::from(p + 1 < self.m));
+                let deg_c = f64::from(u8::from(b > 0) + u8::from(b + 1 < self.i));
+                self.t[k] + self.kappa[0] * deg_a + self.kappa[1] * deg_c + ridge
+            })
+            .collect()
     }
 
-    fn diag(&self, k: usize) -> f64 {
-        let (p, b) = (k / self.i, k % self.i);
-        let deg_a = f64::from(u8::from(p > 0) + u8::from(p + 1 < self.m));
-        let deg_c = f64::from(u8::from(b > 0) + u8::from(b + 1 < self.i));
-        self.t[k] + self.kappa[0] * deg_a + self.kappa[1] * deg_c + self.ridge()
-    }
-
-    fn apply(&self, x: &[f64], out: &mut [f64]) {
-        let (m, i) = (self.m, self.i);
-        let ridge = self.ridge();
-        for p in 0..m {
-            for b in 0..i {
-                let k = p * i + b;
-                let mut v = (self.t[k] + ridge) * x[k];
-                if p > 0 {
-                    v += self.kappa[0] * (x[k] - x[k - i]);
-                }
-                if p + 1 < m {
-                    v += self.kappa[0] * (x[k] - x[k + i]);
-                }
-                if b > 0 {
-                    v += self.kappa[1] * (x[k] - x[k - 1]);
-                }
-                if b + 1 < i {
-                    v += self.kappa[1] * (x[k] - x[k + 1]);
-                }
-                out[k] = v;
+    /// `out = A x`, given `A`'s diagonal: a few passes over shifted slices.
+    fn apply(&self, diag: &[f64], x: &[f64], out: &mut [f64]) {
+        let (n, i) = (x.len(), self.i);
+        let [ka, kc] = self.kappa;
+        for ((o, d), v) in out.iter_mut().zip(diag).zip(x) {
+            *o = d * v;
+        }
+        // Along track: the previous and the next ping.
+        for (o, v) in out[i..].iter_mut().zip(&x[..n - i]) {
+            *o -= ka * v;
+        }
+        for (o, v) in out[..n - i].iter_mut().zip(&x[i..]) {
+            *o -= ka * v;
+        }
+        // Across track, within each ping.
+        for (o, v) in out.chunks_exact_mut(i).zip(x.chunks_exact(i)) {
+            for (a, b) in o[1..].iter_mut().zip(&v[..i - 1]) {
+                *a -= kc * b;
+            }
+            for (a, b) in o[..i - 1].iter_mut().zip(&v[1..]) {
+                *a -= kc * b;
             }
         }
     }
@@ -206,7 +210,7 @@ fn pcg(op: &Op<'_>, diag: &[f64], b: &[f64], x: &mut [f64]) -> usize {
     let n = b.len();
     let mut r = vec![0.0; n];
     let mut ap = vec![0.0; n];
-    op.apply(x, &mut ap);
+    op.apply(diag, x, &mut ap);
     for k in 0..n {
         r[k] = b[k] - ap[k];
     }
@@ -218,7 +222,7 @@ fn pcg(op: &Op<'_>, diag: &[f64], b: &[f64], x: &mut [f64]) -> usize {
     let mut p = zv.clone();
     let mut rz: f64 = r.iter().zip(&zv).map(|(a, b)| a * b).sum();
     for it in 0..CG_MAX_ITERS {
-        op.apply(&p, &mut ap);
+        op.apply(diag, &p, &mut ap);
         let pap: f64 = p.iter().zip(&ap).map(|(a, b)| a * b).sum();
         if pap <= 0.0 || !pap.is_finite() {
             return it;

@@ -969,7 +969,7 @@ mod tests {
     /// Issue 8: on rough terrain with all faults the detail field must not follow the schools
     /// and objects the sparse term should take, whether it starts at once or at
     /// `detail_start_iter`: the fit with it is no worse than without. Seeds 0-2 of the quick
-    /// evaluation's scene, summed: 0.909 m from iteration 10, 0.912 m from 0, 0.919 m
+    /// evaluation's scene, summed: 0.909 m from iteration 10, 0.912 m from 0, 0.922 m
     /// without (with the hole fill and the local detail; 0.918 / 0.926 / 0.979 m before
     /// them). (From the start of `d457330`, before the coarse suspect pass, the field
     /// started at once did follow them: 1.60 m, against 1.35 m from iteration 10.)
@@ -1030,8 +1030,8 @@ mod tests {
     /// (`CleanParams::fill_holes`) weighs it against the cleaned surface around the hole. Over
     /// seeds 0-2 of the quick scenes at 22 % missing, the missing cells' z RMSE (summed) must
     /// beat both the low rank's fill and the bilateral filter's, on rough and on smooth
-    /// terrain. (Not seed by seed: on rough seed 0 the bilateral filter's holes are 0.211 m
-    /// against ours 0.214 m.)
+    /// terrain. Summed, since one seed alone can go either way (rough seed 0, before the local
+    /// detail: the bilateral filter's holes 0.211 m against ours 0.214 m).
     #[test]
     fn holes_are_filled_from_the_surface_around_them() {
         for name in ["rough-missing-22", "missing-22"] {

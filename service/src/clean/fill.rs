@@ -14,14 +14,17 @@
 //! The field: the surface `z` has the prior `p(z) ∝ exp(−κ/2 Σ_edges w_e (z_u − z_v)²)` over
 //! the grid's 4-neighbour edges, with `w_e = 1 / h_e²` for the along- or across-track cell
 //! spacing `h_e` (the discrete Laplacian in metres, so that a plane is harmonic whatever the
-//! cell's aspect). Conditioned on the cleaned cells (`known`), the cells of each hole are
+//! cell's aspect, away from the grid's border: there a cell has fewer edges, the field has no
+//! flux across the border, and a hole that touches it is filled towards a constant
+//! continuation of its known side, not the plane's; the low rank's estimate, weighed in
+//! below, carries the trend there). Conditioned on the cleaned cells (`known`), the cells of each hole are
 //! Gaussian with precision `κ L_hh` (the weighted Laplacian restricted to the hole, positive
 //! definite since every hole borders a known cell): the mean is the harmonic interpolation of
 //! the surrounding values, independent of `κ`; the variance is `diag(L_hh⁻¹) / κ`, plus the
 //! surrounding cells' own posterior variance carried in by the same interpolation (an upper
 //! bound of what their average carries). `κ` is the maximum-likelihood precision of the known
-//! cells' edge differences; those include the terrain's slope, so `κ` errs low and the
-//! variance high.
+//! cells' edge differences (`edge_precision`); those include the terrain's slope, so `κ` errs
+//! low and the variance high on a slope.
 //!
 //! The two estimates of a hole cell, the low rank's `N(⟨x⟩, Var x)` and the field's, are
 //! multiplied as if independent (each weighed by the other's variance): where the low rank
@@ -37,7 +40,7 @@
 //! Pure: no IPC, threads, clocks or I/O.
 
 /// The largest `n b²` of a hole solved here (about 0.1 s): a 27 x 27 hole is 0.5e6, the
-/// nadir gap of a 256-ping block 12 bins wide 4e4; a square hole of 150 x 150 cells passes it.
+/// nadir gap of a 256-ping block 12 bins wide 4.4e5; a square hole of 95 x 95 cells is at it.
 const MAX_HOLE_WORK: usize = 80_000_000;
 
 /// What the hole fill did.
@@ -109,11 +112,12 @@ pub(crate) fn fill(
 fn fuse(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
     let usable = |e: (f64, f64)| e.0.is_finite() && e.1.is_finite() && e.1 >= 0.0;
     match (usable(a), usable(b)) {
-        (true, true) if a.1 + b.1 > 0.0 => (
+        (true, true) if a.1 == 0.0 => a,
+        (true, true) if b.1 == 0.0 => b,
+        (true, true) => (
             (a.0 * b.1 + b.0 * a.1) / (a.1 + b.1),
             a.1 * b.1 / (a.1 + b.1),
         ),
-        (true, true) => (0.5 * (a.0 + b.0), 0.0),
         (true, false) => a,
         (false, _) => b,
     }
@@ -144,8 +148,11 @@ impl Grid {
     }
 }
 
-/// Maximum-likelihood `κ` of independent weighted edge differences between known cells:
-/// `n_edges / Σ w_e (z_u − z_v)²`, floored so that a flat surface gives a finite value.
+/// Maximum-likelihood `κ` of the prior from the weighted edge differences between known
+/// cells: under `exp(−κ/2 Σ w_e d_e²)` on a grid the expected `κ Σ w_e d_e²` is the number of
+/// cells less one (Foster's theorem: the effective resistances of a graph's edges sum to that),
+/// about half the number of edges on a 2-D grid; so `κ = n_edges / (2 Σ w_e d_e²)`. A flat
+/// surface, or no edge, gives a weak prior instead.
 fn edge_precision(z: &[f64], known: &[bool], grid: Grid) -> f64 {
     let (mut n, mut ss) = (0usize, 0.0f64);
     for k in 0..z.len() {
@@ -171,7 +178,7 @@ fn edge_precision(z: &[f64], known: &[bool], grid: Grid) -> f64 {
         let w_max = grid.w[0].max(grid.w[1]).max(f64::MIN_POSITIVE);
         return 1.0 / (w_max * scale.max(1.0).powi(2));
     }
-    n as f64 / ss
+    n as f64 / (2.0 * ss)
 }
 
 /// Buffers of one hole's solve, reused from hole to hole.
@@ -553,6 +560,56 @@ mod tests {
         for k in (0..m * i).filter(|&k| !known[k]) {
             assert!((var1[k] - before[k] - 1.0).abs() < 1e-9, "cell {k}");
         }
+    }
+
+    #[test]
+    fn a_hole_on_the_border_is_filled_and_grows_uncertain_towards_it() {
+        let (m, i) = (12, 20);
+        let mut known = vec![true; m * i];
+        // The outer 6 bins of pings 3-8: a dropout at the swath's edge.
+        for p in 3..9 {
+            for b in 14..20 {
+                known[p * i + b] = false;
+            }
+        }
+        let mut z: Vec<f64> = (0..m * i).map(|k| 0.1 * (k % i) as f64).collect();
+        let mut var = unknown_infinite(&known);
+        let r = fill(&mut z, &mut var, &known, m, i, [1.0, 1.0]);
+        assert_eq!((r.holes, r.cells, r.skipped), (1, 36, 0));
+        let v = |b: usize| var[5 * i + b];
+        assert!(
+            v(14) < v(16) && v(16) < v(19),
+            "{} {} {}",
+            v(14),
+            v(16),
+            v(19)
+        );
+        for k in 0..m * i {
+            assert!(z[k].is_finite() && var[k].is_finite());
+            if known[k] {
+                assert_eq!((z[k], var[k]), (0.1 * (k % i) as f64, 0.0));
+            } else {
+                // Between the known values around it (a maximum principle).
+                assert!(z[k] >= 0.0 && z[k] <= 1.9, "cell {k}: {}", z[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn a_hole_too_large_to_solve_keeps_the_low_rank() {
+        let (m, i) = (100, 100);
+        let mut known = vec![true; m * i];
+        for p in 2..98 {
+            for b in 2..98 {
+                known[p * i + b] = false;
+            }
+        }
+        let z0: Vec<f64> = (0..m * i).map(|k| k as f64).collect();
+        let (mut z, mut var) = (z0.clone(), vec![0.25; m * i]);
+        let r = fill(&mut z, &mut var, &known, m, i, [1.0, 1.0]);
+        assert_eq!((r.holes, r.cells, r.skipped), (1, 0, 1));
+        assert_eq!(z, z0);
+        assert!(var.iter().all(|&v| v == 0.25));
     }
 
     #[test]

@@ -9,15 +9,18 @@
 //! the smaller of the two directions' estimates) and the detail's own neighbour differences
 //! (`2(γ(1) − nugget)` per direction). Those set the prior of a detail field `d`, a first-order
 //! Gaussian Markov random field with precision `κ_dir` per direction for which the expected
-//! squared neighbour difference is the measured one (`κ = 1 / (2 δ)`, the effective resistance
-//! of a lattice edge), and its noise precision per bin (the bin's residual variance times the
+//! squared neighbour difference is the measured one (`κ = 1 / (2 δ)`, from the effective
+//! resistance ½ of an edge of the infinite isotropic lattice; with unequal directions the
+//! relation is approximate and shrinks the anisotropy), and its noise precision per bin (the bin's residual variance times the
 //! pooled noise fraction). The posterior mean solves `(T + κ_a L_a + κ_c L_c) d = T r` (T the
 //! noise precisions on the used cells), by Jacobi-preconditioned CG; the output on every
 //! observed cell is `⟨x_z⟩ + d`, and its variance gains `1 / A_jj`, the conditional variance
 //! of `d` there (a lower estimate of its marginal).
 //!
-//! On a residual that is white (a smooth seafloor the low rank represents) the nugget is the
-//! whole variance, the detail's share is nil and so is `d`; no parameter is tuned. The cells
+//! On a residual that is white (a smooth seafloor the low rank represents) the nugget is about
+//! the whole variance and `d` is far below the noise: the nugget is the smaller of two noisy
+//! estimates, so a little share remains (the unit test: under 0.2 noise sigmas added on white
+//! noise; the reference scene moves from 0.0186 to 0.0188 m). No parameter is tuned. The cells
 //! without a sounding are left to `fill`, which reads the corrected surface around them.
 //!
 //! Pure: no IPC, threads, clocks or I/O.
@@ -35,6 +38,9 @@ pub struct LocalDetail {
     pub cg_iters: usize,
 }
 
+/// The noise variance taken, as a fraction of the residual's, when the variogram measures
+/// none in any direction.
+const NUGGET_FLOOR: f64 = 1e-3;
 /// Relative residual at which the CG solve stops: the detail is needed to a small fraction
 /// of itself, and each CG iteration costs a pass over the block.
 const CG_TOL: f64 = 1e-4;
@@ -56,7 +62,8 @@ pub(crate) fn add_detail(
     i: usize,
 ) -> LocalDetail {
     let n = m * i;
-    assert!(z.len() == n && var.len() == n && r.len() == n && used.len() == n);
+    assert!(z.len() == n && var.len() == n && r.len() == n);
+    assert!(used.len() == n && observed.len() == n);
     let mut report = LocalDetail::default();
     // Variogram at lags 1 and 2 along (step i) and across (step 1) track.
     let gamma = |step: usize, lag: usize| -> Option<f64> {
@@ -87,18 +94,34 @@ pub(crate) fn add_detail(
         .iter()
         .map(|&step| Some((gamma(step, 1)?, gamma(step, 2)?)))
         .collect();
+    if !var_r.is_finite() || var_r <= 0.0 {
+        return report;
+    }
+    // Each direction's estimate, if it is one: an extrapolation at or below 0 (a detail so
+    // smooth against the noise that the variogram bends up between lags 1 and 2) measures
+    // no noise there. With no estimate left the noise is taken as nil but for a floor, so
+    // the detail is the residual.
     let nugget = g
         .iter()
         .flatten()
-        .map(|&(g1, g2)| (2.0 * g1 - g2).clamp(0.0, g1))
+        .map(|&(g1, g2)| (2.0 * g1 - g2).min(g1))
+        .filter(|e| e.is_finite() && *e > 0.0)
         .fold(f64::INFINITY, f64::min);
-    if !nugget.is_finite() || var_r <= 0.0 {
+    let nugget = if nugget.is_finite() {
+        nugget
+    } else if g
+        .iter()
+        .flatten()
+        .all(|&(g1, g2)| g1.is_finite() && g2.is_finite())
+    {
+        NUGGET_FLOOR * var_r
+    } else {
         return report;
-    }
+    };
     let share = (1.0 - nugget / var_r).clamp(0.0, 1.0);
     report.nugget = nugget;
     report.share = share;
-    if share <= 0.0 || nugget <= 0.0 {
+    if share <= 0.0 {
         return report;
     }
     // κ per direction from the detail's own neighbour differences; a direction without a
@@ -313,6 +336,36 @@ mod tests {
                 "seed {seed}: {rep:?}"
             );
             assert!(var.iter().all(|&v| v > 0.0 && v < 0.0025));
+        }
+    }
+
+    #[test]
+    fn a_detail_far_above_the_noise_is_the_residual() {
+        // Smooth at the grid's scale: the variogram bends up between lags 1 and 2 and measures
+        // no noise, so the floor is taken and the detail follows the residual.
+        let truth: Vec<f64> = (0..M * I)
+            .map(|k| 0.5 * ((k / I) as f64 / 10.0).sin() * ((k % I) as f64 / 10.0).cos())
+            .collect();
+        let e = noise(5, 1e-4);
+        let r: Vec<f64> = truth.iter().zip(&e).map(|(d, e)| d + e).collect();
+        let all = vec![true; M * I];
+        let (mut z, mut var) = (vec![0.0; M * I], vec![0.0; M * I]);
+        let rep = add_detail(&mut z, &mut var, &r, &all, &all, M, I);
+        let err = rms((0..M * I).map(|k| z[k] - truth[k]));
+        assert!(rep.share > 0.99, "{rep:?}");
+        assert!(err < 0.005, "error {err}, {rep:?}");
+    }
+
+    #[test]
+    fn a_non_finite_residual_changes_nothing() {
+        let mut r = noise(3, 0.05);
+        let all = vec![true; M * I];
+        for bad in [f64::NAN, f64::INFINITY] {
+            r[17] = bad;
+            let (mut z, mut var) = (vec![1.0; M * I], vec![0.5; M * I]);
+            let rep = add_detail(&mut z, &mut var, &r, &all, &all, M, I);
+            assert_eq!(rep, LocalDetail::default());
+            assert!(z.iter().all(|&v| v == 1.0) && var.iter().all(|&v| v == 0.5));
         }
     }
 

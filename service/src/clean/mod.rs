@@ -112,7 +112,7 @@ pub struct CleanParams {
     /// The local scale of z (issue 8): a detail field with a Gaussian Markov random field prior
     /// of this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank
     /// only. Off by default: in the quick evaluation (`swathclean-eval --quick`, row
-    /// `ours-detail`, with the hole fill) it beats every filter on rough terrain at 10-16 %
+    /// `ours-detail`, with the hole fill and the local detail) it beats every filter on rough terrain at 10-16 %
     /// missing (z RMSE 0.066 / 0.092 m against the bilateral filter's 0.095 / 0.119) and is
     /// close to the low rank with all faults together, but loses at 22 % missing (0.149
     /// against 0.137 m), at 5-36 times the time per block.
@@ -134,7 +134,7 @@ pub struct CleanParams {
     /// (`fill.rs`), instead of the low rank's extrapolation alone; `x` and `y` stay the low
     /// rank's. In the quick evaluation (`swathclean-eval --quick`, row `ours-low-rank-fill`
     /// is `false`) it lowers z RMSE on the missing cells at 10-22 % missing from 0.019-0.039
-    /// to 0.016-0.017 m on smooth terrain and from 0.26-0.48 to 0.20-0.22 m on rough terrain,
+    /// to 0.016-0.019 m on smooth terrain and from 0.26-0.48 to 0.20-0.22 m on rough terrain,
     /// where the low rank carried detail from the rest of the block into each hole.
     pub fill_holes: bool,
     /// Add to z the detail the low rank leaves in the residual, by a Wiener smoother whose
@@ -142,8 +142,8 @@ pub struct CleanParams {
     /// the residual's variogram (`local.rs`), before the hole fill. A residual that is white
     /// (terrain the low rank represents) gives no detail. In the quick evaluation (row
     /// `ours-no-local` is `false`) it lowers z RMSE on rough terrain at 10 / 16 / 22 %
-    /// missing from 0.109 / 0.118 / 0.130 to 0.079 / 0.097 / 0.112 m, below the bilateral
-    /// filter's 0.095 / 0.119 / 0.137, and leaves the smooth scenes within 0.0003 m.
+    /// missing from 0.110 / 0.119 / 0.132 to 0.081 / 0.099 / 0.115 m, below the bilateral
+    /// filter's 0.095 / 0.119 / 0.137, and leaves the smooth scenes within 0.0005 m.
     pub local_detail: bool,
 }
 
@@ -255,8 +255,10 @@ pub struct Factorization {
     pub holes: HoleFill,
 }
 
-/// Factorises `tensor` (see the module docs). `keep_going(iteration)` is asked before every
-/// iteration; returning `false` stops with `StopReason::Deadline`.
+/// Factorises `tensor` (see the module docs), then adds the local detail and fills the holes
+/// (`CleanParams::local_detail`, `CleanParams::fill_holes`). `keep_going(iteration)` is asked
+/// before every iteration; returning `false` stops with `StopReason::Deadline`, and the fit
+/// is returned as it is, without those two steps.
 ///
 /// Never panics for a consistent tensor of any shape and never returns a non-finite value for
 /// finite input; an inconsistent tensor (wrong lengths) is a caller bug and panics.
@@ -273,7 +275,9 @@ pub fn factorize(
     );
     assert!(tensor.mask.len() == m * i, "mask must have m * i entries");
     let mut f = vb::run(tensor, params, keep_going);
-    if params.local_detail && f.stop != StopReason::NoData {
+    // The steps after the iteration are skipped when the caller ran out of time.
+    let finished = matches!(f.stop, StopReason::Converged | StopReason::IterationCap);
+    if params.local_detail && finished {
         let n = m * i;
         let (y, x, s) = (&tensor.values[2 * n..], &f.x[2 * n..], &f.s[2 * n..]);
         let r: Vec<f64> = (0..n)
@@ -298,7 +302,7 @@ pub fn factorize(
             i,
         );
     }
-    if params.fill_holes && f.stop != StopReason::NoData {
+    if params.fill_holes && finished {
         let n = m * i;
         let (x, y) = tensor.values[..2 * n].split_at(n);
         let w = fill::edge_weights(x, y, tensor.mask, m, i);

@@ -66,17 +66,36 @@ pub(crate) fn add_detail(
     assert!(used.len() == n && observed.len() == n);
     let mut report = LocalDetail::default();
     // Variogram at lags 1 and 2 along (step i) and across (step 1) track.
-    let gamma = |step: usize, lag: usize| -> Option<f64> {
-        let (mut ss, mut cnt) = (0.0, 0usize);
-        for k in 0..n {
-            let q = k + step * lag;
-            let same_row = step == i || (k % i) + lag < i;
-            if q < n && same_row && used[k] && used[q] {
-                ss += (r[k] - r[q]).powi(2);
-                cnt += 1;
+    // Pairs of used cells in two aligned runs: the sum of squared differences and the count.
+    let pairs = |(x, ux): (&[f64], &[bool]), (y, uy): (&[f64], &[bool]), acc: &mut (f64, usize)| {
+        for ((a, &p), (b, &q)) in x.iter().zip(ux).zip(y.iter().zip(uy)) {
+            if p && q {
+                acc.0 += (a - b).powi(2);
+                acc.1 += 1;
             }
         }
-        (cnt >= 16).then(|| 0.5 * ss / cnt as f64)
+    };
+    let gamma = |dir: usize, lag: usize| -> Option<f64> {
+        let mut acc = (0.0, 0usize);
+        if dir == 0 {
+            let off = lag * i;
+            if off < n {
+                pairs(
+                    (&r[..n - off], &used[..n - off]),
+                    (&r[off..], &used[off..]),
+                    &mut acc,
+                );
+            }
+        } else if lag < i {
+            for (rr, uu) in r.chunks_exact(i).zip(used.chunks_exact(i)) {
+                pairs(
+                    (&rr[..i - lag], &uu[..i - lag]),
+                    (&rr[lag..], &uu[lag..]),
+                    &mut acc,
+                );
+            }
+        }
+        (acc.1 >= 16).then(|| 0.5 * acc.0 / acc.1 as f64)
     };
     let var_r = {
         let (mut ss, mut cnt) = (0.0, 0usize);
@@ -89,10 +108,10 @@ pub(crate) fn add_detail(
         }
         ss / cnt as f64
     };
-    let dirs = [i, 1];
-    let g: Vec<Option<(f64, f64)>> = dirs
+    // Along track (between pings), then across (between bins).
+    let g: Vec<Option<(f64, f64)>> = [0, 1]
         .iter()
-        .map(|&step| Some((gamma(step, 1)?, gamma(step, 2)?)))
+        .map(|&dir| Some((gamma(dir, 1)?, gamma(dir, 2)?)))
         .collect();
     if !var_r.is_finite() || var_r <= 0.0 {
         return report;

@@ -289,6 +289,42 @@ fn pcg(op: &Operator, b: &[f64], x: &mut [f64], tol: f64, w: &mut CgWork) -> usi
     CG_MAX_ITERS
 }
 
+/// The posterior mean of a first-order field (the `Gradient` prior) with a data precision
+/// `t` per cell: solves `(diag(t) + κ_a D_aᵀD_a + κ_c D_cᵀD_c + ε I) d = rhs` by the detail
+/// field's Jacobi-preconditioned CG, from `d = 0`, to a relative residual `tol`. Returns `d`,
+/// `diag(A)` (its inverse is each cell's conditional variance) and the CG iterations. The one
+/// solve of `local`.
+pub(super) fn gradient_field_mean(
+    m: usize,
+    i: usize,
+    t: Vec<f64>,
+    kappa: [f64; 2],
+    rhs: &[f64],
+    tol: f64,
+) -> (Vec<f64>, Vec<f64>, usize) {
+    let n = m * i;
+    let coefs = DetailPrior::Gradient.coefs();
+    let op = Operator {
+        m,
+        i,
+        o: t,
+        tau: 1.0,
+        kappa,
+        coefs,
+        diag_a: diff_diag(m, coefs),
+        diag_c: diff_diag(i, coefs),
+    };
+    let mut work = CgWork::new(n);
+    let mut diag = vec![0.0; n];
+    op.diagonal(&mut diag);
+    for (inv, &dv) in work.inv_diag.iter_mut().zip(&diag) {
+        *inv = 1.0 / dv;
+    }
+    let mut d = vec![0.0; n];
+    let iters = pcg(&op, rhs, &mut d, tol, &mut work);
+    (d, diag, iters)
+}
+
 /// The detail field's posterior `q(d)` and its precisions `κ`, kept across the iterations of
 /// the low-rank fit (every buffer allocated here, none in `update`).
 pub(super) struct DetailState {

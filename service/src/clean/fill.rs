@@ -77,22 +77,23 @@ pub(crate) fn fill(
     }
     let kappa = edge_precision(z, known, grid);
     report.kappa = kappa;
-    let mut label = vec![usize::MAX; m * i];
+    // Cells already in a hole (each hole is gathered whole, from its first cell).
+    let mut seen = vec![false; m * i];
     let mut stack = Vec::new();
     let mut cells = Vec::new();
     let mut work = Work::default();
     for start in 0..m * i {
-        if known[start] || label[start] != usize::MAX {
+        if known[start] || seen[start] {
             continue;
         }
         cells.clear();
-        label[start] = report.holes;
+        seen[start] = true;
         stack.push(start);
         while let Some(k) = stack.pop() {
             cells.push(k);
             for (q, _) in grid.neighbours(k) {
-                if !known[q] && label[q] == usize::MAX {
-                    label[q] = report.holes;
+                if !known[q] && !seen[q] {
+                    seen[q] = true;
                     stack.push(q);
                 }
             }

@@ -11,9 +11,10 @@
 //! Gaussian Markov random field with precision `κ_dir` per direction for which the expected
 //! squared neighbour difference is the measured one (`κ = 1 / (2 δ)`, from the effective
 //! resistance ½ of an edge of the infinite isotropic lattice; with unequal directions the
-//! relation is approximate and shrinks the anisotropy), and its noise precision per bin (the bin's residual variance times the
-//! pooled noise fraction). The posterior mean solves `(T + κ_a L_a + κ_c L_c) d = T r` (T the
-//! noise precisions on the used cells), by Jacobi-preconditioned CG; the output on every
+//! relation is approximate and shrinks the anisotropy), and its noise precision per bin (the
+//! bin's residual variance times the pooled noise fraction). The posterior mean solves
+//! `(T + κ_a L_a + κ_c L_c) d = T r` (T the noise precisions on the used cells) by the detail
+//! field's Jacobi-preconditioned CG (`detail::gradient_field_mean`); the output on every
 //! observed cell is `⟨x_z⟩ + d`, and its variance gains `1 / A_jj`, the conditional variance
 //! of `d` there (a lower estimate of its marginal).
 //!
@@ -24,6 +25,8 @@
 //! without a sounding are left to `fill`, which reads the corrected surface around them.
 //!
 //! Pure: no IPC, threads, clocks or I/O.
+
+use super::detail::gradient_field_mean;
 
 /// What the local scale did.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -44,8 +47,6 @@ const NUGGET_FLOOR: f64 = 1e-3;
 /// Relative residual at which the CG solve stops: the detail is needed to a small fraction
 /// of itself, and each CG iteration costs a pass over the block.
 const CG_TOL: f64 = 1e-4;
-/// CG iteration cap.
-const CG_MAX_ITERS: usize = 500;
 
 /// Adds the local detail to `z` (the `m x i` low-rank z, row-major) on the observed cells and
 /// its variance to `var` (see the module docs). `r` is the residual `y − ⟨x⟩ − ⟨s⟩` of every
@@ -174,13 +175,11 @@ pub(crate) fn add_detail(
     let t: Vec<f64> = (0..n)
         .map(|k| if used[k] { tau_bin[k % i] } else { 0.0 })
         .collect();
-    let op = Op { m, i, t: &t, kappa };
-    let diag = op.diagonal();
     let b: Vec<f64> = (0..n)
         .map(|k| t[k] * if used[k] { r[k] } else { 0.0 })
         .collect();
-    let mut d = vec![0.0; n];
-    report.cg_iters = pcg(&op, &diag, &b, &mut d);
+    let (d, diag, cg_iters) = gradient_field_mean(m, i, t, kappa, &b, CG_TOL);
+    report.cg_iters = cg_iters;
     let mut ss = 0.0;
     let mut cnt = 0usize;
     for k in (0..n).filter(|&k| observed[k]) {
@@ -195,100 +194,6 @@ pub(crate) fn add_detail(
         0.0
     };
     report
-}
-
-/// `A = T + κ_a L_a + κ_c L_c + ε I` on the grid, matrix-free: its diagonal, and the
-/// off-diagonal `−κ` to each 4-neighbour.
-struct Op<'a> {
-    m: usize,
-    i: usize,
-    t: &'a [f64],
-    kappa: [f64; 2],
-}
-
-impl Op<'_> {
-    /// The diagonal `t + κ_a deg_a + κ_c deg_c + ε`, with a tiny ridge (relative to the
-    /// prior) so that a component of cells with no used cell is still definite.
-    fn diagonal(&self) -> Vec<f64> {
-        let ridge = 1e-9 * (self.kappa[0] + self.kappa[1]);
-        (0..self.m * self.i)
-            .map(|k| {
-                let (p, b) = (k / self.i, k % self.i);
-                let deg_a = f64::from(u8::from(p > 0) + u8::from(p + 1 < self.m));
-                let deg_c = f64::from(u8::from(b > 0) + u8::from(b + 1 < self.i));
-                self.t[k] + self.kappa[0] * deg_a + self.kappa[1] * deg_c + ridge
-            })
-            .collect()
-    }
-
-    /// `out = A x`, given `A`'s diagonal: a few passes over shifted slices.
-    fn apply(&self, diag: &[f64], x: &[f64], out: &mut [f64]) {
-        let (n, i) = (x.len(), self.i);
-        let [ka, kc] = self.kappa;
-        for ((o, d), v) in out.iter_mut().zip(diag).zip(x) {
-            *o = d * v;
-        }
-        // Along track: the previous and the next ping.
-        for (o, v) in out[i..].iter_mut().zip(&x[..n - i]) {
-            *o -= ka * v;
-        }
-        for (o, v) in out[..n - i].iter_mut().zip(&x[i..]) {
-            *o -= ka * v;
-        }
-        // Across track, within each ping.
-        for (o, v) in out.chunks_exact_mut(i).zip(x.chunks_exact(i)) {
-            for (a, b) in o[1..].iter_mut().zip(&v[..i - 1]) {
-                *a -= kc * b;
-            }
-            for (a, b) in o[..i - 1].iter_mut().zip(&v[1..]) {
-                *a -= kc * b;
-            }
-        }
-    }
-}
-
-/// Jacobi-preconditioned conjugate gradients from `x`; returns the iterations run.
-fn pcg(op: &Op<'_>, diag: &[f64], b: &[f64], x: &mut [f64]) -> usize {
-    let n = b.len();
-    let mut r = vec![0.0; n];
-    let mut ap = vec![0.0; n];
-    op.apply(diag, x, &mut ap);
-    for k in 0..n {
-        r[k] = b[k] - ap[k];
-    }
-    let b_norm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
-    if b_norm == 0.0 {
-        return 0;
-    }
-    let mut zv: Vec<f64> = r.iter().zip(diag).map(|(r, d)| r / d).collect();
-    let mut p = zv.clone();
-    let mut rz: f64 = r.iter().zip(&zv).map(|(a, b)| a * b).sum();
-    for it in 0..CG_MAX_ITERS {
-        op.apply(diag, &p, &mut ap);
-        let pap: f64 = p.iter().zip(&ap).map(|(a, b)| a * b).sum();
-        if pap <= 0.0 || !pap.is_finite() {
-            return it;
-        }
-        let alpha = rz / pap;
-        for k in 0..n {
-            x[k] += alpha * p[k];
-            r[k] -= alpha * ap[k];
-        }
-        let r_norm = r.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if r_norm <= CG_TOL * b_norm {
-            return it + 1;
-        }
-        for k in 0..n {
-            zv[k] = r[k] / diag[k];
-        }
-        let rz_new: f64 = r.iter().zip(&zv).map(|(a, b)| a * b).sum();
-        let beta = rz_new / rz;
-        rz = rz_new;
-        for k in 0..n {
-            p[k] = zv[k] + beta * p[k];
-        }
-    }
-    CG_MAX_ITERS
 }
 
 #[cfg(test)]

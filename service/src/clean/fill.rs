@@ -5,11 +5,10 @@
 //! The low rank extrapolates into a hole: a cell's value there is the product of its ping's and
 //! its bin's factor rows, each learnt from the cells of that ping and that bin elsewhere. On
 //! terrain that is not low rank (real seafloor, issue 8) that product carries detail from the
-//! rest of the block into the hole, streaks along a narrow hole's pings and bins. Measured on
-//! the quick evaluation's scenes at 22 % missing (seeds 0-2), the cells of the large holes
-//! (components of 30 cells or more) had z RMSE 0.51-1.29 m from the low rank on rough terrain
-//! and 0.03-0.07 m on smooth terrain, against 0.28-0.42 and 0.018-0.023 m from a harmonic
-//! interpolation of the same fit's observed cells.
+//! rest of the block into the hole, streaks along a narrow hole's pings and bins. In the quick
+//! evaluation at 22 % missing (`swathclean-eval --quick`, z RMSE on the missing cells, rows
+//! `ours-low-rank-fill` and `ours`) the low rank's own fill is 0.485 m on rough terrain and
+//! 0.0335 m on smooth terrain, against 0.222 and 0.0181 m with this one.
 //!
 //! The field: the surface `z` has the prior `p(z) ∝ exp(−κ/2 Σ_edges w_e (z_u − z_v)²)` over
 //! the grid's 4-neighbour edges, with `w_e = 1 / h_e²` for the along- or across-track cell

@@ -91,7 +91,7 @@ fn pair_sum(a: &[f64], b: &[f64], f: impl Fn(f64, f64) -> f64) -> f64 {
 /// `eˣ` for `x` in `[-708, 708]` (clamped there), to a few ulps, with no branch and no call,
 /// so a loop over it vectorises (the libm `exp` is a call per element). `x = k ln 2 + r` with
 /// `|r| <= ln 2 / 2` (Cody-Waite, `ln 2` in two parts), `eʳ` by its Taylor polynomial to degree
-/// 12 (truncation below 1e-15 relative there) and `2ᵏ` built in the exponent bits; over the
+/// 12 (truncation below 1e-15 relative there, Estrin's scheme) and `2ᵏ` built in the exponent bits; over the
 /// clamped range `k` stays in the normal exponents.
 #[inline(always)]
 pub(super) fn exp(x: f64) -> f64 {
@@ -104,26 +104,29 @@ pub(super) fn exp(x: f64) -> f64 {
     let t = x * LOG2_E + ROUND;
     let k = t - ROUND;
     let r = (x - k * LN2_HI) - k * LN2_LO;
-    // Horner on 1/n!, n = 12 down to 0.
-    const C: [f64; 13] = [
-        1.0 / 479_001_600.0,
-        1.0 / 39_916_800.0,
-        1.0 / 3_628_800.0,
-        1.0 / 362_880.0,
-        1.0 / 40_320.0,
-        1.0 / 5_040.0,
-        1.0 / 720.0,
-        1.0 / 120.0,
-        1.0 / 24.0,
-        1.0 / 6.0,
+    // The Taylor polynomial by Estrin's scheme (pairs, then powers r², r⁴, r⁸): the same
+    // terms as Horner's rule with a dependency chain of 4 steps instead of 12, so the loops
+    // that call it are not bound by the latency of one long chain per element.
+    const A: [f64; 13] = [
+        1.0,
+        1.0,
         0.5,
-        1.0,
-        1.0,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5_040.0,
+        1.0 / 40_320.0,
+        1.0 / 362_880.0,
+        1.0 / 3_628_800.0,
+        1.0 / 39_916_800.0,
+        1.0 / 479_001_600.0,
     ];
-    let mut p = C[0];
-    for &c in &C[1..] {
-        p = p * r + c;
-    }
+    let (r2, pair) = (r * r, |k: usize| A[k] + A[k + 1] * r);
+    let r4 = r2 * r2;
+    let low = (pair(0) + pair(2) * r2) + (pair(4) + pair(6) * r2) * r4;
+    let high = (pair(8) + pair(10) * r2) + A[12] * r4;
+    let p = low + high * (r4 * r4);
     // The integer k sits in the low bits of `t`; 2^k has the biased exponent k + 1023.
     let ki = t.to_bits().wrapping_sub(ROUND.to_bits()) as i64;
     p * f64::from_bits((ki.wrapping_add(1023) as u64) << 52)

@@ -2,7 +2,10 @@
 //! few dozen): packed symmetric storage, Cholesky factorisation, inverse and solve.
 //!
 //! At these sizes a plain loop beats a general blocked routine and never allocates; the large
-//! products of an iteration go through faer's GEMM instead (see `vb.rs`).
+//! products of an iteration go through faer's GEMM instead (see `vb.rs`). The factor rows of
+//! modes 1 and 2 (hundreds per iteration) are solved `BATCH` at a time, one system per vector
+//! lane (`RowBatch`, `batch_cholesky_solve`): one system alone is a chain of short dependent
+//! dot products, so most of its time went in latency.
 
 use super::lanes::dot;
 
@@ -96,6 +99,222 @@ pub(crate) fn cholesky_inverse_in_place(r: usize, l: &[f64], work: &mut [f64], i
     }
 }
 
+/// Systems solved side by side by the batched kernels (`batch_cholesky_solve`): one lane each.
+pub(crate) const BATCH: usize = 4;
+
+/// One entry of `BATCH` systems, lane `l` belonging to system `l`.
+pub(crate) type Lanes = [f64; BATCH];
+
+/// `x -= a * b`, lane by lane.
+#[inline(always)]
+fn sub_mul(x: &mut Lanes, a: &Lanes, b: &Lanes) {
+    for l in 0..BATCH {
+        x[l] -= a[l] * b[l];
+    }
+}
+
+/// `x += a * b`, lane by lane.
+#[inline(always)]
+fn add_mul(x: &mut Lanes, a: &Lanes, b: &Lanes) {
+    for l in 0..BATCH {
+        x[l] += a[l] * b[l];
+    }
+}
+
+/// `x *= a`, lane by lane.
+#[inline(always)]
+fn mul_by(x: &mut Lanes, a: &Lanes) {
+    for l in 0..BATCH {
+        x[l] *= a[l];
+    }
+}
+
+/// For `BATCH` symmetric positive-definite systems at once, stored lane-interleaved (entry
+/// `(i, j)` of system `l` is `a[i * r + j][l]`, row-major, only the lower triangle read):
+/// factorises `a` in place into its lower Cholesky factor (repairing pivots as
+/// `cholesky_in_place` does), writes the inverse into `inv` (full, symmetric) with `work`
+/// as scratch for `L^-1`, and overwrites `b` with the solution of `a x = b`.
+///
+/// The same arithmetic as the one-system kernels, but every operation acts on one entry of
+/// all the systems, so it is one vector instruction with no horizontal sum, and the loops
+/// are ordered so that consecutive updates are independent (the right-looking Cholesky, the
+/// column-oriented triangular solves): one small system at a time is latency-bound. `r` is at
+/// most 64 (the rank's cap, `CleanParams::init_rank`).
+#[inline(always)]
+pub(crate) fn batch_cholesky_solve(
+    r: usize,
+    a: &mut [Lanes],
+    b: &mut [Lanes],
+    work: &mut [Lanes],
+    inv: &mut [Lanes],
+) {
+    let (a, b, work, inv) = (
+        &mut a[..r * r],
+        &mut b[..r],
+        &mut work[..r * r],
+        &mut inv[..r * r],
+    );
+    let mut tiny = [0.0; BATCH];
+    for k in 0..r {
+        for l in 0..BATCH {
+            tiny[l] = f64::max(tiny[l], a[k * r + k][l].abs());
+        }
+    }
+    for t in &mut tiny {
+        *t = t.max(1e-300) * 1e-13;
+    }
+    // Right-looking Cholesky; the reciprocal pivots are kept in `work`'s diagonal until the
+    // inverse needs it.
+    let mut recip = [[0.0; BATCH]; 64];
+    let recip = &mut recip[..r];
+    for j in 0..r {
+        let mut d = a[j * r + j];
+        for l in 0..BATCH {
+            if d[l].is_nan() || d[l] <= tiny[l] {
+                d[l] = tiny[l];
+            }
+            d[l] = d[l].sqrt();
+            recip[j][l] = 1.0 / d[l];
+        }
+        a[j * r + j] = d;
+        for i in j + 1..r {
+            mul_by(&mut a[i * r + j], &recip[j]);
+        }
+        for i in j + 1..r {
+            let lij = a[i * r + j];
+            for k in j + 1..=i {
+                let lkj = a[k * r + j];
+                sub_mul(&mut a[i * r + k], &lij, &lkj);
+            }
+        }
+    }
+    // Forward and backward substitution, column by column.
+    for k in 0..r {
+        mul_by(&mut b[k], &recip[k]);
+        let bk = b[k];
+        for i in k + 1..r {
+            sub_mul(&mut b[i], &a[i * r + k], &bk);
+        }
+    }
+    for i in (0..r).rev() {
+        mul_by(&mut b[i], &recip[i]);
+        let bi = b[i];
+        for k in 0..i {
+            sub_mul(&mut b[k], &a[i * r + k], &bi);
+        }
+    }
+    // W = L^-1 row by row, (e_i - Σ_{k<i} L_ik W_k) / L_ii, then inv = Wᵀ W.
+    for i in 0..r {
+        let (done, rest) = work.split_at_mut(i * r);
+        let row = &mut rest[..r];
+        row[..=i].fill([0.0; BATCH]);
+        row[i] = [1.0; BATCH];
+        for k in 0..i {
+            let lik = a[i * r + k];
+            for (x, w) in row[..=k].iter_mut().zip(&done[k * r..=k * r + k]) {
+                sub_mul(x, &lik, w);
+            }
+        }
+        for x in &mut row[..=i] {
+            mul_by(x, &recip[i]);
+        }
+    }
+    inv.fill([0.0; BATCH]);
+    for k in 0..r {
+        let wk = &work[k * r..=k * r + k];
+        for (p, wa) in wk.iter().enumerate() {
+            for (x, w) in inv[p * r + p..=p * r + k].iter_mut().zip(&wk[p..]) {
+                add_mul(x, wa, w);
+            }
+        }
+    }
+    for p in 0..r {
+        for q in p + 1..r {
+            inv[q * r + p] = inv[p * r + q];
+        }
+    }
+}
+
+/// `BATCH` factor rows' systems, lane-interleaved for `batch_cholesky_solve`, with room for
+/// rank `r_max`: load each lane's precision and right-hand side, solve, read each lane's mean
+/// and covariance.
+pub(crate) struct RowBatch {
+    prec: Vec<Lanes>,
+    rhs: Vec<Lanes>,
+    work: Vec<Lanes>,
+    inv: Vec<Lanes>,
+}
+
+impl RowBatch {
+    pub(crate) fn new(r_max: usize) -> Self {
+        let zeros = |n: usize| vec![[0.0; BATCH]; n];
+        Self {
+            prec: zeros(r_max * r_max),
+            rhs: zeros(r_max),
+            work: zeros(r_max * r_max),
+            inv: zeros(r_max * r_max),
+        }
+    }
+
+    /// Lane `l`'s precision: the packed symmetric `g` (upper triangle, row by row), weighted
+    /// entry by entry by the packed `w` if given, plus `diag` on the diagonal.
+    #[inline(always)]
+    pub(crate) fn load_precision(
+        &mut self,
+        l: usize,
+        r: usize,
+        g: &[f64],
+        w: Option<&[f64]>,
+        diag: &[f64],
+    ) {
+        let mut k = 0;
+        for (a, &da) in diag[..r].iter().enumerate() {
+            for b in a..r {
+                let v = match w {
+                    Some(w) => g[k] * w[k],
+                    None => g[k],
+                };
+                self.prec[a * r + b][l] = v;
+                self.prec[b * r + a][l] = v;
+                k += 1;
+            }
+            self.prec[a * r + a][l] += da;
+        }
+    }
+
+    /// Lane `l`'s right-hand side, entry `a`.
+    #[inline(always)]
+    pub(crate) fn set_rhs(&mut self, l: usize, a: usize, v: f64) {
+        self.rhs[a][l] = v;
+    }
+
+    /// Solves every lane (`batch_cholesky_solve`).
+    #[inline(always)]
+    pub(crate) fn solve(&mut self, r: usize) {
+        batch_cholesky_solve(
+            r,
+            &mut self.prec,
+            &mut self.rhs,
+            &mut self.work,
+            &mut self.inv,
+        );
+    }
+
+    /// Lane `l`'s solution, entry `a`.
+    #[inline(always)]
+    pub(crate) fn mean(&self, l: usize, a: usize) -> f64 {
+        self.rhs[a][l]
+    }
+
+    /// Lane `l`'s inverse precision into the row-major `r x r` `out`.
+    #[inline(always)]
+    pub(crate) fn covariance_into(&self, l: usize, r: usize, out: &mut [f64]) {
+        for (o, v) in out[..r * r].iter_mut().zip(&self.inv) {
+            *o = v[l];
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -133,6 +352,70 @@ mod tests {
             for i in 0..r {
                 let ax: f64 = (0..r).map(|k| a[i * r + k] * x[k]).sum();
                 assert!((ax - rhs[i]).abs() < tol * 10.0);
+            }
+        }
+    }
+
+    #[test]
+    fn batched_kernel_agrees_with_the_one_system_kernels() {
+        let mut rng = StdRng::seed_from_u64(1);
+        for r in [1, 3, 16, 23] {
+            let systems: Vec<Vec<f64>> = (0..BATCH)
+                .map(|l| {
+                    let b: Vec<f64> = (0..r * r).map(|_| rng.random::<f64>() - 0.5).collect();
+                    let mut a = vec![0.0; r * r];
+                    for i in 0..r {
+                        for j in 0..r {
+                            a[i * r + j] = (0..r).map(|k| b[i * r + k] * b[j * r + k]).sum();
+                        }
+                        // Lane 3 is singular (rank r - 1 at most), the others well conditioned.
+                        a[i * r + i] += if l == 3 { 0.0 } else { 0.5 * r as f64 };
+                    }
+                    if l == 3 && r > 1 {
+                        for j in 0..r {
+                            a[(r - 1) * r + j] = a[j];
+                            a[j * r + r - 1] = a[j];
+                        }
+                        a[(r - 1) * r + r - 1] = a[0];
+                    }
+                    a
+                })
+                .collect();
+            let rhs: Vec<Vec<f64>> = (0..BATCH)
+                .map(|_| (0..r).map(|_| rng.random::<f64>() - 0.5).collect())
+                .collect();
+            let mut a_b = vec![[0.0; BATCH]; r * r];
+            let mut b_b = vec![[0.0; BATCH]; r];
+            for l in 0..BATCH {
+                for k in 0..r * r {
+                    a_b[k][l] = systems[l][k];
+                }
+                for k in 0..r {
+                    b_b[k][l] = rhs[l][k];
+                }
+            }
+            let (mut work, mut inv) = (vec![[0.0; BATCH]; r * r], vec![[0.0; BATCH]; r * r]);
+            batch_cholesky_solve(r, &mut a_b, &mut b_b, &mut work, &mut inv);
+            for l in 0..BATCH {
+                let mut lf = systems[l].clone();
+                cholesky_in_place(r, &mut lf);
+                let (mut w1, mut inv1) = (vec![0.0; r * r], vec![0.0; r * r]);
+                cholesky_inverse_in_place(r, &lf, &mut w1, &mut inv1);
+                let mut x1 = rhs[l].clone();
+                cholesky_solve_in_place(r, &lf, &mut x1);
+                // Relative to the largest entry: the singular lane's inverse is huge.
+                let big = inv1.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                for k in 0..r * r {
+                    assert!(inv[k][l].is_finite());
+                    assert!((inv[k][l] - inv1[k]).abs() <= 1e-9 * big, "r {r} lane {l}");
+                    if k / r >= k % r {
+                        assert!((a_b[k][l] - lf[k]).abs() <= 1e-9 * big.sqrt());
+                    }
+                }
+                let xbig = x1.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+                for k in 0..r {
+                    assert!((b_b[k][l] - x1[k]).abs() <= 1e-9 * xbig, "r {r} lane {l}");
+                }
             }
         }
     }

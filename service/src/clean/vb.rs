@@ -21,7 +21,8 @@ use super::lanes::{dist2, dot, dot3, exp, vectorized};
 use super::masksum::SparseRows;
 use super::scale::{Scale, robust_scale};
 use super::small::{
-    cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place, packed_len,
+    BATCH, RowBatch, cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place,
+    packed_len,
 };
 use super::special::{digamma, gamma_shape_mle};
 use super::{CleanParams, DetailPrior, Factorization, OutlierPrior, StopReason, Tensor};
@@ -134,6 +135,8 @@ struct Vb {
     prec: Vec<f64>,
     work: Vec<f64>,
     rhs: Vec<f64>,
+    /// The factor rows' systems of modes 1 and 2, `BATCH` at a time.
+    batch: RowBatch,
     /// Per-column scratch (length `m`) of the outlier pass.
     col_e: Vec<f64>,
     col_v: Vec<f64>,
@@ -394,6 +397,7 @@ impl Vb {
             prec: vec![0.0; r0 * r0],
             work: vec![0.0; r0 * r0],
             rhs: vec![0.0; r0],
+            batch: RowBatch::new(r0),
             col_e: vec![0.0; m],
             col_v: vec![0.0; m],
             col_rho: vec![0.0; m],
@@ -571,6 +575,20 @@ impl Vb {
         }
     }
 
+    /// Solves the loaded `batch` and writes its lanes' means and covariances into the rows
+    /// `base..` of `a` and `s` (those that exist).
+    #[inline(always)]
+    fn solve_batch(r: usize, batch: &mut RowBatch, a: &mut Mat<f64>, s: &mut [f64], base: usize) {
+        batch.solve(r);
+        for l in 0..BATCH.min(a.nrows() - base) {
+            let row = base + l;
+            for p in 0..r {
+                a[(row, p)] = batch.mean(l, p);
+            }
+            batch.covariance_into(l, r, &mut s[row * r * r..(row + 1) * r * r]);
+        }
+    }
+
     vectorized!(Vb, fn update_mode1(&mut self) -> () => mode1_pass);
 
     #[inline(always)]
@@ -617,22 +635,18 @@ impl Vb {
                 Par::Seq,
             );
         }
-        for mm in 0..self.m {
-            let g = self.g2t.col_as_slice(mm);
-            unpack_into(r, g, None, &mut self.prec);
-            for a in 0..r {
-                self.prec[a * r + a] += self.lambda[a];
-                self.rhs[a] = (0..3).map(|c| self.a3[(c, a)] * self.zt[c][(mm, a)]).sum();
+        for base in (0..self.m).step_by(BATCH) {
+            // A last, partial batch repeats its last row in the spare lanes.
+            for l in 0..BATCH {
+                let mm = (base + l).min(self.m - 1);
+                let g = self.g2t.col_as_slice(mm);
+                self.batch.load_precision(l, r, g, None, &self.lambda);
+                for a in 0..r {
+                    let v = (0..3).map(|c| self.a3[(c, a)] * self.zt[c][(mm, a)]).sum();
+                    self.batch.set_rhs(l, a, v);
+                }
             }
-            Self::solve_row(
-                r,
-                &mut self.prec[..r * r],
-                &mut self.rhs[..r],
-                &mut self.work[..r * r],
-                &mut self.a1,
-                &mut self.s1,
-                mm,
-            );
+            Self::solve_batch(r, &mut self.batch, &mut self.a1, &mut self.s1, base);
         }
     }
 
@@ -654,24 +668,19 @@ impl Vb {
                 Par::Seq,
             );
         }
-        for ii in 0..self.i {
-            let g = self.g1t.col_as_slice(ii);
-            unpack_into(r, g, Some(self.w3t.col_as_slice(ii)), &mut self.prec);
-            for a in 0..r {
-                self.prec[a * r + a] += self.lambda[a];
-                self.rhs[a] = (0..3)
-                    .map(|c| self.tau_bin[c][ii] * self.a3[(c, a)] * self.tt[c][(ii, a)])
-                    .sum();
+        for base in (0..self.i).step_by(BATCH) {
+            for l in 0..BATCH {
+                let ii = (base + l).min(self.i - 1);
+                let (g, w) = (self.g1t.col_as_slice(ii), self.w3t.col_as_slice(ii));
+                self.batch.load_precision(l, r, g, Some(w), &self.lambda);
+                for a in 0..r {
+                    let v = (0..3)
+                        .map(|c| self.tau_bin[c][ii] * self.a3[(c, a)] * self.tt[c][(ii, a)])
+                        .sum();
+                    self.batch.set_rhs(l, a, v);
+                }
             }
-            Self::solve_row(
-                r,
-                &mut self.prec[..r * r],
-                &mut self.rhs[..r],
-                &mut self.work[..r * r],
-                &mut self.a2,
-                &mut self.s2,
-                ii,
-            );
+            Self::solve_batch(r, &mut self.batch, &mut self.a2, &mut self.s2, base);
         }
     }
 

@@ -1090,6 +1090,87 @@ mod tests {
         assert!((ours - no_local).abs() < 0.001, "{ours} {no_local}");
     }
 
+    /// Issue 8: on rough terrain the low rank's noise band is the terrain's detail, and spikes
+    /// inside the seafloor band (0.2-1.0 m) hide in it; judged again against the local detail
+    /// by their leave-one-out residuals (`CleanParams::local_verdicts`) more of them are
+    /// found. Over seeds 0-2 of the quick rough scene with all faults, summed: more of the
+    /// inside-band soundings rejected than without (measured 864 against 711 of 1277), the
+    /// false rejects of every seed at most 0.5 %, and none added on a smooth scene.
+    #[test]
+    fn spikes_on_rough_terrain_are_judged_against_the_local_detail() {
+        use client::sim::SoundingKind;
+        let (mut with, mut without, mut n_inside) = (0usize, 0usize, 0usize);
+        for seed in 0..3 {
+            let scene = quick_scene("rough-all", seed);
+            let inside: Vec<bool> = scene
+                .survey
+                .truth
+                .iter()
+                .flatten()
+                .map(|t| t.kind == SoundingKind::Inside)
+                .collect();
+            n_inside += inside.iter().filter(|&&v| v).count();
+            for (m, count) in [
+                (Method::Ours, &mut with),
+                (Method::OursNoLocalVerdicts, &mut without),
+            ] {
+                let e = m.run(scene.input());
+                let rejected = e.rejected.as_ref().expect("ours rejects");
+                *count += (0..inside.len())
+                    .filter(|&k| inside[k] && rejected[k])
+                    .count();
+                let sc = score(&scene.survey, &scene.grid, &e);
+                assert!(sc.false_reject_rate <= 0.005, "seed {seed}, {m:?}: {sc:?}");
+            }
+        }
+        eprintln!(
+            "rough-all, seeds 0-2: inside-band soundings rejected {with} of {n_inside}, without the verdicts against the detail {without}"
+        );
+        assert!(with * 10 >= without * 11, "{with} against {without}");
+        for seed in 0..3 {
+            let scene = quick_scene("noise-inside", seed);
+            let [ours, plain] = [Method::Ours, Method::OursNoLocalVerdicts]
+                .map(|m| score(&scene.survey, &scene.grid, &m.run(scene.input())));
+            assert!(
+                ours.false_reject_rate <= plain.false_reject_rate + 1e-4,
+                "seed {seed}: {ours:?} against {plain:?}"
+            );
+        }
+    }
+
+    /// The cells' sigma_z on rough terrain: with the noise the local detail measured (not the
+    /// low rank's residual variance, which holds the detail), the true seafloor under the
+    /// seafloor soundings lies within 1.96 sigma_z of their cell's z in 93-99.5 % of them
+    /// over seeds 0-2 (measured 98.8 % at 10 % missing and 99.1 % with all faults; with the
+    /// low rank's noise it was 100.0 and 99.8 %: sigma too wide to tell good cells from bad).
+    #[test]
+    fn rough_terrain_sigma_is_neither_too_wide_nor_too_narrow() {
+        use client::sim::SoundingKind;
+        use service::block::clean_block;
+        let params = crate::baselines::ours::params(crate::baselines::ours::Variant::Default);
+        for name in ["rough-missing-10", "rough-all"] {
+            let (mut n, mut within) = (0usize, 0usize);
+            for seed in 0..3 {
+                let scene = quick_scene(name, seed);
+                let block = clean_block(&scene.survey.pings, &params, &mut |_| true);
+                let truth = scene.survey.truth.iter().flatten();
+                for (v, t) in block.soundings.iter().zip(truth) {
+                    let Some(c) = v.cell.filter(|_| t.kind == SoundingKind::Seafloor) else {
+                        continue;
+                    };
+                    let cell = &block.cells[c as usize];
+                    n += 1;
+                    within += usize::from((t.seafloor_z_m - cell.z).abs() < 1.96 * cell.sigma_z);
+                }
+            }
+            let frac = within as f64 / n as f64;
+            eprintln!(
+                "{name}, seeds 0-2: truth within 1.96 sigma_z under {frac:.4} of {n} seafloor soundings"
+            );
+            assert!((0.93..0.995).contains(&frac), "{name}: {frac}");
+        }
+    }
+
     #[test]
     fn scenarios_cover_both_tables() {
         let s = scenarios(&EvalParams::quick());

@@ -18,6 +18,15 @@
 //! observed cell is `⟨x_z⟩ + d`, and its variance gains `1 / A_jj`, the conditional variance
 //! of `d` there (a lower estimate of its marginal).
 //!
+//! The same fit judges the observed z again (`judge`, `CleanParams::local_verdicts`): a spike
+//! that the low rank's noise band hides on rough terrain (that band holds the terrain's
+//! detail, 0.1 m and more against a range noise of 0.05) stands out against its neighbours.
+//! Each used cell's leave-one-out residual to the detail, standardised, is compared with 4
+//! robust sigmas of all of them; the outliers found are left out and the detail fitted again
+//! (at most three rounds), and the caller marks them as z outliers replaced by the surface.
+//! The noise variance per bin it measured is returned too: a sounding scatters about the low
+//! rank plus the detail by that, not by the low rank's residual variance.
+//!
 //! On a residual that is white (a smooth seafloor the low rank represents) the nugget is about
 //! the whole variance and `d` is far below the noise: the nugget is the smaller of two noisy
 //! estimates, so a little share remains (the unit test: under 0.2 noise sigmas added on white
@@ -37,8 +46,10 @@ pub struct LocalDetail {
     pub nugget: f64,
     /// The RMS of the detail added to the observed cells, input unit.
     pub rms: f64,
-    /// CG iterations of the solve.
+    /// CG iterations of the (last) solve.
     pub cg_iters: usize,
+    /// Cells found to be outliers to the detail (`CleanParams::local_verdicts`).
+    pub rejected: usize,
 }
 
 /// The noise variance taken, as a fraction of the residual's, when the variogram measures
@@ -48,23 +59,24 @@ const NUGGET_FLOOR: f64 = 1e-3;
 /// of itself, and each CG iteration costs a pass over the block.
 const CG_TOL: f64 = 1e-4;
 
-/// Adds the local detail to `z` (the `m x i` low-rank z, row-major) on the observed cells and
-/// its variance to `var` (see the module docs). `r` is the residual `y − ⟨x⟩ − ⟨s⟩` of every
-/// cell, read only where `used` (observed, not an outlier); `observed` are the cells that
-/// receive the detail (all observed cells, outliers included: their replacement is the low
-/// rank plus the detail around them).
-pub(crate) fn add_detail(
-    z: &mut [f64],
-    var: &mut [f64],
-    r: &[f64],
-    used: &[bool],
-    observed: &[bool],
-    m: usize,
-    i: usize,
-) -> LocalDetail {
+/// The local detail's Wiener estimate on one set of used cells.
+struct Fit {
+    /// The detail on every cell.
+    d: Vec<f64>,
+    /// The diagonal of the posterior precision `A` (so `1 / A_jj` is the conditional variance).
+    diag: Vec<f64>,
+    /// The noise precision of each cell (0 where unused).
+    t: Vec<f64>,
+    /// The noise precision of each bin.
+    tau_bin: Vec<f64>,
+    report: LocalDetail,
+}
+
+/// The variogram, the prior it sets and the posterior mean of the detail given the residual
+/// `r` on the `used` cells (see the module docs). `Err` carries the report of a residual from
+/// which no detail is taken (too few cells, not finite, no share of detail).
+fn fit(r: &[f64], used: &[bool], m: usize, i: usize) -> Result<Fit, LocalDetail> {
     let n = m * i;
-    assert!(z.len() == n && var.len() == n && r.len() == n);
-    assert!(used.len() == n && observed.len() == n);
     let mut report = LocalDetail::default();
     // Variogram at lags 1 and 2 along (step i) and across (step 1) track.
     // Pairs of used cells in two aligned runs: the sum of squared differences and the count.
@@ -105,7 +117,7 @@ pub(crate) fn add_detail(
             cnt += 1;
         }
         if cnt < 16 {
-            return report;
+            return Err(report);
         }
         ss / cnt as f64
     };
@@ -115,7 +127,7 @@ pub(crate) fn add_detail(
         .map(|&dir| Some((gamma(dir, 1)?, gamma(dir, 2)?)))
         .collect();
     if !var_r.is_finite() || var_r <= 0.0 {
-        return report;
+        return Err(report);
     }
     // Each direction's estimate, if it is one: an extrapolation at or below 0 (a detail so
     // smooth against the noise that the variogram bends up between lags 1 and 2) measures
@@ -136,13 +148,13 @@ pub(crate) fn add_detail(
     {
         NUGGET_FLOOR * var_r
     } else {
-        return report;
+        return Err(report);
     };
     let share = (1.0 - nugget / var_r).clamp(0.0, 1.0);
     report.nugget = nugget;
     report.share = share;
     if share <= 0.0 {
-        return report;
+        return Err(report);
     }
     // κ per direction from the detail's own neighbour differences; a direction without a
     // measurable one is tied as tightly as the other.
@@ -156,7 +168,7 @@ pub(crate) fn add_detail(
         .copied()
         .fold(f64::INFINITY, f64::min);
     if !fallback.is_finite() {
-        return report;
+        return Err(report);
     }
     let kappa = [0, 1].map(|d| 1.0 / (2.0 * delta[d].unwrap_or(fallback)));
     // Noise precision per bin: the bin's residual variance times the noise fraction.
@@ -178,8 +190,85 @@ pub(crate) fn add_detail(
     let b: Vec<f64> = (0..n)
         .map(|k| t[k] * if used[k] { r[k] } else { 0.0 })
         .collect();
-    let (d, diag, cg_iters) = gradient_field_mean(m, i, t, kappa, &b, CG_TOL);
+    let (d, diag, cg_iters) = gradient_field_mean(m, i, t.clone(), kappa, &b, CG_TOL);
     report.cg_iters = cg_iters;
+    Ok(Fit {
+        d,
+        diag,
+        t,
+        tau_bin,
+        report,
+    })
+}
+
+/// What `add_detail` found besides the detail it added.
+pub(crate) struct Outcome {
+    pub report: LocalDetail,
+    /// Per cell, whether it was found an outlier to the detail (all false without `judge`).
+    pub rejected: Vec<bool>,
+    /// The noise variance per bin about the low rank plus the detail, where a detail was
+    /// fitted (`None` where the residual gave none).
+    pub noise_var_bin: Option<Vec<f64>>,
+}
+
+/// Adds the local detail to `z` (the `m x i` low-rank z, row-major) on the observed cells and
+/// its variance to `var` (see the module docs). `r` is the residual `y − ⟨x⟩ − ⟨s⟩` of every
+/// cell, read only where `used` (observed, not an outlier); `observed` are the cells that
+/// receive the detail (all observed cells, outliers included: their replacement is the low
+/// rank plus the detail around them).
+///
+/// With `judge`, the used cells are also judged against the detail (`judge_against`): those
+/// found to be outliers are left out and the detail is fitted again without them (up to
+/// `JUDGE_ROUNDS` times, until the verdicts stop changing).
+pub(crate) fn add_detail(
+    z: &mut [f64],
+    var: &mut [f64],
+    r: &[f64],
+    used: &[bool],
+    observed: &[bool],
+    (m, i): (usize, usize),
+    judge: bool,
+) -> Outcome {
+    let n = m * i;
+    assert!(z.len() == n && var.len() == n && r.len() == n);
+    assert!(used.len() == n && observed.len() == n);
+    let mut rejected = vec![false; n];
+    let mut used_now = used.to_vec();
+    let mut f = match fit(r, used, m, i) {
+        Ok(f) => f,
+        Err(report) => {
+            return Outcome {
+                report,
+                rejected,
+                noise_var_bin: None,
+            };
+        }
+    };
+    if judge {
+        for _ in 0..JUDGE_ROUNDS {
+            let verdict = judge_against(&f, r, used);
+            if verdict == rejected {
+                break;
+            }
+            for k in 0..n {
+                used_now[k] = used[k] && !verdict[k];
+            }
+            rejected = verdict;
+            match fit(r, &used_now, m, i) {
+                Ok(next) => f = next,
+                // Too little left to fit: keep the last detail and its verdicts.
+                Err(_) => break,
+            }
+        }
+        f.report.rejected = rejected.iter().filter(|&&v| v).count();
+    }
+    let Fit {
+        d,
+        diag,
+        tau_bin,
+        mut report,
+        ..
+    } = f;
     let mut ss = 0.0;
     let mut cnt = 0usize;
     for k in (0..n).filter(|&k| observed[k]) {
@@ -193,7 +282,69 @@ pub(crate) fn add_detail(
     } else {
         0.0
     };
-    report
+    Outcome {
+        report,
+        rejected,
+        noise_var_bin: Some(tau_bin.iter().map(|t| 1.0 / t).collect()),
+    }
+}
+
+/// Rounds of judging and refitting at most (`add_detail` with `judge`).
+const JUDGE_ROUNDS: usize = 3;
+
+/// Which of the `used` cells are outliers to the detail `f`: by each cell's leave-one-out
+/// residual, standardised.
+///
+/// For the Gaussian model `r = d + ε` (`d` the GMRF, `ε` the noise of precision `t`) the
+/// prediction of `r_j` from all the other cells has residual `(r_j − d̄_j) / (1 − H_jj)` and
+/// variance `1 / (t_j (1 − H_jj))`, with `H_jj = t_j (A⁻¹)_jj` the smoother's leverage; so the
+/// standardised leave-one-out residual is `u_j = (r_j − d̄_j) √t_j / √(1 − H_jj)`. A single
+/// spike is judged against what its neighbours say, not against a detail that has partly
+/// followed it. `(A⁻¹)_jj` is taken as `1 / A_jj` (a lower estimate: `u` is, if anything,
+/// too small). A cell left out of `f` (rejected in an earlier round) has no leverage:
+/// `u = (r − d̄) / √(1/τ + 1/A_jj)` with its bin's noise precision `τ`, the same variance.
+///
+/// A cell is an outlier where `|u|` passes `VERDICT_SIGMAS` times the robust scale of all the
+/// used cells' `u` (`verdict_cut`).
+fn judge_against(f: &Fit, r: &[f64], used: &[bool]) -> Vec<bool> {
+    let (n, i) = (r.len(), f.tau_bin.len());
+    let u: Vec<f64> = (0..n)
+        .map(|k| {
+            let e = r[k] - f.d[k];
+            if !used[k] {
+                0.0
+            } else if f.t[k] > 0.0 {
+                let lev = (f.t[k] / f.diag[k]).clamp(0.0, 1.0 - 1e-9);
+                e * (f.t[k] / (1.0 - lev)).sqrt()
+            } else {
+                e / (1.0 / f.tau_bin[k % i] + 1.0 / f.diag[k]).sqrt()
+            }
+        })
+        .collect();
+    let w: Vec<f64> = (0..n).filter(|&k| used[k]).map(|k| u[k] * u[k]).collect();
+    let Some(cut) = verdict_cut(&w) else {
+        return vec![false; n];
+    };
+    (0..n).map(|k| used[k] && u[k] * u[k] > cut).collect()
+}
+
+/// The cut of the verdicts against the detail, in inlier sigmas of the leave-one-out
+/// residual: Gaussian noise passes it once in 16,000 cells.
+const VERDICT_SIGMAS: f64 = 4.0;
+
+/// For squared standardised residuals `w`, the squared residual beyond which a cell is an
+/// outlier: `VERDICT_SIGMAS` inlier sigmas, the inliers' variance `v0` taken robustly from
+/// the median of `w` (that of a chi-square with 1 degree of freedom is 0.4549), which also
+/// absorbs the leverage's approximation. `None` if there is nothing to judge.
+fn verdict_cut(w: &[f64]) -> Option<f64> {
+    let mut finite: Vec<f64> = w.iter().copied().filter(|v| v.is_finite()).collect();
+    if finite.len() < 32 {
+        return None;
+    }
+    let mid = finite.len() / 2;
+    let med = *finite.select_nth_unstable_by(mid, f64::total_cmp).1;
+    let v0 = med / 0.454_936_423_119_572_8;
+    (v0 > 0.0 && v0.is_finite()).then_some(VERDICT_SIGMAS * VERDICT_SIGMAS * v0)
 }
 
 #[cfg(test)]
@@ -233,7 +384,7 @@ mod tests {
             let r = noise(seed, 0.05);
             let (mut z, mut var) = (vec![0.0; M * I], vec![0.0; M * I]);
             let all = vec![true; M * I];
-            let rep = add_detail(&mut z, &mut var, &r, &all, &all, M, I);
+            let rep = add_detail(&mut z, &mut var, &r, &all, &all, (M, I), false).report;
             // The nugget is the smaller of two noisy estimates, so a little share remains;
             // what it adds stays far below the noise.
             assert!(rep.share < 0.1, "seed {seed}: {rep:?}");
@@ -251,7 +402,7 @@ mod tests {
             let used: Vec<bool> = (0..M * I).map(|k| (k * 7919) % 100 >= 15).collect();
             let (mut z, mut var) = (vec![0.0; M * I], vec![0.0; M * I]);
             let all = vec![true; M * I];
-            let rep = add_detail(&mut z, &mut var, &r, &used, &all, M, I);
+            let rep = add_detail(&mut z, &mut var, &r, &used, &all, (M, I), false).report;
             let err = rms((0..M * I).map(|k| z[k] - truth[k]));
             eprintln!("seed {seed}: {rep:?}, error {err:.4} against noise 0.05");
             assert!(err < 0.025, "seed {seed}: error {err}, {rep:?}");
@@ -261,6 +412,106 @@ mod tests {
             );
             assert!(var.iter().all(|&v| v > 0.0 && v < 0.0025));
         }
+    }
+
+    /// Spikes of 0.25-0.6 (5-12 noise sigmas, twice the detail's RMS and more) on every 97th
+    /// cell of the correlated detail: found by their leave-one-out residuals, almost no clean
+    /// cell rejected, and the detail fitted without them.
+    #[test]
+    fn spikes_inside_the_detail_band_are_judged_against_their_neighbours() {
+        let truth = detail();
+        for seed in 0..4 {
+            let e = noise(seed, 0.05);
+            let spike = |k: usize| k % 97 == 13;
+            let mag = |k: usize| 0.25 + 0.35 * ((k * 7) % 11) as f64 / 10.0;
+            let r: Vec<f64> = (0..M * I)
+                .map(|k| {
+                    let off = if spike(k) {
+                        if k % 2 == 0 { mag(k) } else { -mag(k) }
+                    } else {
+                        0.0
+                    };
+                    truth[k] + e[k] + off
+                })
+                .collect();
+            let all = vec![true; M * I];
+            let run = |judge: bool| {
+                let (mut z, mut var) = (vec![0.0; M * I], vec![0.0; M * I]);
+                let out = add_detail(&mut z, &mut var, &r, &all, &all, (M, I), judge);
+                let (rep, rejected) = (out.report, out.rejected);
+                let err = rms((0..M * I).filter(|&k| !spike(k)).map(|k| z[k] - truth[k]));
+                let at = rms((0..M * I).filter(|&k| spike(k)).map(|k| z[k] - truth[k]));
+                (rep, rejected, err, at)
+            };
+            let (rep, rejected, err, at_spikes) = run(true);
+            let (plain, none, err_plain, at_spikes_plain) = run(false);
+            assert!(none.iter().all(|&v| !v));
+            let n_spikes = (0..M * I).filter(|&k| spike(k)).count();
+            let found = (0..M * I).filter(|&k| spike(k) && rejected[k]).count();
+            let false_rej = (0..M * I).filter(|&k| !spike(k) && rejected[k]).count();
+            eprintln!(
+                "seed {seed}: {found} of {n_spikes} spikes, {false_rej} clean cells rejected, \
+                 error {err:.4} (without verdicts {err_plain:.4}), at the spikes \
+                 {at_spikes:.4} ({at_spikes_plain:.4}), {rep:?}, {plain:?}"
+            );
+            // All of 7 noise sigmas and more, nine in ten in all.
+            assert!(found * 10 >= n_spikes * 9, "seed {seed}");
+            assert!((0..M * I).all(|k| !spike(k) || mag(k) < 0.35 || rejected[k]));
+            assert!(false_rej * 1000 <= M * I, "seed {seed}: {false_rej}");
+            assert_eq!(rep.rejected, found + false_rej);
+            // The surface away from the spikes is no worse, and at the spikes it is what
+            // their neighbours say, not pulled towards them.
+            assert!(
+                err < 1.1 * err_plain,
+                "seed {seed}: {err} against {err_plain}"
+            );
+            assert!(
+                at_spikes < 0.5 * at_spikes_plain,
+                "seed {seed}: {at_spikes} against {at_spikes_plain}"
+            );
+        }
+    }
+
+    /// A white residual and a correlated detail under white noise have no outliers: almost
+    /// nothing passes the cut.
+    #[test]
+    fn clean_residuals_give_almost_no_verdicts() {
+        let truth = detail();
+        for seed in 0..4 {
+            let e = noise(seed + 10, 0.05);
+            let all = vec![true; M * I];
+            for r in [
+                e.clone(),
+                truth.iter().zip(&e).map(|(d, e)| d + e).collect(),
+            ] {
+                let (mut z, mut var) = (vec![0.0; M * I], vec![0.0; M * I]);
+                let out = add_detail(&mut z, &mut var, &r, &all, &all, (M, I), true);
+                let (rep, rejected) = (out.report, out.rejected);
+                let n_rej = rejected.iter().filter(|&&v| v).count();
+                // At most 1 in 2000 (a 3-sigma cut would reject 1 in 370).
+                assert!(
+                    n_rej * 2000 <= M * I,
+                    "seed {seed}: {n_rej} rejected, {rep:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_cut_is_four_robust_sigmas() {
+        let mut rng = StdRng::seed_from_u64(4);
+        let unit = Normal::<f64>::new(0.0, 2.0).unwrap();
+        let mut w: Vec<f64> = (0..20_000).map(|_| unit.sample(&mut rng).powi(2)).collect();
+        let cut = verdict_cut(&w).unwrap();
+        assert!((cut / 64.0 - 1.0).abs() < 0.05, "{cut}");
+        // 5 % gross outliers move the robust scale by a few per cent only.
+        for k in 0..1000 {
+            w[k * 20] = 1e6;
+        }
+        let cut2 = verdict_cut(&w).unwrap();
+        assert!((cut2 / cut - 1.0).abs() < 0.15, "{cut2} against {cut}");
+        assert_eq!(verdict_cut(&w[..10]), None);
+        assert_eq!(verdict_cut(&vec![0.0; 100]), None);
     }
 
     #[test]
@@ -274,7 +525,7 @@ mod tests {
         let r: Vec<f64> = truth.iter().zip(&e).map(|(d, e)| d + e).collect();
         let all = vec![true; M * I];
         let (mut z, mut var) = (vec![0.0; M * I], vec![0.0; M * I]);
-        let rep = add_detail(&mut z, &mut var, &r, &all, &all, M, I);
+        let rep = add_detail(&mut z, &mut var, &r, &all, &all, (M, I), false).report;
         let err = rms((0..M * I).map(|k| z[k] - truth[k]));
         assert!(rep.share > 0.99, "{rep:?}");
         assert!(err < 0.005, "error {err}, {rep:?}");
@@ -287,7 +538,7 @@ mod tests {
         for bad in [f64::NAN, f64::INFINITY] {
             r[17] = bad;
             let (mut z, mut var) = (vec![1.0; M * I], vec![0.5; M * I]);
-            let rep = add_detail(&mut z, &mut var, &r, &all, &all, M, I);
+            let rep = add_detail(&mut z, &mut var, &r, &all, &all, (M, I), false).report;
             assert_eq!(rep, LocalDetail::default());
             assert!(z.iter().all(|&v| v == 1.0) && var.iter().all(|&v| v == 0.5));
         }
@@ -304,7 +555,7 @@ mod tests {
                 .map(|k| if used[k] { truth[k] + e[k] } else { junk })
                 .collect();
             let (mut z, mut var) = (vec![1.0; M * I], vec![0.5; M * I]);
-            add_detail(&mut z, &mut var, &r, &used, &observed, M, I);
+            add_detail(&mut z, &mut var, &r, &used, &observed, (M, I), false);
             (z, var)
         };
         let (a, b) = (run(0.0), run(1e6));

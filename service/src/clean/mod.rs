@@ -145,6 +145,16 @@ pub struct CleanParams {
     /// missing from 0.110 / 0.119 / 0.132 to 0.081 / 0.099 / 0.115 m, below the bilateral
     /// filter's 0.095 / 0.119 / 0.137, and leaves the smooth scenes within 0.0005 m.
     pub local_detail: bool,
+    /// With the local detail: judge each observed z again by its leave-one-out residual to
+    /// the detail (`local.rs`), beyond 4 robust sigmas an outlier, left out of the detail's
+    /// fit and replaced by the surface (`Factorization::outlier`). A spike that stays inside
+    /// the low rank's noise band on rough terrain (where that band is the terrain's detail)
+    /// stands out against its neighbours. In the quick evaluation (row
+    /// `ours-no-local-verdicts` is `false`), rough terrain with all faults: inside-band
+    /// soundings rejected 56 -> 68 %, outlier recall 0.641 -> 0.660, false rejects 0.19 ->
+    /// 0.25 %; z RMSE within 0.0001 m everywhere; the smooth scenes' verdicts unchanged
+    /// but for 0.002-0.003 % false rejects added where no noise was planted.
+    pub local_verdicts: bool,
 }
 
 impl Default for CleanParams {
@@ -167,6 +177,7 @@ impl Default for CleanParams {
             detail_start_iter: 10,
             fill_holes: true,
             local_detail: true,
+            local_verdicts: true,
         }
     }
 }
@@ -237,8 +248,13 @@ pub struct Factorization {
     pub outlier: Vec<bool>,
     /// Noise variance `1 / tau_c` per coordinate.
     pub noise_var: [f64; 3],
-    /// Noise variance of z per across-track bin, `i` (all `noise_var[2]` unless
-    /// `CleanParams::noise_per_bin`).
+    /// Noise variance of z per across-track bin, `i`: where the local detail was fitted
+    /// (`CleanParams::local_detail`, `local.share > 0`) the noise about the low rank plus the
+    /// detail that the variogram measured; otherwise the low rank's (all `noise_var[2]`
+    /// unless `CleanParams::noise_per_bin`). On rough terrain the low rank's holds the detail
+    /// too: with it the seafloor truth fell within 1.96 sigma_z of the cells 99.8-100 % of
+    /// the time on the quick rough scenes (over-wide), with the measured noise 98.8-99.1 %
+    /// (`tests::eval`'s `rough_terrain_sigma_is_neither_too_wide_nor_too_narrow`).
     pub noise_var_z_bin: Vec<f64>,
     /// Final rank.
     pub rank: usize,
@@ -292,15 +308,28 @@ pub fn factorize(
         let used: Vec<bool> = (0..n)
             .map(|k| tensor.mask[k] && !(0..3).any(|c| f.outlier[c * n + k]))
             .collect();
-        f.local = local::add_detail(
+        let out = local::add_detail(
             &mut f.x[2 * n..],
             &mut f.var_x_z,
             &r,
             &used,
             tensor.mask,
-            m,
-            i,
+            (m, i),
+            params.local_verdicts,
         );
+        f.local = out.report;
+        let rejected = out.rejected;
+        // A sounding scatters about the low rank plus the detail by the noise the variogram
+        // measured, not by the low rank's residual variance (which holds the detail too).
+        if let Some(v) = out.noise_var_bin {
+            f.noise_var_z_bin = v;
+        }
+        // A z outlier found against the detail: ⟨S⟩ is what the sounding stands off the
+        // surface (low rank plus detail) it is replaced by.
+        for k in (0..n).filter(|&k| rejected[k]) {
+            f.outlier[2 * n + k] = true;
+            f.s[2 * n + k] = tensor.values[2 * n + k] - f.x[2 * n + k];
+        }
     }
     if params.fill_holes && finished {
         let n = m * i;

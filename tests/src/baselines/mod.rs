@@ -50,6 +50,8 @@ pub enum Method {
     OursLowRankFill,
     /// Ours without the local detail of the residual.
     OursNoLocal,
+    /// Ours without the verdicts against the local detail.
+    OursNoLocalVerdicts,
     /// Ours with one noise precision per coordinate, not per across-track bin.
     OursPooledNoise,
     /// Ours with the Gamma prior of each outlier precision, not the spike and slab.
@@ -68,11 +70,12 @@ pub enum Method {
 
 impl Method {
     /// Every method, ours first.
-    pub const ALL: [Method; 11] = [
+    pub const ALL: [Method; 12] = [
         Self::Ours,
         Self::OursDetail,
         Self::OursLowRankFill,
         Self::OursNoLocal,
+        Self::OursNoLocalVerdicts,
         Self::OursPooledNoise,
         Self::OursGammaPrior,
         Self::OursNonRobust,
@@ -89,6 +92,7 @@ impl Method {
             Self::OursDetail => "ours-detail",
             Self::OursLowRankFill => "ours-low-rank-fill",
             Self::OursNoLocal => "ours-no-local",
+            Self::OursNoLocalVerdicts => "ours-no-local-verdicts",
             Self::OursPooledNoise => "ours-pooled-noise",
             Self::OursGammaPrior => "ours-gamma-prior",
             Self::OursNonRobust => "ours-no-S",
@@ -107,6 +111,7 @@ impl Method {
                 | Self::OursDetail
                 | Self::OursLowRankFill
                 | Self::OursNoLocal
+                | Self::OursNoLocalVerdicts
                 | Self::OursPooledNoise
                 | Self::OursGammaPrior
                 | Self::OursNonRobust
@@ -135,6 +140,7 @@ impl Method {
             Self::OursDetail => ours::Variant::Detail,
             Self::OursLowRankFill => ours::Variant::LowRankFill,
             Self::OursNoLocal => ours::Variant::NoLocal,
+            Self::OursNoLocalVerdicts => ours::Variant::NoLocalVerdicts,
             Self::OursPooledNoise => ours::Variant::PooledNoise,
             Self::OursGammaPrior => ours::Variant::GammaPrior,
             Self::OursNonRobust => ours::Variant::NonRobust,

@@ -290,4 +290,17 @@ mod tests {
         assert!(false_reject <= 0.005, "false rejects {false_reject}");
         assert!((5..=16).contains(&out.fit.rank), "rank {}", out.fit.rank);
     }
+
+    /// Without the sparse term nothing is rejected, by the verdicts against the local detail
+    /// either (without the gate they found every outlier of this scene: the evaluation's
+    /// `ours-no-S` went to recall 1.000 on the reference scene).
+    #[test]
+    fn the_non_robust_model_rejects_nothing() {
+        let scene = reference_scene(7);
+        let mut params = BlockParams::default();
+        params.clean.robust = false;
+        let out = clean_block(&scene.pings, &params, &mut |_| true);
+        assert!(out.soundings.iter().all(|v| v.flag == Flag::Accepted));
+        assert!(out.cells.iter().all(|c| c.class != CellClass::Replaced));
+    }
 }

@@ -1095,21 +1095,26 @@ mod tests {
     /// by their leave-one-out residuals (`CleanParams::local_verdicts`) more of them are
     /// found. Over seeds 0-2 of the quick rough scene with all faults, summed: more of the
     /// inside-band soundings rejected than without (measured 864 against 711 of 1277), the
-    /// false rejects of every seed at most 0.5 %, and none added on a smooth scene.
+    /// false rejects of every seed at most 0.5 %, and none added on a smooth scene. (It
+    /// prints the static objects' soundings rejected too, 35 of 2270: the low rank follows
+    /// them, and no test holds it.)
     #[test]
     fn spikes_on_rough_terrain_are_judged_against_the_local_detail() {
         use client::sim::SoundingKind;
         let (mut with, mut without, mut n_inside) = (0usize, 0usize, 0usize);
+        let (mut objects, mut n_objects) = (0usize, 0usize);
         for seed in 0..3 {
             let scene = quick_scene("rough-all", seed);
-            let inside: Vec<bool> = scene
+            let kinds: Vec<SoundingKind> = scene
                 .survey
                 .truth
                 .iter()
                 .flatten()
-                .map(|t| t.kind == SoundingKind::Inside)
+                .map(|t| t.kind)
                 .collect();
+            let inside: Vec<bool> = kinds.iter().map(|&k| k == SoundingKind::Inside).collect();
             n_inside += inside.iter().filter(|&&v| v).count();
+            n_objects += kinds.iter().filter(|&&k| k == SoundingKind::Object).count();
             for (m, count) in [
                 (Method::Ours, &mut with),
                 (Method::OursNoLocalVerdicts, &mut without),
@@ -1119,12 +1124,17 @@ mod tests {
                 *count += (0..inside.len())
                     .filter(|&k| inside[k] && rejected[k])
                     .count();
+                if m == Method::Ours {
+                    objects += (0..kinds.len())
+                        .filter(|&k| kinds[k] == SoundingKind::Object && rejected[k])
+                        .count();
+                }
                 let sc = score(&scene.survey, &scene.grid, &e);
                 assert!(sc.false_reject_rate <= 0.005, "seed {seed}, {m:?}: {sc:?}");
             }
         }
         eprintln!(
-            "rough-all, seeds 0-2: inside-band soundings rejected {with} of {n_inside}, without the verdicts against the detail {without}"
+            "rough-all, seeds 0-2: inside-band soundings rejected {with} of {n_inside}, without the verdicts against the detail {without}; static objects' soundings rejected {objects} of {n_objects}"
         );
         assert!(with * 10 >= without * 11, "{with} against {without}");
         for seed in 0..3 {

@@ -153,7 +153,8 @@ pub struct CleanParams {
     /// `ours-no-local-verdicts` is `false`), rough terrain with all faults: inside-band
     /// soundings rejected 56 -> 68 %, outlier recall 0.641 -> 0.660, false rejects 0.19 ->
     /// 0.25 %; z RMSE within 0.0001 m everywhere; the smooth scenes' verdicts unchanged
-    /// but for 0.002-0.003 % false rejects added where no noise was planted.
+    /// but for 0.002-0.003 % false rejects added where no noise was planted. Off with
+    /// `robust: false`.
     pub local_verdicts: bool,
 }
 
@@ -315,7 +316,8 @@ pub fn factorize(
             &used,
             tensor.mask,
             (m, i),
-            params.local_verdicts,
+            // The non-robust model rejects nothing, here either.
+            params.local_verdicts && params.robust,
         );
         f.local = out.report;
         let rejected = out.rejected;

@@ -188,8 +188,11 @@ pub fn clean_block(
                         } else {
                             Flag::Accepted
                         }
-                    } else if residual_sigma.abs() > params.clean.outlier_sigmas {
-                        // Another sounding of the same cell: judged by its residual to the fit.
+                    } else if params.clean.robust
+                        && residual_sigma.abs() > params.clean.outlier_sigmas
+                    {
+                        // Another sounding of the same cell: judged by its residual to the fit
+                        // (the non-robust model rejects nothing).
                         above_or_below(residual_m)
                     } else {
                         Flag::Accepted

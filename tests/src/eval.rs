@@ -1095,7 +1095,7 @@ mod tests {
     /// by their leave-one-out residuals (`CleanParams::local_verdicts`) more of them are
     /// found. Over seeds 0-2 of the quick rough scene with all faults, summed: more of the
     /// inside-band soundings rejected than without (measured 864 against 711 of 1277), the
-    /// false rejects of every seed at most 0.5 %, and none added on a smooth scene. (It
+    /// false rejects of every seed at most 0.5 %, and at most 0.01 % added on a smooth scene. (It
     /// prints the static objects' soundings rejected too, 35 of 2270: the low rank follows
     /// them, and no test holds it.)
     #[test]

@@ -245,14 +245,16 @@ pub struct Factorization {
     pub var_x_z: Vec<f64>,
     /// `<S>`, `3 * m * i`: the outlier part of each observed entry (0 off the mask).
     pub s: Vec<f64>,
-    /// Whether each observed entry's `|<S>|` exceeds `outlier_sigmas` noise sigmas, `3 * m * i`.
+    /// Whether each observed entry is an outlier, `3 * m * i`: its `|<S>|` exceeds
+    /// `outlier_sigmas` noise sigmas, or (z) it was found against the local detail
+    /// (`CleanParams::local_verdicts`; its `<S>` is then what it stands off the surface).
     pub outlier: Vec<bool>,
     /// Noise variance `1 / tau_c` per coordinate.
     pub noise_var: [f64; 3],
     /// Noise variance of z per across-track bin, `i`: where the local detail was fitted
     /// (`CleanParams::local_detail`, `local.share > 0`) the noise about the low rank plus the
-    /// detail that the variogram measured; otherwise the low rank's (all `noise_var[2]`
-    /// unless `CleanParams::noise_per_bin`). On rough terrain the low rank's holds the detail
+    /// detail that the variogram measured; otherwise the low rank's. Without
+    /// `CleanParams::noise_per_bin` every bin holds the same value (pooled). On rough terrain the low rank's holds the detail
     /// too: with it the seafloor truth fell within 1.96 sigma_z of the cells 99.8-100 % of
     /// the time on the quick rough scenes (over-wide), with the measured noise 98.8-99.1 %
     /// (`tests::eval`'s `rough_terrain_sigma_is_neither_too_wide_nor_too_narrow`).
@@ -324,7 +326,11 @@ pub fn factorize(
         // A sounding scatters about the low rank plus the detail by the noise the variogram
         // measured, not by the low rank's residual variance (which holds the detail too).
         if let Some(v) = out.noise_var_bin {
-            f.noise_var_z_bin = v;
+            f.noise_var_z_bin = if params.noise_per_bin {
+                v
+            } else {
+                vec![out.noise_var; i]
+            };
         }
         // A z outlier found against the detail: ⟨S⟩ is what the sounding stands off the
         // surface (low rank plus detail) it is replaced by.

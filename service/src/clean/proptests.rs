@@ -287,12 +287,11 @@ fn per_bin_noise_follows_noise_growing_across_track() {
         );
         // 54-55 of 60 here; one pooled sigma would put about 40 % of the bins in the band.
         assert!(tracked * 10 >= i * 8, "seed {seed}: {tracked} of {i} bins");
-        assert!(
-            pooled
-                .noise_var_z_bin
-                .iter()
-                .all(|&v| v == pooled.noise_var[2])
-        );
+        // Pooled: one value for every bin (the low rank's, or the local detail's if it
+        // fitted one).
+        let first = pooled.noise_var_z_bin[0];
+        assert!(first > 0.0 && pooled.noise_var_z_bin.iter().all(|&v| v == first));
+        assert!(pooled.local.share > 0.0 || first == pooled.noise_var[2]);
         assert!(rmse_z(&p, &binned) <= rmse_z(&p, &pooled) * 1.02);
     }
 }

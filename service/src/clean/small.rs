@@ -163,8 +163,8 @@ pub(crate) fn batch_cholesky_solve(
     for t in &mut tiny {
         *t = t.max(1e-300) * 1e-13;
     }
-    // Right-looking Cholesky; the reciprocal pivots are kept in `work`'s diagonal until the
-    // inverse needs it.
+    // Right-looking Cholesky; the reciprocal pivots go to `recip` for the substitutions and
+    // the inverse.
     let mut recip = [[0.0; BATCH]; 64];
     let recip = &mut recip[..r];
     for j in 0..r {
@@ -415,6 +415,60 @@ mod tests {
                 let xbig = x1.iter().fold(1.0f64, |m, v| m.max(v.abs()));
                 for k in 0..r {
                     assert!((b_b[k][l] - x1[k]).abs() <= 1e-9 * xbig, "r {r} lane {l}");
+                }
+            }
+        }
+    }
+
+    /// `RowBatch` from packed, weighted precisions, reused at a smaller rank after a larger
+    /// one (as after a prune): each lane's mean and covariance are the one-system kernels'.
+    #[test]
+    fn row_batch_loads_solves_and_is_reused_at_a_smaller_rank() {
+        let mut rng = StdRng::seed_from_u64(2);
+        let mut batch = RowBatch::new(9);
+        for r in [9, 4, 1, 6] {
+            let p = packed_len(r);
+            let mut want = Vec::new();
+            for l in 0..BATCH {
+                // A packed Gram matrix plus a positive diagonal, weighted entry by entry.
+                let b: Vec<f64> = (0..r * r).map(|_| rng.random::<f64>() - 0.5).collect();
+                let (mut g, mut full) = (Vec::with_capacity(p), vec![0.0; r * r]);
+                let w: Vec<f64> = (0..p).map(|_| 0.5 + rng.random::<f64>()).collect();
+                for a in 0..r {
+                    for c in a..r {
+                        let v: f64 = (0..r).map(|k| b[a * r + k] * b[c * r + k]).sum();
+                        let wv = v * w[g.len()];
+                        g.push(v);
+                        full[a * r + c] = wv;
+                        full[c * r + a] = wv;
+                    }
+                }
+                let diag: Vec<f64> = (0..r).map(|a| 1.0 + a as f64).collect();
+                for a in 0..r {
+                    full[a * r + a] += diag[a];
+                }
+                batch.load_precision(l, r, &g, Some(&w), &diag);
+                let rhs: Vec<f64> = (0..r).map(|_| rng.random::<f64>()).collect();
+                for (a, &v) in rhs.iter().enumerate() {
+                    batch.set_rhs(l, a, v);
+                }
+                let mut lf = full;
+                cholesky_in_place(r, &mut lf);
+                let (mut work, mut inv) = (vec![0.0; r * r], vec![0.0; r * r]);
+                cholesky_inverse_in_place(r, &lf, &mut work, &mut inv);
+                let mut x = rhs;
+                cholesky_solve_in_place(r, &lf, &mut x);
+                want.push((x, inv));
+            }
+            batch.solve(r);
+            for (l, (x, inv)) in want.iter().enumerate() {
+                for (a, &xa) in x.iter().enumerate() {
+                    assert!((batch.mean(l, a) - xa).abs() < 1e-10, "r {r} lane {l}");
+                }
+                let mut cov = vec![f64::NAN; r * r];
+                batch.covariance_into(l, r, &mut cov);
+                for (c, v) in cov.iter().zip(inv) {
+                    assert!((c - v).abs() < 1e-10, "r {r} lane {l}");
                 }
             }
         }

@@ -292,8 +292,8 @@ fn pcg(op: &Operator, b: &[f64], x: &mut [f64], tol: f64, w: &mut CgWork) -> usi
 /// The posterior mean of a first-order field (the `Gradient` prior) with a data precision
 /// `t` per cell: solves `(diag(t) + κ_a D_aᵀD_a + κ_c D_cᵀD_c + ε I) d = rhs` by the detail
 /// field's Jacobi-preconditioned CG, from `d = 0`, to a relative residual `tol`. Returns `d`,
-/// `diag(A)` (its inverse is each cell's conditional variance) and the CG iterations. The one
-/// solve of `local`.
+/// `diag(A)` (its inverse is each cell's conditional variance) and the CG iterations. The
+/// solve of `local` (one per round of its verdicts).
 pub(super) fn gradient_field_mean(
     m: usize,
     i: usize,

@@ -16,14 +16,14 @@
 //! cell's aspect, away from the grid's border: there a cell has fewer edges, the field has no
 //! flux across the border, and a hole that touches it is filled towards a constant
 //! continuation of its known side, not the plane's; the low rank's estimate, weighed in
-//! below, carries the trend there). Conditioned on the cleaned cells (`known`), the cells of each hole are
-//! Gaussian with precision `κ L_hh` (the weighted Laplacian restricted to the hole, positive
-//! definite since every hole borders a known cell): the mean is the harmonic interpolation of
-//! the surrounding values, independent of `κ`; the variance is `diag(L_hh⁻¹) / κ`, plus the
-//! surrounding cells' own posterior variance carried in by the same interpolation (an upper
-//! bound of what their average carries). `κ` is the maximum-likelihood precision of the known
-//! cells' edge differences (`edge_precision`); those include the terrain's slope, so `κ` errs
-//! low and the variance high on a slope.
+//! below, carries the trend there). Conditioned on the cleaned cells (`known`), the cells of
+//! each hole are Gaussian with precision `κ L_hh` (the weighted Laplacian restricted to the
+//! hole, positive definite since every hole borders a known cell): the mean is the harmonic
+//! interpolation of the surrounding values, independent of `κ`; the variance is `diag(L_hh⁻¹) /
+//! κ`, plus the surrounding cells' own posterior variance carried in by the same interpolation
+//! (an upper bound of what their average carries). `κ` is the maximum-likelihood precision of
+//! the known cells' edge differences (`edge_precision`); those include the terrain's slope, so
+//! `κ` errs low and the variance high on a slope.
 //!
 //! The two estimates of a hole cell, the low rank's `N(⟨x⟩, Var x)` and the field's, are
 //! multiplied as if independent (each weighed by the other's variance): where the low rank

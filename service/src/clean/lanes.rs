@@ -91,8 +91,8 @@ fn pair_sum(a: &[f64], b: &[f64], f: impl Fn(f64, f64) -> f64) -> f64 {
 /// `eˣ` for `x` in `[-708, 708]` (clamped there), to a few ulps, with no branch and no call,
 /// so a loop over it vectorises (the libm `exp` is a call per element). `x = k ln 2 + r` with
 /// `|r| <= ln 2 / 2` (Cody-Waite, `ln 2` in two parts), `eʳ` by its Taylor polynomial to degree
-/// 12 (truncation below 1e-15 relative there, Estrin's scheme) and `2ᵏ` built in the exponent bits; over the
-/// clamped range `k` stays in the normal exponents.
+/// 12 (truncation below 1e-15 relative there, Estrin's scheme) and `2ᵏ` built in the exponent
+/// bits; over the clamped range `k` stays in the normal exponents.
 #[inline(always)]
 pub(super) fn exp(x: f64) -> f64 {
     const LOG2_E: f64 = std::f64::consts::LOG2_E;

@@ -65,9 +65,7 @@ struct Fit {
     d: Vec<f64>,
     /// The diagonal of the posterior precision `A` (so `1 / A_jj` is the conditional variance).
     diag: Vec<f64>,
-    /// The noise precision of each cell (0 where unused).
-    t: Vec<f64>,
-    /// The noise precision of each bin.
+    /// The noise precision of each bin (a used cell's is its bin's).
     tau_bin: Vec<f64>,
     report: LocalDetail,
 }
@@ -190,12 +188,11 @@ fn fit(r: &[f64], used: &[bool], m: usize, i: usize) -> Result<Fit, LocalDetail>
     let b: Vec<f64> = (0..n)
         .map(|k| t[k] * if used[k] { r[k] } else { 0.0 })
         .collect();
-    let (d, diag, cg_iters) = gradient_field_mean(m, i, t.clone(), kappa, &b, CG_TOL);
+    let (d, diag, cg_iters) = gradient_field_mean(m, i, t, kappa, &b, CG_TOL);
     report.cg_iters = cg_iters;
     Ok(Fit {
         d,
         diag,
-        t,
         tau_bin,
         report,
     })
@@ -234,8 +231,8 @@ pub(crate) fn add_detail(
     let n = m * i;
     assert!(z.len() == n && var.len() == n && r.len() == n);
     assert!(used.len() == n && observed.len() == n);
+    // `f` is always the fit to the used cells less the `rejected` ones.
     let mut rejected = vec![false; n];
-    let mut used_now = used.to_vec();
     let mut f = match fit(r, used, m, i) {
         Ok(f) => f,
         Err(report) => {
@@ -248,16 +245,17 @@ pub(crate) fn add_detail(
         }
     };
     if judge {
+        let mut used_now = vec![false; n];
         for _ in 0..JUDGE_ROUNDS {
-            let verdict = judge_against(&f, r, used);
+            let verdict = judge_against(&f, r, used, &rejected);
             if verdict == rejected {
                 break;
             }
             for k in 0..n {
                 used_now[k] = used[k] && !verdict[k];
             }
-            // `f` is always the fit without the cells in `rejected`: a refit that finds no
-            // detail left (too few cells, no share) keeps the last fit and its verdicts.
+            // A refit that finds no detail left (too few cells, no share) keeps the last fit
+            // and its verdicts.
             match fit(r, &used_now, m, i) {
                 Ok(next) => {
                     f = next;
@@ -271,14 +269,12 @@ pub(crate) fn add_detail(
     let Fit {
         d,
         diag,
-        t,
         tau_bin,
         mut report,
     } = f;
-    let (sum_v, n_used) = t
-        .iter()
-        .filter(|&&t| t > 0.0)
-        .fold((0.0, 0usize), |(s, c), t| (s + 1.0 / t, c + 1));
+    let (sum_v, n_used) = (0..n)
+        .filter(|&k| used[k] && !rejected[k])
+        .fold((0.0, 0usize), |(s, c), k| (s + 1.0 / tau_bin[k % i], c + 1));
     let mut ss = 0.0;
     let mut cnt = 0usize;
     for k in (0..n).filter(|&k| observed[k]) {
@@ -316,24 +312,24 @@ const JUDGE_ROUNDS: usize = 3;
 /// `u = (r − d̄) / √(1/τ + 1/A_jj)` with its bin's noise precision `τ`, the same variance.
 ///
 /// A cell is an outlier where `|u|` passes `VERDICT_SIGMAS` times the robust scale of all the
-/// used cells' `u` (`verdict_cut`).
-fn judge_against(f: &Fit, r: &[f64], used: &[bool]) -> Vec<bool> {
+/// used cells' `u` (`verdict_cut`). `left_out` are the used cells `f` was fitted without.
+fn judge_against(f: &Fit, r: &[f64], used: &[bool], left_out: &[bool]) -> Vec<bool> {
     let (n, i) = (r.len(), f.tau_bin.len());
     let u: Vec<f64> = (0..n)
         .map(|k| {
-            let e = r[k] - f.d[k];
+            let (e, t) = (r[k] - f.d[k], f.tau_bin[k % i]);
             if !used[k] {
                 0.0
-            } else if f.t[k] > 0.0 {
-                let lev = (f.t[k] / f.diag[k]).clamp(0.0, 1.0 - 1e-9);
-                e * (f.t[k] / (1.0 - lev)).sqrt()
+            } else if !left_out[k] {
+                let lev = (t / f.diag[k]).clamp(0.0, 1.0 - 1e-9);
+                e * (t / (1.0 - lev)).sqrt()
             } else {
-                e / (1.0 / f.tau_bin[k % i] + 1.0 / f.diag[k]).sqrt()
+                e / (1.0 / t + 1.0 / f.diag[k]).sqrt()
             }
         })
         .collect();
     let w: Vec<f64> = (0..n).filter(|&k| used[k]).map(|k| u[k] * u[k]).collect();
-    let Some(cut) = verdict_cut(&w) else {
+    let Some(cut) = verdict_cut(w) else {
         return vec![false; n];
     };
     (0..n).map(|k| used[k] && u[k] * u[k] > cut).collect()
@@ -347,13 +343,13 @@ const VERDICT_SIGMAS: f64 = 4.0;
 /// outlier: `VERDICT_SIGMAS` inlier sigmas, the inliers' variance `v0` taken robustly from
 /// the median of `w` (that of a chi-square with 1 degree of freedom is 0.4549), which also
 /// absorbs the leverage's approximation. `None` if there is nothing to judge.
-fn verdict_cut(w: &[f64]) -> Option<f64> {
-    let mut finite: Vec<f64> = w.iter().copied().filter(|v| v.is_finite()).collect();
-    if finite.len() < 32 {
+fn verdict_cut(mut w: Vec<f64>) -> Option<f64> {
+    w.retain(|v| v.is_finite());
+    if w.len() < 32 {
         return None;
     }
-    let mid = finite.len() / 2;
-    let med = *finite.select_nth_unstable_by(mid, f64::total_cmp).1;
+    let mid = w.len() / 2;
+    let med = *w.select_nth_unstable_by(mid, f64::total_cmp).1;
     let v0 = med / 0.454_936_423_119_572_8;
     (v0 > 0.0 && v0.is_finite()).then_some(VERDICT_SIGMAS * VERDICT_SIGMAS * v0)
 }
@@ -515,16 +511,16 @@ mod tests {
         let mut rng = StdRng::seed_from_u64(4);
         let unit = Normal::<f64>::new(0.0, 2.0).unwrap();
         let mut w: Vec<f64> = (0..20_000).map(|_| unit.sample(&mut rng).powi(2)).collect();
-        let cut = verdict_cut(&w).unwrap();
+        let cut = verdict_cut(w.clone()).unwrap();
         assert!((cut / 64.0 - 1.0).abs() < 0.05, "{cut}");
         // 5 % gross outliers move the robust scale by a few per cent only.
         for k in 0..1000 {
             w[k * 20] = 1e6;
         }
-        let cut2 = verdict_cut(&w).unwrap();
+        let cut2 = verdict_cut(w.clone()).unwrap();
         assert!((cut2 / cut - 1.0).abs() < 0.15, "{cut2} against {cut}");
-        assert_eq!(verdict_cut(&w[..10]), None);
-        assert_eq!(verdict_cut(&vec![0.0; 100]), None);
+        assert_eq!(verdict_cut(w[..10].to_vec()), None);
+        assert_eq!(verdict_cut(vec![0.0; 100]), None);
     }
 
     #[test]

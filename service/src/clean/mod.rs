@@ -109,13 +109,13 @@ pub struct CleanParams {
     pub noise_per_bin: bool,
     /// The prior of the sparse outliers `S` (see `OutlierPrior`).
     pub outlier_prior: OutlierPrior,
-    /// The local scale of z (issue 8): a detail field with a Gaussian Markov random field prior
-    /// of this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank
-    /// only. Off by default: in the quick evaluation (`swathclean-eval --quick`, row
-    /// `ours-detail`, with the hole fill and the local detail) it beats every filter on rough terrain at 10-16 %
-    /// missing (z RMSE 0.066 / 0.092 m against the bilateral filter's 0.095 / 0.119) and is
-    /// close to the low rank with all faults together, but loses at 22 % missing (0.149
-    /// against 0.137 m), at 5-36 times the time per block.
+    /// The local scale of z (issue 8): a detail field with a Gaussian Markov random field prior of
+    /// this family, fitted inside the low-rank iteration (`detail.rs`); `None`: low rank only. Off
+    /// by default: in the quick evaluation (`swathclean-eval --quick`, row `ours-detail`, with the
+    /// hole fill and the local detail) it beats every filter on rough terrain at 10-16 % missing (z
+    /// RMSE 0.066 / 0.092 m against the bilateral filter's 0.095 / 0.119) and is close to the low
+    /// rank with all faults together, but loses at 22 % missing (0.149 against 0.137 m), at 5-36
+    /// times the time per block.
     pub detail: Option<DetailPrior>,
     /// First iteration of the detail field (with `detail`). Started at once, the field
     /// follows fish schools and objects before the sparse term has taken them (they are
@@ -254,10 +254,10 @@ pub struct Factorization {
     /// Noise variance of z per across-track bin, `i`: where the local detail was fitted
     /// (`CleanParams::local_detail`, `local.share > 0`) the noise about the low rank plus the
     /// detail that the variogram measured; otherwise the low rank's. Without
-    /// `CleanParams::noise_per_bin` every bin holds the same value (pooled). On rough terrain the low rank's holds the detail
-    /// too: with it the seafloor truth fell within 1.96 sigma_z of the cells 99.8-100 % of
-    /// the time on the quick rough scenes (over-wide), with the measured noise 98.8-99.1 %
-    /// (`tests::eval`'s `rough_terrain_sigma_is_neither_too_wide_nor_too_narrow`).
+    /// `CleanParams::noise_per_bin` every bin holds the same value (pooled). On rough terrain the
+    /// low rank's holds the detail too: with it the seafloor truth fell within 1.96 sigma_z of the
+    /// cells 99.8-100 % of the time on the quick rough scenes (over-wide), with the measured noise
+    /// 98.8-99.1 % (`tests::eval`'s `rough_terrain_sigma_is_neither_too_wide_nor_too_narrow`).
     pub noise_var_z_bin: Vec<f64>,
     /// Final rank.
     pub rank: usize,
@@ -274,10 +274,11 @@ pub struct Factorization {
     pub holes: HoleFill,
 }
 
-/// Factorises `tensor` (see the module docs), then adds the local detail and fills the holes
-/// (`CleanParams::local_detail`, `CleanParams::fill_holes`). `keep_going(iteration)` is asked
-/// before every iteration; returning `false` stops with `StopReason::Deadline`, and the fit
-/// is returned as it is, without those two steps.
+/// Factorises `tensor` (see the module docs), then adds the local detail, judges against it
+/// and fills the holes (`CleanParams::local_detail`, `CleanParams::local_verdicts`,
+/// `CleanParams::fill_holes`). `keep_going(iteration)` is asked before every iteration;
+/// returning `false` stops with `StopReason::Deadline`, and the fit is returned as it is,
+/// without those steps.
 ///
 /// Never panics for a consistent tensor of any shape and never returns a non-finite value for
 /// finite input; an inconsistent tensor (wrong lengths) is a caller bug and panics.

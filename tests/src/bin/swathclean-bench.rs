@@ -28,6 +28,9 @@ const BLOCK: (usize, usize) = (256, 512);
 const R0: usize = 16;
 /// The core's default iteration cap.
 const MAX_ITERS: usize = 200;
+/// Interleaved rounds of the per-iteration timing pair at R0 (ours, then dense): a busy spell
+/// of the shared machine falls on one round, and the median round is the headline.
+const R0_ROUNDS: usize = 5;
 /// Iteration cap of the scaling rows larger than the block in `--quick`.
 const QUICK_CAP: usize = 30;
 /// Ping rate of the IPC and end-to-end runs, Hz (a shallow-water multibeam).
@@ -209,12 +212,15 @@ struct Report {
     gflops_start: f64,
     gflops_end: f64,
     fast: SolveResult,
-    /// Ours at R0, pruning off, a few iterations.
+    /// Ours at R0, pruning off, a few iterations (the round of the median ratio).
     fast_r0: SolveResult,
     /// Ours at the final rank, pruning off, a few iterations.
     fast_rf: SolveResult,
-    /// Dense at R0, pruning off, a few iterations.
+    /// Dense at R0, pruning off, a few iterations (with `fast_r0`: the round of the median
+    /// ratio).
     dense_r0: SolveResult,
+    /// The per-iteration ratio at R0 of every round, in the order they ran.
+    round_ratios: Vec<f64>,
     /// Ours on a navigation-profile block (the end-to-end baseline).
     nav_fast: SolveResult,
     /// Dense at the fast solve's final rank for a few iterations.
@@ -257,8 +263,27 @@ impl Report {
             })
         };
         let final_rank = fast.rank.max(1);
-        let fast_r0 = timing(Solver::Fast, R0, dense_iters + 1)?;
-        let dense_r0 = timing(Solver::Dense, R0, dense_iters)?;
+        let mut r0_rounds = Vec::with_capacity(R0_ROUNDS);
+        for round in 0..R0_ROUNDS {
+            let pair = (
+                timing(Solver::Fast, R0, dense_iters + 1)?,
+                timing(Solver::Dense, R0, dense_iters)?,
+            );
+            eprintln!(
+                "  per iteration at R0, round {} of {R0_ROUNDS}: ours {:.2} ms, dense {:.1} ms",
+                round + 1,
+                1e3 * pair.0.mean_iter_s(0..dense_iters),
+                1e3 * pair.1.mean_iter_s(0..dense_iters)
+            );
+            r0_rounds.push(pair);
+        }
+        let ratio = |(f, d): &(SolveResult, SolveResult)| {
+            d.mean_iter_s(0..dense_iters) / f.mean_iter_s(0..dense_iters)
+        };
+        let mut order: Vec<usize> = (0..r0_rounds.len()).collect();
+        order.sort_by(|&a, &b| ratio(&r0_rounds[a]).total_cmp(&ratio(&r0_rounds[b])));
+        let round_ratios: Vec<f64> = r0_rounds.iter().map(ratio).collect();
+        let (fast_r0, dense_r0) = r0_rounds.swap_remove(order[order.len() / 2]);
         let fast_rf = timing(Solver::Fast, final_rank, dense_iters + 1)?;
         let dense_rf = timing(Solver::Dense, final_rank, dense_iters)?;
 
@@ -383,6 +408,7 @@ impl Report {
             fast_r0,
             fast_rf,
             dense_r0,
+            round_ratios,
             nav_fast,
             dense_rf,
             dense_iters,
@@ -455,8 +481,14 @@ impl Report {
         let _ = writeln!(md, "|---|---|---|---|");
         let _ = writeln!(
             md,
-            "| per iteration at R0 = {} ({n} iterations, pruning off, outlier prior updated from the first) | {:.2} ms | {:.1} ms | **{:.1}x** |",
+            "| per iteration at R0 = {} ({n} iterations, pruning off, outlier prior updated from the first; the median of {} interleaved rounds, whose ratios were {}) | {:.2} ms | {:.1} ms | **{:.1}x** |",
             f.job.rank,
+            self.round_ratios.len(),
+            self.round_ratios
+                .iter()
+                .map(|r| format!("{r:.1}x"))
+                .collect::<Vec<_>>()
+                .join(", "),
             1e3 * fast_r0_iter,
             1e3 * dense_r0_iter,
             sp_iter_r0
@@ -508,14 +540,20 @@ impl Report {
             md,
             "Per-iteration rows: separate timing runs of both solvers on the same block with \
              pruning off (so each stays at its rank) and the outlier prior updated from the first \
-             iteration (the work of every late iteration), mean of {} iterations each. The dense baseline is \
+             iteration (the work of every late iteration), mean of {} iterations each. At R0 the pair \
+             ran {} times, ours then dense each time, and the round of the median ratio is \
+             shown: the machine is shared, and a busy spell lands on one round, not on one \
+             solver. The dense baseline is \
              not run to the end at this size (minutes); its whole-run time is extrapolated to \
              our run's iteration count: *high* at R0 = {} throughout, *low* at the final rank \
              {} throughout, so the true dense time lies between them. The headline `speedup` \
              in bench.json is the per-iteration ratio at R0. The baseline forms its \
              tensor-sized Khatri-Rao products in chunks of pings (same flops, less memory), \
              which can only make it faster than the reference code.\n",
-            n, R0, f.rank
+            n,
+            self.round_ratios.len(),
+            R0,
+            f.rank
         );
         let (cf, cd) = (&self.check_fast, &self.check_dense);
         let _ = writeln!(
@@ -641,6 +679,7 @@ impl Report {
                 "speedup": sp_iter_r0,
                 "speedup_detail": {
                     "per_iteration_at_r0": sp_iter_r0,
+                    "per_iteration_at_r0_rounds": self.round_ratios,
                     "per_iteration_at_final_rank": sp_iter_rf,
                     "whole_run_low": sp_whole_low,
                     "whole_run_high": sp_whole_high,

@@ -9,7 +9,7 @@
 
 use crate::baselines::{Estimate, Input, Method, cell_xy, grid_z};
 use crate::picture::{self, Panel};
-use crate::scoring::{Score, score};
+use crate::scoring::{Oracle, Score, oracle, score};
 use client::sim::{Faults, SceneConfig, Survey, Terrain, simulate};
 use serde_json::json;
 use service::grid::{GridParams, Gridded, tensorize};
@@ -70,6 +70,9 @@ impl EvalParams {
         }
     }
 }
+
+/// The second false-reject rate the truth-knowing detector is scored at: issue 8's limit.
+pub const ORACLE_FALSE_REJECTS: f64 = 0.01;
 
 /// The missing percentages of Table 1.
 pub const TABLE1_MISSING_PCT: [usize; 5] = [10, 13, 16, 19, 22];
@@ -242,6 +245,8 @@ pub fn scenarios(params: &EvalParams) -> Vec<Scenario> {
 
 /// One scene, ready for the methods.
 pub struct Scene {
+    /// The scene's configuration.
+    pub config: SceneConfig,
     /// The simulated survey.
     pub survey: Survey,
     /// Its grid (default `GridParams`, as `clean_block` makes it).
@@ -253,7 +258,11 @@ impl Scene {
     pub fn new(config: &SceneConfig) -> Self {
         let survey = simulate(config);
         let grid = tensorize(&survey.pings, &GridParams::default());
-        Self { survey, grid }
+        Self {
+            config: config.clone(),
+            survey,
+            grid,
+        }
     }
 
     /// The methods' input.
@@ -318,6 +327,9 @@ pub struct ScenarioResult {
     pub scenario: Scenario,
     /// Per method.
     pub methods: Vec<MethodResult>,
+    /// The recall of the detector that knows the truth (`scoring::oracle`) at ours'
+    /// false-reject rate of each seed, and at `ORACLE_FALSE_REJECTS`.
+    pub oracle: [Stat; 2],
 }
 
 /// The picture of one scene: truth, input, ours, best baseline.
@@ -447,7 +459,7 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
     let jobs: Vec<(usize, u64)> = (0..scenarios.len())
         .flat_map(|s| (0..params.seeds as u64).map(move |seed| (s, seed)))
         .collect();
-    type JobOut = (Vec<Score>, Option<(Scene, Vec<MethodRun>)>);
+    type JobOut = (Vec<Score>, [Oracle; 2], Option<(Scene, Vec<MethodRun>)>);
     let slots: Vec<Mutex<Option<JobOut>>> = jobs.iter().map(|_| Mutex::new(None)).collect();
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
@@ -484,9 +496,11 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
                         started.elapsed().as_secs_f64()
                     );
                     progress(&line);
+                    let oracles = [scores[0].false_reject_rate, ORACLE_FALSE_REJECTS]
+                        .map(|rate| oracle(&scene.survey, &scene.config, rate));
                     let keep = (params.pictures && seed == 0).then_some((scene, out));
                     if let Ok(mut slot) = slots[j].lock() {
-                        *slot = Some((scores, keep));
+                        *slot = Some((scores, oracles, keep));
                     }
                 }
             });
@@ -520,9 +534,11 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
                 }
             })
             .collect();
+        let oracle_recall = |k: usize| stat(runs.iter().map(|&j| outputs[j].1[k].recall));
+        let oracle = [oracle_recall(0), oracle_recall(1)];
         let best = best_baseline(&methods);
         if let Some(&j) = runs.first()
-            && let Some((scene, estimates)) = outputs[j].1.take()
+            && let Some((scene, estimates)) = outputs[j].2.take()
             && let Some(p) = picture_of(scenario, &scene, &estimates, best)
         {
             pictures.push(p);
@@ -530,6 +546,7 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
         results.push(ScenarioResult {
             scenario: scenario.clone(),
             methods,
+            oracle,
         });
     }
     let spectra = params.only.is_empty().then(|| {
@@ -639,6 +656,37 @@ fn verdicts(out: &mut String, results: &[&ScenarioResult]) {
     out.push('\n');
 }
 
+/// The recall of the detector that knows the truth, per scenario with noise, beside ours.
+fn oracle_lines(out: &mut String, results: &[&ScenarioResult]) {
+    let with_noise: Vec<_> = results
+        .iter()
+        .filter(|r| r.oracle[0].mean.is_finite())
+        .collect();
+    if with_noise.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        out,
+        "The best recall there is: a detector that knows the true seafloor under every \
+         sounding and the sounding's noise sigma, rejecting beyond a cut in sigmas set to \
+         reject as many seafloor soundings as ours did (and {:.0} % of them); ours beside it:\n",
+        100.0 * ORACLE_FALSE_REJECTS
+    );
+    let _ = writeln!(
+        out,
+        "| scene | ours | truth-knowing, at ours' false rejects | truth-knowing, at {:.0} % |\n|---|---|---|---|",
+        100.0 * ORACLE_FALSE_REJECTS
+    );
+    for r in with_noise {
+        let _ = writeln!(
+            out,
+            "| {} | {:.3} | {:.3} | {:.3} |",
+            r.scenario.label, r.methods[0].recall.mean, r.oracle[0].mean, r.oracle[1].mean
+        );
+    }
+    out.push('\n');
+}
+
 /// The readable report (`eval.md`).
 pub fn markdown(params: &EvalParams, report: &Report) -> String {
     let mut out = String::new();
@@ -697,6 +745,7 @@ pub fn markdown(params: &EvalParams, report: &Report) -> String {
         table(&mut out, &t2, &rmse);
         out.push_str("Rejected soundings, precision / recall:\n\n");
         table(&mut out, &t2, &pr);
+        oracle_lines(&mut out, &t2);
         out.push_str("Seafloor soundings falsely rejected (fraction):\n\n");
         table(&mut out, &t2, &|m| fmt_stat(m.false_reject, 4));
         verdicts(&mut out, &t2);
@@ -709,6 +758,7 @@ pub fn markdown(params: &EvalParams, report: &Report) -> String {
         table(&mut out, &rough, &rmse_missing);
         out.push_str("Rejected soundings, precision / recall:\n\n");
         table(&mut out, &rough, &pr);
+        oracle_lines(&mut out, &rough);
         out.push_str("Seafloor soundings falsely rejected (fraction):\n\n");
         table(&mut out, &rough, &|m| fmt_stat(m.false_reject, 4));
         verdicts(&mut out, &rough);
@@ -859,7 +909,14 @@ pub fn json(params: &EvalParams, report: &Report) -> serde_json::Value {
                        "z_rmse_at_input_xy_m": finite(x.rmse_at_input_xy.mean)}),
             );
         }
-        detection.push(json!({"name": r.scenario.name, "table": table, "results": per}));
+        detection.push(json!({
+            "name": r.scenario.name, "table": table, "results": per,
+            "truth_knowing_recall": {
+                "at_ours_false_reject_rate": finite(r.oracle[0].mean),
+                "at_false_reject_rate": ORACLE_FALSE_REJECTS,
+                "at_that_rate": finite(r.oracle[1].mean),
+            },
+        }));
     }
     let mut root = json!({
         "scenarios": scenarios,

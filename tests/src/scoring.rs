@@ -6,7 +6,7 @@
 //! (`SoundingKind::is_seafloor`; objects count as noise, as in the paper's Table 2).
 
 use crate::baselines::{Estimate, cell_xy};
-use client::sim::Survey;
+use client::sim::{SceneConfig, Survey, range_sigma_m};
 use service::grid::Gridded;
 
 /// The scores of one method on one scene.
@@ -102,6 +102,58 @@ pub fn score(survey: &Survey, grid: &Gridded, estimate: &Estimate) -> Score {
         },
         recall: ratio(tp, noise),
         false_reject_rate: ratio(fp, floor),
+    }
+}
+
+/// What a detector that knows the truth would reach: the best recall there is at a given
+/// false-reject rate, to read the methods' recall against.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Oracle {
+    /// Noise soundings rejected, over all noise soundings (NaN if the scene has no noise).
+    pub recall: f64,
+    /// Seafloor soundings rejected, over all seafloor soundings: at most the rate asked for.
+    pub false_reject_rate: f64,
+}
+
+/// The detector that knows the true seafloor under every sounding and the sounding's noise
+/// sigma (`range_sigma_m` at the seafloor): it rejects the soundings farther than `c` sigmas
+/// from the seafloor, `c` the smallest cut that rejects at most `false_reject_rate` of the
+/// seafloor soundings. No method that must estimate the seafloor can do better than this
+/// cut by much: a likelihood-ratio test that also knows the planted errors' distribution
+/// recalled under 0.1 % more on the quick rough scenes with all faults (a scratch probe).
+/// A scene without range noise is cut in metres.
+pub fn oracle(survey: &Survey, config: &SceneConfig, false_reject_rate: f64) -> Oracle {
+    let noise_m = config.faults.range_noise_m;
+    let (mut floor, mut noise) = (Vec::new(), Vec::new());
+    for (ping, truth) in survey.pings.iter().zip(&survey.truth) {
+        let vehicle_z = ping.header.origin_z_m;
+        for (beam, t) in ping.beams.iter().zip(truth) {
+            let below = vehicle_z - t.seafloor_z_m;
+            let sigma = range_sigma_m(noise_m, config.altitude_m, beam.across_m.into(), below);
+            let sigma = if sigma > 0.0 { sigma } else { 1.0 };
+            let u = (ping.world(beam)[2] - t.seafloor_z_m).abs() / sigma;
+            if t.kind.is_seafloor() {
+                floor.push(u);
+            } else {
+                noise.push(u);
+            }
+        }
+    }
+    if noise.is_empty() {
+        return Oracle {
+            recall: f64::NAN,
+            false_reject_rate: 0.0,
+        };
+    }
+    // Descending: the cut is the largest `u` that must stay, so that at most `allowed` of
+    // the seafloor soundings lie beyond it (ties stay).
+    floor.sort_by(|a, b| b.total_cmp(a));
+    let allowed = (false_reject_rate.clamp(0.0, 1.0) * floor.len() as f64).floor() as usize;
+    let cut = floor.get(allowed).copied().unwrap_or(0.0);
+    let beyond = |v: &[f64]| v.iter().filter(|&&u| u > cut).count();
+    Oracle {
+        recall: beyond(&noise) as f64 / noise.len() as f64,
+        false_reject_rate: beyond(&floor) as f64 / floor.len().max(1) as f64,
     }
 }
 
@@ -260,5 +312,53 @@ mod tests {
         assert!(s.recall.is_nan() && s.precision.is_nan() && s.rmse_missing_m.is_nan());
         // The input itself is the seafloor up to the f32 offsets of the wire.
         assert!(s.rmse_all_m < 1e-4, "{}", s.rmse_all_m);
+    }
+
+    /// The truth-knowing detector rejects every gross error (1 m and more off the seafloor)
+    /// at 1 % of false rejects, keeps to the rate it is given, and recalls fewer of the small
+    /// spikes inside the seafloor band the fewer false rejects it may make.
+    #[test]
+    fn the_truth_knowing_detector_keeps_to_its_rate() {
+        let cfg = SceneConfig {
+            seed: 5,
+            pings: 60,
+            beams: 64,
+            nadir_gap_m: 0.0,
+            faults: Faults {
+                range_noise_m: 0.05,
+                noise_above: 0.03,
+                noise_below: 0.03,
+                ..Faults::none()
+            },
+            ..SceneConfig::default()
+        };
+        let gross = oracle(&simulate(&cfg), &cfg, 0.01);
+        check(gross.recall, 1.0);
+        assert!(
+            gross.false_reject_rate <= 0.01 && gross.false_reject_rate > 0.009,
+            "{gross:?}"
+        );
+        let inside = SceneConfig {
+            faults: Faults {
+                noise_inside: 0.05,
+                ..cfg.faults.clone()
+            },
+            ..cfg.clone()
+        };
+        let survey = simulate(&inside);
+        let [strict, loose] = [0.001, 0.01].map(|rate| oracle(&survey, &inside, rate));
+        assert!(
+            strict.recall < loose.recall && loose.recall < 1.0,
+            "{strict:?} {loose:?}"
+        );
+        assert!(strict.false_reject_rate <= 0.001 && loose.false_reject_rate <= 0.01);
+        let clean = SceneConfig {
+            faults: Faults {
+                range_noise_m: 0.05,
+                ..Faults::none()
+            },
+            ..cfg
+        };
+        assert!(oracle(&simulate(&clean), &clean, 0.01).recall.is_nan());
     }
 }

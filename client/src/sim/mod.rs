@@ -381,8 +381,7 @@ fn simulate_survey(cfg: &SceneConfig) -> Survey {
             if kind == SoundingKind::Seafloor {
                 (kind, z) = sounding_fault(faults, floor, pose.z, u_kind, u_mag, u_sign);
             }
-            let slant = a.hypot(pose.z - z);
-            z += faults.range_noise_m * slant / cfg.altitude_m.max(1.0) * noise;
+            z += range_sigma_m(faults.range_noise_m, cfg.altitude_m, a, pose.z - z) * noise;
             let dz = (z - ping_origin[2]) as f32;
             let edge = (a.abs() / half).min(1.0);
             let mut sounding = beam(b as u32, a as f32, [dx, dy, dz]);
@@ -439,6 +438,13 @@ fn in_shadow(
         let ray_z = vehicle[2] + (floor - vehicle[2]) * (across / a);
         ray_z < top
     })
+}
+
+/// The standard deviation of a sounding's elevation error: `range_noise_m` at nadir from the
+/// scene's altitude, growing with the slant range of a beam `across_m` from the track and
+/// `below_m` under the vehicle.
+pub fn range_sigma_m(range_noise_m: f64, altitude_m: f64, across_m: f64, below_m: f64) -> f64 {
+    range_noise_m * across_m.hypot(below_m) / altitude_m.max(1.0)
 }
 
 /// The kind and elevation of a seafloor slot after the sounding faults (one draw decides which).

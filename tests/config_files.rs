@@ -90,3 +90,19 @@ fn serve_check_refuses_a_bad_config_with_the_reason() {
     assert!(!ok && stderr.contains("absent.toml"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The service unit starts the service with the malloc setting it documents and warns
+/// without (`service::run::MALLOC_ARENA_MAX`).
+#[test]
+fn the_service_unit_sets_the_malloc_arena_limit() {
+    let unit =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/systemd/swathclean.service");
+    let text = std::fs::read_to_string(&unit).unwrap();
+    let (var, value) = service::run::MALLOC_ARENA_MAX;
+    let line = format!("Environment={var}={value}");
+    assert!(
+        text.lines().any(|l| l.trim() == line),
+        "{} lacks `{line}`",
+        unit.display()
+    );
+}

@@ -169,6 +169,10 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
 
     let mut serve = Command::new(&swathclean);
     serve.args(["serve", "--prefix", &prefix]);
+    serve.env(
+        crate::run::MALLOC_ARENA_MAX.0,
+        crate::run::MALLOC_ARENA_MAX.1,
+    );
     if let Some(config) = &args.config {
         serve.arg("--config").arg(config);
     }

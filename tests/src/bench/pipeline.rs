@@ -131,7 +131,10 @@ pub fn measure(
 ) -> Result<E2eResult> {
     let ipc = IpcConfig::with_prefix(prefix);
     let config = service_config(prefix, profile);
+    // The service's malloc setting as deployed (`service::run::MALLOC_ARENA_MAX`).
+    let (arena_var, arena_value) = service::run::MALLOC_ARENA_MAX;
     let child = Command::new(exe)
+        .env(arena_var, arena_value)
         .arg("__serve")
         .arg(serde_json::to_string(&config)?)
         .stdin(Stdio::null())

@@ -795,7 +795,9 @@ impl Report {
     fn render_e2e(&self, md: &mut String) -> (Value, Value) {
         let _ = writeln!(
             md,
-            "## End to end: `service::run::serve` in a child, fed at {RATE_HZ} Hz with {N_BEAMS}-beam pings\n"
+            "## End to end: `service::run::serve` in a child, fed at {RATE_HZ} Hz with {N_BEAMS}-beam pings\n\nThe service ran with `{}={}`, as deployed (`service::run::MALLOC_ARENA_MAX`).\n",
+            service::run::MALLOC_ARENA_MAX.0,
+            service::run::MALLOC_ARENA_MAX.1
         );
         let _ = writeln!(
             md,

@@ -197,7 +197,10 @@ fn soak(args: &Args, exe: &Path, prefix: &str) -> Result<()> {
     config.workers.count = args.workers;
     config.timing.sonar_silence_ms = 1000;
     config.validate()?;
+    // The service's malloc setting as deployed (`service::run::MALLOC_ARENA_MAX`).
+    let (arena_var, arena_value) = service::run::MALLOC_ARENA_MAX;
     let child = Command::new(exe)
+        .env(arena_var, arena_value)
         .arg("__serve")
         .arg(serde_json::to_string(&config)?)
         .stdin(Stdio::null())
@@ -355,6 +358,11 @@ fn soak(args: &Args, exe: &Path, prefix: &str) -> Result<()> {
     md.push_str(&format!(
         "Command: `swathclean-soak --minutes {} --rate {} --beams {} --block-pings {} --overlap-pings {} --workers {} --seed {} --out {}`.\n\n",
         args.minutes, args.rate, args.beams, args.block_pings, args.overlap_pings, args.workers, args.seed, args.out.display()
+    ));
+    md.push_str(&format!(
+        "The service ran with `{}={}`, as deployed (`service::run::MALLOC_ARENA_MAX`).\n\n",
+        service::run::MALLOC_ARENA_MAX.0,
+        service::run::MALLOC_ARENA_MAX.1
     ));
     md.push_str(&format!(
         "Pings: {sent} sent ({send_failed} failed), {} received by the service, {} in tiles ({tiles} tiles, {} missed by the subscriber), {} dropped under overload ({} blocks), {} blocks at the deadline, {} sequence gaps, {} rejected, {lost_unaccounted} unaccounted.\n\n",

@@ -517,7 +517,7 @@ impl Pipeline<'_> {
 /// arena for every thread. By default glibc gives each worker thread an arena of its own,
 /// which keeps what that worker's blocks took: in the soak of the mapping profile the RSS
 /// rose from 38 to 72 MB over the first 8 tiles and then stayed at 64-72 MB; with one arena
-/// it stayed at 48.5-48.9 MB from the second tile to the 33rd (`docs/soak-mapping.md`). The
+/// it was 41.6 MB at every sample from the second tile to the 33rd (`docs/soak-mapping.md`). The
 /// workers hardly contend for the one arena's lock: a block allocates a few block-sized
 /// vectors, none inside the solver's loop.
 pub const MALLOC_ARENA_MAX: (&str, &str) = ("MALLOC_ARENA_MAX", "1");

@@ -117,7 +117,7 @@ trap cleanup EXIT
 
 t0=$SECONDS
 "${qemu[@]}" "$bin_dir/swathclean" serve --config "$out/service.toml" --check
-"${qemu[@]}" "$bin_dir/swathclean" serve --config "$out/service.toml" >"$out/serve.log" 2>&1 &
+MALLOC_ARENA_MAX=1 "${qemu[@]}" "$bin_dir/swathclean" serve --config "$out/service.toml" >"$out/serve.log" 2>&1 &
 serve_pid=$!
 pids+=("$serve_pid")
 "${qemu[@]}" "$bin_dir/tile-tap" --prefix "$prefix" --iceoryx2-config "$out/iceoryx2.toml" \

@@ -91,8 +91,8 @@ fn serve_check_refuses_a_bad_config_with_the_reason() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The service unit starts the service with the malloc setting it documents and warns
-/// without (`service::run::MALLOC_ARENA_MAX`).
+/// The service unit starts the service with the malloc setting the service documents
+/// (`service::run::MALLOC_ARENA_MAX`; `serve` warns at start without it).
 #[test]
 fn the_service_unit_sets_the_malloc_arena_limit() {
     let unit =

@@ -165,14 +165,18 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
     let tap_summary = args.out.join("tile-tap-summary.json");
     let picture = args.out.join("tiles.png");
     let _ = std::fs::remove_file(&tap_summary);
-    tracing::info!(prefix, out = %args.out.display(), "starting the pipeline");
+    // The service runs with the deployed unit's malloc setting (`run::MALLOC_ARENA_MAX`).
+    let (arena_var, arena_value) = crate::run::MALLOC_ARENA_MAX;
+    tracing::info!(
+        prefix,
+        out = %args.out.display(),
+        service_env = %format!("{arena_var}={arena_value}"),
+        "starting the pipeline"
+    );
 
     let mut serve = Command::new(&swathclean);
     serve.args(["serve", "--prefix", &prefix]);
-    serve.env(
-        crate::run::MALLOC_ARENA_MAX.0,
-        crate::run::MALLOC_ARENA_MAX.1,
-    );
+    serve.env(arena_var, arena_value);
     if let Some(config) = &args.config {
         serve.arg("--config").arg(config);
     }

@@ -516,8 +516,9 @@ impl Pipeline<'_> {
 /// it; the demo, the benchmark and the soak set it for the service they start): one malloc
 /// arena for every thread. By default glibc gives each worker thread an arena of its own,
 /// which keeps what that worker's blocks took: in the soak of the mapping profile the RSS
-/// rose from 38 to 72 MB over the first 8 tiles and then stayed at 64-72 MB; with one arena
-/// it was 41.6 MB at every sample from the second tile to the 33rd (`docs/soak-mapping.md`). The
+/// rose from 38 to 72 MB over the first 8 tiles and then stayed at 64-72 MB (core `5705b02`,
+/// `docs/soak-mapping.md` before `7d67ce3`); with one arena it was 41.6 MB at every sample
+/// from the second tile to the 33rd (`docs/soak-mapping.md`). The
 /// workers hardly contend for the one arena's lock: a block allocates a few block-sized
 /// vectors, none inside the solver's loop.
 pub const MALLOC_ARENA_MAX: (&str, &str) = ("MALLOC_ARENA_MAX", "1");
@@ -525,13 +526,12 @@ pub const MALLOC_ARENA_MAX: (&str, &str) = ("MALLOC_ARENA_MAX", "1");
 /// Serves until SIGTERM or SIGINT (see the module docs).
 pub fn serve(config: &ServiceConfig) -> anyhow::Result<()> {
     crate::ipc::route_iceoryx2_log();
-    if cfg!(target_env = "gnu") && std::env::var_os(MALLOC_ARENA_MAX.0).is_none() {
+    let (arena_var, arena_value) = MALLOC_ARENA_MAX;
+    if cfg!(target_env = "gnu") && std::env::var_os(arena_var).is_none() {
         tracing::warn!(
-            "{}={} is not set: glibc gives each worker thread a malloc arena of its own, and \
-             the resident memory grows by tens of MB over the first blocks before it levels \
-             off (deploy/systemd/swathclean.service sets it)",
-            MALLOC_ARENA_MAX.0,
-            MALLOC_ARENA_MAX.1
+            "{arena_var}={arena_value} is not set: glibc gives each worker thread a malloc \
+             arena of its own, and the resident memory grows by tens of MB over the first \
+             blocks before it levels off (deploy/systemd/swathclean.service sets it)"
         );
     }
     let ipc = ServiceIpc::create(&config.ipc).context("setting up iceoryx2")?;

@@ -669,7 +669,7 @@ fn oracle_lines(out: &mut String, results: &[&ScenarioResult]) {
         out,
         "The best recall there is: a detector that knows the true seafloor under every \
          sounding and the sounding's noise sigma, rejecting beyond a cut in sigmas set to \
-         reject as many seafloor soundings as ours did (and {:.0} % of them); ours beside it:\n",
+         reject at most as many seafloor soundings as ours did (and at most {:.0} % of them); ours beside it:\n",
         100.0 * ORACLE_FALSE_REJECTS
     );
     let _ = writeln!(
@@ -913,8 +913,10 @@ pub fn json(params: &EvalParams, report: &Report) -> serde_json::Value {
             "name": r.scenario.name, "table": table, "results": per,
             "truth_knowing_recall": {
                 "at_ours_false_reject_rate": finite(r.oracle[0].mean),
-                "at_false_reject_rate": ORACLE_FALSE_REJECTS,
-                "at_that_rate": finite(r.oracle[1].mean),
+                "at_fixed_false_reject_rate": {
+                    "false_reject_rate": ORACLE_FALSE_REJECTS,
+                    "recall": finite(r.oracle[1].mean),
+                },
             },
         }));
     }

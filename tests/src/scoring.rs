@@ -118,11 +118,15 @@ pub struct Oracle {
 /// The detector that knows the true seafloor under every sounding and the sounding's noise
 /// sigma (`range_sigma_m` at the seafloor): it rejects the soundings farther than `c` sigmas
 /// from the seafloor, `c` the smallest cut that rejects at most `false_reject_rate` of the
-/// seafloor soundings. No method that must estimate the seafloor can do better than this
-/// cut by much: a likelihood-ratio test that also knows the planted errors' distribution
-/// recalled under 0.1 % more on the quick rough scenes with all faults (a scratch probe).
-/// A scene without range noise is cut in metres.
+/// seafloor soundings (a rate computed as a count over them gives that count back). A scene
+/// without range noise is cut in metres; a non-finite rate scores NaN.
 pub fn oracle(survey: &Survey, config: &SceneConfig, false_reject_rate: f64) -> Oracle {
+    if !false_reject_rate.is_finite() {
+        return Oracle {
+            recall: f64::NAN,
+            false_reject_rate: f64::NAN,
+        };
+    }
     let noise_m = config.faults.range_noise_m;
     let (mut floor, mut noise) = (Vec::new(), Vec::new());
     for (ping, truth) in survey.pings.iter().zip(&survey.truth) {
@@ -148,7 +152,9 @@ pub fn oracle(survey: &Survey, config: &SceneConfig, false_reject_rate: f64) -> 
     // Descending: the cut is the largest `u` that must stay, so that at most `allowed` of
     // the seafloor soundings lie beyond it (ties stay).
     floor.sort_by(|a, b| b.total_cmp(a));
-    let allowed = (false_reject_rate.clamp(0.0, 1.0) * floor.len() as f64).floor() as usize;
+    // The nudge absorbs the rounding of `count / n * n` (sometimes just below the count).
+    let allowed =
+        (false_reject_rate.clamp(0.0, 1.0) * floor.len() as f64 * (1.0 + 1e-12)).floor() as usize;
     let cut = floor.get(allowed).copied().unwrap_or(0.0);
     let beyond = |v: &[f64]| v.iter().filter(|&&u| u > cut).count();
     Oracle {
@@ -351,7 +357,19 @@ mod tests {
             strict.recall < loose.recall && loose.recall < 1.0,
             "{strict:?} {loose:?}"
         );
-        assert!(strict.false_reject_rate <= 0.001 && loose.false_reject_rate <= 0.01);
+        // A rate given as a count over the seafloor soundings gets that count exactly.
+        let n_floor = survey
+            .truth
+            .iter()
+            .flatten()
+            .filter(|t| t.kind.is_seafloor())
+            .count();
+        for count in [1, 7, 29, 36] {
+            let rate = count as f64 / n_floor as f64;
+            let got = oracle(&survey, &inside, rate).false_reject_rate * n_floor as f64;
+            assert_eq!(got.round() as usize, count, "rate {rate}");
+        }
+        assert!(oracle(&survey, &inside, f64::NAN).recall.is_nan());
         let clean = SceneConfig {
             faults: Faults {
                 range_noise_m: 0.05,
@@ -360,5 +378,44 @@ mod tests {
             ..cfg
         };
         assert!(oracle(&simulate(&clean), &clean, 0.01).recall.is_nan());
+    }
+
+    /// `range_sigma_m` is the simulator's noise: the seafloor soundings' errors over it have
+    /// unit variance, at nadir and at the swath's edges alike.
+    #[test]
+    fn the_seafloor_errors_over_their_sigma_are_unit_normal() {
+        let cfg = SceneConfig {
+            seed: 8,
+            pings: 80,
+            beams: 96,
+            faults: Faults {
+                range_noise_m: 0.05,
+                ..Faults::none()
+            },
+            ..SceneConfig::default()
+        };
+        let survey = simulate(&cfg);
+        let (mut inner, mut outer) = (Vec::new(), Vec::new());
+        for (ping, truth) in survey.pings.iter().zip(&survey.truth) {
+            for (beam, t) in ping.beams.iter().zip(truth) {
+                let below = ping.header.origin_z_m - t.seafloor_z_m;
+                let across = f64::from(beam.across_m);
+                let sigma = range_sigma_m(0.05, cfg.altitude_m, across, below);
+                let u = (ping.world(beam)[2] - t.seafloor_z_m) / sigma;
+                if across.abs() < 0.25 * cfg.swath_width_m {
+                    inner.push(u);
+                } else {
+                    outer.push(u);
+                }
+            }
+        }
+        for (name, u) in [("inner", inner), ("outer", outer)] {
+            let var = u.iter().map(|u| u * u).sum::<f64>() / u.len() as f64;
+            assert!(
+                (var - 1.0).abs() < 0.08,
+                "{name}: variance {var} over {}",
+                u.len()
+            );
+        }
     }
 }

@@ -140,7 +140,9 @@ pub struct WorkerConfig {
     /// Blocks waiting for a worker, blocks, at least 1; a block that finds the queue full is
     /// dropped and counted. Default 4.
     pub queue_depth: usize,
-    /// Compute deadline per block, milliseconds; 0 for none. Default 0.
+    /// Compute deadline per block, milliseconds; 0 for none. Default 0. It bounds the
+    /// iteration and the steps after it (the local detail, the hole fill): a block past it is
+    /// published with the fit it has and `stop_reason` = deadline.
     pub block_deadline_ms: u64,
     /// Most VB iterations per block, iterations; 0 for the core's own cap. Default 0.
     pub iteration_cap: usize,

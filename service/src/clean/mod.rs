@@ -276,9 +276,11 @@ pub struct Factorization {
 
 /// Factorises `tensor` (see the module docs), then adds the local detail, judges against it
 /// and fills the holes (`CleanParams::local_detail`, `CleanParams::local_verdicts`,
-/// `CleanParams::fill_holes`). `keep_going(iteration)` is asked before every iteration;
-/// returning `false` stops with `StopReason::Deadline`, and the fit is returned as it is,
-/// without those steps.
+/// `CleanParams::fill_holes`). `keep_going(iteration)` is asked before every iteration, and
+/// once more (with the number of iterations run) before each of those steps; returning
+/// `false` stops with `StopReason::Deadline`, and the fit is returned as it is, without the
+/// steps not yet taken. A fit that ends at its iteration cap on a poor start makes the local
+/// detail's solves long, so the deadline must hold after the iteration too.
 ///
 /// Never panics for a consistent tensor of any shape and never returns a non-finite value for
 /// finite input; an inconsistent tensor (wrong lengths) is a caller bug and panics.
@@ -295,9 +297,15 @@ pub fn factorize(
     );
     assert!(tensor.mask.len() == m * i, "mask must have m * i entries");
     let mut f = vb::run(tensor, params, keep_going);
-    // The steps after the iteration are skipped when the caller ran out of time.
-    let finished = matches!(f.stop, StopReason::Converged | StopReason::IterationCap);
-    if params.local_detail && finished {
+    // The steps after the iteration are taken only while the caller has time.
+    let mut in_time = |f: &mut Factorization| {
+        let finished = matches!(f.stop, StopReason::Converged | StopReason::IterationCap);
+        if finished && !keep_going(f.iterations) {
+            f.stop = StopReason::Deadline;
+        }
+        finished && f.stop != StopReason::Deadline
+    };
+    if params.local_detail && in_time(&mut f) {
         let n = m * i;
         let (y, x, s) = (&tensor.values[2 * n..], &f.x[2 * n..], &f.s[2 * n..]);
         let r: Vec<f64> = (0..n)
@@ -340,7 +348,7 @@ pub fn factorize(
             f.s[2 * n + k] = tensor.values[2 * n + k] - f.x[2 * n + k];
         }
     }
-    if params.fill_holes && finished {
+    if params.fill_holes && in_time(&mut f) {
         let n = m * i;
         let (x, y) = tensor.values[..2 * n].split_at(n);
         let w = fill::edge_weights(x, y, tensor.mask, m, i);

@@ -399,3 +399,47 @@ fn no_data_and_deadline_are_results() {
     assert_eq!((f.stop, f.iterations), (StopReason::Deadline, 4));
     assert!(f.x.iter().all(|v| v.is_finite()));
 }
+
+/// A deadline that falls after the iteration stops the steps after it, each asked for in
+/// turn: the block keeps the surface it has and says so.
+#[test]
+fn a_deadline_after_the_iteration_stops_the_steps_after_it() {
+    let p = planted(5, 40, 30, 3, 0.05, 0.2, 0.02);
+    let t = Tensor {
+        m: p.m,
+        i: p.i,
+        values: &p.values,
+        mask: &p.mask,
+    };
+    let params = CleanParams::default();
+    let full = factorize(&t, &params, &mut |_| true);
+    let done = full.iterations;
+    assert_ne!(full.stop, StopReason::Deadline);
+    assert!(full.holes.cells > 0, "the scene has holes for the fill");
+    // Time for every iteration and for nothing after.
+    let mut asked = Vec::new();
+    let cut = factorize(&t, &params, &mut |it| {
+        asked.push(it);
+        it < done
+    });
+    assert_eq!((cut.stop, cut.iterations), (StopReason::Deadline, done));
+    assert_eq!(
+        asked.last(),
+        Some(&done),
+        "asked once more after the iteration"
+    );
+    assert_eq!(cut.local, Default::default());
+    assert_eq!(cut.holes.cells, 0);
+    let n = p.m * p.i;
+    let moved = (0..n).filter(|&k| !p.mask[k] && cut.x[2 * n + k] != full.x[2 * n + k]);
+    assert!(moved.count() > 0, "the fill would have changed the holes");
+    // Time for the local detail, not for the fill: the detail as in the full run.
+    let mut after = 0;
+    let partial = factorize(&t, &params, &mut |it| {
+        after += usize::from(it >= done);
+        after < 2
+    });
+    assert_eq!(partial.stop, StopReason::Deadline);
+    assert_eq!(partial.local, full.local);
+    assert_eq!(partial.holes.cells, 0);
+}

@@ -69,7 +69,8 @@ pub struct SolveResult {
     pub total_s: f64,
     /// Seconds before the first iteration (tensorisation, scaling, initialisation).
     pub setup_s: f64,
-    /// Seconds of each iteration.
+    /// Seconds of each iteration, between the asks of `keep_going`; the last one at most the
+    /// mean of the others (its end is not observable).
     pub iter_s: Vec<f64>,
     /// z RMSE against the formula truth over all cells, metres.
     pub z_rmse_m: f64,
@@ -151,20 +152,30 @@ pub fn run_job(job: &SolveJob) -> SolveResult {
         Solver::Fast => {
             let t0 = Instant::now();
             let mut marks: Vec<Instant> = Vec::with_capacity(job.max_iters + 1);
-            let out = clean_block(&sc.pings, &params, &mut |_| {
-                marks.push(Instant::now());
+            // `keep_going(it)` is asked before every iteration, and with the iteration count
+            // before each step after the iteration: the first ask of each `it` marks it.
+            let out = clean_block(&sc.pings, &params, &mut |it| {
+                if it == marks.len() {
+                    marks.push(Instant::now());
+                }
                 true
             });
             let t_end = Instant::now();
-            // `keep_going` is asked before every iteration; the last iteration ends where the
-            // output assembly starts, which is not observable: charge it to the last iteration
-            // only up to the mean of the others (the rest is output time, part of `total_s`).
+            // The last iteration ends where the factorisation's own output assembly starts,
+            // which is not observable: it is charged the time to the next mark (the ask before
+            // the steps after the iteration) or to the end, up to the mean of the others (the
+            // rest is output time, part of `total_s`).
+            let end = if marks.len() > out.fit.iterations {
+                marks.pop().unwrap_or(t_end)
+            } else {
+                t_end
+            };
             let mut iter_s: Vec<f64> = marks
                 .windows(2)
                 .map(|w| (w[1] - w[0]).as_secs_f64())
                 .collect();
             if let Some(&last) = marks.last() {
-                let tail = (t_end - last).as_secs_f64();
+                let tail = (end - last).as_secs_f64();
                 let mean = iter_s.iter().sum::<f64>() / iter_s.len().max(1) as f64;
                 iter_s.push(if iter_s.is_empty() {
                     tail

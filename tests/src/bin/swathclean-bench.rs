@@ -253,8 +253,8 @@ impl Report {
         // empirical Bayes from the first iteration, so that every iteration does the work of a
         // late one: at R0 and at the full run's final rank.
         let dense_iters = if quick { 2 } else { 4 };
-        // Ours runs one iteration more: the last iteration of a run also carries the output
-        // assembly, so only the ones before it are compared.
+        // Ours runs one iteration more: the last iteration of a run may carry part of the
+        // output assembly (`bench::SolveResult::iter_s`), so only the ones before it are compared.
         let timing = |solver, rank, iters| {
             solve_in_child(&SolveJob {
                 no_prune: true,
@@ -335,8 +335,8 @@ impl Report {
             let fast = solve_in_child(&job(Solver::Fast, size, r0, cap))?;
             // Per-iteration comparison at R0: both solvers, pruning off, the first iterations.
             let iters = if quick && large { 1 } else { 2 };
-            // Ours runs one iteration more: the last iteration of a run also carries the output
-            // assembly, so only the ones before it are compared.
+            // Ours runs one iteration more: the last iteration of a run may carry part of the
+            // output assembly, so only the ones before it are compared.
             let timing = |solver, iters| {
                 solve_in_child(&SolveJob {
                     no_prune: true,

@@ -299,11 +299,14 @@ pub fn factorize(
     let mut f = vb::run(tensor, params, keep_going);
     // The steps after the iteration are taken only while the caller has time.
     let mut in_time = |f: &mut Factorization| {
-        let finished = matches!(f.stop, StopReason::Converged | StopReason::IterationCap);
-        if finished && !keep_going(f.iterations) {
+        if !matches!(f.stop, StopReason::Converged | StopReason::IterationCap) {
+            return false;
+        }
+        let go_on = keep_going(f.iterations);
+        if !go_on {
             f.stop = StopReason::Deadline;
         }
-        finished && f.stop != StopReason::Deadline
+        go_on
     };
     if params.local_detail && in_time(&mut f) {
         let n = m * i;

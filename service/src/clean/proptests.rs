@@ -19,6 +19,18 @@ struct Planted {
     spiked: Vec<bool>,
 }
 
+impl Planted {
+    /// The planted data as the core's input.
+    fn tensor(&self) -> Tensor<'_> {
+        Tensor {
+            m: self.m,
+            i: self.i,
+            values: &self.values,
+            mask: &self.mask,
+        }
+    }
+}
+
 fn planted(
     seed: u64,
     m: usize,
@@ -83,12 +95,7 @@ fn planted(
 }
 
 fn fit(p: &Planted) -> Factorization {
-    let t = Tensor {
-        m: p.m,
-        i: p.i,
-        values: &p.values,
-        mask: &p.mask,
-    };
+    let t = p.tensor();
     factorize(&t, &CleanParams::default(), &mut |_| true)
 }
 
@@ -126,12 +133,7 @@ fn planted_low_rank_plus_sparse_is_recovered() {
 fn spike_and_slab_keeps_the_noise_estimate_honest() {
     for seed in 0..6 {
         let p = planted(seed, 80, 60, 3, 0.05, 0.1, 0.05);
-        let t = Tensor {
-            m: p.m,
-            i: p.i,
-            values: &p.values,
-            mask: &p.mask,
-        };
+        let t = p.tensor();
         let run = |prior| {
             let params = CleanParams {
                 outlier_prior: prior,
@@ -225,7 +227,7 @@ proptest! {
         let mut p = planted(seed, 48, 40, 3, 0.05, 0.15, 0.03);
         roughen(&mut p, seed, 0.2);
         let params = CleanParams { detail: Some(prior), ..CleanParams::default() };
-        let t = Tensor { m: p.m, i: p.i, values: &p.values, mask: &p.mask };
+        let t = p.tensor();
         let with = factorize(&t, &params, &mut |_| true);
         prop_assert!(with.x.iter().chain(&with.var_x_z).chain(&with.s).all(|v| v.is_finite()));
         let n = p.m * p.i;
@@ -389,12 +391,7 @@ fn no_data_and_deadline_are_results() {
     let f = factorize(&t, &CleanParams::default(), &mut |_| true);
     assert_eq!(f.stop, StopReason::NoData);
     let p = planted(3, 20, 10, 2, 0.05, 0.1, 0.0);
-    let t = Tensor {
-        m: p.m,
-        i: p.i,
-        values: &p.values,
-        mask: &p.mask,
-    };
+    let t = p.tensor();
     let f = factorize(&t, &CleanParams::default(), &mut |it| it < 4);
     assert_eq!((f.stop, f.iterations), (StopReason::Deadline, 4));
     assert!(f.x.iter().all(|v| v.is_finite()));
@@ -405,12 +402,7 @@ fn no_data_and_deadline_are_results() {
 #[test]
 fn a_deadline_after_the_iteration_stops_the_steps_after_it() {
     let p = planted(5, 40, 30, 3, 0.05, 0.2, 0.02);
-    let t = Tensor {
-        m: p.m,
-        i: p.i,
-        values: &p.values,
-        mask: &p.mask,
-    };
+    let t = p.tensor();
     let params = CleanParams::default();
     let full = factorize(&t, &params, &mut |_| true);
     let done = full.iterations;

@@ -97,8 +97,8 @@ impl CleanedBlock {
     }
 
     /// Soundings per flag, indexed by `Flag` code.
-    pub fn soundings_per_flag(&self) -> [usize; 5] {
-        let mut counts = [0; 5];
+    pub fn soundings_per_flag(&self) -> [usize; 6] {
+        let mut counts = [0; 6];
         for s in &self.soundings {
             counts[s.flag as usize] += 1;
         }

@@ -202,7 +202,7 @@ fn wire_tile(done: &Done, tile_seq: u64, published_time_ns: u64) -> WireTile {
             }
         })
         .collect();
-    let mut soundings_per_flag = [0u32; 5];
+    let mut soundings_per_flag = [0u32; 6];
     let verdicts: Vec<SoundingVerdict> = cleaned
         .soundings
         .iter()
@@ -210,7 +210,7 @@ fn wire_tile(done: &Done, tile_seq: u64, published_time_ns: u64) -> WireTile {
         .filter_map(|v| {
             let ping = block.pings.get(v.ping as usize)?;
             let beam = ping.beams.get(v.beam_idx as usize)?;
-            soundings_per_flag[(v.flag as usize).min(4)] += 1;
+            soundings_per_flag[v.flag as usize] += 1;
             Some(SoundingVerdict {
                 ping_seq: ping.header.seq,
                 beam: beam.beam,
@@ -705,7 +705,7 @@ mod tests {
         assert_eq!(tile.verdicts.len(), 4);
         assert_eq!(tile.verdicts[1].ping_seq, 11);
         assert_eq!(tile.verdicts[1].flag, Flag::NoiseAbove as u8);
-        assert_eq!(tile.header.soundings_per_flag, [3, 1, 0, 0, 0]);
+        assert_eq!(tile.header.soundings_per_flag, [3, 1, 0, 0, 0, 0]);
         assert_eq!(tile.flags_header.tile_seq, 3);
     }
 }

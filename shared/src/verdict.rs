@@ -59,6 +59,9 @@ pub enum Flag {
     Outlier = 3,
     /// Rejected before cleaning: non-finite or physically absurd values.
     Invalid = 4,
+    /// Not the seafloor: a return from a compact object standing on it (a rock, a wreck,
+    /// debris), a feature candidate to report. The seafloor surface is filled under it.
+    Feature = 5,
 }
 
 /// MB-System's "flagged" bit: the beam is flagged (not null).
@@ -70,12 +73,13 @@ const MB_FLAG_NULL: u8 = 0x20;
 
 impl Flag {
     /// All flags, in code order.
-    pub const ALL: [Flag; 5] = [
+    pub const ALL: [Flag; 6] = [
         Self::Accepted,
         Self::NoiseAbove,
         Self::NoiseBelow,
         Self::Outlier,
         Self::Invalid,
+        Self::Feature,
     ];
 
     /// The flag for a wire code; unknown codes read as `Invalid`.
@@ -85,6 +89,7 @@ impl Flag {
             1 => Self::NoiseAbove,
             2 => Self::NoiseBelow,
             3 => Self::Outlier,
+            5 => Self::Feature,
             _ => Self::Invalid,
         }
     }
@@ -97,20 +102,27 @@ impl Flag {
             Self::NoiseBelow => "noise_below",
             Self::Outlier => "outlier",
             Self::Invalid => "invalid",
+            Self::Feature => "feature",
         }
     }
 
-    /// Whether the sounding is rejected (anything but `Accepted`).
+    /// Whether the sounding is rejected from the seafloor surface (anything but `Accepted`;
+    /// a `Feature` is a true return, but not from the seafloor).
     pub fn is_rejected(self) -> bool {
         self != Self::Accepted
+    }
+
+    /// Whether a file writer should withhold the sounding (set LAS's withheld bit): every
+    /// rejected one but a feature's, a possible hazard that is never hidden.
+    pub fn is_withheld(self) -> bool {
+        self.is_rejected() && self != Self::Feature
     }
 
     /// The ASPRS LAS 1.4 classification of a sounding with this verdict (point formats 6-10):
     /// 40 bathymetric point, 18 high noise (noise above the seafloor, and an outlier above
     /// it: `residual_m` >= 0), 7 low noise (noise below, an outlier below, an invalid
-    /// sounding). Class 45 (water column) is never given: the cleaner does not tell
-    /// water-column noise from other noise above the seafloor. `swathclean clean` writes these
-    /// classes (with 2, ground, for accepted points in formats 0-5, where 40 does not fit).
+    /// sounding), 43 submerged object (a feature's sounding). `swathclean clean` writes these classes (with 2, ground, for accepted
+    /// points and 1, unclassified, for a feature's in formats 0-5, where 40 and 43 do not fit).
     pub fn las_class(self, residual_m: f64) -> u8 {
         match self {
             Self::Accepted => 40,
@@ -118,13 +130,16 @@ impl Flag {
             Self::NoiseBelow | Self::Invalid => 7,
             Self::Outlier if residual_m < 0.0 => 7,
             Self::Outlier => 18,
+            Self::Feature => 43,
         }
     }
 
-    /// An MB-System style beam flag byte: 0 for a good beam, else the flag and filter bits.
+    /// An MB-System style beam flag byte: 0 for a good beam, else the flag and filter bits. A
+    /// feature's sounding is a good beam: a true return, which a shoal-biased product must
+    /// keep (never deleting a possible hazard).
     pub fn mb_flag(self) -> u8 {
         match self {
-            Self::Accepted => 0,
+            Self::Accepted | Self::Feature => 0,
             Self::Invalid => MB_FLAG_NULL,
             Self::NoiseAbove | Self::NoiseBelow | Self::Outlier => MB_FLAG_FLAG | MB_FLAG_FILTER,
         }
@@ -153,7 +168,11 @@ mod tests {
         assert_eq!(Flag::Outlier.las_class(12.0), 18);
         assert_eq!(Flag::Outlier.las_class(-12.0), 7);
         assert_eq!(Flag::Invalid.las_class(f64::NAN), 7);
+        assert_eq!(Flag::Feature.las_class(1.0), 43);
         assert_eq!(Flag::Accepted.mb_flag(), 0);
+        assert_eq!(Flag::Feature.mb_flag(), 0);
+        assert!(Flag::Feature.is_rejected() && !Flag::Feature.is_withheld());
+        assert!(Flag::Outlier.is_withheld() && !Flag::Accepted.is_withheld());
         assert_ne!(Flag::NoiseBelow.mb_flag(), 0);
     }
 }

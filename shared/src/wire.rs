@@ -10,7 +10,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// The layout version of every payload in this module; bump it on any change.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// The most beams one ping may carry: the frame publisher's slice capacity.
 pub const MAX_BEAMS: usize = 4096;
@@ -124,11 +124,12 @@ pub struct TileHeader {
     pub noise_sigma_m: [f32; 3],
     /// Cells per `CellClass` code (kept, completed, replaced, empty).
     pub cells_per_class: [u32; 4],
-    /// Soundings per `Flag` code (accepted, noise above, noise below, outlier, invalid).
-    pub soundings_per_flag: [u32; 5],
+    /// Soundings per `Flag` code (accepted, noise above, noise below, outlier, invalid,
+    /// feature).
+    pub soundings_per_flag: [u32; 6],
 }
 
-const _: () = assert!(core::mem::size_of::<TileHeader>() == 160);
+const _: () = assert!(core::mem::size_of::<TileHeader>() == 168);
 const _: () = assert!(core::mem::align_of::<TileHeader>() == 8);
 
 /// One cleaned grid cell (an element of the `sonar/tiles` slice), row-major by (ping, bin).

@@ -316,7 +316,7 @@ fn summarise(
         }
     }
     latencies_ms.sort_by(f64::total_cmp);
-    let mut flags = [0u64; 5];
+    let mut flags = [0u64; 6];
     let mut classes = [0u64; 4];
     for r in tiles {
         for (f, n) in flags.iter_mut().zip(r.tile.header.soundings_per_flag) {
@@ -440,12 +440,13 @@ fn flag_colour(flag: Flag) -> [u8; 3] {
         Flag::NoiseBelow => [40, 90, 230],
         Flag::Outlier => [220, 0, 220],
         Flag::Invalid => [0, 0, 0],
+        Flag::Feature => [255, 150, 0],
     }
 }
 
 /// Three panels side by side, one row per ping: raw sounding elevations (needs the truth
 /// file's survey), the cleaned surface, and the verdicts (grey accepted, red noise above, blue
-/// noise below, magenta outlier, black invalid). Elevations share one colour scale (2nd to
+/// noise below, magenta outlier, black invalid, orange feature). Elevations share one colour scale (2nd to
 /// 98th percentile of the cleaned surface); white is no data.
 fn write_png(path: &Path, tiles: &[Received], survey: Option<&Survey>) -> anyhow::Result<()> {
     let mut tiles: Vec<&Received> = tiles.iter().collect();

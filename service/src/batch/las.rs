@@ -28,7 +28,9 @@
 //! [`write_soundings`] writes the input's points back, byte for byte, in the same version and
 //! point format, with the header copied (the point counts and counts by return recomputed) and
 //! each point's classification set from its verdict ([`sounding_class`]): no point is removed;
-//! every rejected point has the **withheld** bit set, every accepted one has it cleared.
+//! every rejected point has the **withheld** bit set, every accepted one and every feature's
+//! (a true return from an object on the seafloor: a possible hazard is never withheld) has it
+//! cleared.
 //!
 //! | verdict      | formats 6-10 | formats 0-5 (5-bit class) |
 //! |--------------|--------------|---------------------------|
@@ -37,9 +39,10 @@
 //! | noise above  | 18 high noise | 18 |
 //! | outlier      | 7 if below the surface, else 18 | same |
 //! | invalid      | 7 low noise  | 7 |
+//! | feature      | 43 submerged object | 1 unclassified (43 does not fit in 5 bits) |
 //!
-//! The core does not tell water-column noise from other noise above the seafloor, so class 45
-//! (water column) is never written: noise above is 18.
+//! The core does not tell water-column noise from other noise above the seafloor: noise above
+//! is 18.
 //!
 //! [`write_cells`] writes the cleaned cells as a new LAS 1.4 file of point format 6, one point per
 //! cell, with the predictive sigma of z as a `sigma_z` extra-bytes attribute: kept cells are class
@@ -67,7 +70,8 @@ pub const CLASS_LOW_NOISE: u8 = 7;
 pub const CLASS_HIGH_NOISE: u8 = 18;
 /// ASPRS class 40, bathymetric point (formats 6-10 only).
 pub const CLASS_BATHYMETRIC: u8 = 40;
-/// ASPRS class 1, unclassified: empty cells.
+/// ASPRS class 1, unclassified: empty cells, and a feature's soundings in formats 0-5, where
+/// 43 does not fit.
 pub const CLASS_UNCLASSIFIED: u8 = 1;
 
 const SIGNATURE: &[u8; 4] = b"LASF";
@@ -640,6 +644,7 @@ pub fn read(mut r: impl Read + Seek) -> Result<LasInput, LasReadError> {
 pub fn sounding_class(flag: Flag, residual_m: f64, point_format: u8) -> u8 {
     match flag {
         Flag::Accepted if point_format < 6 => CLASS_GROUND,
+        Flag::Feature if point_format < 6 => CLASS_UNCLASSIFIED,
         _ => flag.las_class(residual_m),
     }
 }
@@ -730,7 +735,7 @@ pub fn write_soundings(
             &mut rec,
             header.point_format,
             sounding_class(flag, residual_m, header.point_format),
-            flag.is_rejected(),
+            flag.is_withheld(),
         );
         out.write_all(&rec)?;
     }
@@ -985,7 +990,7 @@ pub fn write_new_soundings(
             xyz,
             class: sounding_class(flag, residual_m, 6),
             synthetic: false,
-            withheld: flag.is_rejected(),
+            withheld: flag.is_withheld(),
             gps_time: ping as f64,
             intensity: 0,
             user_data: flag as u8,
@@ -1128,6 +1133,7 @@ mod tests {
             (Flag::Outlier, -5.0),
             (Flag::Outlier, 5.0),
             (Flag::Invalid, 0.0),
+            (Flag::Feature, 1.5),
         ];
         (0..n).map(|i| cycle[i % cycle.len()]).collect()
     }
@@ -1171,11 +1177,11 @@ mod tests {
             let class = sounding_class(flag, res, format);
             if format < 6 {
                 assert_eq!(b[15] & 0x1F, class);
-                assert_eq!(b[15] & 0x80 != 0, flag.is_rejected());
+                assert_eq!(b[15] & 0x80 != 0, flag.is_withheld());
                 assert_eq!(b[15] & 0x60, a[15] & 0x60, "synthetic/key-point kept");
             } else {
                 assert_eq!(b[16], class);
-                assert_eq!(b[15] & 0x04 != 0, flag.is_rejected());
+                assert_eq!(b[15] & 0x04 != 0, flag.is_withheld());
                 assert_eq!(b[15] & !0x04, a[15] & !0x04, "other flags kept");
             }
             for k in 0..len {

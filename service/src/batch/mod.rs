@@ -222,8 +222,8 @@ pub fn clean_pings(
 }
 
 /// Counts per flag and per class over the published part of every block.
-pub fn totals(blocks: &[PublishedBlock]) -> ([usize; 5], [usize; 4]) {
-    let mut flags = [0; 5];
+pub fn totals(blocks: &[PublishedBlock]) -> ([usize; 6], [usize; 4]) {
+    let mut flags = [0; 6];
     let mut classes = [0; 4];
     for b in blocks {
         let nb = b.cleaned.n_bins;
@@ -242,7 +242,7 @@ pub fn totals(blocks: &[PublishedBlock]) -> ([usize; 5], [usize; 4]) {
 }
 
 /// Names of the flags, in code order, for summaries.
-pub fn flag_names() -> [&'static str; 5] {
+pub fn flag_names() -> [&'static str; 6] {
     Flag::ALL.map(Flag::name)
 }
 

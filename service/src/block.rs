@@ -67,6 +67,26 @@ pub struct FitReport {
     pub noise_sigma_m: [f64; 3],
 }
 
+/// A feature candidate (`clean::Features`): a compact object standing on the seafloor, whose
+/// soundings are flagged `Flag::Feature` and taken out of the surface, to be reported.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FeatureReport {
+    /// Easting of its highest cell, metres.
+    pub x: f64,
+    /// Northing of its highest cell, metres.
+    pub y: f64,
+    /// Elevation of its top (the surface there before the feature was taken out), metres.
+    pub top_z: f64,
+    /// Its height above the seafloor around it, metres.
+    pub height_m: f64,
+    /// The diagonal of its bounding box, metres.
+    pub width_m: f64,
+    /// Block row (ping) of its highest cell.
+    pub ping: usize,
+    /// Its cells (each with the sounding flagged `Flag::Feature`).
+    pub cells: usize,
+}
+
 /// A cleaned block: a grid of `n_pings x n_bins` cells and a verdict for every input sounding.
 #[derive(Debug, Clone)]
 pub struct CleanedBlock {
@@ -84,6 +104,8 @@ pub struct CleanedBlock {
     pub bin_width_m: Option<f64>,
     /// A stable label per bin (`grid::Gridded::bin_labels`).
     pub bin_labels: Vec<i64>,
+    /// The feature candidates found in the block.
+    pub features: Vec<FeatureReport>,
 }
 
 impl CleanedBlock {
@@ -178,16 +200,23 @@ pub fn clean_block(
                     let residual_m = z - cells[k].z;
                     let sigma = cells[k].sigma_z;
                     let residual_sigma = if sigma > 0.0 { residual_m / sigma } else { 0.0 };
+                    let feature = f.features.cells.get(k) == Some(&true);
                     let flag = if g.representative[k] as usize == s {
                         // The cell's own sounding: judged by its sparse outlier part (DESIGN.md
-                        // section 4, "Verdicts"), horizontally first.
+                        // section 4, "Verdicts"), horizontally first, then as a feature's.
                         if f.outlier[k] || f.outlier[n_cells + k] {
                             Flag::Outlier
+                        } else if feature {
+                            Flag::Feature
                         } else if f.outlier[2 * n_cells + k] {
                             above_or_below(residual_m)
                         } else {
                             Flag::Accepted
                         }
+                    } else if feature && z - g.origin[2] - f.features.ground[k] > f.features.cut_m {
+                        // Another sounding of a feature's cell, standing above the ground as
+                        // the feature's own did.
+                        Flag::Feature
                     } else if params.clean.robust
                         && residual_sigma.abs() > params.clean.outlier_sigmas
                     {
@@ -212,6 +241,23 @@ pub fn clean_block(
         }
     }
 
+    let features = f
+        .features
+        .candidates
+        .iter()
+        .map(|c| {
+            let k = c.ping * g.n_bins + c.bin;
+            FeatureReport {
+                x: cells[k].x,
+                y: cells[k].y,
+                top_z: g.origin[2] + f.features.ground[k] + c.height_m,
+                height_m: c.height_m,
+                width_m: c.width_m,
+                ping: c.ping,
+                cells: c.cells,
+            }
+        })
+        .collect();
     CleanedBlock {
         n_pings: g.n_pings,
         n_bins: g.n_bins,
@@ -225,6 +271,7 @@ pub fn clean_block(
         },
         bin_width_m: g.bin_width_m,
         bin_labels: g.bin_labels,
+        features,
     }
 }
 

@@ -420,6 +420,23 @@ impl Pipeline<'_> {
                 compute_us = done.compute_us,
                 "tile published"
             );
+            // Each feature candidate once, from the block whose pings hold its top.
+            for f in &done.cleaned.features {
+                if let Some(ping) = done.block.pings.get(f.ping)
+                    && done.block.publish.contains(&f.ping)
+                {
+                    tracing::info!(
+                        ping_seq = ping.header.seq,
+                        x = f.x,
+                        y = f.y,
+                        top_z = f.top_z,
+                        height_m = f.height_m,
+                        width_m = f.width_m,
+                        cells = f.cells,
+                        "feature candidate"
+                    );
+                }
+            }
             self.publish_status(0);
         }
         Ok(())
@@ -693,6 +710,7 @@ mod tests {
                 },
                 bin_width_m: None,
                 bin_labels: vec![0, 1],
+                features: Vec::new(),
             },
             compute_us: 7,
         };

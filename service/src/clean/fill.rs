@@ -343,10 +343,10 @@ impl Work {
     }
 }
 
-/// The weights `1 / h²` of an along-track and an across-track edge, from the median distance
-/// between neighbouring observed cells' horizontal positions (`x`, `y`: `m x i` each), scaled
-/// so that the larger is 1. A direction with no pair of observed neighbours weighs 1.
-pub(crate) fn edge_weights(x: &[f64], y: &[f64], mask: &[bool], m: usize, i: usize) -> [f64; 2] {
+/// The median distance between neighbouring observed cells' horizontal positions (`x`, `y`:
+/// `m x i` each): `[along track (between pings), across track (between bins)]`, NaN for a
+/// direction with no pair of observed neighbours.
+pub(crate) fn cell_spacing(x: &[f64], y: &[f64], mask: &[bool], m: usize, i: usize) -> [f64; 2] {
     let mut h = [0.0; 2];
     for (dir, (step, count)) in [(i, m.saturating_sub(1) * i), (1, m * i)]
         .into_iter()
@@ -365,6 +365,14 @@ pub(crate) fn edge_weights(x: &[f64], y: &[f64], mask: &[bool], m: usize, i: usi
             *d.select_nth_unstable_by(mid, f64::total_cmp).1
         };
     }
+    h
+}
+
+/// The weights `1 / h²` of an along-track and an across-track edge, from the cells' spacing
+/// (`cell_spacing`), scaled so that the larger is 1. A direction with no pair of observed
+/// neighbours weighs 1.
+pub(crate) fn edge_weights(x: &[f64], y: &[f64], mask: &[bool], m: usize, i: usize) -> [f64; 2] {
+    let h = cell_spacing(x, y, mask, m, i);
     let w = h.map(|h| {
         if h.is_finite() && h > 0.0 {
             1.0 / (h * h)

@@ -30,10 +30,15 @@
 #![allow(non_snake_case)]
 
 pub use detail::DetailPrior;
+pub use features::{
+    FEATURE_RADIUS_M, FeatureCandidate, Features, MIN_FEATURE_AREA_M2, MIN_FEATURE_HEIGHT_M,
+    TERRAIN_MULTIPLE,
+};
 pub use fill::HoleFill;
 pub use local::LocalDetail;
 
 mod detail;
+mod features;
 mod fill;
 mod init;
 mod lanes;
@@ -156,6 +161,12 @@ pub struct CleanParams {
     /// but for 0.002-0.003 % false rejects added where no noise was planted. Off with
     /// `robust: false`.
     pub local_verdicts: bool,
+    /// Find the compact objects standing on the seafloor (rocks, wrecks, debris) that the low
+    /// rank and the local detail follow, by the top-hat of the surface at a 5 m disc
+    /// (`features.rs`); their soundings are taken out of the surface (the hole fill fills
+    /// under them) and flagged as a feature's, and each is reported
+    /// (`Factorization::features`). Values must be in metres. Off with `robust: false`.
+    pub features: bool,
 }
 
 impl Default for CleanParams {
@@ -179,6 +190,7 @@ impl Default for CleanParams {
             fill_holes: true,
             local_detail: true,
             local_verdicts: true,
+            features: true,
         }
     }
 }
@@ -272,6 +284,10 @@ pub struct Factorization {
     pub local: LocalDetail,
     /// What the hole fill did (`CleanParams::fill_holes`; all zero without it).
     pub holes: HoleFill,
+    /// The feature candidates and their cells (`CleanParams::features`; none without it).
+    /// A feature cell's z is an outlier (`outlier`), its `<S>` what its sounding stands off
+    /// the surface filled under it.
+    pub features: Features,
 }
 
 /// Factorises `tensor` (see the module docs), then adds the local detail, judges against it
@@ -351,11 +367,38 @@ pub fn factorize(
             f.s[2 * n + k] = tensor.values[2 * n + k] - f.x[2 * n + k];
         }
     }
+    let n = m * i;
+    let (x, rest) = tensor.values.split_at(n);
+    let (y, y_z) = rest.split_at(n);
+    if params.features && params.robust && in_time(&mut f) {
+        f.features = features::find(&f.x[2 * n..], y_z, x, y, tensor.mask, m, i);
+        for k in (0..n).filter(|&k| f.features.cells[k]) {
+            f.outlier[2 * n + k] = true;
+        }
+    }
+    let feature: Vec<usize> = (0..n)
+        .filter(|&k| f.features.cells.get(k) == Some(&true))
+        .collect();
     if params.fill_holes && in_time(&mut f) {
-        let n = m * i;
-        let (x, y) = tensor.values[..2 * n].split_at(n);
         let w = fill::edge_weights(x, y, tensor.mask, m, i);
-        f.holes = fill::fill(&mut f.x[2 * n..], &mut f.var_x_z, tensor.mask, m, i, w);
+        // A feature's cells are holes to fill under it, from the seafloor around it alone:
+        // the low rank there follows the feature (an infinite variance drops it from the
+        // product); a hole too large to solve keeps it.
+        let mut known = tensor.mask.to_vec();
+        let mut kept = Vec::with_capacity(feature.len());
+        for &k in &feature {
+            known[k] = false;
+            kept.push(std::mem::replace(&mut f.var_x_z[k], f64::INFINITY));
+        }
+        f.holes = fill::fill(&mut f.x[2 * n..], &mut f.var_x_z, &known, m, i, w);
+        for (&k, v) in feature.iter().zip(kept) {
+            if !f.var_x_z[k].is_finite() {
+                f.var_x_z[k] = v;
+            }
+        }
+    }
+    for &k in &feature {
+        f.s[2 * n + k] = y_z[k] - f.x[2 * n + k];
     }
     f
 }

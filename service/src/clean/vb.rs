@@ -182,6 +182,7 @@ pub(super) fn run(
             last_change: 0.0,
             local: Default::default(),
             holes: Default::default(),
+            features: Default::default(),
         };
     }
 
@@ -1150,6 +1151,7 @@ impl Vb {
             },
             local: Default::default(),
             holes: Default::default(),
+            features: Default::default(),
         }
     }
 }

@@ -52,6 +52,8 @@ pub enum Method {
     OursNoLocal,
     /// Ours without the verdicts against the local detail.
     OursNoLocalVerdicts,
+    /// Ours without the feature candidates.
+    OursNoFeatures,
     /// Ours with one noise precision per coordinate, not per across-track bin.
     OursPooledNoise,
     /// Ours with the Gamma prior of each outlier precision, not the spike and slab.
@@ -70,12 +72,13 @@ pub enum Method {
 
 impl Method {
     /// Every method, ours first.
-    pub const ALL: [Method; 12] = [
+    pub const ALL: [Method; 13] = [
         Self::Ours,
         Self::OursDetail,
         Self::OursLowRankFill,
         Self::OursNoLocal,
         Self::OursNoLocalVerdicts,
+        Self::OursNoFeatures,
         Self::OursPooledNoise,
         Self::OursGammaPrior,
         Self::OursNonRobust,
@@ -93,6 +96,7 @@ impl Method {
             Self::OursLowRankFill => "ours-low-rank-fill",
             Self::OursNoLocal => "ours-no-local",
             Self::OursNoLocalVerdicts => "ours-no-local-verdicts",
+            Self::OursNoFeatures => "ours-no-features",
             Self::OursPooledNoise => "ours-pooled-noise",
             Self::OursGammaPrior => "ours-gamma-prior",
             Self::OursNonRobust => "ours-no-S",
@@ -112,6 +116,7 @@ impl Method {
                 | Self::OursLowRankFill
                 | Self::OursNoLocal
                 | Self::OursNoLocalVerdicts
+                | Self::OursNoFeatures
                 | Self::OursPooledNoise
                 | Self::OursGammaPrior
                 | Self::OursNonRobust
@@ -141,6 +146,7 @@ impl Method {
             Self::OursLowRankFill => ours::Variant::LowRankFill,
             Self::OursNoLocal => ours::Variant::NoLocal,
             Self::OursNoLocalVerdicts => ours::Variant::NoLocalVerdicts,
+            Self::OursNoFeatures => ours::Variant::NoFeatures,
             Self::OursPooledNoise => ours::Variant::PooledNoise,
             Self::OursGammaPrior => ours::Variant::GammaPrior,
             Self::OursNonRobust => ours::Variant::NonRobust,

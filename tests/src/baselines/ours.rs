@@ -1,7 +1,8 @@
 //! Ours, through the same entry point the service uses (`service::block::clean_block`), with the
 //! service's defaults; the same with the local detail term (issue 8); with the low rank's
 //! completion of the holes instead of the hole fill; without the local detail of the
-//! residual; without the verdicts against it; with one noise precision
+//! residual; without the verdicts against it; without the feature candidates; with one noise
+//! precision
 //! per coordinate instead of per bin; with the Gamma outlier prior instead of the spike and
 //! slab; and the same with the sparse term switched off (BCPF).
 //!
@@ -28,6 +29,8 @@ pub enum Variant {
     /// The defaults without the verdicts against the local detail
     /// (`CleanParams::local_verdicts` off).
     NoLocalVerdicts,
+    /// The defaults without the feature candidates (`CleanParams::features` off).
+    NoFeatures,
     /// The defaults with one noise precision per coordinate (DESIGN.md section 4 as written)
     /// instead of per coordinate and across-track bin.
     PooledNoise,
@@ -58,6 +61,7 @@ pub fn params(variant: Variant) -> BlockParams {
             fill_holes: variant != Variant::LowRankFill && defaults.fill_holes,
             local_detail: variant != Variant::NoLocal && defaults.local_detail,
             local_verdicts: variant != Variant::NoLocalVerdicts && defaults.local_verdicts,
+            features: variant != Variant::NoFeatures && defaults.features,
             ..defaults
         },
         ..Default::default()

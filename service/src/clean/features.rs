@@ -1,0 +1,575 @@
+//! Feature candidates: compact objects standing on the seafloor (a rock, a wreck, debris),
+//! found on the cleaned surface and taken out of it, to be reported rather than erased or
+//! smoothed in (DESIGN.md section 4: "a compact cluster of outliers standing on the seafloor
+//! is a feature candidate to report, not noise to erase").
+//!
+//! The low rank and the local detail follow an object when it is large enough to be coherent
+//! over many pings and bins (in the quick evaluation at `4e385cc`, 1.5 % of the object
+//! soundings rejected on rough terrain and 57-62 % on smooth terrain, the rest kept as
+//! seafloor), so it cannot be told from the seafloor by its residual to the fit. It can by its
+//! shape: the *ground* under the surface is its morphological opening by a disc of
+//! [`FEATURE_RADIUS_M`] (the highest surface that a disc of that radius, pushed up from below,
+//! reaches), which keeps every slope, scarp and plateau wider than the disc and cuts off
+//! whatever is narrower; the *top-hat* `surface - ground` is then the height of everything
+//! narrower than the disc above its surroundings. A feature candidate is a 4-connected region
+//! of the top-hat above half the cut, whose top passes the cut, which fits in a
+//! `2 FEATURE_RADIUS_M` box (its diagonal; a long, narrow ridge is terrain), covers at least
+//! [`MIN_FEATURE_AREA_M2`], and stands more than [`TERRAIN_MULTIPLE`] times the terrain's
+//! relief around it (within two discs of its top), and whose top is not at the grid's border. The cut adapts to the terrain:
+//! [`TERRAIN_MULTIPLE`] times the top-hat that 90 % of the block's observed cells a disc or more
+//! from its border stay under (the terrain's own relief at the disc's scale, a quantile that up
+//! to a tenth of the cells in features leaves alone), and at least [`MIN_FEATURE_HEIGHT_M`]; the
+//! relief around a candidate is the same quantile there, so that a bump among outcrops or
+//! ripples is terrain where the same bump on a calm plain is a feature. The cells of a
+//! candidate whose sounding stands more than half the cut above the ground are the feature's;
+//! the caller takes them out of the surface (the hole fill fills under them) and flags their
+//! soundings.
+//!
+//! Values are in metres (the cut and the disc have physical sizes). Pure: no IPC, threads,
+//! clocks or I/O. The opening is separable into columns: a disc's erosion is the minimum over
+//! its column offsets of a running minimum down the column, each `O(n)` by van Herk and
+//! Gil-Werman on whole rows (vectorised across the row), so the pass costs `O(M I R / h)` for a
+//! disc `R / h` columns wide.
+
+/// Radius of the disc that separates a feature from terrain, metres: a feature candidate is at
+/// most about 10 m across (rocks, wrecks, debris; IHO S-44's features to be detected are cubes of
+/// 0.5-2 m); relief wider than that is terrain. In the quick evaluation (scratch probe at
+/// `4e385cc`, cut 3.5 x the 90 % top-hat) the simulated outcrops (5-15 m radius) were left alone
+/// at 5 m.
+pub const FEATURE_RADIUS_M: f64 = 5.0;
+
+/// The least height of a feature candidate above the ground, metres: IHO S-44's Exclusive Order
+/// asks for cubic features of 0.5 m to be detected.
+pub const MIN_FEATURE_HEIGHT_M: f64 = 0.5;
+
+/// A feature stands more than this many times the terrain's relief (the top-hat under which 90 %
+/// of the observed cells stay) above the ground, over the block and around itself. Chosen in
+/// the quick evaluation (scratch probes at `4e385cc`, three seeds per scene): with the block's
+/// relief alone, at 3 the rough completion scenes gained 0.25-0.76 % false rejects (terrain
+/// taken for features) and at 4 still 0.1-0.5 % in a third of them, where 4 lost 5 % of the
+/// recall of the 10 static objects; with the relief around each candidate too, 3 took no
+/// terrain for a feature on any rough completion scene.
+pub const TERRAIN_MULTIPLE: f64 = 3.0;
+
+/// The least footprint of a feature candidate, square metres (IHO S-44's 1 m cube); smaller
+/// regions are a few cells where the grid's disc and the surface alias, or noise.
+pub const MIN_FEATURE_AREA_M2: f64 = 1.0;
+
+/// The quantile of the top-hat that measures the terrain's own relief at the disc's scale.
+const TERRAIN_QUANTILE: f64 = 0.9;
+
+/// One feature candidate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeatureCandidate {
+    /// Ping (row) of its highest cell.
+    pub ping: usize,
+    /// Bin (column) of its highest cell.
+    pub bin: usize,
+    /// Its height above the ground at that cell, metres.
+    pub height_m: f64,
+    /// The diagonal of its bounding box, metres.
+    pub width_m: f64,
+    /// Its cells whose sounding is the feature's.
+    pub cells: usize,
+}
+
+/// What the feature pass found.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Features {
+    /// Per cell (`m x i`, row-major by ping, bin): the cell's sounding is a feature's.
+    pub cells: Vec<bool>,
+    /// The ground under each cell (the surface's opening), metres; meaningful in `cells`.
+    pub ground: Vec<f64>,
+    /// A sounding of a feature cell is the feature's when it stands this far above the ground
+    /// (half the cut), metres; 0 when the pass did not run.
+    pub cut_m: f64,
+    /// The candidates, in the order of their first cell.
+    pub candidates: Vec<FeatureCandidate>,
+}
+
+/// Finds the feature candidates (module docs) of the `m x i` surface `z` (metres), whose cells'
+/// soundings have elevation `y_z` and horizontal positions `x`, `y` where `mask` holds. With
+/// no spacing to measure (fewer than two observed neighbours in a direction), nothing is found.
+pub(crate) fn find(
+    z: &[f64],
+    y_z: &[f64],
+    x: &[f64],
+    y: &[f64],
+    mask: &[bool],
+    m: usize,
+    i: usize,
+) -> Features {
+    let n = m * i;
+    assert!(z.len() == n && y_z.len() == n && x.len() == n && y.len() == n && mask.len() == n);
+    let mut out = Features {
+        cells: vec![false; n],
+        ..Features::default()
+    };
+    let h = super::fill::cell_spacing(x, y, mask, m, i);
+    if !h.iter().all(|h| h.is_finite() && *h > 0.0) || !z.iter().all(|v| v.is_finite()) {
+        return out;
+    }
+    let half = [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]];
+    let ground = opening(z, m, i, half);
+    let top: Vec<f64> = z.iter().zip(&ground).map(|(z, g)| z - g).collect();
+    // The terrain's relief: over the observed cells at least a disc from the border (all
+    // observed cells if there are none).
+    let inner = |k: usize| {
+        let (r, c) = ((k / i) as f64, (k % i) as f64);
+        let (rr, cc) = (((m - 1) as f64 - r).min(r), ((i - 1) as f64 - c).min(c));
+        rr >= half[0] && cc >= half[1]
+    };
+    let mut observed: Vec<f64> = (0..n)
+        .filter(|&k| mask[k] && inner(k))
+        .map(|k| top[k])
+        .collect();
+    if observed.is_empty() {
+        observed = (0..n).filter(|&k| mask[k]).map(|k| top[k]).collect();
+    }
+    if observed.is_empty() {
+        return out;
+    }
+    let at = ((observed.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
+    let relief = *observed.select_nth_unstable_by(at, f64::total_cmp).1;
+    let cut = (TERRAIN_MULTIPLE * relief).max(MIN_FEATURE_HEIGHT_M);
+    let low = 0.5 * cut;
+    out.cut_m = low;
+    let mut seen = vec![false; n];
+    let mut member = vec![false; n];
+    let mut around = Vec::new();
+    let mut stack = Vec::new();
+    let mut members = Vec::new();
+    for k0 in 0..n {
+        if seen[k0] || top[k0] <= low {
+            continue;
+        }
+        seen[k0] = true;
+        stack.push(k0);
+        members.clear();
+        while let Some(k) = stack.pop() {
+            members.push(k);
+            let (r, c) = (k / i, k % i);
+            let neighbours = [
+                (r > 0).then(|| k - i),
+                (r + 1 < m).then(|| k + i),
+                (c > 0).then(|| k - 1),
+                (c + 1 < i).then(|| k + 1),
+            ];
+            for q in neighbours.into_iter().flatten() {
+                if !seen[q] && top[q] > low {
+                    seen[q] = true;
+                    stack.push(q);
+                }
+            }
+        }
+        let peak = members
+            .iter()
+            .copied()
+            .max_by(|a, b| top[*a].total_cmp(&top[*b]))
+            .expect("a region has its first cell");
+        let (mut r0, mut r1, mut c0, mut c1) = (usize::MAX, 0, usize::MAX, 0);
+        for &k in &members {
+            (r0, r1) = (r0.min(k / i), r1.max(k / i));
+            (c0, c1) = (c0.min(k % i), c1.max(k % i));
+        }
+        let width = ((r1 - r0) as f64 * h[0]).hypot((c1 - c0) as f64 * h[1]);
+        let area = members.len() as f64 * h[0] * h[1];
+        // A region whose top is at the grid's border cannot be told from a slope cut by it:
+        // the opening has nothing beyond the border to rest on and falls short there most
+        // (module docs of `opening`). An object cut by the border has its top inside.
+        let (pr, pc) = (peak / i, peak % i);
+        if pr.min(m - 1 - pr) <= 1 || pc.min(i - 1 - pc) <= 1 {
+            continue;
+        }
+        if top[peak] <= cut || width > 2.0 * FEATURE_RADIUS_M || area < MIN_FEATURE_AREA_M2 {
+            continue;
+        }
+        // The terrain's relief around it: the same quantile over the observed cells within
+        // two discs of its peak, its own cells left out.
+        for &k in &members {
+            member[k] = true;
+        }
+        around.clear();
+        let (dr, dc) = ((2.0 * half[0]) as usize, (2.0 * half[1]) as usize);
+        for r in pr.saturating_sub(dr)..(pr + dr + 1).min(m) {
+            for k in r * i + pc.saturating_sub(dc)..r * i + (pc + dc + 1).min(i) {
+                if mask[k] && !member[k] {
+                    around.push(top[k]);
+                }
+            }
+        }
+        for &k in &members {
+            member[k] = false;
+        }
+        let local = if around.is_empty() {
+            0.0
+        } else {
+            let at = ((around.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
+            *around.select_nth_unstable_by(at, f64::total_cmp).1
+        };
+        if top[peak] <= TERRAIN_MULTIPLE * local {
+            continue;
+        }
+        let mut cells = 0;
+        for &k in &members {
+            if mask[k] && y_z[k] - ground[k] > low {
+                out.cells[k] = true;
+                cells += 1;
+            }
+        }
+        if cells > 0 {
+            out.candidates.push(FeatureCandidate {
+                ping: peak / i,
+                bin: peak % i,
+                height_m: top[peak],
+                width_m: width,
+                cells,
+            });
+        }
+    }
+    out.ground = ground;
+    out
+}
+
+/// The opening of the `m x i` grid `z` by the elliptical disc of half-widths `half` cells
+/// (along, across): its erosion (the minimum over the disc), then the dilation (the maximum)
+/// of that. Cells outside the grid take no part, so within a disc of the border on the uphill
+/// side of a slope the ground falls short of the surface by up to the slope's rise over the
+/// disc, most at the border itself: `find` measures the terrain's relief away from the border
+/// and takes no region whose top is within a cell of it for a feature. (Extending the grid by odd reflection, which continues a plane,
+/// turns a valley at the border into a deeper one, and took rough terrain for features in a
+/// third of the quick evaluation's rough completion scenes.)
+fn opening(z: &[f64], m: usize, i: usize, half: [f64; 2]) -> Vec<f64> {
+    // Plain comparisons, not `f64::min`: the values are finite, and these vectorise.
+    let min = |a: f64, b: f64| if b < a { b } else { a };
+    let max = |a: f64, b: f64| if b > a { b } else { a };
+    let eroded = disc_filter(z, m, i, half, min, f64::INFINITY);
+    disc_filter(&eroded, m, i, half, max, f64::NEG_INFINITY)
+}
+
+/// `op` (min or max, with its identity `id`) of `src` over the elliptical disc of half-widths
+/// `half` (rows, columns) about each cell: per column offset `e`, a running `op` of half-height
+/// `h(e) = floor(half[0] sqrt(1 - (e / half[1])²))` down the columns, shifted by `e`. Both
+/// passes work on whole rows, so they vectorise across the row.
+fn disc_filter(
+    src: &[f64],
+    m: usize,
+    i: usize,
+    half: [f64; 2],
+    op: impl Fn(f64, f64) -> f64 + Copy,
+    id: f64,
+) -> Vec<f64> {
+    let cols = (half[1].floor() as usize).min(i.saturating_sub(1));
+    let mut out = vec![id; m * i];
+    let mut run = vec![id; m * i];
+    let mut scratch = Vec::new();
+    let mut last_h = usize::MAX;
+    for e in 0..=cols {
+        let u = e as f64 / half[1];
+        let h = ((1.0 - u * u).max(0.0).sqrt() * half[0]).floor() as usize;
+        let h = h.min(m.saturating_sub(1));
+        if h != last_h {
+            running_down(src, m, i, h, op, id, &mut scratch, &mut run);
+            last_h = h;
+        }
+        for (o, v) in out.chunks_exact_mut(i).zip(run.chunks_exact(i)) {
+            for (a, b) in o[..i - e].iter_mut().zip(&v[e..]) {
+                *a = op(*a, *b);
+            }
+            if e > 0 {
+                for (a, b) in o[e..].iter_mut().zip(&v[..i - e]) {
+                    *a = op(*a, *b);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// `out[r] = op(src[r - h ..= r + h])` row by row (clipped to the grid), by van Herk and
+/// Gil-Werman down the columns: the rows padded with `id` to blocks of `2h + 1`, each block's
+/// prefix and suffix `op`, and each window the `op` of one suffix and one prefix.
+#[allow(clippy::too_many_arguments)]
+fn running_down(
+    src: &[f64],
+    m: usize,
+    i: usize,
+    h: usize,
+    op: impl Fn(f64, f64) -> f64 + Copy,
+    id: f64,
+    scratch: &mut Vec<f64>,
+    out: &mut [f64],
+) {
+    if h == 0 {
+        out.copy_from_slice(src);
+        return;
+    }
+    let k = 2 * h + 1;
+    let len = (m + 2 * h).div_ceil(k) * k;
+    scratch.clear();
+    scratch.resize(2 * len * i, id);
+    let (prefix, suffix) = scratch.split_at_mut(len * i);
+    // Padded row t is source row t - h, or `id` outside the grid.
+    let row = |t: usize| (t >= h && t - h < m).then(|| &src[(t - h) * i..(t - h + 1) * i]);
+    for b in (0..len).step_by(k) {
+        for t in b..b + k {
+            let (done, rest) = prefix.split_at_mut(t * i);
+            let dst = &mut rest[..i];
+            match (t == b, row(t)) {
+                (true, Some(r)) => dst.copy_from_slice(r),
+                (true, None) => dst.fill(id),
+                (false, Some(r)) => {
+                    for ((d, p), v) in dst.iter_mut().zip(&done[(t - 1) * i..]).zip(r) {
+                        *d = op(*p, *v);
+                    }
+                }
+                (false, None) => dst.copy_from_slice(&done[(t - 1) * i..t * i]),
+            }
+        }
+        for t in (b..b + k).rev() {
+            let (head, tail) = suffix.split_at_mut((t + 1) * i);
+            let dst = &mut head[t * i..];
+            match (t == b + k - 1, row(t)) {
+                (true, Some(r)) => dst.copy_from_slice(r),
+                (true, None) => dst.fill(id),
+                (false, Some(r)) => {
+                    for ((d, p), v) in dst.iter_mut().zip(&tail[..i]).zip(r) {
+                        *d = op(*p, *v);
+                    }
+                }
+                (false, None) => dst.copy_from_slice(&tail[..i]),
+            }
+        }
+    }
+    // The window of out[r] is padded rows r ..= r + 2h: the suffix of r's block, the prefix of
+    // the block of r + 2h (the same block when r starts one).
+    for (r, o) in out.chunks_exact_mut(i).enumerate() {
+        let (s, p) = (
+            &suffix[r * i..(r + 1) * i],
+            &prefix[(r + k - 1) * i..(r + k) * i],
+        );
+        for ((o, s), p) in o.iter_mut().zip(s).zip(p) {
+            *o = op(*s, *p);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The disc filter by brute force.
+    fn naive(
+        z: &[f64],
+        m: usize,
+        i: usize,
+        half: [f64; 2],
+        op: fn(f64, f64) -> f64,
+        id: f64,
+    ) -> Vec<f64> {
+        let mut out = vec![id; m * i];
+        let cols = half[1].floor() as isize;
+        for r in 0..m as isize {
+            for c in 0..i as isize {
+                let mut v = id;
+                for e in -cols..=cols {
+                    let u = e as f64 / half[1];
+                    let h = ((1.0 - u * u).max(0.0).sqrt() * half[0]).floor() as isize;
+                    for d in -h..=h {
+                        let (rr, cc) = (r + d, c + e);
+                        if (0..m as isize).contains(&rr) && (0..i as isize).contains(&cc) {
+                            v = op(v, z[rr as usize * i + cc as usize]);
+                        }
+                    }
+                }
+                out[r as usize * i + c as usize] = v;
+            }
+        }
+        out
+    }
+
+    fn lcg(seed: u64) -> impl FnMut() -> f64 {
+        let mut s = seed;
+        move || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (s >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    #[test]
+    fn the_disc_filter_matches_brute_force() {
+        for (seed, (m, i, half)) in [
+            (9, 11, [2.5, 3.7]),
+            (1, 7, [0.0, 2.0]),
+            (6, 1, [4.0, 0.5]),
+            (13, 17, [20.0, 30.0]),
+            (5, 40, [1.0, 12.3]),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let mut u = lcg(seed as u64 + 3);
+            let z: Vec<f64> = (0..m * i).map(|_| u()).collect();
+            for (op, id) in [
+                (f64::min as fn(f64, f64) -> f64, f64::INFINITY),
+                (f64::max, f64::NEG_INFINITY),
+            ] {
+                assert_eq!(
+                    disc_filter(&z, m, i, half, op, id),
+                    naive(&z, m, i, half, op, id),
+                    "{m} x {i}, half {half:?}"
+                );
+            }
+        }
+    }
+
+    /// A grid of `m x i` cells at `h` metres (along, across): positions, surface and mask.
+    struct Grid {
+        m: usize,
+        i: usize,
+        x: Vec<f64>,
+        y: Vec<f64>,
+        z: Vec<f64>,
+        mask: Vec<bool>,
+    }
+
+    impl Grid {
+        fn new(m: usize, i: usize, h: [f64; 2], surface: impl Fn(f64, f64) -> f64) -> Self {
+            let (mut x, mut y, mut z) = (Vec::new(), Vec::new(), Vec::new());
+            for r in 0..m {
+                for c in 0..i {
+                    let (xx, yy) = (c as f64 * h[1], r as f64 * h[0]);
+                    x.push(xx);
+                    y.push(yy);
+                    z.push(surface(xx, yy));
+                }
+            }
+            Self {
+                m,
+                i,
+                x,
+                y,
+                z,
+                mask: vec![true; m * i],
+            }
+        }
+
+        fn find(&self) -> Features {
+            find(
+                &self.z, &self.z, &self.x, &self.y, &self.mask, self.m, self.i,
+            )
+        }
+    }
+
+    /// A simulator-like object: a wall of 30 % of its height under an ellipsoidal cap.
+    fn object(x: f64, y: f64, centre: [f64; 2], radius: f64, height: f64) -> f64 {
+        let u = (x - centre[0]).hypot(y - centre[1]) / radius;
+        if u >= 1.0 {
+            0.0
+        } else {
+            height * (0.3 + 0.7 * (1.0 - u * u).sqrt())
+        }
+    }
+
+    #[test]
+    fn an_object_on_a_slope_is_found_and_the_slope_is_not() {
+        let slope = |x: f64, y: f64| -20.0 + 0.3 * x - 0.1 * y + 0.5 * (x / 9.0).sin();
+        let g = Grid::new(120, 150, [0.3, 0.2], |x, y| {
+            slope(x, y) + object(x, y, [15.0, 18.0], 2.5, 1.2)
+        });
+        let f = g.find();
+        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
+        let c = &f.candidates[0];
+        assert!(
+            (c.ping as f64 * 0.3 - 18.0).abs() < 1.0 && (c.bin as f64 * 0.2 - 15.0).abs() < 1.0,
+            "{c:?}"
+        );
+        assert!((c.height_m - 1.2).abs() < 0.2, "{c:?}");
+        // Every cell of the object's top is the feature's; none a metre off its rim.
+        for k in 0..g.m * g.i {
+            let d = (g.x[k] - 15.0).hypot(g.y[k] - 18.0);
+            if d < 2.0 {
+                assert!(f.cells[k], "cell {k} at {d:.2} m from the centre");
+            }
+            if d > 3.5 {
+                assert!(!f.cells[k], "cell {k} at {d:.2} m from the centre");
+            }
+        }
+        let none = Grid::new(120, 150, [0.3, 0.2], slope).find();
+        assert!(none.candidates.is_empty() && !none.cells.contains(&true));
+    }
+
+    #[test]
+    fn relief_wider_than_the_disc_is_terrain() {
+        // A plateau 12 m across and a ridge 30 m long stand 2 m above the plain.
+        let g = Grid::new(150, 150, [0.3, 0.3], |x, y| {
+            let plateau = if (x - 12.0).hypot(y - 20.0) < 6.0 {
+                2.0
+            } else {
+                0.0
+            };
+            let ridge = if (x - 35.0).abs() < 1.0 && (5.0..35.0).contains(&y) {
+                2.0
+            } else {
+                0.0
+            };
+            -30.0 + plateau + ridge
+        });
+        let f = g.find();
+        assert!(f.candidates.is_empty(), "{:?}", f.candidates);
+    }
+
+    #[test]
+    fn rough_relief_raises_the_cut() {
+        // Ripples of 0.4 m crest to trough: a 0.8 m object among them is below the cut, a
+        // 3 m one is not.
+        let ripples = |x: f64, y: f64| 0.2 * (x * 2.5).sin() + 0.2 * (y * 1.7).cos();
+        let g = Grid::new(150, 150, [0.3, 0.3], |x, y| {
+            ripples(x, y)
+                + object(x, y, [10.0, 10.0], 2.0, 0.8)
+                + object(x, y, [30.0, 30.0], 2.0, 3.0)
+        });
+        let f = g.find();
+        assert!(f.cut_m > MIN_FEATURE_HEIGHT_M / 2.0, "cut {}", f.cut_m);
+        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
+        // The object's height plus the ripples' relief on its top, at most 0.8 m.
+        let h = f.candidates[0].height_m;
+        assert!((2.9..3.8).contains(&h), "height {h}");
+    }
+
+    #[test]
+    fn a_mound_among_mounds_is_terrain() {
+        // A patch of mounds up to 1 m high (an egg-crate of 4 m wavelength under a Gaussian
+        // envelope of 8 m) on a calm plain: each mound stands above the block's relief (the
+        // plain's), but not three times above the relief around it; a 0.9 m object on the
+        // plain does.
+        let patch = |x: f64, y: f64| {
+            let d2 = (x - 25.0).powi(2) + (y - 25.0).powi(2);
+            (-d2 / 128.0).exp() * ((x * 1.5).sin() * (y * 1.5).sin()).abs()
+        };
+        let g = Grid::new(300, 300, [0.3, 0.3], |x, y| {
+            patch(x, y) + object(x, y, [70.0, 70.0], 2.0, 0.9)
+        });
+        let f = g.find();
+        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
+        let c = &f.candidates[0];
+        assert!(
+            (c.ping as f64 * 0.3 - 70.0).abs() < 1.0 && (c.bin as f64 * 0.3 - 70.0).abs() < 1.0,
+            "{c:?}"
+        );
+    }
+
+    #[test]
+    fn unmeasurable_spacing_or_no_data_finds_nothing() {
+        let mut g = Grid::new(1, 30, [0.3, 0.3], |x, _| {
+            object(x, 0.0, [4.0, 0.0], 2.0, 2.0)
+        });
+        assert!(g.find().candidates.is_empty());
+        g.mask = vec![false; 30];
+        assert!(g.find().candidates.is_empty());
+        let e = find(&[], &[], &[], &[], &[], 0, 0);
+        assert!(e.candidates.is_empty() && e.cells.is_empty());
+    }
+}

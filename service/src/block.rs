@@ -180,6 +180,7 @@ pub fn clean_block(
         });
     }
 
+    let noise_sigma_z = |k: usize| f.noise_var_z_bin[k % g.n_bins].max(0.0).sqrt();
     let mut soundings = Vec::with_capacity(g.n_soundings());
     let mut s = 0usize;
     for (p, ping) in pings.iter().enumerate() {
@@ -213,9 +214,14 @@ pub fn clean_block(
                         } else {
                             Flag::Accepted
                         }
-                    } else if feature && z - g.origin[2] - f.features.ground[k] > f.features.cut_m {
-                        // Another sounding of a feature's cell, standing above the ground as
-                        // the feature's own did.
+                    } else if feature
+                        && residual_sigma > params.clean.outlier_sigmas
+                        && z - g.origin[2] - f.features.surface[k]
+                            <= params.clean.outlier_sigmas * noise_sigma_z(k)
+                    {
+                        // Another sounding of a feature's cell that stands above the seafloor
+                        // filled under it, but no higher than the noise above the feature's
+                        // surface: the feature's too (a fish over a wreck is noise).
                         Flag::Feature
                     } else if params.clean.robust
                         && residual_sigma.abs() > params.clean.outlier_sigmas

@@ -244,6 +244,7 @@ fn wire_tile(done: &Done, tile_seq: u64, published_time_ns: u64) -> WireTile {
         noise_sigma_m: fit.noise_sigma_m.map(|s| s as f32),
         cells_per_class,
         soundings_per_flag,
+        reserved: 0,
     };
     let flags_header = FlagsHeader {
         layout_version: LAYOUT_VERSION,

@@ -2,7 +2,7 @@
 //!
 //! A verdict is a flag, never a deletion.
 //! Each maps to an MB-System style flag byte (a reason bit plus the "filter" origin bit) and to a
-//! LAS classification: 40 bathymetric point, 7 low noise, 18 high noise, 45 water column.
+//! LAS classification: 40 bathymetric point, 7 low noise, 18 high noise, 43 submerged object.
 
 use serde::{Deserialize, Serialize};
 
@@ -14,7 +14,8 @@ pub enum CellClass {
     Kept = 0,
     /// Not observed: the value is the model's completion (a filled hole).
     Completed = 1,
-    /// Observed, but the chosen sounding was an outlier: the value is the model's replacement.
+    /// Observed, but the chosen sounding was an outlier or a feature's: the value is the
+    /// model's replacement (under a feature, the seafloor filled under it).
     Replaced = 2,
     /// Outside the block's data entirely (never produced by a successful fit).
     Empty = 3,

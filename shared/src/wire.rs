@@ -127,6 +127,8 @@ pub struct TileHeader {
     /// Soundings per `Flag` code (accepted, noise above, noise below, outlier, invalid,
     /// feature).
     pub soundings_per_flag: [u32; 6],
+    /// Zero (explicit padding to the 8-byte alignment).
+    pub reserved: u32,
 }
 
 const _: () = assert!(core::mem::size_of::<TileHeader>() == 168);

@@ -1068,9 +1068,9 @@ mod tests {
 
     /// The feature candidates (`service::clean::features`): on the quick evaluation's scene
     /// of 10 static objects on smooth terrain, seeds 0-2, every feature reported stands on a
-    /// planted object, its soundings are the objects' (at most 1 % seafloor), and with them
+    /// planted object, its soundings are the objects' (at most 1 % anything else), and with them
     /// the fit rejects at least a quarter more of the objects' soundings than without them
-    /// (9 features, 1041 object soundings flagged and 1 other; 3892 against 2896 rejected).
+    /// (9 features, 996 object soundings flagged and none other; 3892 against 2896 rejected).
     #[test]
     fn static_objects_the_fit_follows_are_reported_as_features() {
         use crate::baselines::ours::{Variant, params};

@@ -1456,6 +1456,8 @@ mod tests {
         assert_eq!(sounding_class(Flag::Accepted, 0.0, 3), 2);
         assert_eq!(sounding_class(Flag::NoiseAbove, 3.0, 6), 18);
         assert_eq!(sounding_class(Flag::NoiseBelow, -3.0, 1), 7);
+        assert_eq!(sounding_class(Flag::Feature, 1.0, 6), 43);
+        assert_eq!(sounding_class(Flag::Feature, 1.0, 3), 1);
         assert_eq!(sounding_class(Flag::Outlier, -3.0, 6), 7);
         assert_eq!(sounding_class(Flag::Outlier, 3.0, 6), 18);
         assert_eq!(sounding_class(Flag::Invalid, f64::NAN, 10), 7);

@@ -12,8 +12,9 @@
 //! reaches), which keeps every slope, scarp and plateau wider than the disc and cuts off
 //! whatever is narrower; the *top-hat* `surface - ground` is then the height of everything
 //! narrower than the disc above its surroundings. A feature candidate is a 4-connected region
-//! of the top-hat above half the cut, whose top passes the cut, which fits in a
-//! `2 FEATURE_RADIUS_M` box (its diagonal; a long, narrow ridge is terrain), covers at least
+//! of the top-hat above half the cut, whose top passes the cut, whose bounding box has a
+//! diagonal of at most `2 FEATURE_RADIUS_M` between cell centres (a round object up to about 7
+//! m across; a long, narrow ridge is terrain), covers at least
 //! [`MIN_FEATURE_AREA_M2`], and stands more than [`TERRAIN_MULTIPLE`] times the terrain's
 //! relief around it (within two discs of its top), and whose top is not at the grid's border. The cut adapts to the terrain:
 //! [`TERRAIN_MULTIPLE`] times the top-hat that 90 % of the block's observed cells a disc or more
@@ -21,7 +22,9 @@
 //! to a tenth of the cells in features leaves alone), and at least [`MIN_FEATURE_HEIGHT_M`]; the
 //! relief around a candidate is the same quantile there, so that a bump among outcrops or
 //! ripples is terrain where the same bump on a calm plain is a feature. The cells of a
-//! candidate whose sounding stands more than half the cut above the ground are the feature's;
+//! candidate whose sounding stands more than half the cut above the ground, and was not an
+//! outlier already, are the feature's (an outlier's cell keeps its flag, and is filled under
+//! too where the surface stands on the feature);
 //! the caller takes them out of the surface (the hole fill fills under them) and flags their
 //! soundings.
 //!
@@ -31,9 +34,10 @@
 //! Gil-Werman on whole rows (vectorised across the row), so the pass costs `O(M I R / h)` for a
 //! disc `R / h` columns wide.
 
-/// Radius of the disc that separates a feature from terrain, metres: a feature candidate is at
-/// most about 10 m across (rocks, wrecks, debris; IHO S-44's features to be detected are cubes of
-/// 0.5-2 m); relief wider than that is terrain. In the quick evaluation (scratch probe at
+/// Radius of the disc that separates a feature from terrain, metres: a feature candidate's
+/// bounding box has a diagonal of at most twice this (a round object up to about 7 m across:
+/// rocks, wrecks, debris; IHO S-44's features to be detected are cubes of 0.5-2 m); relief
+/// wider than that is terrain. In the quick evaluation (scratch probe at
 /// `4e385cc`, cut 3.5 x the 90 % top-hat) the simulated outcrops (5-15 m radius) were left alone
 /// at 5 m.
 pub const FEATURE_RADIUS_M: f64 = 5.0;
@@ -51,8 +55,10 @@ pub const MIN_FEATURE_HEIGHT_M: f64 = 0.5;
 /// terrain for a feature on any rough completion scene.
 pub const TERRAIN_MULTIPLE: f64 = 3.0;
 
-/// The least footprint of a feature candidate, square metres (IHO S-44's 1 m cube); smaller
-/// regions are a few cells where the grid's disc and the surface alias, or noise.
+/// The least footprint of a feature candidate, square metres: the footprint of IHO S-44 Special
+/// Order's 1 m cube (Exclusive Order's 0.5 m cube, 0.25 m², is a cell or two of a swath grid
+/// at 30 m altitude, which this pass cannot tell from noise); smaller regions are a few cells
+/// where the grid's disc and the surface alias, or noise.
 pub const MIN_FEATURE_AREA_M2: f64 = 1.0;
 
 /// The quantile of the top-hat that measures the terrain's own relief at the disc's scale.
@@ -78,8 +84,13 @@ pub struct FeatureCandidate {
 pub struct Features {
     /// Per cell (`m x i`, row-major by ping, bin): the cell's sounding is a feature's.
     pub cells: Vec<bool>,
+    /// Per cell: the surface there is to be filled under a feature (its `cells`, and the cells
+    /// of its region whose sounding was an outlier already but whose surface stands on it).
+    pub under: Vec<bool>,
     /// The ground under each cell (the surface's opening), metres; meaningful in `cells`.
     pub ground: Vec<f64>,
+    /// The surface the pass saw (the features on it), metres; meaningful in `cells`.
+    pub surface: Vec<f64>,
     /// A sounding of a feature cell is the feature's when it stands this far above the ground
     /// (half the cut), metres; 0 when the pass did not run.
     pub cut_m: f64,
@@ -88,21 +99,27 @@ pub struct Features {
 }
 
 /// Finds the feature candidates (module docs) of the `m x i` surface `z` (metres), whose cells'
-/// soundings have elevation `y_z` and horizontal positions `x`, `y` where `mask` holds. With
-/// no spacing to measure (fewer than two observed neighbours in a direction), nothing is found.
+/// soundings have elevation `y_z` and horizontal positions `x`, `y` where `mask` holds. A cell
+/// whose sounding is `judged` already (an outlier: a fish or a spike over an object) is never
+/// a feature's. With no spacing to measure (fewer than two observed neighbours in a
+/// direction), nothing is found.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn find(
     z: &[f64],
     y_z: &[f64],
     x: &[f64],
     y: &[f64],
     mask: &[bool],
+    judged: &[bool],
     m: usize,
     i: usize,
 ) -> Features {
     let n = m * i;
     assert!(z.len() == n && y_z.len() == n && x.len() == n && y.len() == n && mask.len() == n);
+    assert!(judged.len() == n);
     let mut out = Features {
         cells: vec![false; n],
+        under: vec![false; n],
         ..Features::default()
     };
     let h = super::fill::cell_spacing(x, y, mask, m, i);
@@ -190,7 +207,10 @@ pub(crate) fn find(
             member[k] = true;
         }
         around.clear();
-        let (dr, dc) = ((2.0 * half[0]) as usize, (2.0 * half[1]) as usize);
+        let (dr, dc) = (
+            ((2.0 * half[0]) as usize).min(m),
+            ((2.0 * half[1]) as usize).min(i),
+        );
         for r in pr.saturating_sub(dr)..(pr + dr + 1).min(m) {
             for k in r * i + pc.saturating_sub(dc)..r * i + (pc + dc + 1).min(i) {
                 if mask[k] && !member[k] {
@@ -212,8 +232,16 @@ pub(crate) fn find(
         }
         let mut cells = 0;
         for &k in &members {
-            if mask[k] && y_z[k] - ground[k] > low {
+            if !mask[k] {
+                continue;
+            }
+            if judged[k] {
+                // The fit's surface there stands on the feature too: fill under it, and leave
+                // the sounding its outlier's flag.
+                out.under[k] = z[k] - ground[k] > low;
+            } else if y_z[k] - ground[k] > low {
                 out.cells[k] = true;
+                out.under[k] = true;
                 cells += 1;
             }
         }
@@ -228,6 +256,7 @@ pub(crate) fn find(
         }
     }
     out.ground = ground;
+    out.surface = z.to_vec();
     out
 }
 
@@ -457,9 +486,9 @@ mod tests {
         }
 
         fn find(&self) -> Features {
-            find(
-                &self.z, &self.z, &self.x, &self.y, &self.mask, self.m, self.i,
-            )
+            let judged = vec![false; self.m * self.i];
+            let (z, m, i) = (&self.z, self.m, self.i);
+            find(z, z, &self.x, &self.y, &self.mask, &judged, m, i)
         }
     }
 
@@ -499,6 +528,27 @@ mod tests {
         }
         let none = Grid::new(120, 150, [0.3, 0.2], slope).find();
         assert!(none.candidates.is_empty() && !none.cells.contains(&true));
+    }
+
+    #[test]
+    fn a_sounding_judged_already_is_never_a_features() {
+        // A fish over a wreck: the cells the fit rejected already stay its outliers.
+        let g = Grid::new(100, 100, [0.3, 0.3], |x, y| {
+            object(x, y, [15.0, 15.0], 3.0, 1.5)
+        });
+        let judged: Vec<bool> = (0..g.m * g.i)
+            .map(|k| (g.x[k] - 15.0).hypot(g.y[k] - 15.0) < 1.0)
+            .collect();
+        let f = find(&g.z, &g.z, &g.x, &g.y, &g.mask, &judged, g.m, g.i);
+        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
+        for (k, &judged) in judged.iter().enumerate() {
+            let d = (g.x[k] - 15.0).hypot(g.y[k] - 15.0);
+            if judged {
+                assert!(!f.cells[k], "cell {k} was an outlier");
+            } else if d < 2.5 {
+                assert!(f.cells[k], "cell {k} at {d:.2} m");
+            }
+        }
     }
 
     #[test]
@@ -569,7 +619,7 @@ mod tests {
         assert!(g.find().candidates.is_empty());
         g.mask = vec![false; 30];
         assert!(g.find().candidates.is_empty());
-        let e = find(&[], &[], &[], &[], &[], 0, 0);
+        let e = find(&[], &[], &[], &[], &[], &[], 0, 0);
         assert!(e.candidates.is_empty() && e.cells.is_empty());
     }
 }

@@ -45,7 +45,7 @@ const MAX_HOLE_WORK: usize = 80_000_000;
 /// What the hole fill did.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct HoleFill {
-    /// Holes (4-connected components of cells without a sounding).
+    /// Holes (4-connected components of cells without a sounding or under a feature).
     pub holes: usize,
     /// Cells filled.
     pub cells: usize,

@@ -165,7 +165,8 @@ pub struct CleanParams {
     /// rank and the local detail follow, by the top-hat of the surface at a 5 m disc
     /// (`features.rs`); their soundings are taken out of the surface (the hole fill fills
     /// under them) and flagged as a feature's, and each is reported
-    /// (`Factorization::features`). Values must be in metres. Off with `robust: false`.
+    /// (`Factorization::features`). Values must be in metres. Found in the hole fill's step,
+    /// so off with `fill_holes: false` and with `robust: false`.
     pub features: bool,
 }
 
@@ -290,8 +291,9 @@ pub struct Factorization {
     pub features: Features,
 }
 
-/// Factorises `tensor` (see the module docs), then adds the local detail, judges against it
-/// and fills the holes (`CleanParams::local_detail`, `CleanParams::local_verdicts`,
+/// Factorises `tensor` (see the module docs), then adds the local detail, judges against it,
+/// finds the feature candidates and fills the holes and under the features
+/// (`CleanParams::local_detail`, `CleanParams::local_verdicts`, `CleanParams::features`,
 /// `CleanParams::fill_holes`). `keep_going(iteration)` is asked before every iteration, and
 /// once more (with the number of iterations run) before each of those steps; returning
 /// `false` stops with `StopReason::Deadline`, and the fit is returned as it is, without the
@@ -370,20 +372,25 @@ pub fn factorize(
     let n = m * i;
     let (x, rest) = tensor.values.split_at(n);
     let (y, y_z) = rest.split_at(n);
-    if params.features && params.robust && in_time(&mut f) {
-        f.features = features::find(&f.x[2 * n..], y_z, x, y, tensor.mask, m, i);
-        for k in (0..n).filter(|&k| f.features.cells[k]) {
-            f.outlier[2 * n + k] = true;
-        }
-    }
-    let feature: Vec<usize> = (0..n)
-        .filter(|&k| f.features.cells.get(k) == Some(&true))
-        .collect();
     if params.fill_holes && in_time(&mut f) {
+        // The feature candidates are found here, in the fill's step, so that a feature is
+        // flagged only where the surface is also filled under it.
+        if params.features && params.robust {
+            let judged: Vec<bool> = (0..n)
+                .map(|k| (0..3).any(|c| f.outlier[c * n + k]))
+                .collect();
+            f.features = features::find(&f.x[2 * n..], y_z, x, y, tensor.mask, &judged, m, i);
+            for k in (0..n).filter(|&k| f.features.cells[k]) {
+                f.outlier[2 * n + k] = true;
+            }
+        }
         let w = fill::edge_weights(x, y, tensor.mask, m, i);
         // A feature's cells are holes to fill under it, from the seafloor around it alone:
         // the low rank there follows the feature (an infinite variance drops it from the
         // product); a hole too large to solve keeps it.
+        let feature: Vec<usize> = (0..n)
+            .filter(|&k| f.features.under.get(k) == Some(&true))
+            .collect();
         let mut known = tensor.mask.to_vec();
         let mut kept = Vec::with_capacity(feature.len());
         for &k in &feature {
@@ -395,10 +402,10 @@ pub fn factorize(
             if !f.var_x_z[k].is_finite() {
                 f.var_x_z[k] = v;
             }
+            if f.outlier[2 * n + k] {
+                f.s[2 * n + k] = y_z[k] - f.x[2 * n + k];
+            }
         }
-    }
-    for &k in &feature {
-        f.s[2 * n + k] = y_z[k] - f.x[2 * n + k];
     }
     f
 }

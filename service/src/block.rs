@@ -79,7 +79,7 @@ pub struct FeatureReport {
     pub top_z: f64,
     /// Its height above the seafloor around it, metres.
     pub height_m: f64,
-    /// The diagonal of its bounding box, metres.
+    /// The longer side of its bounding box, metres.
     pub width_m: f64,
     /// Block row (ping) of its highest cell.
     pub ping: usize,

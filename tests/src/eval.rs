@@ -1070,9 +1070,10 @@ mod tests {
     /// of 10 static objects on smooth terrain, seeds 0-2, every feature reported stands on a
     /// planted object, its soundings are the objects' (at most 1 % anything else), and with them
     /// the fit rejects at least a quarter more of the objects' soundings than without them
-    /// (9 features, 996 object soundings flagged and none other; 3892 against 2896 rejected).
+    /// (18 features, 2741 object soundings flagged and none other; 3892 against 2896
+    /// rejected); on the 10 fish schools' scene, none.
     #[test]
-    fn static_objects_the_fit_follows_are_reported_as_features() {
+    fn static_objects_are_reported_as_features_and_fish_are_not() {
         use crate::baselines::ours::{Variant, params};
         use client::sim::SoundingKind;
         use service::block::clean_block;
@@ -1117,6 +1118,15 @@ mod tests {
             "{reported} features, {on_objects} object soundings flagged as features, {elsewhere} others; objects' soundings rejected {with} with the features, {without} without"
         );
         assert!(reported > 0 && on_objects > 0);
+        // Fish schools in mid-water are not features, though they are compact clusters of
+        // outliers too.
+        for seed in 0..3 {
+            let scene = quick_scene("moving-10", seed);
+            let out = clean_block(&scene.survey.pings, &params(Variant::Default), &mut |_| {
+                true
+            });
+            assert!(out.features.is_empty(), "seed {seed}: {:?}", out.features);
+        }
         assert!(
             elsewhere * 100 <= on_objects,
             "{elsewhere} against {on_objects}"

@@ -12,9 +12,9 @@
 //! reaches), which keeps every slope, scarp and plateau wider than the disc and cuts off
 //! whatever is narrower; the *top-hat* `surface - ground` is then the height of everything
 //! narrower than the disc above its surroundings. A feature candidate is a 4-connected region
-//! of the top-hat above half the cut, whose top passes the cut, whose bounding box has a
-//! diagonal of at most `2 FEATURE_RADIUS_M` between cell centres (a round object up to about 7
-//! m across; a long, narrow ridge is terrain), covers at least
+//! of the top-hat above half the cut, whose top passes the cut, whose bounding box is at most
+//! `2 FEATURE_RADIUS_M` on its longer side between cell centres (a long, narrow ridge is
+//! terrain), covers at least
 //! [`MIN_FEATURE_AREA_M2`], and stands more than [`TERRAIN_MULTIPLE`] times the terrain's
 //! relief around it (within two discs of its top), and whose top is not at the grid's border. The cut adapts to the terrain:
 //! [`TERRAIN_MULTIPLE`] times the top-hat that 90 % of the block's observed cells a disc or more
@@ -26,7 +26,9 @@
 //! outlier already, are the feature's (an outlier's cell keeps its flag, and is filled under
 //! too where the surface stands on the feature);
 //! the caller takes them out of the surface (the hole fill fills under them) and flags their
-//! soundings.
+//! soundings. An object the sparse term rejected whole is not in the surface; `add_rejected`
+//! finds it on the surface with its soundings put back, if it stands on the seafloor, so that
+//! it is reported too, not only rejected.
 //!
 //! Values are in metres (the cut and the disc have physical sizes). Pure: no IPC, threads,
 //! clocks or I/O. The opening is separable into columns: a disc's erosion is the minimum over
@@ -35,9 +37,10 @@
 //! disc `R / h` columns wide.
 
 /// Radius of the disc that separates a feature from terrain, metres: a feature candidate's
-/// bounding box has a diagonal of at most twice this (a round object up to about 7 m across:
-/// rocks, wrecks, debris; IHO S-44's features to be detected are cubes of 0.5-2 m); relief
-/// wider than that is terrain. In the quick evaluation (scratch probe at
+/// bounding box is at most twice this on its longer side (rocks, wrecks, debris; IHO S-44's
+/// features to be detected are cubes of 0.5-2 m); relief wider than that is terrain. The
+/// box's diagonal instead (a round object up to about 7 m) left the simulator's objects of
+/// 3.5-4 m radius in the surface (quick evaluation: static 5 recall 0.806 against 0.985). In the quick evaluation (scratch probe at
 /// `4e385cc`, cut 3.5 x the 90 % top-hat) the simulated outcrops (5-15 m radius) were left alone
 /// at 5 m.
 pub const FEATURE_RADIUS_M: f64 = 5.0;
@@ -61,6 +64,12 @@ pub const TERRAIN_MULTIPLE: f64 = 3.0;
 /// where the grid's disc and the surface alias, or noise.
 pub const MIN_FEATURE_AREA_M2: f64 = 1.0;
 
+/// An object the fit rejected whole stands on the seafloor when the median top-hat on its rim
+/// is at most this fraction of its height: the simulator's objects (a wall of 30 % of the
+/// height under a cap) read about 0.5 on a grid (0.51 in the unit test), its fish schools
+/// (9-21 m up, 2-6 m in radius) 0.7 or more (0.85 in the unit test).
+pub const STANDING_RIM: f64 = 0.6;
+
 /// The quantile of the top-hat that measures the terrain's own relief at the disc's scale.
 const TERRAIN_QUANTILE: f64 = 0.9;
 
@@ -73,7 +82,7 @@ pub struct FeatureCandidate {
     pub bin: usize,
     /// Its height above the ground at that cell, metres.
     pub height_m: f64,
-    /// The diagonal of its bounding box, metres.
+    /// The longer side of its bounding box, metres.
     pub width_m: f64,
     /// Its cells whose sounding is the feature's.
     pub cells: usize,
@@ -122,9 +131,161 @@ pub(crate) fn find(
         under: vec![false; n],
         ..Features::default()
     };
+    let Some(found) = regions(z, x, y, mask, m, i) else {
+        return out;
+    };
+    out.cut_m = 0.5 * found.cut;
+    let low = out.cut_m;
+    let ground = &found.ground;
+    for region in &found.regions {
+        let (members, peak, width) = (&region.members, region.peak, region.width);
+        let mut cells = 0;
+        for &k in members {
+            if !mask[k] {
+                continue;
+            }
+            if judged[k] {
+                // The fit's surface there stands on the feature too: fill under it, and leave
+                // the sounding its outlier's flag.
+                out.under[k] = z[k] - ground[k] > low;
+            } else if y_z[k] - ground[k] > low {
+                out.cells[k] = true;
+                out.under[k] = true;
+                cells += 1;
+            }
+        }
+        if cells > 0 {
+            out.candidates.push(FeatureCandidate {
+                ping: peak / i,
+                bin: peak % i,
+                height_m: found.top[peak],
+                width_m: width,
+                cells,
+            });
+        }
+    }
+    out.ground = found.ground;
+    out.surface = z.to_vec();
+    out
+}
+
+/// Adds to `found` the compact objects standing on the seafloor that the fit rejected whole:
+/// the same tests on the surface `z` with the soundings in `above` (outliers above it) put
+/// back, and one more, that the region stands on the seafloor: the median top-hat on its rim
+/// (its cells with a neighbour outside it) is at most [`STANDING_RIM`] of its height. An
+/// object's flanks come down to the ground; a fish school in mid-water stands on nothing, and
+/// its rim is as high as most of it. A wreck with sheer sides as high as itself fails the test
+/// too, and stays rejected without a report. Their soundings are
+/// flagged as the feature's; the surface stays the fit's (nothing to fill under).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn add_rejected(
+    found: &mut Features,
+    z: &[f64],
+    y_z: &[f64],
+    x: &[f64],
+    y: &[f64],
+    mask: &[bool],
+    above: &[bool],
+    m: usize,
+    i: usize,
+) {
+    let n = m * i;
+    assert!(above.len() == n && z.len() == n && y_z.len() == n && mask.len() == n);
+    let raw: Vec<f64> = (0..n)
+        .map(|k| if mask[k] && above[k] { y_z[k] } else { z[k] })
+        .collect();
+    let Some(again) = regions(&raw, x, y, mask, m, i) else {
+        return;
+    };
+    let low = 0.5 * again.cut;
+    if found.cells.len() != n {
+        found.cells = vec![false; n];
+        found.under = vec![false; n];
+    }
+    if found.ground.len() != n {
+        found.ground = vec![0.0; n];
+        found.surface = z.to_vec();
+    }
+    let mut inside = vec![false; n];
+    for region in &again.regions {
+        let members = &region.members;
+        if members.iter().any(|&k| found.cells[k]) {
+            continue;
+        }
+        for &k in members {
+            inside[k] = true;
+        }
+        let mut rim: Vec<f64> = members
+            .iter()
+            .copied()
+            .filter(|&k| {
+                let (r, c) = (k / i, k % i);
+                r == 0
+                    || c == 0
+                    || r + 1 == m
+                    || c + 1 == i
+                    || !inside[k - i]
+                    || !inside[k + i]
+                    || !inside[k - 1]
+                    || !inside[k + 1]
+            })
+            .map(|k| again.top[k])
+            .collect();
+        for &k in members {
+            inside[k] = false;
+        }
+        let mid = rim.len() / 2;
+        let rim_top = *rim.select_nth_unstable_by(mid, f64::total_cmp).1;
+        let height = again.top[region.peak];
+        if rim_top > STANDING_RIM * height {
+            continue;
+        }
+        let mut cells = 0;
+        for &k in members {
+            if mask[k] && above[k] && y_z[k] - again.ground[k] > low {
+                found.cells[k] = true;
+                found.ground[k] = again.ground[k];
+                found.surface[k] = raw[k];
+                cells += 1;
+            }
+        }
+        if cells > 0 {
+            found.candidates.push(FeatureCandidate {
+                ping: region.peak / i,
+                bin: region.peak % i,
+                height_m: height,
+                width_m: region.width,
+                cells,
+            });
+        }
+    }
+}
+
+/// A region of the top-hat that passes every test of a feature candidate (module docs).
+struct Region {
+    /// Its cells.
+    members: Vec<usize>,
+    /// Its highest cell.
+    peak: usize,
+    /// Its bounding box's longer side, metres.
+    width: f64,
+}
+
+/// The ground, the top-hat and the cut of a surface, and its regions that pass as features.
+struct Regions {
+    ground: Vec<f64>,
+    top: Vec<f64>,
+    cut: f64,
+    regions: Vec<Region>,
+}
+
+/// The regions of the `m x i` surface `z` that pass every test of a feature candidate (module
+/// docs); `None` with no spacing to measure, a non-finite value or no observed cell.
+fn regions(z: &[f64], x: &[f64], y: &[f64], mask: &[bool], m: usize, i: usize) -> Option<Regions> {
+    let n = m * i;
     let h = super::fill::cell_spacing(x, y, mask, m, i);
     if !h.iter().all(|h| h.is_finite() && *h > 0.0) || !z.iter().all(|v| v.is_finite()) {
-        return out;
+        return None;
     }
     let half = [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]];
     let ground = opening(z, m, i, half);
@@ -144,13 +305,13 @@ pub(crate) fn find(
         observed = (0..n).filter(|&k| mask[k]).map(|k| top[k]).collect();
     }
     if observed.is_empty() {
-        return out;
+        return None;
     }
     let at = ((observed.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
     let relief = *observed.select_nth_unstable_by(at, f64::total_cmp).1;
     let cut = (TERRAIN_MULTIPLE * relief).max(MIN_FEATURE_HEIGHT_M);
     let low = 0.5 * cut;
-    out.cut_m = low;
+    let mut regions = Vec::new();
     let mut seen = vec![false; n];
     let mut member = vec![false; n];
     let mut around = Vec::new();
@@ -189,7 +350,7 @@ pub(crate) fn find(
             (r0, r1) = (r0.min(k / i), r1.max(k / i));
             (c0, c1) = (c0.min(k % i), c1.max(k % i));
         }
-        let width = ((r1 - r0) as f64 * h[0]).hypot((c1 - c0) as f64 * h[1]);
+        let width = ((r1 - r0) as f64 * h[0]).max((c1 - c0) as f64 * h[1]);
         let area = members.len() as f64 * h[0] * h[1];
         // A region whose top is at the grid's border cannot be told from a slope cut by it:
         // the opening has nothing beyond the border to rest on and falls short there most
@@ -230,34 +391,18 @@ pub(crate) fn find(
         if top[peak] <= TERRAIN_MULTIPLE * local {
             continue;
         }
-        let mut cells = 0;
-        for &k in &members {
-            if !mask[k] {
-                continue;
-            }
-            if judged[k] {
-                // The fit's surface there stands on the feature too: fill under it, and leave
-                // the sounding its outlier's flag.
-                out.under[k] = z[k] - ground[k] > low;
-            } else if y_z[k] - ground[k] > low {
-                out.cells[k] = true;
-                out.under[k] = true;
-                cells += 1;
-            }
-        }
-        if cells > 0 {
-            out.candidates.push(FeatureCandidate {
-                ping: peak / i,
-                bin: peak % i,
-                height_m: top[peak],
-                width_m: width,
-                cells,
-            });
-        }
+        regions.push(Region {
+            members: members.clone(),
+            peak,
+            width,
+        });
     }
-    out.ground = ground;
-    out.surface = z.to_vec();
-    out
+    Some(Regions {
+        ground,
+        top,
+        cut,
+        regions,
+    })
 }
 
 /// The opening of the `m x i` grid `z` by the elliptical disc of half-widths `half` cells
@@ -548,6 +693,46 @@ mod tests {
             } else if d < 2.5 {
                 assert!(f.cells[k], "cell {k} at {d:.2} m");
             }
+        }
+    }
+
+    #[test]
+    fn an_object_the_fit_rejected_is_reported_and_a_school_in_mid_water_is_not() {
+        // The fit's surface is the plane; the soundings of an object on it and of a school
+        // 10 m above it were rejected as outliers above.
+        let plane = |x: f64, y: f64| -25.0 + 0.05 * x - 0.02 * y;
+        let g = Grid::new(150, 150, [0.3, 0.3], plane);
+        let school = |x: f64, y: f64| {
+            let d2 = (x - 30.0).powi(2) + (y - 30.0).powi(2);
+            (d2 < 9.0).then(|| 10.0 + (9.0 - d2).sqrt())
+        };
+        let mut y_z = g.z.clone();
+        let mut above = vec![false; g.m * g.i];
+        for k in 0..g.m * g.i {
+            let (x, y) = (g.x[k], g.y[k]);
+            let h = object(x, y, [12.0, 15.0], 3.5, 1.5);
+            if let Some(s) = school(x, y) {
+                y_z[k] += s;
+                above[k] = true;
+            } else if h > 0.0 {
+                y_z[k] += h;
+                above[k] = true;
+            }
+        }
+        let judged = above.clone();
+        let mut f = find(&g.z, &y_z, &g.x, &g.y, &g.mask, &judged, g.m, g.i);
+        assert!(f.candidates.is_empty(), "the fit's surface has no object");
+        add_rejected(&mut f, &g.z, &y_z, &g.x, &g.y, &g.mask, &above, g.m, g.i);
+        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
+        let c = &f.candidates[0];
+        assert!(
+            (c.bin as f64 * 0.3 - 12.0).abs() < 1.0 && (c.ping as f64 * 0.3 - 15.0).abs() < 1.0,
+            "{c:?}"
+        );
+        for k in 0..g.m * g.i {
+            let on_object = object(g.x[k], g.y[k], [12.0, 15.0], 3.5, 1.5) > 0.0;
+            assert_eq!(f.cells[k], on_object, "cell {k}");
+            assert!(!f.under[k], "nothing to fill under a rejected object");
         }
     }
 

@@ -32,7 +32,7 @@
 pub use detail::DetailPrior;
 pub use features::{
     FEATURE_RADIUS_M, FeatureCandidate, Features, MIN_FEATURE_AREA_M2, MIN_FEATURE_HEIGHT_M,
-    TERRAIN_MULTIPLE,
+    STANDING_RIM, TERRAIN_MULTIPLE,
 };
 pub use fill::HoleFill;
 pub use local::LocalDetail;
@@ -380,6 +380,27 @@ pub fn factorize(
                 .map(|k| (0..3).any(|c| f.outlier[c * n + k]))
                 .collect();
             f.features = features::find(&f.x[2 * n..], y_z, x, y, tensor.mask, &judged, m, i);
+            // The objects the sparse term took whole: soundings above the surface.
+            let above: Vec<bool> = (0..n)
+                .map(|k| {
+                    tensor.mask[k]
+                        && f.outlier[2 * n + k]
+                        && !f.outlier[k]
+                        && !f.outlier[n + k]
+                        && y_z[k] > f.x[2 * n + k]
+                })
+                .collect();
+            features::add_rejected(
+                &mut f.features,
+                &f.x[2 * n..],
+                y_z,
+                x,
+                y,
+                tensor.mask,
+                &above,
+                m,
+                i,
+            );
             for k in (0..n).filter(|&k| f.features.cells[k]) {
                 f.outlier[2 * n + k] = true;
             }

@@ -66,8 +66,12 @@ pub const MIN_FEATURE_AREA_M2: f64 = 1.0;
 
 /// An object the fit rejected whole stands on the seafloor when the median top-hat on its rim
 /// is at most this fraction of its height: the simulator's objects (a wall of 30 % of the
-/// height under a cap) read about 0.5 on a grid (0.51 in the unit test), its fish schools
-/// (9-21 m up, 2-6 m in radius) 0.7 or more (0.85 in the unit test).
+/// height under a cap) read 0.51 in the unit test but 0.62-0.70 in the demo's survey (0.2 m
+/// beams; `swathclean demo --pings 600`, seed 0, a scratch probe at `085e57d`), so the demo's
+/// three rejected objects are not reported; its fish schools read 0.85 in the unit test and
+/// 0.92-0.97 in the demo, but at 0.8 a school near the vehicle in the quick evaluation's
+/// moving-10 scene (seed 1, 29.6 m above the ground) passed as a feature. The rim alone does
+/// not tell a school from an object reliably; 0.6 reports none of the schools.
 pub const STANDING_RIM: f64 = 0.6;
 
 /// The quantile of the top-hat that measures the terrain's own relief at the disc's scale.

@@ -66,11 +66,13 @@ pub const MIN_FEATURE_AREA_M2: f64 = 1.0;
 
 /// An object the fit rejected whole stands on the seafloor when the median top-hat on its rim
 /// is at most this fraction of its height: the simulator's objects (a wall of 30 % of the
-/// height under a cap) read 0.51 in the unit test but 0.62-0.70 in the demo's survey (0.2 m
-/// beams; `swathclean demo --pings 600`, seed 0, a scratch probe at `085e57d`), so the demo's
-/// three rejected objects are not reported; its fish schools read 0.85 in the unit test and
-/// 0.92-0.97 in the demo, but at 0.8 a school near the vehicle in the quick evaluation's
-/// moving-10 scene (seed 1, 29.6 m above the ground) passed as a feature. The rim alone does
+/// height under a cap) read about 0.5 in the unit test's grid but 0.62-0.70 in the demo's
+/// survey (0.2 m beams; `swathclean demo --pings 600`, seed 0), so the demo's three rejected
+/// objects are not reported; its fish schools read about 0.85 in the unit test and 0.92-0.97
+/// in the demo (all read with scratch probes at `085e57d`; no committed command prints them),
+/// and at 0.8 a school near the vehicle in the quick evaluation's moving-10 scene (seed 1,
+/// 29.6 m above the ground) passed as a feature, which
+/// `static_objects_are_reported_as_features_and_fish_are_not` catches. The rim alone does
 /// not tell a school from an object reliably; 0.6 reports none of the schools.
 pub const STANDING_RIM: f64 = 0.6;
 
@@ -112,30 +114,28 @@ pub struct Features {
 }
 
 /// Finds the feature candidates (module docs) of the `m x i` surface `z` (metres), whose cells'
-/// soundings have elevation `y_z` and horizontal positions `x`, `y` where `mask` holds. A cell
+/// soundings have elevation `y_z` where `mask` holds, at the cell spacing `h` (along, across;
+/// `fill::cell_spacing`). A cell
 /// whose sounding is `judged` already (an outlier: a fish or a spike over an object) is never
-/// a feature's. With no spacing to measure (fewer than two observed neighbours in a
-/// direction), nothing is found.
-#[allow(clippy::too_many_arguments)]
+/// a feature's. With no spacing (a non-finite or zero `h`), nothing is found.
 pub(crate) fn find(
     z: &[f64],
     y_z: &[f64],
-    x: &[f64],
-    y: &[f64],
+    h: [f64; 2],
     mask: &[bool],
     judged: &[bool],
     m: usize,
     i: usize,
 ) -> Features {
     let n = m * i;
-    assert!(z.len() == n && y_z.len() == n && x.len() == n && y.len() == n && mask.len() == n);
+    assert!(z.len() == n && y_z.len() == n && mask.len() == n);
     assert!(judged.len() == n);
     let mut out = Features {
         cells: vec![false; n],
         under: vec![false; n],
         ..Features::default()
     };
-    let Some(found) = regions(z, x, y, mask, m, i) else {
+    let Some(found) = regions(z, h, mask, m, i) else {
         return out;
     };
     out.cut_m = 0.5 * found.cut;
@@ -186,8 +186,7 @@ pub(crate) fn add_rejected(
     found: &mut Features,
     z: &[f64],
     y_z: &[f64],
-    x: &[f64],
-    y: &[f64],
+    h: [f64; 2],
     mask: &[bool],
     above: &[bool],
     m: usize,
@@ -198,7 +197,7 @@ pub(crate) fn add_rejected(
     let raw: Vec<f64> = (0..n)
         .map(|k| if mask[k] && above[k] { y_z[k] } else { z[k] })
         .collect();
-    let Some(again) = regions(&raw, x, y, mask, m, i) else {
+    let Some(again) = regions(&raw, h, mask, m, i) else {
         return;
     };
     let low = 0.5 * again.cut;
@@ -284,10 +283,10 @@ struct Regions {
 }
 
 /// The regions of the `m x i` surface `z` that pass every test of a feature candidate (module
-/// docs); `None` with no spacing to measure, a non-finite value or no observed cell.
-fn regions(z: &[f64], x: &[f64], y: &[f64], mask: &[bool], m: usize, i: usize) -> Option<Regions> {
+/// docs) at the cell spacing `h`; `None` with no spacing, a non-finite value or no observed
+/// cell.
+fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<Regions> {
     let n = m * i;
-    let h = super::fill::cell_spacing(x, y, mask, m, i);
     if !h.iter().all(|h| h.is_finite() && *h > 0.0) || !z.iter().all(|v| v.is_finite()) {
         return None;
     }
@@ -637,7 +636,11 @@ mod tests {
         fn find(&self) -> Features {
             let judged = vec![false; self.m * self.i];
             let (z, m, i) = (&self.z, self.m, self.i);
-            find(z, z, &self.x, &self.y, &self.mask, &judged, m, i)
+            find(z, z, self.spacing(), &self.mask, &judged, m, i)
+        }
+
+        fn spacing(&self) -> [f64; 2] {
+            super::super::fill::cell_spacing(&self.x, &self.y, &self.mask, self.m, self.i)
         }
     }
 
@@ -688,7 +691,7 @@ mod tests {
         let judged: Vec<bool> = (0..g.m * g.i)
             .map(|k| (g.x[k] - 15.0).hypot(g.y[k] - 15.0) < 1.0)
             .collect();
-        let f = find(&g.z, &g.z, &g.x, &g.y, &g.mask, &judged, g.m, g.i);
+        let f = find(&g.z, &g.z, g.spacing(), &g.mask, &judged, g.m, g.i);
         assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
         for (k, &judged) in judged.iter().enumerate() {
             let d = (g.x[k] - 15.0).hypot(g.y[k] - 15.0);
@@ -724,9 +727,9 @@ mod tests {
             }
         }
         let judged = above.clone();
-        let mut f = find(&g.z, &y_z, &g.x, &g.y, &g.mask, &judged, g.m, g.i);
+        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &judged, g.m, g.i);
         assert!(f.candidates.is_empty(), "the fit's surface has no object");
-        add_rejected(&mut f, &g.z, &y_z, &g.x, &g.y, &g.mask, &above, g.m, g.i);
+        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
         assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
         let c = &f.candidates[0];
         assert!(
@@ -808,7 +811,8 @@ mod tests {
         assert!(g.find().candidates.is_empty());
         g.mask = vec![false; 30];
         assert!(g.find().candidates.is_empty());
-        let e = find(&[], &[], &[], &[], &[], &[], 0, 0);
+        let none = super::super::fill::cell_spacing(&[], &[], &[], 0, 0);
+        let e = find(&[], &[], none, &[], &[], 0, 0);
         assert!(e.candidates.is_empty() && e.cells.is_empty());
     }
 }

@@ -371,8 +371,13 @@ pub(crate) fn cell_spacing(x: &[f64], y: &[f64], mask: &[bool], m: usize, i: usi
 /// The weights `1 / h²` of an along-track and an across-track edge, from the cells' spacing
 /// (`cell_spacing`), scaled so that the larger is 1. A direction with no pair of observed
 /// neighbours weighs 1.
-pub(crate) fn edge_weights(x: &[f64], y: &[f64], mask: &[bool], m: usize, i: usize) -> [f64; 2] {
-    let h = cell_spacing(x, y, mask, m, i);
+#[cfg(test)]
+fn edge_weights(x: &[f64], y: &[f64], mask: &[bool], m: usize, i: usize) -> [f64; 2] {
+    spacing_weights(cell_spacing(x, y, mask, m, i))
+}
+
+/// `edge_weights` of a spacing `h` measured already (`cell_spacing`).
+pub(crate) fn spacing_weights(h: [f64; 2]) -> [f64; 2] {
     let w = h.map(|h| {
         if h.is_finite() && h > 0.0 {
             1.0 / (h * h)

@@ -373,13 +373,15 @@ pub fn factorize(
     let (x, rest) = tensor.values.split_at(n);
     let (y, y_z) = rest.split_at(n);
     if params.fill_holes && in_time(&mut f) {
+        // One measure of the cells' spacing for the features and the fill's weights.
+        let h = fill::cell_spacing(x, y, tensor.mask, m, i);
         // The feature candidates are found here, in the fill's step, so that a feature is
         // flagged only where the surface is also filled under it.
         if params.features && params.robust {
             let judged: Vec<bool> = (0..n)
                 .map(|k| (0..3).any(|c| f.outlier[c * n + k]))
                 .collect();
-            f.features = features::find(&f.x[2 * n..], y_z, x, y, tensor.mask, &judged, m, i);
+            f.features = features::find(&f.x[2 * n..], y_z, h, tensor.mask, &judged, m, i);
             // The objects the sparse term took whole: soundings above the surface.
             let above: Vec<bool> = (0..n)
                 .map(|k| {
@@ -394,8 +396,7 @@ pub fn factorize(
                 &mut f.features,
                 &f.x[2 * n..],
                 y_z,
-                x,
-                y,
+                h,
                 tensor.mask,
                 &above,
                 m,
@@ -405,7 +406,7 @@ pub fn factorize(
                 f.outlier[2 * n + k] = true;
             }
         }
-        let w = fill::edge_weights(x, y, tensor.mask, m, i);
+        let w = fill::spacing_weights(h);
         // A feature's cells are holes to fill under it, from the seafloor around it alone:
         // the low rank there follows the feature (an infinite variance drops it from the
         // product); a hole too large to solve keeps it.

@@ -11,20 +11,24 @@
 //! [`FEATURE_RADIUS_M`] (the highest surface that a disc of that radius, pushed up from below,
 //! reaches), which keeps every slope, scarp and plateau wider than the disc and cuts off
 //! whatever is narrower; the *top-hat* `surface - ground` is then the height of everything
-//! narrower than the disc above its surroundings. A feature candidate is a 4-connected region
-//! of the top-hat above half the cut, whose top passes the cut, whose bounding box is at most
+//! narrower than the disc above its surroundings. The top-hat is cut at a ladder of levels
+//! from half [`MIN_FEATURE_HEIGHT_M`] up; a feature candidate is a 4-connected region of the
+//! top-hat above a level, which no lower level took, whose top is off the grid's border and
+//! which does not reach the swath's edge (the first or last bin), whose bounding box is at most
 //! `2 FEATURE_RADIUS_M` on its longer side between cell centres (a long, narrow ridge is
-//! terrain), covers at least
-//! [`MIN_FEATURE_AREA_M2`], and stands more than [`TERRAIN_MULTIPLE`] times the terrain's
-//! relief around it (within two discs of its top), and whose top is not at the grid's border. The cut adapts to the terrain:
-//! [`TERRAIN_MULTIPLE`] times the top-hat that 90 % of the block's observed cells a disc or more
-//! from its border stay under (the terrain's own relief at the disc's scale, a quantile that up
-//! to a tenth of the cells in features leaves alone), and at least [`MIN_FEATURE_HEIGHT_M`]; the
-//! relief around a candidate is the same quantile there, so that a bump among outcrops or
-//! ripples is terrain where the same bump on a calm plain is a feature. The cells of a
-//! candidate whose sounding stands more than half the cut above the ground, and was not an
-//! outlier already, are the feature's (an outlier's cell keeps its flag, and is filled under
-//! too where the surface stands on the feature);
+//! terrain), and whose top passes its *cut*: [`TERRAIN_MULTIPLE`] times the terrain's relief
+//! around it (the top-hat that 90 % of the observed cells within two discs of its top, its own
+//! left out, stay under), and at least [`MIN_FEATURE_HEIGHT_M`]; so a bump among outcrops or
+//! ripples is terrain where the same bump on a calm plain is a feature, whatever the rest of
+//! the block is like. The feature is then its part above half its cut (or above the level, if
+//! higher) about its top, which must cover [`MIN_FEATURE_AREA_M2`]; and a region taken at a
+//! level above the relief around it (the levels below joined it to something) must stand
+//! alone down to that relief too, as an object standing on the terrain does and the crown of
+//! an outcrop or the summit of a ridge does not. The ladder lets an object that the lowest
+//! levels join to the terrain beside it be taken at the first level where it stands alone.
+//! The cells of a candidate whose sounding stands above the feature's level over the ground,
+//! and was not an outlier already, are the feature's (an outlier's cell keeps its flag, and is
+//! filled under too where the surface stands on the feature);
 //! the caller takes them out of the surface (the hole fill fills under them) and flags their
 //! soundings. An object the sparse term rejected whole is not in the surface; `add_rejected`
 //! finds it on the surface with its soundings put back, if it stands on the seafloor, so that
@@ -49,13 +53,15 @@ pub const FEATURE_RADIUS_M: f64 = 5.0;
 /// asks for cubic features of 0.5 m to be detected.
 pub const MIN_FEATURE_HEIGHT_M: f64 = 0.5;
 
-/// A feature stands more than this many times the terrain's relief (the top-hat under which 90 %
-/// of the observed cells stay) above the ground, over the block and around itself. Chosen in
+/// A feature stands more than this many times the terrain's relief around it (the top-hat
+/// under which 90 % of the observed cells within two discs stay) above the ground. Chosen in
 /// the quick evaluation (scratch probes at `4e385cc`, three seeds per scene): with the block's
-/// relief alone, at 3 the rough completion scenes gained 0.25-0.76 % false rejects (terrain
+/// relief instead, at 3 the rough completion scenes gained 0.25-0.76 % false rejects (terrain
 /// taken for features) and at 4 still 0.1-0.5 % in a third of them, where 4 lost 5 % of the
-/// recall of the 10 static objects; with the relief around each candidate too, 3 took no
-/// terrain for a feature on any rough completion scene.
+/// recall of the 10 static objects; with the relief around each candidate, 3 took no terrain
+/// for a feature on any rough completion scene. Until the ladder of levels, the block's cut
+/// (3 times its relief) applied too, and left 1.1-1.5 m objects on rough terrain in the
+/// surface (rough all faults: 53 % of the object soundings rejected, 79 % without it).
 pub const TERRAIN_MULTIPLE: f64 = 3.0;
 
 /// The least footprint of a feature candidate, square metres: the footprint of IHO S-44 Special
@@ -106,9 +112,6 @@ pub struct Features {
     pub ground: Vec<f64>,
     /// The surface the pass saw (the features on it), metres; meaningful in `cells`.
     pub surface: Vec<f64>,
-    /// A sounding of a feature cell is the feature's when it stands this far above the ground
-    /// (half the cut), metres; 0 when the pass did not run.
-    pub cut_m: f64,
     /// The candidates, in the order of their first cell.
     pub candidates: Vec<FeatureCandidate>,
 }
@@ -138,11 +141,10 @@ pub(crate) fn find(
     let Some(found) = regions(z, h, mask, m, i) else {
         return out;
     };
-    out.cut_m = 0.5 * found.cut;
-    let low = out.cut_m;
     let ground = &found.ground;
     for region in &found.regions {
         let (members, peak, width) = (&region.members, region.peak, region.width);
+        let low = region.level;
         let mut cells = 0;
         for &k in members {
             if !mask[k] {
@@ -179,7 +181,9 @@ pub(crate) fn find(
 /// (its cells with a neighbour outside it) is at most [`STANDING_RIM`] of its height. An
 /// object's flanks come down to the ground; a fish school in mid-water stands on nothing, and
 /// its rim is as high as most of it. A wreck with sheer sides as high as itself fails the test
-/// too, and stays rejected without a report. Their soundings are
+/// too, and stays rejected without a report. The soundings the fit rejected must also be most
+/// of the feature's cells and cover [`MIN_FEATURE_AREA_M2`] (a spike or two over a bump of the
+/// terrain is not an object). Their soundings are
 /// flagged as the feature's; the surface stays the fit's (nothing to fill under).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn add_rejected(
@@ -200,7 +204,6 @@ pub(crate) fn add_rejected(
     let Some(again) = regions(&raw, h, mask, m, i) else {
         return;
     };
-    let low = 0.5 * again.cut;
     if found.cells.len() != n {
         found.cells = vec![false; n];
         found.under = vec![false; n];
@@ -243,16 +246,19 @@ pub(crate) fn add_rejected(
         if rim_top > STANDING_RIM * height {
             continue;
         }
-        let mut cells = 0;
-        for &k in members {
-            if mask[k] && above[k] && y_z[k] - again.ground[k] > low {
-                found.cells[k] = true;
-                found.ground[k] = again.ground[k];
-                found.surface[k] = raw[k];
-                cells += 1;
-            }
+        // What the fit rejected is most of it and covers the least area: a spike over a
+        // bump of the terrain is not an object.
+        let is_own = |k: usize| mask[k] && above[k] && y_z[k] - again.ground[k] > region.level;
+        let cells = members.iter().filter(|&&k| is_own(k)).count();
+        if 2 * cells < members.len() || (cells as f64) * h[0] * h[1] < MIN_FEATURE_AREA_M2 {
+            continue;
         }
-        if cells > 0 {
+        for &k in members.iter().filter(|&&k| is_own(k)) {
+            found.cells[k] = true;
+            found.ground[k] = again.ground[k];
+            found.surface[k] = raw[k];
+        }
+        {
             found.candidates.push(FeatureCandidate {
                 ping: region.peak / i,
                 bin: region.peak % i,
@@ -272,140 +278,233 @@ struct Region {
     peak: usize,
     /// Its bounding box's longer side, metres.
     width: f64,
+    /// The level of the top-hat it was cut at (half its cut or just above), metres: its
+    /// cells' soundings are its own where they stand this far above the ground.
+    level: f64,
 }
 
-/// The ground, the top-hat and the cut of a surface, and its regions that pass as features.
+/// The ground, the top-hat of a surface, and its regions that pass as features.
 struct Regions {
     ground: Vec<f64>,
     top: Vec<f64>,
-    cut: f64,
     regions: Vec<Region>,
 }
 
+/// The ratio of one level of the top-hat to the next in `regions`.
+const LEVEL_STEP: f64 = 1.25;
+
 /// The regions of the `m x i` surface `z` that pass every test of a feature candidate (module
 /// docs) at the cell spacing `h`; `None` with no spacing, a non-finite value or no observed
-/// cell.
+/// cell. The levels run from half [`MIN_FEATURE_HEIGHT_M`] up, [`LEVEL_STEP`] apart, until no
+/// cell is above one; each region keeps the level of its feature.
 fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<Regions> {
     let n = m * i;
     if !h.iter().all(|h| h.is_finite() && *h > 0.0) || !z.iter().all(|v| v.is_finite()) {
         return None;
     }
+    if !mask.contains(&true) {
+        return None;
+    }
     let half = [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]];
     let ground = opening(z, m, i, half);
     let top: Vec<f64> = z.iter().zip(&ground).map(|(z, g)| z - g).collect();
-    // The terrain's relief: over the observed cells at least a disc from the border (all
-    // observed cells if there are none).
-    let inner = |k: usize| {
-        let (r, c) = ((k / i) as f64, (k % i) as f64);
-        let (rr, cc) = (((m - 1) as f64 - r).min(r), ((i - 1) as f64 - c).min(c));
-        rr >= half[0] && cc >= half[1]
-    };
-    let mut observed: Vec<f64> = (0..n)
-        .filter(|&k| mask[k] && inner(k))
-        .map(|k| top[k])
-        .collect();
-    if observed.is_empty() {
-        observed = (0..n).filter(|&k| mask[k]).map(|k| top[k]).collect();
-    }
-    if observed.is_empty() {
-        return None;
-    }
-    let at = ((observed.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
-    let relief = *observed.select_nth_unstable_by(at, f64::total_cmp).1;
-    let cut = (TERRAIN_MULTIPLE * relief).max(MIN_FEATURE_HEIGHT_M);
-    let low = 0.5 * cut;
     let mut regions = Vec::new();
-    let mut seen = vec![false; n];
+    // Per cell: whether a region took it, and the last pass (level) whose flood reached it.
+    let mut taken = vec![false; n];
+    let mut stamp = vec![0u32; n];
     let mut member = vec![false; n];
+    let mut mark = vec![false; n];
+    let mut core = Vec::new();
     let mut around = Vec::new();
     let mut stack = Vec::new();
     let mut members = Vec::new();
-    for k0 in 0..n {
-        if seen[k0] || top[k0] <= low {
-            continue;
-        }
-        seen[k0] = true;
-        stack.push(k0);
-        members.clear();
-        while let Some(k) = stack.pop() {
-            members.push(k);
-            let (r, c) = (k / i, k % i);
-            let neighbours = [
-                (r > 0).then(|| k - i),
-                (r + 1 < m).then(|| k + i),
-                (c > 0).then(|| k - 1),
-                (c + 1 < i).then(|| k + 1),
-            ];
-            for q in neighbours.into_iter().flatten() {
-                if !seen[q] && top[q] > low {
-                    seen[q] = true;
-                    stack.push(q);
+    let mut level = 0.5 * MIN_FEATURE_HEIGHT_M;
+    let mut active: Vec<usize> = (0..n).filter(|&k| top[k] > level).collect();
+    let mut pass = 0u32;
+    while !active.is_empty() {
+        pass += 1;
+        for &k0 in &active {
+            if taken[k0] || stamp[k0] == pass {
+                continue;
+            }
+            stamp[k0] = pass;
+            stack.push(k0);
+            members.clear();
+            while let Some(k) = stack.pop() {
+                members.push(k);
+                for q in neighbours(k, m, i).into_iter().flatten() {
+                    if stamp[q] != pass && !taken[q] && top[q] > level {
+                        stamp[q] = pass;
+                        stack.push(q);
+                    }
                 }
             }
-        }
-        let peak = members
-            .iter()
-            .copied()
-            .max_by(|a, b| top[*a].total_cmp(&top[*b]))
-            .expect("a region has its first cell");
-        let (mut r0, mut r1, mut c0, mut c1) = (usize::MAX, 0, usize::MAX, 0);
-        for &k in &members {
-            (r0, r1) = (r0.min(k / i), r1.max(k / i));
-            (c0, c1) = (c0.min(k % i), c1.max(k % i));
-        }
-        let width = ((r1 - r0) as f64 * h[0]).max((c1 - c0) as f64 * h[1]);
-        let area = members.len() as f64 * h[0] * h[1];
-        // A region whose top is at the grid's border cannot be told from a slope cut by it:
-        // the opening has nothing beyond the border to rest on and falls short there most
-        // (module docs of `opening`). An object cut by the border has its top inside.
-        let (pr, pc) = (peak / i, peak % i);
-        if pr.min(m - 1 - pr) <= 1 || pc.min(i - 1 - pc) <= 1 {
-            continue;
-        }
-        if top[peak] <= cut || width > 2.0 * FEATURE_RADIUS_M || area < MIN_FEATURE_AREA_M2 {
-            continue;
-        }
-        // The terrain's relief around it: the same quantile over the observed cells within
-        // two discs of its peak, its own cells left out.
-        for &k in &members {
-            member[k] = true;
-        }
-        around.clear();
-        let (dr, dc) = (
-            ((2.0 * half[0]) as usize).min(m),
-            ((2.0 * half[1]) as usize).min(i),
-        );
-        for r in pr.saturating_sub(dr)..(pr + dr + 1).min(m) {
-            for k in r * i + pc.saturating_sub(dc)..r * i + (pc + dc + 1).min(i) {
-                if mask[k] && !member[k] {
-                    around.push(top[k]);
+            let peak = members
+                .iter()
+                .copied()
+                .max_by(|a, b| top[*a].total_cmp(&top[*b]))
+                .expect("a region has its first cell");
+            // A region whose top is at the grid's border cannot be told from a slope cut by
+            // it: the opening has nothing beyond the border to rest on and falls short there
+            // most (module docs of `opening`). An object cut by the border has its top inside.
+            let (pr, pc) = (peak / i, peak % i);
+            if pr.min(m - 1 - pr) <= 1 || pc.min(i - 1 - pc) <= 1 {
+                continue;
+            }
+            // Nor can a region cut by the swath's edge (the first or last bin), beyond which
+            // there are no soundings at all: an outcrop mostly beyond it shows as a compact
+            // bump. A block's first and last pings are inside the survey (the blocks overlap).
+            if members.iter().any(|&k| k % i == 0 || k % i == i - 1) {
+                continue;
+            }
+            let width = box_side(&members, i, h);
+            let area = members.len() as f64 * h[0] * h[1];
+            if top[peak] <= MIN_FEATURE_HEIGHT_M
+                || width > 2.0 * FEATURE_RADIUS_M
+                || area < MIN_FEATURE_AREA_M2
+            {
+                continue;
+            }
+            // The terrain's relief around it: the quantile of the top-hat over the observed
+            // cells within two discs of its peak, its own cells left out.
+            for &k in &members {
+                member[k] = true;
+            }
+            around.clear();
+            let (dr, dc) = (
+                ((2.0 * half[0]) as usize).min(m),
+                ((2.0 * half[1]) as usize).min(i),
+            );
+            for r in pr.saturating_sub(dr)..(pr + dr + 1).min(m) {
+                for k in r * i + pc.saturating_sub(dc)..r * i + (pc + dc + 1).min(i) {
+                    if mask[k] && !member[k] {
+                        around.push(top[k]);
+                    }
                 }
             }
+            for &k in &members {
+                member[k] = false;
+            }
+            let local = if around.is_empty() {
+                0.0
+            } else {
+                let at = ((around.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
+                *around.select_nth_unstable_by(at, f64::total_cmp).1
+            };
+            let cut = (TERRAIN_MULTIPLE * local).max(MIN_FEATURE_HEIGHT_M);
+            if top[peak] <= cut {
+                continue;
+            }
+            // Cut above the relief around it (the lower levels joined it to something), it
+            // must stand alone down to that relief too: an object stands on the terrain, where
+            // the crown of an outcrop or the summit of a ridge (terrain wider than two discs
+            // at its base) passes every other test.
+            let base = local.max(0.5 * MIN_FEATURE_HEIGHT_M);
+            let grid = (m, i, h);
+            let limit = Some(2.0 * FEATURE_RADIUS_M);
+            if base < level
+                && !flood(
+                    &top, peak, base, grid, limit, &mut mark, &mut stack, &mut core,
+                )
+            {
+                continue;
+            }
+            // The feature is its part above half its cut about its top, and covers the least
+            // area there (a lower level takes in the terrain beside it).
+            let low = level.max(0.5 * cut);
+            flood(
+                &top, peak, low, grid, None, &mut mark, &mut stack, &mut core,
+            );
+            if (core.len() as f64) * h[0] * h[1] < MIN_FEATURE_AREA_M2 {
+                continue;
+            }
+            for &k in &members {
+                taken[k] = true;
+            }
+            regions.push(Region {
+                members: core.clone(),
+                peak,
+                width: box_side(&core, i, h),
+                level: low,
+            });
         }
-        for &k in &members {
-            member[k] = false;
-        }
-        let local = if around.is_empty() {
-            0.0
-        } else {
-            let at = ((around.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
-            *around.select_nth_unstable_by(at, f64::total_cmp).1
-        };
-        if top[peak] <= TERRAIN_MULTIPLE * local {
-            continue;
-        }
-        regions.push(Region {
-            members: members.clone(),
-            peak,
-            width,
-        });
+        level *= LEVEL_STEP;
+        active.retain(|&k| !taken[k] && top[k] > level);
     }
+    regions.sort_by_key(|r| r.members.iter().min().copied());
     Some(Regions {
         ground,
         top,
-        cut,
         regions,
     })
+}
+
+/// The 4-neighbours of cell `k` in an `m x i` grid.
+fn neighbours(k: usize, m: usize, i: usize) -> [Option<usize>; 4] {
+    let (r, c) = (k / i, k % i);
+    [
+        (r > 0).then(|| k - i),
+        (r + 1 < m).then(|| k + i),
+        (c > 0).then(|| k - 1),
+        (c + 1 < i).then(|| k + 1),
+    ]
+}
+
+/// The longer side of the bounding box of `cells` (indices into a grid of `i` columns at the
+/// spacing `h`) between cell centres, metres.
+fn box_side(cells: &[usize], i: usize, h: [f64; 2]) -> f64 {
+    let (mut r0, mut r1, mut c0, mut c1) = (usize::MAX, 0, usize::MAX, 0);
+    for &k in cells {
+        (r0, r1) = (r0.min(k / i), r1.max(k / i));
+        (c0, c1) = (c0.min(k % i), c1.max(k % i));
+    }
+    if cells.is_empty() {
+        return 0.0;
+    }
+    ((r1 - r0) as f64 * h[0]).max((c1 - c0) as f64 * h[1])
+}
+
+/// Floods the 4-connected region of the cells whose top-hat `top` is above `level` about
+/// `peak` into `out`; with a `limit` (metres, at the cell spacing `h`), stops as soon as the
+/// region's bounding box is longer than that on a side and returns `false`. `mark` is all
+/// `false` before and after.
+#[allow(clippy::too_many_arguments)]
+fn flood(
+    top: &[f64],
+    peak: usize,
+    level: f64,
+    (m, i, h): (usize, usize, [f64; 2]),
+    limit: Option<f64>,
+    mark: &mut [bool],
+    stack: &mut Vec<usize>,
+    out: &mut Vec<usize>,
+) -> bool {
+    let (mut r0, mut r1, mut c0, mut c1) = (peak / i, peak / i, peak % i, peak % i);
+    out.clear();
+    stack.clear();
+    mark[peak] = true;
+    stack.push(peak);
+    let mut fits = true;
+    while let Some(k) = stack.pop() {
+        out.push(k);
+        let (r, c) = (k / i, k % i);
+        (r0, r1, c0, c1) = (r0.min(r), r1.max(r), c0.min(c), c1.max(c));
+        if limit.is_some_and(|l| ((r1 - r0) as f64 * h[0]).max((c1 - c0) as f64 * h[1]) > l) {
+            fits = false;
+            break;
+        }
+        for q in neighbours(k, m, i).into_iter().flatten() {
+            if !mark[q] && top[q] > level {
+                mark[q] = true;
+                stack.push(q);
+            }
+        }
+    }
+    for &k in out.iter().chain(stack.iter()) {
+        mark[k] = false;
+    }
+    stack.clear();
+    fits
 }
 
 /// The opening of the `m x i` grid `z` by the elliptical disc of half-widths `half` cells
@@ -654,6 +753,16 @@ mod tests {
         }
     }
 
+    /// The one candidate of `f`, whose top is within a metre of `(x, y)` on a grid of spacing
+    /// `h` (along, across).
+    fn the_one_at(f: &Features, x: f64, y: f64, h: [f64; 2]) -> &FeatureCandidate {
+        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
+        let c = &f.candidates[0];
+        let (cx, cy) = (c.bin as f64 * h[1], c.ping as f64 * h[0]);
+        assert!((cx - x).abs() < 1.0 && (cy - y).abs() < 1.0, "{c:?}");
+        c
+    }
+
     #[test]
     fn an_object_on_a_slope_is_found_and_the_slope_is_not() {
         let slope = |x: f64, y: f64| -20.0 + 0.3 * x - 0.1 * y + 0.5 * (x / 9.0).sin();
@@ -661,12 +770,7 @@ mod tests {
             slope(x, y) + object(x, y, [15.0, 18.0], 2.5, 1.2)
         });
         let f = g.find();
-        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
-        let c = &f.candidates[0];
-        assert!(
-            (c.ping as f64 * 0.3 - 18.0).abs() < 1.0 && (c.bin as f64 * 0.2 - 15.0).abs() < 1.0,
-            "{c:?}"
-        );
+        let c = the_one_at(&f, 15.0, 18.0, [0.3, 0.2]);
         assert!((c.height_m - 1.2).abs() < 0.2, "{c:?}");
         // Every cell of the object's top is the feature's; none a metre off its rim.
         for k in 0..g.m * g.i {
@@ -730,12 +834,7 @@ mod tests {
         let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &judged, g.m, g.i);
         assert!(f.candidates.is_empty(), "the fit's surface has no object");
         add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
-        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
-        let c = &f.candidates[0];
-        assert!(
-            (c.bin as f64 * 0.3 - 12.0).abs() < 1.0 && (c.ping as f64 * 0.3 - 15.0).abs() < 1.0,
-            "{c:?}"
-        );
+        the_one_at(&f, 12.0, 15.0, [0.3, 0.3]);
         for k in 0..g.m * g.i {
             let on_object = object(g.x[k], g.y[k], [12.0, 15.0], 3.5, 1.5) > 0.0;
             assert_eq!(f.cells[k], on_object, "cell {k}");
@@ -774,7 +873,6 @@ mod tests {
                 + object(x, y, [30.0, 30.0], 2.0, 3.0)
         });
         let f = g.find();
-        assert!(f.cut_m > MIN_FEATURE_HEIGHT_M / 2.0, "cut {}", f.cut_m);
         assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
         // The object's height plus the ripples' relief on its top, at most 0.8 m.
         let h = f.candidates[0].height_m;
@@ -795,12 +893,60 @@ mod tests {
             patch(x, y) + object(x, y, [70.0, 70.0], 2.0, 0.9)
         });
         let f = g.find();
-        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
-        let c = &f.candidates[0];
-        assert!(
-            (c.ping as f64 * 0.3 - 70.0).abs() < 1.0 && (c.bin as f64 * 0.3 - 70.0).abs() < 1.0,
-            "{c:?}"
-        );
+        the_one_at(&f, 70.0, 70.0, [0.3, 0.3]);
+    }
+
+    #[test]
+    fn the_cut_is_the_relief_around_not_the_blocks() {
+        // Ripples of 0.8 m crest to trough over the western 40 % of the block put its relief
+        // high enough that three times it (about 1.8 m) would hide a 1.2 m object on the calm
+        // eastern part, 20 m from the ripples; the relief around the object is the plain's.
+        let g = Grid::new(200, 200, [0.3, 0.3], |x, y| {
+            let ripples = if x < 24.0 {
+                0.2 * (x * 2.5).sin() + 0.2 * (y * 1.7).cos()
+            } else {
+                0.0
+            };
+            -30.0 + 0.02 * x + ripples + object(x, y, [45.0, 30.0], 2.0, 1.2)
+        });
+        let f = g.find();
+        let c = the_one_at(&f, 45.0, 30.0, [0.3, 0.3]);
+        assert!((c.height_m - 1.2).abs() < 0.2, "{c:?}");
+    }
+
+    #[test]
+    fn the_summit_of_a_ridge_is_terrain_and_an_object_beside_it_is_not() {
+        // A ridge of triangular section 6 m wide and 30 m long (narrower than the disc, so all
+        // of it is top-hat), 0.9 m high, rising to 3.5 m in a hump: above 1.5 m the hump stands
+        // alone and compact, and more than three times the relief around it, but down at that
+        // relief (the ridge's crest) it is the whole ridge. A 1.5 m object stands alone at
+        // every level.
+        let g = Grid::new(200, 200, [0.3, 0.3], |x, y| {
+            let ridge = if (x - 20.0).abs() < 3.0 && (10.0..40.0).contains(&y) {
+                let crest = 0.9 + 2.6 * (-((y - 25.0) / 4.0).powi(2)).exp();
+                crest * (1.0 - (x - 20.0).abs() / 3.0)
+            } else {
+                0.0
+            };
+            -30.0 + ridge + object(x, y, [45.0, 40.0], 2.5, 1.5)
+        });
+        let f = g.find();
+        the_one_at(&f, 45.0, 40.0, [0.3, 0.3]);
+        for k in 0..g.m * g.i {
+            assert!(!f.cells[k] || g.x[k] > 30.0, "cell {k} on the ridge");
+        }
+    }
+
+    #[test]
+    fn a_bump_cut_by_the_swaths_edge_is_not_a_feature() {
+        // An object whose footprint the last bin cuts: with nothing beyond the edge, it cannot
+        // be told from terrain rising there. The same object inside the swath is found.
+        for (centre, found) in [(43.5, 0), (30.0, 1)] {
+            let g = Grid::new(150, 150, [0.3, 0.3], |x, y| {
+                -30.0 + object(x, y, [centre, 20.0], 2.5, 1.5)
+            });
+            assert_eq!(g.find().candidates.len(), found, "object at {centre} m");
+        }
     }
 
     #[test]

@@ -70,16 +70,19 @@ pub const TERRAIN_MULTIPLE: f64 = 3.0;
 /// where the grid's disc and the surface alias, or noise.
 pub const MIN_FEATURE_AREA_M2: f64 = 1.0;
 
-/// An object the fit rejected whole stands on the seafloor when the median top-hat on its rim
-/// is at most this fraction of its height: the simulator's objects (a wall of 30 % of the
+/// An object the fit rejected whole stands on the seafloor when the lowest tenth of the top-hat
+/// on its rim is at most this fraction of its height: an object's flanks come down to the
+/// ground somewhere, a school in mid-water stands on nothing and even its lowest rim is high.
+/// By the rim's median instead (to `23f621a`), the simulator's objects (a wall of 30 % of the
 /// height under a cap) read about 0.5 in the unit test's grid but 0.62-0.70 in the demo's
-/// survey (0.2 m beams; `swathclean demo --pings 600`, seed 0), so the demo's three rejected
-/// objects are not reported; its fish schools read about 0.85 in the unit test and 0.92-0.97
-/// in the demo (all read with scratch probes at `085e57d`; no committed command prints them),
-/// and at 0.8 a school near the vehicle in the quick evaluation's moving-10 scene (seed 1,
-/// 29.6 m above the ground) passed as a feature, which
-/// `static_objects_are_reported_as_features_and_fish_are_not` catches. The rim alone does
-/// not tell a school from an object reliably; 0.6 reports none of the schools.
+/// survey (0.2 m beams; `swathclean demo --pings 600`, seed 0) and 0.64 in the batch test's
+/// (`a_rock_is_listed_as_a_feature_and_its_soundings_flagged`), so those were rejected but not
+/// reported; fish schools read about 0.85 in the unit test and 0.92-0.97 in the demo (scratch
+/// probes at `085e57d`), and at 0.8 a school near the vehicle in the quick evaluation's
+/// moving-10 scene (seed 1, 29.6 m above the ground) passed as a feature, which
+/// `static_objects_are_reported_as_features_and_fish_are_not` catches. The lowest tenth of
+/// the batch test's rock reads 0.45. A school hovering less than about half its radius above
+/// the seafloor would pass, and a wreck with sheer sides as high as itself would not.
 pub const STANDING_RIM: f64 = 0.6;
 
 /// The quantile of the top-hat that measures the terrain's own relief at the disc's scale.
@@ -177,10 +180,10 @@ pub(crate) fn find(
 
 /// Adds to `found` the compact objects standing on the seafloor that the fit rejected whole:
 /// the same tests on the surface `z` with the soundings in `above` (outliers above it) put
-/// back, and one more, that the region stands on the seafloor: the median top-hat on its rim
-/// (its cells with a neighbour outside it) is at most [`STANDING_RIM`] of its height. An
-/// object's flanks come down to the ground; a fish school in mid-water stands on nothing, and
-/// its rim is as high as most of it. A wreck with sheer sides as high as itself fails the test
+/// back, and one more, that the region stands on the seafloor: the lowest tenth of the
+/// top-hat on its rim (its cells with a neighbour outside it) is at most [`STANDING_RIM`] of its
+/// height. An object's flanks come down to the ground; a fish school in mid-water stands on
+/// nothing, and even the lowest of its rim is high. A wreck with sheer sides as high as itself fails the test
 /// too, and stays rejected without a report. The soundings the fit rejected must also be most
 /// of the feature's cells and cover [`MIN_FEATURE_AREA_M2`] (a spike or two over a bump of the
 /// terrain is not an object). Their soundings are
@@ -240,8 +243,8 @@ pub(crate) fn add_rejected(
         for &k in members {
             inside[k] = false;
         }
-        let mid = rim.len() / 2;
-        let rim_top = *rim.select_nth_unstable_by(mid, f64::total_cmp).1;
+        let low_tenth = rim.len() / 10;
+        let rim_top = *rim.select_nth_unstable_by(low_tenth, f64::total_cmp).1;
         let height = again.top[region.peak];
         if rim_top > STANDING_RIM * height {
             continue;

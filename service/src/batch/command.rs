@@ -3,7 +3,9 @@
 
 use super::csv::{self, CellRow, SoundingRow};
 use super::las;
-use super::{PublishedBlock, Soundings, class_names, clean_pings, flag_names, to_pings, totals};
+use super::{
+    PublishedBlock, Soundings, class_names, clean_pings, features, flag_names, to_pings, totals,
+};
 use crate::block::BlockParams;
 use crate::grid::{Binning, GridParams, PickRule};
 use crate::swath::SwathParams;
@@ -25,8 +27,11 @@ LAS 1.2-1.4 (point formats 0-10) in and out, chosen by the `.las` extension (or 
 the input): ping and beam are derived from the GPS time, else the scan flags, else the point \
 source id (the rule used is printed). A `.las` soundings output of a LAS input is the input's \
 points with their classification set (40 bathymetric point, 2 ground in formats 0-5, 7 low noise, \
-18 high noise) and every rejected point withheld, not removed; a `.las` cells output is LAS 1.4 \
-format 6, class 40, filled and replaced cells flagged synthetic."
+18 high noise; an object's, 43 submerged object, 1 in formats 0-5) and every rejected point \
+withheld, not removed (an object's points are not withheld); a `.las` cells output is LAS 1.4 \
+format 6, class 40, filled and replaced cells flagged synthetic.\n\n\
+Objects standing on the seafloor (rocks, wrecks, debris) are feature candidates: their \
+soundings are flagged `feature`, the surface is filled under them, and `--features` lists them."
 )]
 pub struct CleanArgs {
     /// Input soundings: CSV, or LAS 1.2-1.4 (`.las`, or see `--format`).
@@ -44,9 +49,14 @@ pub struct CleanArgs {
     /// or LAS (the input's points, classified, rejected ones withheld) if the name ends in `.las`.
     #[arg(long, value_name = "FILE")]
     pub soundings: PathBuf,
-    /// Output summary JSON (rank, iterations, convergence, time, counts, noise).
+    /// Output summary JSON (rank, iterations, convergence, time, counts, noise, features).
     #[arg(long, value_name = "FILE")]
     pub summary: Option<PathBuf>,
+    /// Output feature candidates (objects standing on the seafloor: rocks, wrecks, debris),
+    /// CSV ping,x,y,top_z|top_depth,height_m,width_m,soundings, one row each; their soundings
+    /// are flagged `feature` in the soundings output either way.
+    #[arg(long, value_name = "FILE")]
+    pub features: Option<PathBuf>,
     /// Across-track binning: `beam` (one bin per beam number), `across:WIDTH_M`, or `across`
     /// (width picked from the data and reported).
     #[arg(long, default_value = "beam", value_parser = parse_bins)]
@@ -171,6 +181,7 @@ pub fn run(args: &CleanArgs) -> Result<()> {
             Some(&args.cells),
             Some(&args.soundings),
             args.summary.as_ref(),
+            args.features.as_ref(),
         ]
         .into_iter()
         .flatten()
@@ -224,7 +235,15 @@ pub fn run(args: &CleanArgs) -> Result<()> {
         &blocks,
         las_source.as_ref(),
     )?;
-    let summary = summary(&soundings, &file, &blocks, seconds);
+    let features = features(&blocks, &file.ping_ids);
+    if let Some(path) = &args.features {
+        let mut w = create(path)?;
+        csv::write_features(&mut w, soundings.vertical, features.iter().copied())
+            .and_then(|()| w.flush())
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let mut summary = summary(&soundings, &file, &blocks, seconds);
+    summary["features"] = features.len().into();
     if let Some(path) = &args.summary {
         let mut w = create(path)?;
         serde_json::to_writer_pretty(&mut w, &summary)
@@ -234,11 +253,13 @@ pub fn run(args: &CleanArgs) -> Result<()> {
     let (flags, _) = totals(&blocks);
     let rejected: usize = flags[1..].iter().sum();
     eprintln!(
-        "cleaned {} soundings in {} pings ({} blocks) in {seconds:.2} s: {rejected} rejected, {} cells",
+        "cleaned {} soundings in {} pings ({} blocks) in {seconds:.2} s: {rejected} rejected ({} of an object's), {} cells, {} feature candidates",
         soundings.len(),
         file.pings.len(),
         blocks.len(),
-        summary["cells"]
+        flags[shared::verdict::Flag::Feature as usize],
+        summary["cells"],
+        features.len()
     );
     if let Some(w) = blocks.first().and_then(|b| b.cleaned.bin_width_m)
         && matches!(args.bins, Binning::AcrossAuto)
@@ -418,4 +439,85 @@ fn summary(
         "classes": class_counts,
         "noise_sigma_m": {"x": noise(0), "y": noise(1), "z": noise(2)},
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{SeedableRng, rngs::StdRng};
+    use rand_distr::{Distribution, Normal};
+
+    /// A survey of 160 pings of 120 beams at 0.5 x 0.4 m over a gentle slope with 3 cm of
+    /// noise, and a rock of 2.5 m radius and 1.5 m height standing on it at (8, 32).
+    fn survey_csv() -> String {
+        let mut rng = StdRng::seed_from_u64(8);
+        let noise = Normal::new(0.0, 0.03).unwrap();
+        let mut text = String::from("ping,beam,x,y,depth\n");
+        for ping in 0..160 {
+            for beam in 0..120 {
+                let (x, y) = ((beam as f64 - 60.0) * 0.5, ping as f64 * 0.4);
+                let u = (x - 8.0).hypot(y - 32.0) / 2.5;
+                let rock = if u < 1.0 {
+                    1.5 * (0.3 + 0.7 * (1.0 - u * u).sqrt())
+                } else {
+                    0.0
+                };
+                let z = -30.0 + 0.01 * y + rock + noise.sample(&mut rng);
+                text.push_str(&format!("{ping},{beam},{x},{y},{:.4}\n", -z));
+            }
+        }
+        text
+    }
+
+    #[test]
+    fn a_rock_is_listed_as_a_feature_and_its_soundings_flagged() {
+        let dir = std::env::temp_dir().join(format!("swathclean-batch-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = |name: &str| dir.join(name);
+        std::fs::write(path("in.csv"), survey_csv()).unwrap();
+        let args = CleanArgs {
+            input: path("in.csv"),
+            format: InputFormat::Auto,
+            cells: path("cells.csv"),
+            soundings: path("soundings.csv"),
+            summary: Some(path("summary.json")),
+            features: Some(path("features.csv")),
+            bins: Binning::Beam,
+            pick: PickRule::Median,
+            block_pings: SwathParams::default().block_pings,
+            overlap_pings: SwathParams::default().overlap_pings,
+        };
+        run(&args).unwrap();
+        let features = std::fs::read_to_string(path("features.csv")).unwrap();
+        let rows: Vec<Vec<f64>> = features
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+            .collect();
+        assert_eq!(
+            features.lines().next(),
+            Some("ping,x,y,top_depth,height_m,width_m,soundings")
+        );
+        assert_eq!(rows.len(), 1, "{features}");
+        let f = &rows[0];
+        assert!(
+            (f[1] - 8.0).abs() < 1.0 && (f[2] - 32.0).abs() < 1.0,
+            "{features}"
+        );
+        // Its top is 1.5 m above the seafloor at 30 m depth (the input's vertical: depth).
+        assert!((f[3] - (30.0 - 0.32 - 1.5)).abs() < 0.2, "{features}");
+        assert!((f[4] - 1.5).abs() < 0.3 && f[5] < 6.0, "{features}");
+        let flagged = std::fs::read_to_string(path("soundings.csv"))
+            .unwrap()
+            .lines()
+            .filter(|l| l.contains(",feature,"))
+            .count();
+        assert_eq!(flagged as f64, f[6], "{features}");
+        assert!(flagged > 50, "{flagged}");
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["features"], 1);
+        assert_eq!(summary["flags"]["feature"], flagged);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -6,6 +6,7 @@
 //! Outputs keep the input's vertical column name and sign.
 
 use super::{Soundings, Vertical};
+use crate::block::FeatureReport;
 use std::io::{BufRead, Write};
 
 /// Why a CSV input could not be read. Each variant is one clear sentence for the user.
@@ -276,6 +277,35 @@ pub fn write_soundings(
             r.flag,
             r.residual_m,
             r.residual_sigma
+        )?;
+    }
+    Ok(())
+}
+
+/// Writes the feature candidates: one row each, `ping,x,y,top_z|top_depth,height_m,width_m,
+/// soundings` (the ping identifier of its top, the position and elevation or depth of its top,
+/// its height above the seafloor around it and its width, metres, and its soundings flagged
+/// `feature`).
+pub fn write_features(
+    mut w: impl Write,
+    vertical: Vertical,
+    rows: impl Iterator<Item = (u64, FeatureReport)>,
+) -> std::io::Result<()> {
+    writeln!(
+        w,
+        "ping,x,y,top_{},height_m,width_m,soundings",
+        vertical_name(vertical)
+    )?;
+    for (ping, f) in rows {
+        writeln!(
+            w,
+            "{ping},{:.4},{:.4},{:.4},{:.3},{:.3},{}",
+            f.x,
+            f.y,
+            vertical_value(vertical, f.top_z),
+            f.height_m,
+            f.width_m,
+            f.cells
         )?;
     }
     Ok(())

@@ -9,7 +9,7 @@ pub mod command;
 pub mod csv;
 pub mod las;
 
-use crate::block::{BlockParams, CleanedBlock, clean_block};
+use crate::block::{BlockParams, CleanedBlock, FeatureReport, clean_block};
 use crate::swath::{Assembler, SwathParams};
 use shared::ping::{Ping, beam as make_beam, header};
 use shared::verdict::{CellClass, Flag};
@@ -219,6 +219,21 @@ pub fn clean_pings(
         handle(block, &mut out);
     }
     out
+}
+
+/// Every block's feature candidates, each once: from the block that publishes the ping of its
+/// top (as the service logs them), with the input's ping identifier, in block order.
+pub fn features(blocks: &[PublishedBlock], ping_ids: &[u64]) -> Vec<(u64, FeatureReport)> {
+    blocks
+        .iter()
+        .flat_map(|b| {
+            b.cleaned
+                .features
+                .iter()
+                .filter(|f| b.publish.contains(&f.ping))
+                .map(|f| (ping_ids[b.first_ping + f.ping], *f))
+        })
+        .collect()
 }
 
 /// Counts per flag and per class over the published part of every block.

@@ -158,6 +158,11 @@ fn read_input(path: &Path, format: InputFormat) -> Result<(Soundings, Option<Las
     ))
 }
 
+/// Whether two output paths name one file: the same path, or the same file once both exist.
+fn same_file(a: &Path, b: &Path) -> bool {
+    a == b || matches!((a.canonicalize(), b.canonicalize()), (Ok(x), Ok(y)) if x == y)
+}
+
 fn create(path: &Path) -> Result<BufWriter<std::fs::File>> {
     let file =
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
@@ -176,19 +181,29 @@ pub fn run(args: &CleanArgs) -> Result<()> {
     // soundings output re-reads it), before the work.
     las_output(&args.cells)?;
     las_output(&args.soundings)?;
+    let outputs: Vec<&PathBuf> = [
+        Some(&args.cells),
+        Some(&args.soundings),
+        args.summary.as_ref(),
+        args.features.as_ref(),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
     if let Ok(input) = args.input.canonicalize() {
-        for out in [
-            Some(&args.cells),
-            Some(&args.soundings),
-            args.summary.as_ref(),
-            args.features.as_ref(),
-        ]
-        .into_iter()
-        .flatten()
-        {
+        for out in &outputs {
             if out.canonicalize().is_ok_and(|o| o == input) {
                 bail!("{} is the input: choose another output file", out.display());
             }
+        }
+    }
+    // Nor may two outputs be one file (the later would overwrite the earlier).
+    for (a, out) in outputs.iter().enumerate() {
+        if outputs[..a].iter().any(|earlier| same_file(earlier, out)) {
+            bail!(
+                "{} is named for two outputs: choose one file each",
+                out.display()
+            );
         }
     }
     let started = Instant::now();
@@ -518,6 +533,13 @@ mod tests {
             serde_json::from_str(&std::fs::read_to_string(path("summary.json")).unwrap()).unwrap();
         assert_eq!(summary["features"], 1);
         assert_eq!(summary["flags"]["feature"], flagged);
+        // Two outputs in one file are refused before any work.
+        let twice = CleanArgs {
+            features: Some(path("cells.csv")),
+            ..args
+        };
+        let err = run(&twice).unwrap_err().to_string();
+        assert!(err.contains("named for two outputs"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -221,8 +221,10 @@ pub fn clean_pings(
     out
 }
 
-/// Every block's feature candidates, each once: from the block that publishes the ping of its
-/// top (as the service logs them), with the input's ping identifier, in block order.
+/// Every block's feature candidates, from the block that publishes the ping of its top (as the
+/// service logs them), with the input's ping identifier, in block order. A feature in the
+/// pings two blocks share can be placed on either side of the boundary by the two fits, so it
+/// can be listed twice or not at all; its `cells` are all of its block's, published or not.
 pub fn features(blocks: &[PublishedBlock], ping_ids: &[u64]) -> Vec<(u64, FeatureReport)> {
     blocks
         .iter()

@@ -115,7 +115,8 @@ pub struct Features {
     pub ground: Vec<f64>,
     /// The surface the pass saw (the features on it), metres; meaningful in `cells`.
     pub surface: Vec<f64>,
-    /// The candidates, in the order of their first cell.
+    /// The candidates: those of `find` in the order of their first cell, then those of
+    /// `add_rejected` in the same order.
     pub candidates: Vec<FeatureCandidate>,
 }
 
@@ -184,8 +185,8 @@ pub(crate) fn find(
 /// top-hat on its rim (its cells with a neighbour outside it) is at most [`STANDING_RIM`] of its
 /// height. An object's flanks come down to the ground; a fish school in mid-water stands on
 /// nothing, and even the lowest of its rim is high. A wreck with sheer sides as high as itself fails the test
-/// too, and stays rejected without a report. The soundings the fit rejected must also be most
-/// of the feature's cells and cover [`MIN_FEATURE_AREA_M2`] (a spike or two over a bump of the
+/// too, and stays rejected without a report. The soundings the fit rejected must also be at
+/// least half of the feature's cells and cover [`MIN_FEATURE_AREA_M2`] (a spike or two over a bump of the
 /// terrain is not an object). Their soundings are
 /// flagged as the feature's; the surface stays the fit's (nothing to fill under).
 #[allow(clippy::too_many_arguments)]
@@ -249,7 +250,7 @@ pub(crate) fn add_rejected(
         if rim_top > STANDING_RIM * height {
             continue;
         }
-        // What the fit rejected is most of it and covers the least area: a spike over a
+        // What the fit rejected is at least half of it and covers the least area: a spike over a
         // bump of the terrain is not an object.
         let is_own = |k: usize| mask[k] && above[k] && y_z[k] - again.ground[k] > region.level;
         let cells = members.iter().filter(|&&k| is_own(k)).count();
@@ -261,15 +262,15 @@ pub(crate) fn add_rejected(
             found.ground[k] = again.ground[k];
             found.surface[k] = raw[k];
         }
-        {
-            found.candidates.push(FeatureCandidate {
-                ping: region.peak / i,
-                bin: region.peak % i,
-                height_m: height,
-                width_m: region.width,
-                cells,
-            });
-        }
+        // The report's top is the ground at its peak plus its height: this pass's ground.
+        found.ground[region.peak] = again.ground[region.peak];
+        found.candidates.push(FeatureCandidate {
+            ping: region.peak / i,
+            bin: region.peak % i,
+            height_m: height,
+            width_m: region.width,
+            cells,
+        });
     }
 }
 
@@ -281,8 +282,9 @@ struct Region {
     peak: usize,
     /// Its bounding box's longer side, metres.
     width: f64,
-    /// The level of the top-hat it was cut at (half its cut or just above), metres: its
-    /// cells' soundings are its own where they stand this far above the ground.
+    /// The level of the top-hat its cells stand above (half its cut, or the ladder's level
+    /// if that is higher), metres: its cells' soundings are its own where they stand this far
+    /// above the ground.
     level: f64,
 }
 
@@ -402,13 +404,15 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
             // must stand alone down to that relief too: an object stands on the terrain, where
             // the crown of an outcrop or the summit of a ridge (terrain wider than two discs
             // at its base) passes every other test.
+            // Nor may it reach the swath's edge there: the upper part of a dome mostly beyond
+            // the edge stands clear of it.
             let base = local.max(0.5 * MIN_FEATURE_HEIGHT_M);
             let grid = (m, i, h);
             let limit = Some(2.0 * FEATURE_RADIUS_M);
             if base < level
-                && !flood(
-                    &top, peak, base, grid, limit, &mut mark, &mut stack, &mut core,
-                )
+                && (!flood(
+                    &top, peak, base, grid, limit, &taken, &mut mark, &mut stack, &mut core,
+                ) || core.iter().any(|&k| k % i == 0 || k % i == i - 1))
             {
                 continue;
             }
@@ -416,12 +420,14 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
             // area there (a lower level takes in the terrain beside it).
             let low = level.max(0.5 * cut);
             flood(
-                &top, peak, low, grid, None, &mut mark, &mut stack, &mut core,
+                &top, peak, low, grid, None, &taken, &mut mark, &mut stack, &mut core,
             );
             if (core.len() as f64) * h[0] * h[1] < MIN_FEATURE_AREA_M2 {
                 continue;
             }
-            for &k in &members {
+            // Only the feature is taken: the rest of the region goes on up the ladder (a
+            // second rock beside it, joined at this level, is judged on its own).
+            for &k in &core {
                 taken[k] = true;
             }
             regions.push(Region {
@@ -468,9 +474,9 @@ fn box_side(cells: &[usize], i: usize, h: [f64; 2]) -> f64 {
 }
 
 /// Floods the 4-connected region of the cells whose top-hat `top` is above `level` about
-/// `peak` into `out`; with a `limit` (metres, at the cell spacing `h`), stops as soon as the
-/// region's bounding box is longer than that on a side and returns `false`. `mark` is all
-/// `false` before and after.
+/// `peak` into `out`, through no cell another region has `taken`; with a `limit` (metres, at
+/// the cell spacing `h`), stops as soon as the region's bounding box is longer than that on a
+/// side and returns `false`. `mark` is all `false` before and after.
 #[allow(clippy::too_many_arguments)]
 fn flood(
     top: &[f64],
@@ -478,6 +484,7 @@ fn flood(
     level: f64,
     (m, i, h): (usize, usize, [f64; 2]),
     limit: Option<f64>,
+    taken: &[bool],
     mark: &mut [bool],
     stack: &mut Vec<usize>,
     out: &mut Vec<usize>,
@@ -497,7 +504,7 @@ fn flood(
             break;
         }
         for q in neighbours(k, m, i).into_iter().flatten() {
-            if !mark[q] && top[q] > level {
+            if !mark[q] && !taken[q] && top[q] > level {
                 mark[q] = true;
                 stack.push(q);
             }
@@ -514,10 +521,12 @@ fn flood(
 /// (along, across): its erosion (the minimum over the disc), then the dilation (the maximum)
 /// of that. Cells outside the grid take no part, so within a disc of the border on the uphill
 /// side of a slope the ground falls short of the surface by up to the slope's rise over the
-/// disc, most at the border itself: `find` measures the terrain's relief away from the border
-/// and takes no region whose top is within a cell of it for a feature. (Extending the grid by odd reflection, which continues a plane,
-/// turns a valley at the border into a deeper one, and took rough terrain for features in a
-/// third of the quick evaluation's rough completion scenes.)
+/// disc, most at the border itself: `regions` takes no region whose top is within a cell of
+/// it, nor one that reaches the swath's edge, for a feature, and the relief it measures
+/// around a candidate near the border holds that shortfall (a higher cut there). (Extending
+/// the grid by odd reflection, which continues a plane, turns a valley at the border into a
+/// deeper one, and took rough terrain for features in a third of the quick evaluation's rough
+/// completion scenes.)
 fn opening(z: &[f64], m: usize, i: usize, half: [f64; 2]) -> Vec<f64> {
     // Plain comparisons, not `f64::min`: the values are finite, and these vectorise.
     let min = |a: f64, b: f64| if b < a { b } else { a };
@@ -950,6 +959,52 @@ mod tests {
             });
             assert_eq!(g.find().candidates.len(), found, "object at {centre} m");
         }
+    }
+
+    #[test]
+    fn a_dome_mostly_beyond_the_swaths_edge_is_not_a_feature() {
+        // A Gaussian dome 2 m high (sigma 2 m) whose top is 1.5 m inside the last bin: its
+        // upper part stands clear of the edge, but not down at the plain's relief.
+        let g = Grid::new(150, 150, [0.3, 0.3], |x, y| {
+            let d2 = (x - 43.2).powi(2) + (y - 20.0).powi(2);
+            -30.0 + 2.0 * (-d2 / 8.0).exp()
+        });
+        assert!(g.find().candidates.is_empty(), "{:?}", g.find().candidates);
+    }
+
+    #[test]
+    fn two_rocks_joined_low_are_two_features() {
+        // Two rocks 1 m apart on a low mound that joins them at the lowest level, and a band
+        // of ripples 4.5 m west of them that puts the relief around the western one, and so
+        // its cut, at about 1.8 m: the region of both is compact, and its part above half
+        // that cut is the western rock alone; the eastern one is judged on its own further
+        // up the ladder.
+        let g = Grid::new(200, 200, [0.3, 0.3], |x, y| {
+            let ripples = if (12.0..22.0).contains(&x) {
+                0.3 * (x * 2.5).sin() + 0.3 * (y * 1.7).cos()
+            } else {
+                0.0
+            };
+            let mound = 0.5 * (-((x - 30.0).powi(2) + (y - 30.0).powi(2)) / 8.0).exp();
+            -30.0
+                + ripples
+                + mound
+                + object(x, y, [28.0, 30.0], 1.5, 2.0)
+                + object(x, y, [32.0, 30.0], 1.5, 1.7)
+        });
+        let f = g.find();
+        assert_eq!(f.candidates.len(), 2, "{:?}", f.candidates);
+        let bins = f.candidates.iter().map(|c| c.bin as f64 * 0.3);
+        assert!(
+            bins.clone().any(|x| (x - 28.0).abs() < 1.0),
+            "{:?}",
+            f.candidates
+        );
+        assert!(
+            bins.clone().any(|x| (x - 32.0).abs() < 1.0),
+            "{:?}",
+            f.candidates
+        );
     }
 
     #[test]

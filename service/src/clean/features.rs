@@ -16,11 +16,12 @@
 //! top-hat above a level, which no lower level took, whose top is off the grid's border and
 //! which does not reach the swath's edge (the first or last bin), whose bounding box is at most
 //! `2 FEATURE_RADIUS_M` on its longer side between cell centres (a long, narrow ridge is
-//! terrain), and whose top passes its *cut*: [`TERRAIN_MULTIPLE`] times the terrain's relief
-//! around it (the top-hat that 90 % of the observed cells within two discs of its top, its own
-//! left out, stay under), and at least [`MIN_FEATURE_HEIGHT_M`]; so a bump among outcrops or
-//! ripples is terrain where the same bump on a calm plain is a feature, whatever the rest of
-//! the block is like. The feature is then its part above half its cut (or above the level, if
+//! terrain), and whose top passes its *cut*: [`TERRAIN_MULTIPLE`] times the larger of the
+//! terrain's relief over the block (the top-hat that 90 % of the block's observed cells a disc
+//! or more from its border stay under) and around it (the same quantile within two discs of
+//! its top, its own cells left out), and at least [`MIN_FEATURE_HEIGHT_M`]; so a bump among
+//! outcrops or ripples, or one crest of a field of sand waves, is terrain where the same bump
+//! on a calm plain is a feature. The feature is then its part above half its cut (or above the level, if
 //! higher) about its top, which must cover [`MIN_FEATURE_AREA_M2`]; and a region taken at a
 //! level above the relief around it (the levels below joined it to something) must stand
 //! alone down to that relief too, as an object standing on the terrain does and the crown of
@@ -53,15 +54,17 @@ pub const FEATURE_RADIUS_M: f64 = 5.0;
 /// asks for cubic features of 0.5 m to be detected.
 pub const MIN_FEATURE_HEIGHT_M: f64 = 0.5;
 
-/// A feature stands more than this many times the terrain's relief around it (the top-hat
-/// under which 90 % of the observed cells within two discs stay) above the ground. Chosen in
-/// the quick evaluation (scratch probes at `4e385cc`, three seeds per scene): with the block's
-/// relief instead, at 3 the rough completion scenes gained 0.25-0.76 % false rejects (terrain
-/// taken for features) and at 4 still 0.1-0.5 % in a third of them, where 4 lost 5 % of the
-/// recall of the 10 static objects; with the relief around each candidate, 3 took no terrain
-/// for a feature on any rough completion scene. Until the ladder of levels, the block's cut
-/// (3 times its relief) applied too, and left 1.1-1.5 m objects on rough terrain in the
-/// surface (rough all faults: 53 % of the object soundings rejected, 79 % without it).
+/// A feature stands more than this many times the terrain's relief (the top-hat under which
+/// 90 % of the observed cells stay), over the block and around itself, above the ground.
+/// Chosen in the quick evaluation (scratch probes at `4e385cc`, three seeds per scene): with
+/// the block's relief alone, at 3 the rough completion scenes gained 0.25-0.76 % false
+/// rejects (terrain taken for features) and at 4 still 0.1-0.5 % in a third of them, where 4
+/// lost 5 % of the recall of the 10 static objects; with the relief around each candidate
+/// too, 3 took no terrain for a feature on any rough completion scene. The relief around it
+/// alone (`23f621a`) found more of the rough scenes' objects (74 % of their soundings against
+/// 53 %) but took every crest of a field of sand waves of 13-20 m for a feature (the property
+/// tests' planted surfaces; `a_field_of_sand_waves_is_terrain`): the window of two discs holds
+/// one crest and its troughs.
 pub const TERRAIN_MULTIPLE: f64 = 3.0;
 
 /// The least footprint of a feature candidate, square metres: the footprint of IHO S-44 Special
@@ -323,6 +326,22 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
     let mut around = Vec::new();
     let mut stack = Vec::new();
     let mut members = Vec::new();
+    // The terrain's relief over the block: over the observed cells at least a disc from the
+    // border (all observed cells if there are none).
+    let inner = |k: usize| {
+        let (r, c) = ((k / i) as f64, (k % i) as f64);
+        let (rr, cc) = (((m - 1) as f64 - r).min(r), ((i - 1) as f64 - c).min(c));
+        rr >= half[0] && cc >= half[1]
+    };
+    let mut observed: Vec<f64> = (0..n)
+        .filter(|&k| mask[k] && inner(k))
+        .map(|k| top[k])
+        .collect();
+    if observed.is_empty() {
+        observed = (0..n).filter(|&k| mask[k]).map(|k| top[k]).collect();
+    }
+    let at = ((observed.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
+    let block_relief = *observed.select_nth_unstable_by(at, f64::total_cmp).1;
     let mut level = 0.5 * MIN_FEATURE_HEIGHT_M;
     let mut active: Vec<usize> = (0..n).filter(|&k| top[k] > level).collect();
     let mut pass = 0u32;
@@ -371,7 +390,8 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
                 continue;
             }
             // The terrain's relief around it: the quantile of the top-hat over the observed
-            // cells within two discs of its peak, its own cells left out.
+            // cells within two discs of its peak, its own cells left out; the cut is from the
+            // larger of that and the block's.
             for &k in &members {
                 member[k] = true;
             }
@@ -396,7 +416,7 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
                 let at = ((around.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
                 *around.select_nth_unstable_by(at, f64::total_cmp).1
             };
-            let cut = (TERRAIN_MULTIPLE * local).max(MIN_FEATURE_HEIGHT_M);
+            let cut = (TERRAIN_MULTIPLE * local.max(block_relief)).max(MIN_FEATURE_HEIGHT_M);
             if top[peak] <= cut {
                 continue;
             }
@@ -909,21 +929,16 @@ mod tests {
     }
 
     #[test]
-    fn the_cut_is_the_relief_around_not_the_blocks() {
-        // Ripples of 0.8 m crest to trough over the western 40 % of the block put its relief
-        // high enough that three times it (about 1.8 m) would hide a 1.2 m object on the calm
-        // eastern part, 20 m from the ripples; the relief around the object is the plain's.
+    fn a_field_of_sand_waves_is_terrain() {
+        // Sand waves of 16 m wavelength, 2 m crest to trough (an egg-crate): each crest fits
+        // the box and stands more than three times the relief within two discs of it (the
+        // troughs and flanks around one crest), but not three times the block's relief.
         let g = Grid::new(200, 200, [0.3, 0.3], |x, y| {
-            let ripples = if x < 24.0 {
-                0.2 * (x * 2.5).sin() + 0.2 * (y * 1.7).cos()
-            } else {
-                0.0
-            };
-            -30.0 + 0.02 * x + ripples + object(x, y, [45.0, 30.0], 2.0, 1.2)
+            let k = std::f64::consts::TAU / 16.0;
+            -30.0 + 0.5 * (k * x).sin() + 0.5 * (k * y).cos() + 0.5 * (k * x).sin() * (k * y).cos()
         });
         let f = g.find();
-        let c = the_one_at(&f, 45.0, 30.0, [0.3, 0.3]);
-        assert!((c.height_m - 1.2).abs() < 0.2, "{c:?}");
+        assert!(f.candidates.is_empty(), "{:?}", f.candidates);
     }
 
     #[test]

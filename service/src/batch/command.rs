@@ -190,11 +190,9 @@ pub fn run(args: &CleanArgs) -> Result<()> {
     .into_iter()
     .flatten()
     .collect();
-    if let Ok(input) = args.input.canonicalize() {
-        for out in &outputs {
-            if out.canonicalize().is_ok_and(|o| o == input) {
-                bail!("{} is the input: choose another output file", out.display());
-            }
+    for out in &outputs {
+        if same_file(&args.input, out) {
+            bail!("{} is the input: choose another output file", out.display());
         }
     }
     // Nor may two outputs be one file (the later would overwrite the earlier).

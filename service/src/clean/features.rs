@@ -84,7 +84,8 @@ pub const MIN_FEATURE_AREA_M2: f64 = 1.0;
 /// probes at `085e57d`), and at 0.8 a school near the vehicle in the quick evaluation's
 /// moving-10 scene (seed 1, 29.6 m above the ground) passed as a feature, which
 /// `static_objects_are_reported_as_features_and_fish_are_not` catches. The lowest tenth of
-/// the batch test's rock reads 0.45. A school hovering less than about half its radius above
+/// the batch test's rock reads 0.45 (a scratch probe at `1ff2b4b`; no committed command
+/// prints these ratios). A school hovering less than about half its radius above
 /// the seafloor would pass, and a wreck with sheer sides as high as itself would not.
 pub const STANDING_RIM: f64 = 0.6;
 
@@ -232,15 +233,9 @@ pub(crate) fn add_rejected(
             .iter()
             .copied()
             .filter(|&k| {
-                let (r, c) = (k / i, k % i);
-                r == 0
-                    || c == 0
-                    || r + 1 == m
-                    || c + 1 == i
-                    || !inside[k - i]
-                    || !inside[k + i]
-                    || !inside[k - 1]
-                    || !inside[k + 1]
+                neighbours(k, m, i)
+                    .iter()
+                    .any(|q| q.is_none_or(|q| !inside[q]))
             })
             .map(|k| again.top[k])
             .collect();
@@ -317,7 +312,8 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
     let ground = opening(z, m, i, half);
     let top: Vec<f64> = z.iter().zip(&ground).map(|(z, g)| z - g).collect();
     let mut regions = Vec::new();
-    // Per cell: whether a region took it, and the last pass (level) whose flood reached it.
+    // Per cell: whether a region took it, and the last pass (level) whose flood reached it
+    // (`mark` is `flood`'s own scratch).
     let mut taken = vec![false; n];
     let mut stamp = vec![0u32; n];
     let mut member = vec![false; n];
@@ -342,6 +338,12 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
     }
     let at = ((observed.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
     let block_relief = *observed.select_nth_unstable_by(at, f64::total_cmp).1;
+    let grid = (m, i, h);
+    // The first or last bin: the swath's edge.
+    let at_edge = |k: usize| {
+        let c = k % i;
+        c == 0 || c + 1 == i
+    };
     let mut level = 0.5 * MIN_FEATURE_HEIGHT_M;
     let mut active: Vec<usize> = (0..n).filter(|&k| top[k] > level).collect();
     let mut pass = 0u32;
@@ -351,17 +353,19 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
             if taken[k0] || stamp[k0] == pass {
                 continue;
             }
-            stamp[k0] = pass;
-            stack.push(k0);
-            members.clear();
-            while let Some(k) = stack.pop() {
-                members.push(k);
-                for q in neighbours(k, m, i).into_iter().flatten() {
-                    if stamp[q] != pass && !taken[q] && top[q] > level {
-                        stamp[q] = pass;
-                        stack.push(q);
-                    }
-                }
+            flood(
+                &top,
+                k0,
+                level,
+                grid,
+                None,
+                &taken,
+                &mut mark,
+                &mut stack,
+                &mut members,
+            );
+            for &k in &members {
+                stamp[k] = pass;
             }
             let peak = members
                 .iter()
@@ -378,7 +382,7 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
             // Nor can a region cut by the swath's edge (the first or last bin), beyond which
             // there are no soundings at all: an outcrop mostly beyond it shows as a compact
             // bump. A block's first and last pings are inside the survey (the blocks overlap).
-            if members.iter().any(|&k| k % i == 0 || k % i == i - 1) {
+            if members.iter().any(|&k| at_edge(k)) {
                 continue;
             }
             let width = box_side(&members, i, h);
@@ -423,16 +427,14 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
             // Cut above the relief around it (the lower levels joined it to something), it
             // must stand alone down to that relief too: an object stands on the terrain, where
             // the crown of an outcrop or the summit of a ridge (terrain wider than two discs
-            // at its base) passes every other test.
-            // Nor may it reach the swath's edge there: the upper part of a dome mostly beyond
-            // the edge stands clear of it.
+            // at its base) passes every other test. Nor may it reach the swath's edge there:
+            // the upper part of a dome mostly beyond the edge stands clear of it.
             let base = local.max(0.5 * MIN_FEATURE_HEIGHT_M);
-            let grid = (m, i, h);
             let limit = Some(2.0 * FEATURE_RADIUS_M);
             if base < level
                 && (!flood(
                     &top, peak, base, grid, limit, &taken, &mut mark, &mut stack, &mut core,
-                ) || core.iter().any(|&k| k % i == 0 || k % i == i - 1))
+                ) || core.iter().any(|&k| at_edge(k)))
             {
                 continue;
             }

@@ -9,7 +9,7 @@
 
 use crate::baselines::{Estimate, Input, Method, cell_xy, grid_z};
 use crate::picture::{self, Panel};
-use crate::scoring::{Oracle, Score, oracle, score};
+use crate::scoring::{Oracle, Score, neighbour_oracle, oracle, score};
 use client::sim::{Faults, SceneConfig, Survey, Terrain, simulate};
 use serde_json::json;
 use service::grid::{GridParams, Gridded, tensorize};
@@ -328,8 +328,10 @@ pub struct ScenarioResult {
     /// Per method.
     pub methods: Vec<MethodResult>,
     /// The recall of the detector that knows the truth (`scoring::oracle`) at ours'
-    /// false-reject rate of each seed, and at `ORACLE_FALSE_REJECTS`.
-    pub oracle: [Stat; 2],
+    /// false-reject rate of each seed and at `ORACLE_FALSE_REJECTS`, then that of the one
+    /// that knows the truth but under the sounding judged (`scoring::neighbour_oracle`) at
+    /// `ORACLE_FALSE_REJECTS`.
+    pub oracle: [Stat; 3],
 }
 
 /// The picture of one scene: truth, input, ours, best baseline.
@@ -459,7 +461,7 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
     let jobs: Vec<(usize, u64)> = (0..scenarios.len())
         .flat_map(|s| (0..params.seeds as u64).map(move |seed| (s, seed)))
         .collect();
-    type JobOut = (Vec<Score>, [Oracle; 2], Option<(Scene, Vec<MethodRun>)>);
+    type JobOut = (Vec<Score>, [Oracle; 3], Option<(Scene, Vec<MethodRun>)>);
     let slots: Vec<Mutex<Option<JobOut>>> = jobs.iter().map(|_| Mutex::new(None)).collect();
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
@@ -496,8 +498,11 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
                         started.elapsed().as_secs_f64()
                     );
                     progress(&line);
-                    let oracles = [scores[0].false_reject_rate, ORACLE_FALSE_REJECTS]
+                    let [at_ours, at_limit] = [scores[0].false_reject_rate, ORACLE_FALSE_REJECTS]
                         .map(|rate| oracle(&scene.survey, &scene.config, rate));
+                    let from_neighbours =
+                        neighbour_oracle(&scene.survey, &scene.config, ORACLE_FALSE_REJECTS);
+                    let oracles = [at_ours, at_limit, from_neighbours];
                     let keep = (params.pictures && seed == 0).then_some((scene, out));
                     if let Ok(mut slot) = slots[j].lock() {
                         *slot = Some((scores, oracles, keep));
@@ -535,7 +540,7 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
             })
             .collect();
         let oracle_recall = |k: usize| stat(runs.iter().map(|&j| outputs[j].1[k].recall));
-        let oracle = [oracle_recall(0), oracle_recall(1)];
+        let oracle = [oracle_recall(0), oracle_recall(1), oracle_recall(2)];
         let best = best_baseline(&methods);
         if let Some(&j) = runs.first()
             && let Some((scene, estimates)) = outputs[j].2.take()
@@ -665,23 +670,31 @@ fn oracle_lines(out: &mut String, results: &[&ScenarioResult]) {
     if with_noise.is_empty() {
         return;
     }
+    let limit = 100.0 * ORACLE_FALSE_REJECTS;
     let _ = writeln!(
         out,
         "The best recall there is: a detector that knows the true seafloor under every \
          sounding and the sounding's noise sigma, rejecting beyond a cut in sigmas set to \
-         reject at most as many seafloor soundings as ours did (and at most {:.0} % of them); ours beside it:\n",
-        100.0 * ORACLE_FALSE_REJECTS
+         reject at most as many seafloor soundings as ours did (and at most {limit:.0} % of \
+         them); and what judging a sounding by its neighbours can reach: the same detector \
+         knowing the true seafloor under every sounding but the one judged, which it predicts \
+         by a quadratic through its 24 neighbours' (`scoring::neighbour_oracle`). Ours beside \
+         them:\n"
     );
     let _ = writeln!(
         out,
-        "| scene | ours | truth-knowing, at ours' false rejects | truth-knowing, at {:.0} % |\n|---|---|---|---|",
-        100.0 * ORACLE_FALSE_REJECTS
+        "| scene | ours | truth-knowing, at ours' false rejects | truth-knowing, at {limit:.0} % \
+         | neighbours' truth, at {limit:.0} % |\n|---|---|---|---|---|"
     );
     for r in with_noise {
         let _ = writeln!(
             out,
-            "| {} | {:.3} | {:.3} | {:.3} |",
-            r.scenario.label, r.methods[0].recall.mean, r.oracle[0].mean, r.oracle[1].mean
+            "| {} | {:.3} | {:.3} | {:.3} | {:.3} |",
+            r.scenario.label,
+            r.methods[0].recall.mean,
+            r.oracle[0].mean,
+            r.oracle[1].mean,
+            r.oracle[2].mean
         );
     }
     out.push('\n');
@@ -917,6 +930,7 @@ pub fn json(params: &EvalParams, report: &Report) -> serde_json::Value {
                     "false_reject_rate": ORACLE_FALSE_REJECTS,
                     "recall": finite(r.oracle[1].mean),
                 },
+                "from_neighbours_truth_at_fixed_false_reject_rate": finite(r.oracle[2].mean),
             },
         }));
     }

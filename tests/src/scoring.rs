@@ -8,6 +8,8 @@
 use crate::baselines::{Estimate, cell_xy};
 use client::sim::{SceneConfig, Survey, range_sigma_m};
 use service::grid::Gridded;
+use shared::ping::Ping;
+use shared::wire::Beam;
 
 /// The scores of one method on one scene.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -121,28 +123,180 @@ pub struct Oracle {
 /// seafloor soundings (a rate computed as a count over them gives that count back). A scene
 /// without range noise is cut in metres; a non-finite rate scores NaN.
 pub fn oracle(survey: &Survey, config: &SceneConfig, false_reject_rate: f64) -> Oracle {
+    let mut u = Vec::with_capacity(survey.n_soundings());
+    for (ping, truth) in survey.pings.iter().zip(&survey.truth) {
+        for (beam, t) in ping.beams.iter().zip(truth) {
+            let sigma = noise_sigma(config, ping, beam, t.seafloor_z_m);
+            let residual = ping.world(beam)[2] - t.seafloor_z_m;
+            u.push((t.kind.is_seafloor(), residual.abs() / sigma));
+        }
+    }
+    cut_at(&u, false_reject_rate)
+}
+
+/// Pings and beams on each side of a sounding that `neighbour_oracle` predicts it from.
+const NEIGHBOUR_HALF: i64 = 2;
+/// Width of the bands of across-track distance over which `neighbour_oracle` measures the
+/// spread of its prediction, metres (the beams' footprints and spacing grow across track).
+const SPREAD_BAND_M: f64 = 5.0;
+
+/// A detector that knows the true seafloor under every sounding *but its own*, and the
+/// sounding's noise sigma: what judging a sounding against its neighbours can reach at best.
+/// It predicts each sounding's seafloor by the least-squares quadratic in x, y through the true
+/// seafloor under its neighbours (the soundings of the pings and beam numbers within
+/// [`NEIGHBOUR_HALF`] of its own, the outliers' included: their truth is the seafloor under
+/// them), a plane where fewer than 8 neighbours are, nothing where fewer than 4; it measures
+/// the prediction's error on the seafloor soundings (1.4826 times the median absolute error
+/// per band of [`SPREAD_BAND_M`] across track) and cuts, as `oracle` does, in sigmas of the
+/// noise and that error together. A sounding with no prediction stays. Every detector that
+/// predicts a sounding from its neighbours' soundings knows less than this one (the
+/// neighbours' noise and outliers on top, no truth for an object's ground), so its recall at
+/// the same false-reject rate is, in practice, the ceiling for such a method; the gap to
+/// `oracle` is the seafloor's own detail between neighbouring soundings.
+pub fn neighbour_oracle(survey: &Survey, config: &SceneConfig, false_reject_rate: f64) -> Oracle {
+    // Per sounding: seafloor?, residual to the prediction, noise sigma, band, truth's error.
+    let mut rows: Vec<(bool, f64, f64, usize, f64)> = Vec::with_capacity(survey.n_soundings());
+    let by_beam: Vec<std::collections::HashMap<u32, usize>> = survey
+        .pings
+        .iter()
+        .map(|p| {
+            p.beams
+                .iter()
+                .enumerate()
+                .map(|(k, b)| (b.beam, k))
+                .collect()
+        })
+        .collect();
+    let mut around = Vec::new();
+    for (m, (ping, truth)) in survey.pings.iter().zip(&survey.truth).enumerate() {
+        for (beam, t) in ping.beams.iter().zip(truth) {
+            let here = ping.world(beam);
+            around.clear();
+            for dm in -NEIGHBOUR_HALF..=NEIGHBOUR_HALF {
+                let Some(q) = m
+                    .checked_add_signed(dm as isize)
+                    .filter(|&q| q < survey.pings.len())
+                else {
+                    continue;
+                };
+                for db in -NEIGHBOUR_HALF..=NEIGHBOUR_HALF {
+                    let nb = i64::from(beam.beam) + db;
+                    let Ok(nb) = u32::try_from(nb) else { continue };
+                    if (dm, db) == (0, 0) {
+                        continue;
+                    }
+                    if let Some(&k) = by_beam[q].get(&nb) {
+                        let w = survey.pings[q].world(&survey.pings[q].beams[k]);
+                        around.push([
+                            w[0] - here[0],
+                            w[1] - here[1],
+                            survey.truth[q][k].seafloor_z_m,
+                        ]);
+                    }
+                }
+            }
+            let Some(predicted) = polynomial_at_origin(&around) else {
+                rows.push((t.kind.is_seafloor(), 0.0, 1.0, 0, 0.0));
+                continue;
+            };
+            let band = (f64::from(beam.across_m).abs() / SPREAD_BAND_M) as usize;
+            rows.push((
+                t.kind.is_seafloor(),
+                here[2] - predicted,
+                noise_sigma(config, ping, beam, t.seafloor_z_m),
+                band,
+                t.seafloor_z_m - predicted,
+            ));
+        }
+    }
+    let bands = rows.iter().map(|r| r.3 + 1).max().unwrap_or(0);
+    let mut errors = vec![Vec::new(); bands];
+    for r in rows.iter().filter(|r| r.0) {
+        errors[r.3].push(r.4.abs());
+    }
+    let spread: Vec<f64> = errors
+        .iter_mut()
+        .map(|e| {
+            if e.is_empty() {
+                return 0.0;
+            }
+            let mid = e.len() / 2;
+            1.4826 * *e.select_nth_unstable_by(mid, f64::total_cmp).1
+        })
+        .collect();
+    let u: Vec<(bool, f64)> = rows
+        .iter()
+        .map(|&(floor, r, sigma, band, _)| (floor, r.abs() / sigma.hypot(spread[band])))
+        .collect();
+    cut_at(&u, false_reject_rate)
+}
+
+/// The sounding's range-noise sigma at the seafloor under it (1 for a scene without noise, so
+/// that the cut is in metres).
+fn noise_sigma(config: &SceneConfig, ping: &Ping, beam: &Beam, floor: f64) -> f64 {
+    let below = ping.header.origin_z_m - floor;
+    let sigma = range_sigma_m(
+        config.faults.range_noise_m,
+        config.altitude_m,
+        beam.across_m.into(),
+        below,
+    );
+    if sigma > 0.0 { sigma } else { 1.0 }
+}
+
+/// The value at the origin of the least-squares quadratic through the points `[dx, dy, z]`
+/// (a plane with fewer than 8 of them; `None` with fewer than 4 or a singular fit).
+fn polynomial_at_origin(points: &[[f64; 3]]) -> Option<f64> {
+    let terms = if points.len() >= 8 { 6 } else { 3 };
+    if points.len() < 4 {
+        return None;
+    }
+    let basis = |x: f64, y: f64| [1.0, x, y, x * x, x * y, y * y];
+    // Normal equations, then Gauss-Jordan with partial pivoting (6 x 6 at most).
+    let mut a = [[0.0f64; 7]; 6];
+    for p in points {
+        let f = basis(p[0], p[1]);
+        for r in 0..terms {
+            for c in 0..terms {
+                a[r][c] += f[r] * f[c];
+            }
+            a[r][terms] += f[r] * p[2];
+        }
+    }
+    // The points' count: a pivot this much smaller than it is a degenerate fit.
+    let scale = a[0][0];
+    for c in 0..terms {
+        let pivot = (c..terms).max_by(|&r, &s| a[r][c].abs().total_cmp(&a[s][c].abs()))?;
+        a.swap(c, pivot);
+        let pivot_row = a[c];
+        if pivot_row[c].abs() < 1e-12 * scale {
+            return None;
+        }
+        for (r, row) in a.iter_mut().enumerate().take(terms) {
+            if r != c {
+                let f = row[c] / pivot_row[c];
+                for (x, p) in row.iter_mut().zip(&pivot_row).skip(c) {
+                    *x -= f * p;
+                }
+            }
+        }
+    }
+    Some(a[0][terms] / a[0][0])
+}
+
+/// Scores the cut on `u` (per sounding: seafloor?, its distance from the seafloor in sigmas)
+/// that rejects at most `false_reject_rate` of the seafloor soundings (`oracle`).
+fn cut_at(u: &[(bool, f64)], false_reject_rate: f64) -> Oracle {
     if !false_reject_rate.is_finite() {
         return Oracle {
             recall: f64::NAN,
             false_reject_rate: f64::NAN,
         };
     }
-    let noise_m = config.faults.range_noise_m;
-    let (mut floor, mut noise) = (Vec::new(), Vec::new());
-    for (ping, truth) in survey.pings.iter().zip(&survey.truth) {
-        let vehicle_z = ping.header.origin_z_m;
-        for (beam, t) in ping.beams.iter().zip(truth) {
-            let below = vehicle_z - t.seafloor_z_m;
-            let sigma = range_sigma_m(noise_m, config.altitude_m, beam.across_m.into(), below);
-            let sigma = if sigma > 0.0 { sigma } else { 1.0 };
-            let u = (ping.world(beam)[2] - t.seafloor_z_m).abs() / sigma;
-            if t.kind.is_seafloor() {
-                floor.push(u);
-            } else {
-                noise.push(u);
-            }
-        }
-    }
+    let of = |seafloor: bool| -> Vec<f64> {
+        u.iter().filter(|v| v.0 == seafloor).map(|v| v.1).collect()
+    };
+    let (mut floor, noise) = (of(true), of(false));
     if noise.is_empty() {
         return Oracle {
             recall: f64::NAN,
@@ -167,7 +321,7 @@ pub fn oracle(survey: &Survey, config: &SceneConfig, false_reject_rate: f64) -> 
 mod tests {
     use super::*;
     use crate::baselines::grid_z;
-    use client::sim::{Faults, SceneConfig, SoundingKind, simulate};
+    use client::sim::{Faults, SceneConfig, SoundingKind, Terrain, simulate};
     use service::grid::{GridParams, tensorize};
 
     /// A small smooth scene with 12 % of cells missing and noise above and below.
@@ -378,6 +532,71 @@ mod tests {
             ..cfg
         };
         assert!(oracle(&simulate(&clean), &clean, 0.01).recall.is_nan());
+    }
+
+    /// The quadratic through the neighbours is exact on a quadratic, and a plane with few of
+    /// them; too few give nothing.
+    #[test]
+    fn the_neighbours_polynomial_is_exact_on_its_own_kind() {
+        let quad = |x: f64, y: f64| 1.5 + 2.0 * x - y + 0.5 * x * x + x * y - 0.3 * y * y;
+        let ring: Vec<[f64; 3]> = (-2i32..=2)
+            .flat_map(|a| (-2i32..=2).map(move |b| (a, b)))
+            .filter(|&(a, b)| (a, b) != (0, 0))
+            .map(|(a, b)| {
+                let (x, y) = (0.3 * f64::from(a), 0.5 * f64::from(b));
+                [x, y, quad(x, y)]
+            })
+            .collect();
+        let got = polynomial_at_origin(&ring).expect("24 points");
+        assert!((got - 1.5).abs() < 1e-9, "{got}");
+        let plane: Vec<[f64; 3]> = [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0], [1.0, 1.0]]
+            .iter()
+            .map(|&[x, y]| [x, y, 4.0 - 2.0 * x + 3.0 * y])
+            .collect();
+        let got = polynomial_at_origin(&plane).expect("5 points");
+        assert!((got - 4.0).abs() < 1e-9, "{got}");
+        assert_eq!(polynomial_at_origin(&plane[..3]), None);
+        // All on one line: no plane through them.
+        let line: Vec<[f64; 3]> = (0..5).map(|k| [f64::from(k), 0.0, 1.0]).collect();
+        assert_eq!(polynomial_at_origin(&line), None);
+    }
+
+    /// Judging by the neighbours' truth costs next to nothing where the seafloor is smooth
+    /// between soundings and recall where it is rough at their spacing; either way the rate
+    /// is kept.
+    #[test]
+    fn the_neighbours_detector_pays_for_rough_terrain_only() {
+        let smooth = SceneConfig {
+            seed: 5,
+            pings: 60,
+            beams: 64,
+            nadir_gap_m: 0.0,
+            faults: Faults {
+                range_noise_m: 0.05,
+                noise_inside: 0.05,
+                ..Faults::none()
+            },
+            ..SceneConfig::default()
+        };
+        let rough = SceneConfig {
+            terrain: Terrain::Rough,
+            ..smooth.clone()
+        };
+        let mut gap = Vec::new();
+        for cfg in [&smooth, &rough] {
+            let survey = simulate(cfg);
+            let all = oracle(&survey, cfg, 0.01);
+            let near = neighbour_oracle(&survey, cfg, 0.01);
+            assert!(near.false_reject_rate <= 0.01, "{near:?}");
+            gap.push(all.recall - near.recall);
+        }
+        assert!(gap[0].abs() < 0.01, "smooth: {gap:?}");
+        assert!(gap[1] > 0.02, "rough: {gap:?}");
+        assert!(
+            neighbour_oracle(&simulate(&smooth), &smooth, f64::NAN)
+                .recall
+                .is_nan()
+        );
     }
 
     /// `range_sigma_m` is the simulator's noise: the seafloor soundings' errors over it have

@@ -33,7 +33,8 @@
 //! the caller takes them out of the surface (the hole fill fills under them) and flags their
 //! soundings. An object the sparse term rejected whole is not in the surface; `add_rejected`
 //! finds it on the surface with its soundings put back, if it stands on the seafloor, so that
-//! it is reported too, not only rejected.
+//! it is reported too, not only rejected; where the sparse term took only an object's middle,
+//! it joins the pieces of it that `find` found, and those soundings, into one candidate.
 //!
 //! Values are in metres (the cut and the disc have physical sizes). Pure: no IPC, threads,
 //! clocks or I/O. The opening is separable into columns: a disc's erosion is the minimum over
@@ -192,7 +193,9 @@ pub(crate) fn find(
 /// too, and stays rejected without a report. The soundings the fit rejected must also be at
 /// least half of the feature's cells and cover [`MIN_FEATURE_AREA_M2`] (a spike or two over a bump of the
 /// terrain is not an object). Their soundings are
-/// flagged as the feature's; the surface stays the fit's (nothing to fill under).
+/// flagged as the feature's; the surface stays the fit's (nothing to fill under). A region
+/// that holds cells `find` took instead joins its candidates and the rejected soundings in it
+/// (`join_rejected`).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn add_rejected(
     found: &mut Features,
@@ -223,7 +226,9 @@ pub(crate) fn add_rejected(
     let mut inside = vec![false; n];
     for region in &again.regions {
         let members = &region.members;
+        let is_own = |k: usize| mask[k] && above[k] && y_z[k] - again.ground[k] > region.level;
         if members.iter().any(|&k| found.cells[k]) {
+            join_rejected(found, region, &again, &raw, y_z, is_own, i, h);
             continue;
         }
         for &k in members {
@@ -250,7 +255,6 @@ pub(crate) fn add_rejected(
         }
         // What the fit rejected is at least half of it and covers the least area: a spike over a
         // bump of the terrain is not an object.
-        let is_own = |k: usize| mask[k] && above[k] && y_z[k] - again.ground[k] > region.level;
         let cells = members.iter().filter(|&&k| is_own(k)).count();
         if 2 * cells < members.len() || (cells as f64) * h[0] * h[1] < MIN_FEATURE_AREA_M2 {
             continue;
@@ -269,6 +273,79 @@ pub(crate) fn add_rejected(
             width_m: region.width,
             cells,
         });
+    }
+}
+
+/// How much higher than the feature candidates it joins a sounding the fit rejected may stand
+/// and still be theirs (`join_rejected`): an object's middle is about as high as its flanks,
+/// a school of fish over it is metres higher.
+const JOIN_HEIGHT: f64 = 1.5;
+
+/// Joins into one the feature candidates of `found` whose tops lie in `region` (a region of
+/// the surface with the rejected soundings put back, `add_rejected`) together with the
+/// soundings the fit rejected there (`is_own`) that stand no higher than [`JOIN_HEIGHT`] times
+/// the highest of them: the sparse term took an object's middle and left its flanks, which
+/// `find` found as pieces. The joined candidate takes the place of the first of them, its top
+/// the highest of their tops and the rejected soundings, its cells theirs and those soundings'.
+/// Nothing changes when no candidate's top is in the region or no such sounding is there.
+#[allow(clippy::too_many_arguments)]
+fn join_rejected(
+    found: &mut Features,
+    region: &Region,
+    again: &Regions,
+    raw: &[f64],
+    y_z: &[f64],
+    is_own: impl Fn(usize) -> bool,
+    i: usize,
+    h: [f64; 2],
+) {
+    let top = |c: &FeatureCandidate| c.ping * i + c.bin;
+    let members = &region.members;
+    let joined: Vec<usize> = (0..found.candidates.len())
+        .filter(|&j| members.contains(&top(&found.candidates[j])))
+        .collect();
+    let Some(highest) = joined
+        .iter()
+        .map(|&j| found.candidates[j].height_m)
+        .max_by(f64::total_cmp)
+    else {
+        return;
+    };
+    let own: Vec<usize> = members
+        .iter()
+        .copied()
+        .filter(|&k| is_own(k) && y_z[k] - again.ground[k] <= JOIN_HEIGHT * highest)
+        .collect();
+    if own.is_empty() {
+        return;
+    }
+    for &k in &own {
+        found.cells[k] = true;
+        found.ground[k] = again.ground[k];
+        found.surface[k] = raw[k];
+    }
+    let peak = joined
+        .iter()
+        .map(|&j| top(&found.candidates[j]))
+        .chain(own.iter().copied())
+        .max_by(|a, b| again.top[*a].total_cmp(&again.top[*b]))
+        .expect("a candidate joins");
+    found.ground[peak] = again.ground[peak];
+    let cells: Vec<usize> = members
+        .iter()
+        .copied()
+        .filter(|&k| found.cells[k])
+        .collect();
+    let joined_cells: usize = joined.iter().map(|&j| found.candidates[j].cells).sum();
+    found.candidates[joined[0]] = FeatureCandidate {
+        ping: peak / i,
+        bin: peak % i,
+        height_m: again.top[peak],
+        width_m: box_side(&cells, i, h),
+        cells: joined_cells + own.len(),
+    };
+    for &j in joined[1..].iter().rev() {
+        found.candidates.remove(j);
     }
 }
 
@@ -874,6 +951,53 @@ mod tests {
             assert_eq!(f.cells[k], on_object, "cell {k}");
             assert!(!f.under[k], "nothing to fill under a rejected object");
         }
+    }
+
+    #[test]
+    fn an_object_whose_middle_the_fit_rejected_is_one_feature() {
+        // The sparse term took a band across the middle of a 1.5 m object (its soundings are
+        // outliers above, the fit's surface there is the plane) and left its two flanks in the
+        // surface, which `find` takes as two pieces; a school 10 m over the plane stays out.
+        let plane = |x: f64, y: f64| -25.0 + 0.05 * x - 0.02 * y;
+        let mut g = Grid::new(150, 150, [0.3, 0.3], plane);
+        let centre = [20.0, 20.0];
+        let band = |x: f64| (x - centre[0]).abs() < 1.2;
+        let mut y_z = g.z.clone();
+        let mut above = vec![false; g.m * g.i];
+        for k in 0..g.m * g.i {
+            let (x, y) = (g.x[k], g.y[k]);
+            let h = object(x, y, centre, 3.5, 1.5);
+            let school = (x - 30.0).hypot(y - 34.0) < 2.5;
+            if school {
+                y_z[k] += 10.0;
+                above[k] = true;
+            } else if h > 0.0 {
+                y_z[k] += h;
+                if band(x) {
+                    above[k] = true;
+                } else {
+                    g.z[k] += h;
+                }
+            }
+        }
+        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        assert_eq!(f.candidates.len(), 2, "two flanks: {:?}", f.candidates);
+        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
+        let c = the_one_at(&f, centre[0], centre[1], [0.3, 0.3]);
+        assert!((c.height_m - 1.5).abs() < 0.2, "{c:?}");
+        let on_object = |k: usize| object(g.x[k], g.y[k], centre, 3.5, 1.5) > 0.0;
+        let flagged = (0..g.m * g.i).filter(|&k| f.cells[k]).count();
+        let object_cells = (0..g.m * g.i).filter(|&k| on_object(k)).count();
+        assert!(
+            (0..g.m * g.i).all(|k| !f.cells[k] || on_object(k)),
+            "only the object"
+        );
+        assert!(
+            flagged * 10 >= object_cells * 9,
+            "{flagged} of {object_cells}"
+        );
+        assert_eq!(c.cells, flagged, "{c:?}");
     }
 
     #[test]

@@ -87,6 +87,70 @@ pub struct FeatureReport {
     pub cells: usize,
 }
 
+/// Reports each feature candidate once over a run of overlapping blocks, taken in publish
+/// order (the service's tiles, `batch::features`).
+///
+/// A feature in the pings two blocks share is found by both fits, which may put its top on
+/// either side of the row where the first block's publishing stops and the second's starts:
+/// by the published rows alone it would be reported twice, or not at all. So a candidate is
+/// matched with its *twin* in the block before (the nearest candidate there whose top is within
+/// half the wider of the two of its own, unmatched so far): with a twin it is reported exactly
+/// when the twin was not; without one, when its top's ping is one its block publishes. Blocks
+/// that share no ping (the first one, one after a gap or a lost block) have no twins.
+#[derive(Debug, Clone, Default)]
+pub struct FeatureLedger {
+    /// The ping identifiers the last block spanned.
+    span: std::ops::Range<u64>,
+    /// Its candidates, and whether each was reported (by it or by its twin).
+    last: Vec<(FeatureReport, bool)>,
+}
+
+impl FeatureLedger {
+    /// The candidates of the next block to report: `features` its candidates (their `ping` a
+    /// row of the block), `span` the identifiers from its first ping to one past its last (in
+    /// the order of the stream: the blocks share pings where their spans overlap), `publish`
+    /// the rows it publishes.
+    pub fn admit(
+        &mut self,
+        features: &[FeatureReport],
+        span: std::ops::Range<u64>,
+        publish: &std::ops::Range<usize>,
+    ) -> Vec<FeatureReport> {
+        let shared = span.start < self.span.end && self.span.start < span.end;
+        if !shared {
+            self.last.clear();
+        }
+        let mut matched = vec![false; self.last.len()];
+        let mut now = Vec::with_capacity(features.len());
+        let mut out = Vec::new();
+        for f in features {
+            let apart = |g: &FeatureReport| (f.x - g.x).hypot(f.y - g.y);
+            let twin = self
+                .last
+                .iter()
+                .enumerate()
+                .filter(|&(k, (g, _))| !matched[k] && apart(g) <= 0.5 * f.width_m.max(g.width_m))
+                .min_by(|a, b| apart(&a.1.0).total_cmp(&apart(&b.1.0)))
+                .map(|(k, _)| k);
+            let (report, known) = match twin {
+                Some(k) => {
+                    matched[k] = true;
+                    let reported = self.last[k].1;
+                    (!reported, true)
+                }
+                None => (publish.contains(&f.ping), false),
+            };
+            if report {
+                out.push(*f);
+            }
+            now.push((*f, report || known));
+        }
+        self.span = span;
+        self.last = now;
+        out
+    }
+}
+
 /// A cleaned block: a grid of `n_pings x n_bins` cells and a verdict for every input sounding.
 #[derive(Debug, Clone)]
 pub struct CleanedBlock {
@@ -317,6 +381,67 @@ mod tests {
         let recall = tp as f64 / (tp + fnn).max(1) as f64;
         let false_reject = fp as f64 / (fp + clean).max(1) as f64;
         (rmse, recall, false_reject)
+    }
+
+    /// A candidate with its top at block row `ping`, world `x, y`, `width` metres wide.
+    fn candidate(ping: usize, x: f64, y: f64, width: f64) -> FeatureReport {
+        FeatureReport {
+            x,
+            y,
+            top_z: -20.0,
+            height_m: 1.0,
+            width_m: width,
+            ping,
+            cells: 40,
+        }
+    }
+
+    /// Two blocks of 24 pings sharing 8 (identifiers 16-23), the first publishing up to 20, the
+    /// second from there: each feature is reported once, wherever the two fits put its top.
+    #[test]
+    fn a_feature_two_blocks_share_is_reported_once() {
+        let (first, second) = (0..24u64, 16..40u64);
+        let (publish_first, publish_second) = (0..20usize, 4..24usize);
+        let rows = |f: &[FeatureReport]| f.iter().map(|f| (f.ping, f.x)).collect::<Vec<_>>();
+        // Top on each one's published side (19, and 21 = row 5 of the second): once.
+        let mut ledger = FeatureLedger::default();
+        let a = ledger.admit(
+            &[candidate(19, 10.0, 5.0, 3.0)],
+            first.clone(),
+            &publish_first,
+        );
+        let b = ledger.admit(
+            &[candidate(5, 10.3, 5.0, 3.0)],
+            second.clone(),
+            &publish_second,
+        );
+        assert_eq!((rows(&a), rows(&b)), (vec![(19, 10.0)], vec![]));
+        // On each one's unpublished side (21, and 19 = row 3 of the second): once, not never.
+        let mut ledger = FeatureLedger::default();
+        let a = ledger.admit(
+            &[candidate(21, 10.0, 5.0, 3.0)],
+            first.clone(),
+            &publish_first,
+        );
+        let b = ledger.admit(
+            &[candidate(3, 10.3, 5.0, 3.0)],
+            second.clone(),
+            &publish_second,
+        );
+        assert_eq!((rows(&a), rows(&b)), (vec![], vec![(3, 10.3)]));
+        // Two rocks 4 m apart, 2 m wide, one on each side: no twins, both reported; and a
+        // candidate only the first block saw beyond what it publishes is not.
+        let mut ledger = FeatureLedger::default();
+        let a = ledger.admit(
+            &[candidate(19, 10.0, 5.0, 2.0), candidate(22, 30.0, 5.0, 2.0)],
+            first.clone(),
+            &publish_first,
+        );
+        let b = ledger.admit(&[candidate(5, 14.0, 5.0, 2.0)], second, &publish_second);
+        assert_eq!((rows(&a), rows(&b)), (vec![(19, 10.0)], vec![(5, 14.0)]));
+        // A later block over the same place that shares no ping with it has no twin there.
+        let c = ledger.admit(&[candidate(5, 14.0, 5.0, 2.0)], 100..124, &publish_second);
+        assert_eq!(rows(&c), vec![(5, 14.0)]);
     }
 
     #[test]

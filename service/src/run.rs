@@ -11,7 +11,7 @@
 //! deadline, when a driver dies, when the session changes, and on SIGTERM / SIGINT, after which
 //! the blocks in flight are finished, the final status (state 2) is published and `run` returns.
 
-use crate::block::{self, BlockParams, CleanedBlock};
+use crate::block::{self, BlockParams, CleanedBlock, FeatureLedger};
 use crate::clean::StopReason;
 use crate::grid::Binning;
 use crate::ipc::{ServiceIpc, WorkerWaker};
@@ -272,6 +272,8 @@ struct Pipeline<'a> {
     results: Receiver<Done>,
     reorder: BTreeMap<u64, Outcome>,
     next_block: u64,
+    /// Which feature candidates were reported (each once over the overlapping blocks).
+    features: FeatureLedger,
     next_tile_seq: u64,
     silent: bool,
     degraded_since_tick: u64,
@@ -421,11 +423,17 @@ impl Pipeline<'_> {
                 compute_us = done.compute_us,
                 "tile published"
             );
-            // Each feature candidate once, from the block whose pings hold its top.
-            for f in &done.cleaned.features {
-                if let Some(ping) = done.block.pings.get(f.ping)
-                    && done.block.publish.contains(&f.ping)
-                {
+            // Each feature candidate once (`FeatureLedger`).
+            let pings = &done.block.pings;
+            let span = match (pings.first(), pings.last()) {
+                (Some(a), Some(b)) => a.header.seq..b.header.seq.saturating_add(1),
+                _ => 0..0,
+            };
+            let report = self
+                .features
+                .admit(&done.cleaned.features, span, &done.block.publish);
+            for f in &report {
+                if let Some(ping) = pings.get(f.ping) {
                     tracing::info!(
                         ping_seq = ping.header.seq,
                         x = f.x,
@@ -587,6 +595,7 @@ pub fn serve(config: &ServiceConfig) -> anyhow::Result<()> {
         jobs: Some(job_tx),
         results: done_rx,
         reorder: BTreeMap::new(),
+        features: FeatureLedger::default(),
         next_block: 0,
         next_tile_seq: 0,
         silent: true,

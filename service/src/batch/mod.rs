@@ -9,7 +9,7 @@ pub mod command;
 pub mod csv;
 pub mod las;
 
-use crate::block::{BlockParams, CleanedBlock, FeatureReport, clean_block};
+use crate::block::{BlockParams, CleanedBlock, FeatureLedger, FeatureReport, clean_block};
 use crate::swath::{Assembler, SwathParams};
 use shared::ping::{Ping, beam as make_beam, header};
 use shared::verdict::{CellClass, Flag};
@@ -221,21 +221,20 @@ pub fn clean_pings(
     out
 }
 
-/// Every block's feature candidates, from the block that publishes the ping of its top (as the
-/// service logs them), with the input's ping identifier, in block order. A feature in the
-/// pings two blocks share can be placed on either side of the boundary by the two fits, so it
-/// can be listed twice or not at all; its `cells` are all of its block's, published or not.
+/// Every block's feature candidates, each once (`block::FeatureLedger`, as the service logs
+/// them), with the input's ping identifier of its top, in block order. Its `cells` are all of
+/// its block's, published or not.
 pub fn features(blocks: &[PublishedBlock], ping_ids: &[u64]) -> Vec<(u64, FeatureReport)> {
-    blocks
-        .iter()
-        .flat_map(|b| {
-            b.cleaned
-                .features
-                .iter()
-                .filter(|f| b.publish.contains(&f.ping))
-                .map(|f| (ping_ids[b.first_ping + f.ping], *f))
-        })
-        .collect()
+    let mut ledger = FeatureLedger::default();
+    let mut out = Vec::new();
+    for b in blocks {
+        let start = b.first_ping as u64;
+        let span = start..start + b.cleaned.n_pings as u64;
+        for f in ledger.admit(&b.cleaned.features, span, &b.publish) {
+            out.push((ping_ids[b.first_ping + f.ping], f));
+        }
+    }
+    out
 }
 
 /// Counts per flag and per class over the published part of every block.

@@ -14,7 +14,7 @@
 //! narrower than the disc above its surroundings. The top-hat is cut at a ladder of levels
 //! from half [`MIN_FEATURE_HEIGHT_M`] up; a feature candidate is a 4-connected region of the
 //! top-hat above a level, which no lower level took, whose top is off the grid's border and
-//! which does not reach the swath's edge (the first or last bin), whose bounding box is at most
+//! which does not reach the swath's edge (each row's first or last observed bin), whose bounding box is at most
 //! `2 FEATURE_RADIUS_M` on its longer side between cell centres (a long, narrow ridge is
 //! terrain), and whose top passes its *cut*: [`TERRAIN_MULTIPLE`] times the larger of the
 //! terrain's relief over the block (the top-hat that 90 % of the block's observed cells a disc
@@ -416,10 +416,23 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
     let at = ((observed.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
     let block_relief = *observed.select_nth_unstable_by(at, f64::total_cmp).1;
     let grid = (m, i, h);
-    // The first or last bin: the swath's edge.
+    // The swath's edge in each row: its first and last observed bin (the grid's first and last
+    // with binning by beam; further in where a swath binned across track is narrower than the
+    // block's widest); a row with none takes the nearest earlier one's, or the first later.
+    let mut edges: Vec<Option<(usize, usize)>> = mask
+        .chunks_exact(i)
+        .map(|row| Some((row.iter().position(|&v| v)?, row.iter().rposition(|&v| v)?)))
+        .collect();
+    let mut carry = edges.iter().flatten().next().copied();
+    for e in &mut edges {
+        match e {
+            Some(v) => carry = Some(*v),
+            None => *e = carry,
+        }
+    }
     let at_edge = |k: usize| {
-        let c = k % i;
-        c == 0 || c + 1 == i
+        let (r, c) = (k / i, k % i);
+        edges[r].is_none_or(|(first, last)| c <= first || c >= last)
     };
     let mut level = 0.5 * MIN_FEATURE_HEIGHT_M;
     let mut active: Vec<usize> = (0..n).filter(|&k| top[k] > level).collect();
@@ -456,7 +469,7 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
             if pr.min(m - 1 - pr) <= 1 || pc.min(i - 1 - pc) <= 1 {
                 continue;
             }
-            // Nor can a region cut by the swath's edge (the first or last bin), beyond which
+            // Nor can a region cut by the swath's edge (a row's first or last observed bin), beyond which
             // there are no soundings at all: an outcrop mostly beyond it shows as a compact
             // bump. A block's first and last pings are inside the survey (the blocks overlap).
             if members.iter().any(|&k| at_edge(k)) {
@@ -1098,6 +1111,22 @@ mod tests {
             let g = Grid::new(150, 150, [0.3, 0.3], |x, y| {
                 -30.0 + object(x, y, [centre, 20.0], 2.5, 1.5)
             });
+            assert_eq!(g.find().candidates.len(), found, "object at {centre} m");
+        }
+    }
+
+    #[test]
+    fn the_swaths_edge_is_where_its_soundings_end() {
+        // Binned across track, a narrower swath leaves its outer bins empty: the edge is each
+        // row's last observed bin (here 128-131), not the grid's. An object the edge cuts is
+        // not a feature there, whatever the surface beyond it holds; inside, it is.
+        for (centre, found) in [(39.0, 0), (30.0, 1)] {
+            let mut g = Grid::new(150, 150, [0.3, 0.3], |x, y| {
+                -30.0 + object(x, y, [centre, 20.0], 2.5, 1.5)
+            });
+            for k in 0..g.m * g.i {
+                g.mask[k] = k % g.i <= 128 + (k / g.i / 10) % 4;
+            }
             assert_eq!(g.find().candidates.len(), found, "object at {centre} m");
         }
     }

@@ -18,7 +18,8 @@
 //! `2 FEATURE_RADIUS_M` on its longer side between cell centres (a long, narrow ridge is
 //! terrain), and whose top passes its *cut*: [`TERRAIN_MULTIPLE`] times the larger of the
 //! terrain's relief over the block (the top-hat that 90 % of the block's observed cells a disc
-//! or more from its border stay under) and around it (the same quantile within two discs of
+//! or more from its border stay under; over the region within [`REGION_DISCS`] discs of it
+//! where that is calmer) and around it (the same quantile within two discs of
 //! its top, its own cells left out), and at least [`MIN_FEATURE_HEIGHT_M`]; so a bump among
 //! outcrops or ripples, or one crest of a field of sand waves, is terrain where the same bump
 //! on a calm plain is a feature. The feature is then its part above half its cut (or above the level, if
@@ -92,6 +93,30 @@ pub const STANDING_RIM: f64 = 0.6;
 
 /// The quantile of the top-hat that measures the terrain's own relief at the disc's scale.
 const TERRAIN_QUANTILE: f64 = 0.9;
+
+/// The radius, in discs, of the region around a candidate whose relief stands in for the
+/// block's where it is calmer: an object on a calm part of a block whose outcrops are
+/// elsewhere is cut against its own part of the block
+/// (`an_object_on_the_calm_part_of_a_rough_block_is_found`). The region is centred on the tile
+/// of a disc's radius that holds the candidate's top (one measure per tile), and taken only
+/// for a top a disc or more from the grid's border (near it the region is mostly beyond the
+/// grid; the property tests' planted surface seed 2 had a smooth bump at row 4 taken for a
+/// feature). Chosen in the quick evaluation (scratch probes at `a946dd4`): with the region's
+/// relief in place of the block's (6 discs, 30 m) rough terrain with all faults lost objects
+/// next to outcrops (recall 0.805 to 0.793); as the smaller of the two it gained them (0.828,
+/// z RMSE 0.2004 to 0.1944 m) and changed no other scene. A field of sand waves is as rough over
+/// the region as over the block, so each crest stays terrain (`a_field_of_sand_waves_is_terrain`).
+const REGION_DISCS: f64 = 6.0;
+
+/// The least number of observed cells a region's relief is measured over; fewer, and the
+/// block's stands.
+const MIN_REGION_CELLS: usize = 16;
+
+/// The least radius of the disc in cells, in each direction: on a coarser grid a compact object
+/// is a cell or two, which the opening cannot tell from noise, and nothing is found (a survey
+/// at 2.7 m cells, the property tests' planted surface seed 250 scaled by 2.74, took a smooth
+/// mound of the planted surface for a feature).
+const MIN_DISC_CELLS: f64 = 3.0;
 
 /// One feature candidate.
 #[derive(Debug, Clone, PartialEq)]
@@ -386,6 +411,9 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
         return None;
     }
     let half = [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]];
+    if half.iter().any(|&r| r < MIN_DISC_CELLS) {
+        return None;
+    }
     let ground = opening(z, m, i, half);
     let top: Vec<f64> = z.iter().zip(&ground).map(|(z, g)| z - g).collect();
     let mut regions = Vec::new();
@@ -399,6 +427,10 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
     let mut around = Vec::new();
     let mut stack = Vec::new();
     let mut members = Vec::new();
+    // The relief of the region around a peak (`REGION_DISCS`), once per tile of a disc's
+    // radius on a side: the region is centred on the tile that holds the peak.
+    let mut region_relief = std::collections::HashMap::new();
+    let tile_side = half.map(|r| r.ceil() as usize);
     // The terrain's relief over the block: over the observed cells at least a disc from the
     // border (all observed cells if there are none).
     let inner = |k: usize| {
@@ -510,7 +542,39 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
                 let at = ((around.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
                 *around.select_nth_unstable_by(at, f64::total_cmp).1
             };
-            let cut = (TERRAIN_MULTIPLE * local.max(block_relief)).max(MIN_FEATURE_HEIGHT_M);
+            // With the block's relief, or the region's (within `REGION_DISCS` discs of it)
+            // where that is calmer.
+            // Only a candidate a disc or more from the border, where the opening is sound: near
+            // it the region is mostly beyond the grid.
+            let tile = (pr / tile_side[0], pc / tile_side[1]);
+            let regional = if !inner(peak) {
+                block_relief
+            } else {
+                *region_relief.entry(tile).or_insert_with(|| {
+                    let (dr, dc) = (
+                        ((REGION_DISCS * half[0]) as usize).min(m),
+                        ((REGION_DISCS * half[1]) as usize).min(i),
+                    );
+                    let (cr, cc) = (
+                        (tile.0 * tile_side[0] + tile_side[0] / 2).min(m - 1),
+                        (tile.1 * tile_side[1] + tile_side[1] / 2).min(i - 1),
+                    );
+                    let mut cells: Vec<f64> = (cr.saturating_sub(dr)..(cr + dr + 1).min(m))
+                        .flat_map(|r| r * i + cc.saturating_sub(dc)..r * i + (cc + dc + 1).min(i))
+                        .filter(|&k| mask[k] && inner(k))
+                        .map(|k| top[k])
+                        .collect();
+                    if cells.len() < MIN_REGION_CELLS {
+                        return block_relief;
+                    }
+                    let at = ((cells.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
+                    cells
+                        .select_nth_unstable_by(at, f64::total_cmp)
+                        .1
+                        .min(block_relief)
+                })
+            };
+            let cut = (TERRAIN_MULTIPLE * local.max(regional)).max(MIN_FEATURE_HEIGHT_M);
             if top[peak] <= cut {
                 continue;
             }
@@ -1065,6 +1129,36 @@ mod tests {
         });
         let f = g.find();
         the_one_at(&f, 70.0, 70.0, [0.3, 0.3]);
+    }
+
+    #[test]
+    fn an_object_on_the_calm_part_of_a_rough_block_is_found() {
+        // Mounds up to 1 m (an egg-crate of 4 m wavelength) over the first 45 m across, a calm
+        // plain beyond: the block's relief puts the cut above a 1.5 m object on the plain, the
+        // relief of the region around it (30 m) does not; a mound stays terrain.
+        let g = Grid::new(150, 300, [0.3, 0.3], |x, y| {
+            let mounds = if x < 45.0 {
+                ((x * 1.5).sin() * (y * 1.5).sin()).abs()
+            } else {
+                0.0
+            };
+            -30.0 + mounds + object(x, y, [80.0, 22.0], 2.0, 1.5)
+        });
+        let f = g.find();
+        the_one_at(&f, 80.0, 22.0, [0.3, 0.3]);
+        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
+    }
+
+    #[test]
+    fn a_grid_coarser_than_a_third_of_the_disc_finds_nothing() {
+        // A 2 m object of 4 m radius: found at 0.5 m cells, not at 2 m (the disc 2.5 cells).
+        for (h, found) in [(0.5, 1), (2.0, 0)] {
+            let n = (80.0 / h) as usize;
+            let g = Grid::new(n, n, [h, h], |x, y| {
+                -30.0 + object(x, y, [40.0, 40.0], 4.0, 2.0)
+            });
+            assert_eq!(g.find().candidates.len(), found, "cells of {h} m");
+        }
     }
 
     #[test]

@@ -91,60 +91,65 @@ pub struct FeatureReport {
 /// order (the service's tiles, `batch::features`).
 ///
 /// A feature in the pings two blocks share is found by both fits, which may put its top on
-/// either side of the row where the first block's publishing stops and the second's starts:
-/// by the published rows alone it would be reported twice, or not at all. So a candidate is
-/// matched with its *twin* in the block before (the nearest candidate there whose top is within
-/// half the wider of the two of its own, unmatched so far): with a twin it is reported exactly
-/// when the twin was not; without one, when its top's ping is one its block publishes. Blocks
-/// that share no ping (the first one, one after a gap or a lost block) have no twins.
+/// either side of the row where the first block's publishing stops and the second's starts,
+/// or split it differently: by the published rows alone it would be reported twice, or not at
+/// all. So each candidate is matched with its *twins* in the block before (its candidates
+/// whose top is within the wider of the two's width of its own): with a twin it is reported
+/// exactly when no twin was; without one, unless its top is in the rows after those its block
+/// publishes (the next block, which publishes them, has the last word there). Blocks that
+/// share no ping (the first, one after a gap, a lost block or a new driver session) have no
+/// twins. A candidate only the block before found, in its own last rows, is not reported: the
+/// block that publishes them did not find it.
 #[derive(Debug, Clone, Default)]
 pub struct FeatureLedger {
+    /// The driver session of the last block.
+    session: u64,
     /// The ping identifiers the last block spanned.
     span: std::ops::Range<u64>,
-    /// Its candidates, and whether each was reported (by it or by its twin).
+    /// Its candidates, and whether each was reported (by it or by a twin).
     last: Vec<(FeatureReport, bool)>,
 }
 
 impl FeatureLedger {
     /// The candidates of the next block to report: `features` its candidates (their `ping` a
-    /// row of the block), `span` the identifiers from its first ping to one past its last (in
-    /// the order of the stream: the blocks share pings where their spans overlap), `publish`
-    /// the rows it publishes.
+    /// row of the block), `session` and `span` its driver session and the identifiers from its
+    /// first ping to one past its last (in the order of the stream: two blocks of a session
+    /// share pings where their spans overlap), `publish` the rows it publishes.
     pub fn admit(
         &mut self,
         features: &[FeatureReport],
+        session: u64,
         span: std::ops::Range<u64>,
         publish: &std::ops::Range<usize>,
     ) -> Vec<FeatureReport> {
-        let shared = span.start < self.span.end && self.span.start < span.end;
+        let shared =
+            session == self.session && span.start < self.span.end && self.span.start < span.end;
         if !shared {
             self.last.clear();
         }
-        let mut matched = vec![false; self.last.len()];
         let mut now = Vec::with_capacity(features.len());
         let mut out = Vec::new();
         for f in features {
-            let apart = |g: &FeatureReport| (f.x - g.x).hypot(f.y - g.y);
-            let twin = self
+            let twins = self
                 .last
                 .iter()
-                .enumerate()
-                .filter(|&(k, (g, _))| !matched[k] && apart(g) <= 0.5 * f.width_m.max(g.width_m))
-                .min_by(|a, b| apart(&a.1.0).total_cmp(&apart(&b.1.0)))
-                .map(|(k, _)| k);
-            let (report, known) = match twin {
-                Some(k) => {
-                    matched[k] = true;
-                    let reported = self.last[k].1;
-                    (!reported, true)
-                }
-                None => (publish.contains(&f.ping), false),
+                .filter(|(g, _)| (f.x - g.x).hypot(f.y - g.y) <= f.width_m.max(g.width_m));
+            let (mut twinned, mut reported) = (false, false);
+            for (_, was) in twins {
+                twinned = true;
+                reported |= *was;
+            }
+            let report = if twinned {
+                !reported
+            } else {
+                f.ping < publish.end
             };
             if report {
                 out.push(*f);
             }
-            now.push((*f, report || known));
+            now.push((*f, report || twinned));
         }
+        self.session = session;
         self.span = span;
         self.last = now;
         out
@@ -397,51 +402,81 @@ mod tests {
     }
 
     /// Two blocks of 24 pings sharing 8 (identifiers 16-23), the first publishing up to 20, the
-    /// second from there: each feature is reported once, wherever the two fits put its top.
+    /// second from there: each feature is reported once, wherever the two fits put its top and
+    /// however they split it.
     #[test]
     fn a_feature_two_blocks_share_is_reported_once() {
         let (first, second) = (0..24u64, 16..40u64);
         let (publish_first, publish_second) = (0..20usize, 4..24usize);
         let rows = |f: &[FeatureReport]| f.iter().map(|f| (f.ping, f.x)).collect::<Vec<_>>();
-        // Top on each one's published side (19, and 21 = row 5 of the second): once.
-        let mut ledger = FeatureLedger::default();
-        let a = ledger.admit(
-            &[candidate(19, 10.0, 5.0, 3.0)],
-            first.clone(),
-            &publish_first,
+        let pair = |a: &[FeatureReport], b: &[FeatureReport]| {
+            let mut ledger = FeatureLedger::default();
+            let a = ledger.admit(a, 7, first.clone(), &publish_first);
+            let b = ledger.admit(b, 7, second.clone(), &publish_second);
+            (rows(&a), rows(&b))
+        };
+        // Top on each one's published side (19, and 21 = row 5 of the second), 1.8 m apart on
+        // a 2 m object: once.
+        let got = pair(
+            &[candidate(19, 10.0, 5.0, 2.0)],
+            &[candidate(5, 11.8, 5.0, 2.0)],
         );
-        let b = ledger.admit(
-            &[candidate(5, 10.3, 5.0, 3.0)],
-            second.clone(),
-            &publish_second,
-        );
-        assert_eq!((rows(&a), rows(&b)), (vec![(19, 10.0)], vec![]));
+        assert_eq!(got, (vec![(19, 10.0)], vec![]));
         // On each one's unpublished side (21, and 19 = row 3 of the second): once, not never.
+        let got = pair(
+            &[candidate(21, 10.0, 5.0, 3.0)],
+            &[candidate(3, 10.3, 5.0, 3.0)],
+        );
+        assert_eq!(got, (vec![], vec![(3, 10.3)]));
+        // Whole in the first, split in two by the second: once.
+        let got = pair(
+            &[candidate(19, 10.0, 5.0, 3.0)],
+            &[candidate(5, 9.0, 5.0, 1.5), candidate(5, 11.0, 5.0, 1.5)],
+        );
+        assert_eq!(got, (vec![(19, 10.0)], vec![]));
+        // Split by the first across its last published row, whole in the second: once.
+        let got = pair(
+            &[candidate(19, 9.0, 5.0, 1.5), candidate(21, 11.0, 5.0, 1.5)],
+            &[candidate(4, 10.0, 5.0, 3.0)],
+        );
+        assert_eq!(got, (vec![(19, 9.0)], vec![]));
+        // Found by the second alone, in rows the first published: reported by the second. Found
+        // by the first alone beyond what it publishes: not (the second publishes those rows).
+        let got = pair(
+            &[candidate(22, 30.0, 5.0, 2.0)],
+            &[candidate(2, 14.0, 5.0, 2.0)],
+        );
+        assert_eq!(got, (vec![], vec![(2, 14.0)]));
+        // Two rocks 4 m apart, 2 m wide, one on each side: no twins, both reported.
+        let got = pair(
+            &[candidate(19, 10.0, 5.0, 2.0)],
+            &[candidate(5, 14.0, 5.0, 2.0)],
+        );
+        assert_eq!(got, (vec![(19, 10.0)], vec![(5, 14.0)]));
+        // No twins across blocks that share no ping, nor across driver sessions.
         let mut ledger = FeatureLedger::default();
         let a = ledger.admit(
-            &[candidate(21, 10.0, 5.0, 3.0)],
+            &[candidate(19, 14.0, 5.0, 2.0)],
+            7,
             first.clone(),
             &publish_first,
         );
-        let b = ledger.admit(
-            &[candidate(3, 10.3, 5.0, 3.0)],
-            second.clone(),
+        let c = ledger.admit(
+            &[candidate(5, 14.0, 5.0, 2.0)],
+            7,
+            100..124,
             &publish_second,
         );
-        assert_eq!((rows(&a), rows(&b)), (vec![], vec![(3, 10.3)]));
-        // Two rocks 4 m apart, 2 m wide, one on each side: no twins, both reported; and a
-        // candidate only the first block saw beyond what it publishes is not.
-        let mut ledger = FeatureLedger::default();
-        let a = ledger.admit(
-            &[candidate(19, 10.0, 5.0, 2.0), candidate(22, 30.0, 5.0, 2.0)],
-            first.clone(),
-            &publish_first,
+        let d = ledger.admit(
+            &[candidate(6, 14.0, 5.0, 2.0)],
+            8,
+            110..134,
+            &publish_second,
         );
-        let b = ledger.admit(&[candidate(5, 14.0, 5.0, 2.0)], second, &publish_second);
-        assert_eq!((rows(&a), rows(&b)), (vec![(19, 10.0)], vec![(5, 14.0)]));
-        // A later block over the same place that shares no ping with it has no twin there.
-        let c = ledger.admit(&[candidate(5, 14.0, 5.0, 2.0)], 100..124, &publish_second);
-        assert_eq!(rows(&c), vec![(5, 14.0)]);
+        assert_eq!(
+            (rows(&a), rows(&c), rows(&d)),
+            (vec![(19, 14.0)], vec![(5, 14.0)], vec![(6, 14.0)])
+        );
     }
 
     #[test]

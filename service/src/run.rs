@@ -429,9 +429,12 @@ impl Pipeline<'_> {
                 (Some(a), Some(b)) => a.header.seq..b.header.seq.saturating_add(1),
                 _ => 0..0,
             };
-            let report = self
-                .features
-                .admit(&done.cleaned.features, span, &done.block.publish);
+            let report = self.features.admit(
+                &done.cleaned.features,
+                done.block.session_id,
+                span,
+                &done.block.publish,
+            );
             for f in &report {
                 if let Some(ping) = pings.get(f.ping) {
                     tracing::info!(

@@ -230,7 +230,7 @@ pub fn features(blocks: &[PublishedBlock], ping_ids: &[u64]) -> Vec<(u64, Featur
     for b in blocks {
         let start = b.first_ping as u64;
         let span = start..start + b.cleaned.n_pings as u64;
-        for f in ledger.admit(&b.cleaned.features, span, &b.publish) {
+        for f in ledger.admit(&b.cleaned.features, 0, span, &b.publish) {
             out.push((ping_ids[b.first_ping + f.ping], f));
         }
     }

@@ -141,17 +141,19 @@ const NEIGHBOUR_HALF: i64 = 2;
 const SPREAD_BAND_M: f64 = 5.0;
 
 /// A detector that knows the true seafloor under every sounding *but its own*, and the
-/// sounding's noise sigma: what judging a sounding against its neighbours can reach at best.
-/// It predicts each sounding's seafloor by the least-squares quadratic in x, y through the true
-/// seafloor under its neighbours (the soundings of the pings and beam numbers within
+/// sounding's noise sigma: a reference for what judging a sounding against its neighbours
+/// reaches. It predicts each sounding's seafloor by the least-squares quadratic in x, y through
+/// the true seafloor under its neighbours (the soundings of the pings and beam numbers within
 /// [`NEIGHBOUR_HALF`] of its own, the outliers' included: their truth is the seafloor under
-/// them), a plane where fewer than 8 neighbours are, nothing where fewer than 4; it measures
-/// the prediction's error on the seafloor soundings (1.4826 times the median absolute error
-/// per band of [`SPREAD_BAND_M`] across track) and cuts, as `oracle` does, in sigmas of the
-/// noise and that error together. A sounding with no prediction stays. Every detector that
-/// predicts a sounding from its neighbours' soundings knows less than this one (the
-/// neighbours' noise and outliers on top, no truth for an object's ground), so its recall at
-/// the same false-reject rate is, in practice, the ceiling for such a method; the gap to
+/// them), or a plane where fewer than 8 neighbours are or the quadratic is degenerate, nothing
+/// where fewer than 4; it measures the prediction's error on the seafloor soundings (1.4826
+/// times the median absolute error per band of [`SPREAD_BAND_M`] across track) and cuts, as
+/// `oracle` does, in sigmas of the noise (at the predicted seafloor) and that error together.
+/// A sounding with no prediction stays. A method that judges a sounding by its neighbours'
+/// soundings knows less than this one about the seafloor between them (their noise and
+/// outliers on top, nothing of the ground under an object), though it may predict better than
+/// a quadratic through 24 neighbours does (a model of the terrain's spectrum, more neighbours)
+/// or use more than the elevation: so this recall is a reference, not a bound. Its gap to
 /// `oracle` is the seafloor's own detail between neighbouring soundings.
 pub fn neighbour_oracle(survey: &Survey, config: &SceneConfig, false_reject_rate: f64) -> Oracle {
     // Per sounding: seafloor?, residual to the prediction, noise sigma, band, truth's error.
@@ -196,22 +198,27 @@ pub fn neighbour_oracle(survey: &Survey, config: &SceneConfig, false_reject_rate
                 }
             }
             let Some(predicted) = polynomial_at_origin(&around) else {
-                rows.push((t.kind.is_seafloor(), 0.0, 1.0, 0, 0.0));
+                rows.push((t.kind.is_seafloor(), 0.0, 1.0, NO_BAND, 0.0));
                 continue;
             };
             let band = (f64::from(beam.across_m).abs() / SPREAD_BAND_M) as usize;
             rows.push((
                 t.kind.is_seafloor(),
                 here[2] - predicted,
-                noise_sigma(config, ping, beam, t.seafloor_z_m),
+                noise_sigma(config, ping, beam, predicted),
                 band,
                 t.seafloor_z_m - predicted,
             ));
         }
     }
-    let bands = rows.iter().map(|r| r.3 + 1).max().unwrap_or(0);
+    let bands = rows
+        .iter()
+        .filter(|r| r.3 != NO_BAND)
+        .map(|r| r.3 + 1)
+        .max()
+        .unwrap_or(0);
     let mut errors = vec![Vec::new(); bands];
-    for r in rows.iter().filter(|r| r.0) {
+    for r in rows.iter().filter(|r| r.0 && r.3 != NO_BAND) {
         errors[r.3].push(r.4.abs());
     }
     let spread: Vec<f64> = errors
@@ -226,7 +233,10 @@ pub fn neighbour_oracle(survey: &Survey, config: &SceneConfig, false_reject_rate
         .collect();
     let u: Vec<(bool, f64)> = rows
         .iter()
-        .map(|&(floor, r, sigma, band, _)| (floor, r.abs() / sigma.hypot(spread[band])))
+        .map(|&(floor, r, sigma, band, _)| {
+            let spread = spread.get(band).copied().unwrap_or(0.0);
+            (floor, r.abs() / sigma.hypot(spread))
+        })
         .collect();
     cut_at(&u, false_reject_rate)
 }
@@ -244,13 +254,21 @@ fn noise_sigma(config: &SceneConfig, ping: &Ping, beam: &Beam, floor: f64) -> f6
     if sigma > 0.0 { sigma } else { 1.0 }
 }
 
-/// The value at the origin of the least-squares quadratic through the points `[dx, dy, z]`
-/// (a plane with fewer than 8 of them; `None` with fewer than 4 or a singular fit).
+/// The band of a sounding `neighbour_oracle` has no prediction for.
+const NO_BAND: usize = usize::MAX;
+
+/// The value at the origin of the least-squares quadratic through the points `[dx, dy, z]`, or
+/// of the plane with fewer than 8 of them or a degenerate quadratic; `None` with fewer than 4
+/// or a degenerate plane.
 fn polynomial_at_origin(points: &[[f64; 3]]) -> Option<f64> {
-    let terms = if points.len() >= 8 { 6 } else { 3 };
-    if points.len() < 4 {
-        return None;
-    }
+    let quadratic = (points.len() >= 8).then(|| least_squares_at_origin(points, 6));
+    let plane = || (points.len() >= 4).then(|| least_squares_at_origin(points, 3));
+    quadratic.flatten().or_else(|| plane().flatten())
+}
+
+/// The value at the origin of the least-squares fit of the first `terms` of 1, x, y, x², xy,
+/// y² through the points `[dx, dy, z]`; `None` if the fit is degenerate.
+fn least_squares_at_origin(points: &[[f64; 3]], terms: usize) -> Option<f64> {
     let basis = |x: f64, y: f64| [1.0, x, y, x * x, x * y, y * y];
     // Normal equations, then Gauss-Jordan with partial pivoting (6 x 6 at most).
     let mut a = [[0.0f64; 7]; 6];
@@ -556,6 +574,16 @@ mod tests {
         let got = polynomial_at_origin(&plane).expect("5 points");
         assert!((got - 4.0).abs() < 1e-9, "{got}");
         assert_eq!(polynomial_at_origin(&plane[..3]), None);
+        // Two rows of 4 (y² is y over 0.5 there): no quadratic, the plane instead.
+        let rows: Vec<[f64; 3]> = (0..8)
+            .map(|k| {
+                let (x, y) = (f64::from(k % 4) - 1.5, 0.5 * f64::from(k / 4) - 0.25);
+                [x, y, 4.0 - 2.0 * x + 3.0 * y]
+            })
+            .collect();
+        let got = polynomial_at_origin(&rows).expect("a plane");
+        assert!((got - 4.0).abs() < 1e-9, "{got}");
+        assert_eq!(least_squares_at_origin(&rows, 6), None);
         // All on one line: no plane through them.
         let line: Vec<[f64; 3]> = (0..5).map(|k| [f64::from(k), 0.0, 1.0]).collect();
         assert_eq!(polynomial_at_origin(&line), None);

@@ -93,28 +93,38 @@ pub struct FeatureReport {
 /// A feature in the pings two blocks share is found by both fits, which may put its top on
 /// either side of the row where the first block's publishing stops and the second's starts,
 /// or split it differently: by the published rows alone it would be reported twice, or not at
-/// all. So each candidate is matched with its *twins* in the block before (its candidates
-/// whose top is within the wider of the two's width of its own): with a twin it is reported
-/// exactly when no twin was; without one, unless its top is in the rows after those its block
-/// publishes (the next block, which publishes them, has the last word there). Blocks that
-/// share no ping (the first, one after a gap, a lost block or a new driver session) have no
-/// twins. A candidate only the block before found, in its own last rows, is not reported: the
+/// all. So each candidate whose top is in pings an earlier block also holds is matched with
+/// its *twins* there: that block's candidates whose top is in those shared pings too and
+/// within the mean of the two's widths of its own. With a twin it is reported exactly when no
+/// twin was (and then its twins count as reported, for the other pieces of a split); without
+/// one, unless its top is in the rows after those its block publishes (the next block, which
+/// publishes them, has the last word there). The earlier blocks are those of the same driver
+/// session whose pings overlap this one's (more than one where blocks overlap by more than
+/// half). A candidate only an earlier block found, in its own last rows, is not reported: the
 /// block that publishes them did not find it.
 #[derive(Debug, Clone, Default)]
 pub struct FeatureLedger {
-    /// The driver session of the last block.
+    /// The blocks that may share pings with the next.
+    recent: Vec<LedgerBlock>,
+}
+
+/// A block as `FeatureLedger` remembers it.
+#[derive(Debug, Clone)]
+struct LedgerBlock {
+    /// Its driver session.
     session: u64,
-    /// The ping identifiers the last block spanned.
+    /// The ping identifiers it spans.
     span: std::ops::Range<u64>,
-    /// Its candidates, and whether each was reported (by it or by a twin).
-    last: Vec<(FeatureReport, bool)>,
+    /// Its candidates, with the identifier of each one's top and whether it was reported (by
+    /// it or by a twin).
+    candidates: Vec<(FeatureReport, u64, bool)>,
 }
 
 impl FeatureLedger {
     /// The candidates of the next block to report: `features` its candidates (their `ping` a
     /// row of the block), `session` and `span` its driver session and the identifiers from its
-    /// first ping to one past its last (in the order of the stream: two blocks of a session
-    /// share pings where their spans overlap), `publish` the rows it publishes.
+    /// first ping to one past its last (in the order of the stream; row `r` is taken for
+    /// identifier `span.start + r` when matching), `publish` the rows it publishes.
     pub fn admit(
         &mut self,
         features: &[FeatureReport],
@@ -122,36 +132,44 @@ impl FeatureLedger {
         span: std::ops::Range<u64>,
         publish: &std::ops::Range<usize>,
     ) -> Vec<FeatureReport> {
-        let shared =
-            session == self.session && span.start < self.span.end && self.span.start < span.end;
-        if !shared {
-            self.last.clear();
-        }
+        self.recent
+            .retain(|b| b.session == session && span.start < b.span.end && b.span.start < span.end);
         let mut now = Vec::with_capacity(features.len());
         let mut out = Vec::new();
         for f in features {
-            let twins = self
-                .last
-                .iter()
-                .filter(|(g, _)| (f.x - g.x).hypot(f.y - g.y) <= f.width_m.max(g.width_m));
-            let (mut twinned, mut reported) = (false, false);
-            for (_, was) in twins {
-                twinned = true;
-                reported |= *was;
+            let id = span.start + f.ping as u64;
+            let mut twins = Vec::new();
+            for (b, block) in self.recent.iter().enumerate() {
+                let shared = span.start.max(block.span.start)..span.end.min(block.span.end);
+                if !shared.contains(&id) {
+                    continue;
+                }
+                for (k, (g, gid, _)) in block.candidates.iter().enumerate() {
+                    let reach = 0.5 * (f.width_m + g.width_m);
+                    if shared.contains(gid) && (f.x - g.x).hypot(f.y - g.y) <= reach {
+                        twins.push((b, k));
+                    }
+                }
             }
-            let report = if twinned {
-                !reported
-            } else {
+            let reported = twins.iter().any(|&(b, k)| self.recent[b].candidates[k].2);
+            let report = if twins.is_empty() {
                 f.ping < publish.end
+            } else {
+                !reported
             };
             if report {
                 out.push(*f);
+                for &(b, k) in &twins {
+                    self.recent[b].candidates[k].2 = true;
+                }
             }
-            now.push((*f, report || twinned));
+            now.push((*f, id, report || !twins.is_empty()));
         }
-        self.session = session;
-        self.span = span;
-        self.last = now;
+        self.recent.push(LedgerBlock {
+            session,
+            span,
+            candidates: now,
+        });
         out
     }
 }
@@ -447,12 +465,35 @@ mod tests {
             &[candidate(2, 14.0, 5.0, 2.0)],
         );
         assert_eq!(got, (vec![], vec![(2, 14.0)]));
+        // Whole in the first beyond what it publishes, split in two by the second: once.
+        let got = pair(
+            &[candidate(21, 10.0, 5.0, 3.0)],
+            &[candidate(5, 9.0, 5.0, 1.5), candidate(5, 11.0, 5.0, 1.5)],
+        );
+        assert_eq!(got, (vec![], vec![(5, 9.0)]));
+        // A rock the second found beyond the shared pings (row 12 = 28), 2.2 m from a rock the
+        // first reported: not its twin, reported.
+        let got = pair(
+            &[candidate(19, 10.0, 5.0, 3.0)],
+            &[candidate(5, 10.2, 5.0, 3.0), candidate(12, 12.0, 6.2, 1.0)],
+        );
+        assert_eq!(got, (vec![(19, 10.0)], vec![(12, 12.0)]));
         // Two rocks 4 m apart, 2 m wide, one on each side: no twins, both reported.
         let got = pair(
             &[candidate(19, 10.0, 5.0, 2.0)],
             &[candidate(5, 14.0, 5.0, 2.0)],
         );
         assert_eq!(got, (vec![(19, 10.0)], vec![(5, 14.0)]));
+        // Blocks of 10 pings overlapping by 8: the third shares pings with the first too, and
+        // a feature the second missed is the first's twin there.
+        let mut ledger = FeatureLedger::default();
+        let a = ledger.admit(&[candidate(5, 3.0, 5.0, 2.0)], 7, 0..10, &(0..6));
+        let b = ledger.admit(&[], 7, 2..12, &(4..6));
+        let c = ledger.admit(&[candidate(1, 3.1, 5.0, 2.0)], 7, 4..14, &(4..6));
+        assert_eq!(
+            (rows(&a), rows(&b), rows(&c)),
+            (vec![(5, 3.0)], vec![], vec![])
+        );
         // No twins across blocks that share no ping, nor across driver sessions.
         let mut ledger = FeatureLedger::default();
         let a = ledger.admit(

@@ -399,8 +399,9 @@ struct Regions {
 const LEVEL_STEP: f64 = 1.25;
 
 /// The regions of the `m x i` surface `z` that pass every test of a feature candidate (module
-/// docs) at the cell spacing `h`; `None` with no spacing, a non-finite value or no observed
-/// cell. The levels run from half [`MIN_FEATURE_HEIGHT_M`] up, [`LEVEL_STEP`] apart, until no
+/// docs) at the cell spacing `h`; `None` with no spacing, a non-finite value, no observed
+/// cell or a disc under [`MIN_DISC_CELLS`] cells in radius (then `find` and `add_rejected`
+/// find nothing: at 5 m / 3 cells, across-track cells over 1.67 m). The levels run from half [`MIN_FEATURE_HEIGHT_M`] up, [`LEVEL_STEP`] apart, until no
 /// cell is above one; each region keeps the level of its feature.
 fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<Regions> {
     let n = m * i;

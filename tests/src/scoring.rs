@@ -135,10 +135,10 @@ pub fn oracle(survey: &Survey, config: &SceneConfig, false_reject_rate: f64) -> 
 }
 
 /// Pings and beams on each side of a sounding that `neighbour_oracle` predicts it from.
-const NEIGHBOUR_HALF: i64 = 2;
+pub const NEIGHBOUR_HALF: i64 = 2;
 /// Width of the bands of across-track distance over which `neighbour_oracle` measures the
 /// spread of its prediction, metres (the beams' footprints and spacing grow across track).
-const SPREAD_BAND_M: f64 = 5.0;
+pub const SPREAD_BAND_M: f64 = 5.0;
 
 /// A detector that knows the true seafloor under every sounding *but its own*, and the
 /// sounding's noise sigma: a reference for what judging a sounding against its neighbours

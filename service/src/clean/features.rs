@@ -3,39 +3,38 @@
 //! smoothed in (DESIGN.md section 4: "a compact cluster of outliers standing on the seafloor
 //! is a feature candidate to report, not noise to erase").
 //!
-//! The low rank and the local detail follow an object when it is large enough to be coherent
-//! over many pings and bins (in the quick evaluation at `4e385cc`, 1.5 % of the object
-//! soundings rejected on rough terrain and 57-62 % on smooth terrain, the rest kept as
-//! seafloor), so it cannot be told from the seafloor by its residual to the fit. It can by its
-//! shape: the *ground* under the surface is its morphological opening by a disc of
-//! [`FEATURE_RADIUS_M`] (the highest surface that a disc of that radius, pushed up from below,
-//! reaches), which keeps every slope, scarp and plateau wider than the disc and cuts off
-//! whatever is narrower; the *top-hat* `surface - ground` is then the height of everything
-//! narrower than the disc above its surroundings. The top-hat is cut at a ladder of levels
-//! from half [`MIN_FEATURE_HEIGHT_M`] up; a feature candidate is a 4-connected region of the
-//! top-hat above a level, which no lower level took, whose top is off the grid's border and
-//! which does not reach the swath's edge (each row's first or last observed bin), whose bounding box is at most
-//! `2 FEATURE_RADIUS_M` on its longer side between cell centres (a long, narrow ridge is
-//! terrain), and whose top passes its *cut*: [`TERRAIN_MULTIPLE`] times the larger of the
-//! terrain's relief over the block (the top-hat that 90 % of the block's observed cells a disc
-//! or more from its border stay under; over the region within [`REGION_DISCS`] discs of it
-//! where that is calmer) and around it (the same quantile within two discs of
-//! its top, its own cells left out), and at least [`MIN_FEATURE_HEIGHT_M`]; so a bump among
-//! outcrops or ripples, or one crest of a field of sand waves, is terrain where the same bump
-//! on a calm plain is a feature. The feature is then its part above half its cut (or above the level, if
-//! higher) about its top, which must cover [`MIN_FEATURE_AREA_M2`]; and a region taken at a
-//! level above the relief around it (the levels below joined it to something) must stand
-//! alone down to that relief too, as an object standing on the terrain does and the crown of
-//! an outcrop or the summit of a ridge does not. The ladder lets an object that the lowest
-//! levels join to the terrain beside it be taken at the first level where it stands alone.
-//! The cells of a candidate whose sounding stands above the feature's level over the ground,
-//! and was not an outlier already, are the feature's (an outlier's cell keeps its flag, and is
-//! filled under too where the surface stands on the feature);
-//! the caller takes them out of the surface (the hole fill fills under them) and flags their
-//! soundings. An object the sparse term rejected whole is not in the surface; `add_rejected`
-//! finds it on the surface with its soundings put back, if it stands on the seafloor, so that
-//! it is reported too, not only rejected; where the sparse term took only an object's middle,
-//! it joins the pieces of it that `find` found, and those soundings, into one candidate.
+//! The low rank and the local detail follow an object when it is large enough to be coherent over
+//! many pings and bins (in the quick evaluation at `4e385cc`, 1.5 % of the object soundings
+//! rejected on rough terrain and 57-62 % on smooth terrain, the rest kept as seafloor), so it
+//! cannot be told from the seafloor by its residual to the fit. It can by its shape: the *ground*
+//! under the surface is its morphological opening by a disc of [`FEATURE_RADIUS_M`] (the highest
+//! surface that a disc of that radius, pushed up from below, reaches), which keeps every slope,
+//! scarp and plateau wider than the disc and cuts off whatever is narrower; the *top-hat*
+//! `surface - ground` is then the height of everything narrower than the disc above its
+//! surroundings. The top-hat is cut at a ladder of levels from half [`MIN_FEATURE_HEIGHT_M`] up; a
+//! feature candidate is a 4-connected region of the top-hat above a level, which no lower level
+//! took, whose top is off the grid's border and which does not reach the swath's edge (each row's
+//! first or last observed bin), whose bounding box is at most `2 FEATURE_RADIUS_M` on its longer
+//! side between cell centres (a long, narrow ridge is terrain), and whose top passes its *cut*:
+//! [`TERRAIN_MULTIPLE`] times the larger of the terrain's relief over the block (the top-hat that
+//! 90 % of the block's observed cells a disc or more from its border stay under; over the region
+//! within [`REGION_DISCS`] discs of it where that is calmer) and around it (the same quantile
+//! within two discs of its top, its own cells left out), and at least [`MIN_FEATURE_HEIGHT_M`]; so
+//! a bump among outcrops or ripples, or one crest of a field of sand waves, is terrain where the
+//! same bump on a calm plain is a feature. The feature is then its part above half its cut (or
+//! above the level, if higher) about its top, which must cover [`MIN_FEATURE_AREA_M2`]; and a
+//! region taken at a level above the relief around it (the levels below joined it to something)
+//! must stand alone down to that relief too, as an object standing on the terrain does and the
+//! crown of an outcrop or the summit of a ridge does not. The ladder lets an object that the lowest
+//! levels join to the terrain beside it be taken at the first level where it stands alone. The
+//! cells of a candidate whose sounding stands above the feature's level over the ground, and was
+//! not an outlier already, are the feature's (an outlier's cell keeps its flag, and is filled under
+//! too where the surface stands on the feature); the caller takes them out of the surface (the hole
+//! fill fills under them) and flags their soundings. An object the sparse term rejected whole is
+//! not in the surface; `add_rejected` finds it on the surface with its soundings put back, if it
+//! stands on the seafloor, so that it is reported too, not only rejected; where the sparse term
+//! took only an object's middle, it joins the pieces of it that `find` found, and those soundings,
+//! into one candidate.
 //!
 //! Values are in metres (the cut and the disc have physical sizes). Pure: no IPC, threads,
 //! clocks or I/O. The opening is separable into columns: a disc's erosion is the minimum over
@@ -43,12 +42,12 @@
 //! Gil-Werman on whole rows (vectorised across the row), so the pass costs `O(M I R / h)` for a
 //! disc `R / h` columns wide.
 
-/// Radius of the disc that separates a feature from terrain, metres: a feature candidate's
-/// bounding box is at most twice this on its longer side (rocks, wrecks, debris; IHO S-44's
-/// features to be detected are cubes of 0.5-2 m); relief wider than that is terrain. The
-/// box's diagonal instead (a round object up to about 7 m) left the simulator's objects of
-/// 3.5-4 m radius in the surface (quick evaluation: static 5 recall 0.806 against 0.985). In the quick evaluation (scratch probe at
-/// `4e385cc`, cut 3.5 x the 90 % top-hat) the simulated outcrops (5-15 m radius) were left alone
+/// Radius of the disc that separates a feature from terrain, metres: a feature candidate's bounding
+/// box is at most twice this on its longer side (rocks, wrecks, debris; IHO S-44's features to be
+/// detected are cubes of 0.5-2 m); relief wider than that is terrain. The box's diagonal instead (a
+/// round object up to about 7 m) left the simulator's objects of 3.5-4 m radius in the surface
+/// (quick evaluation: static 5 recall 0.806 against 0.985). In the quick evaluation (scratch probe
+/// at `4e385cc`, cut 3.5 x the 90 % top-hat) the simulated outcrops (5-15 m radius) were left alone
 /// at 5 m.
 pub const FEATURE_RADIUS_M: f64 = 5.0;
 
@@ -209,18 +208,17 @@ pub(crate) fn find(
     out
 }
 
-/// Adds to `found` the compact objects standing on the seafloor that the fit rejected whole:
-/// the same tests on the surface `z` with the soundings in `above` (outliers above it) put
-/// back, and one more, that the region stands on the seafloor: the lowest tenth of the
-/// top-hat on its rim (its cells with a neighbour outside it) is at most [`STANDING_RIM`] of its
-/// height. An object's flanks come down to the ground; a fish school in mid-water stands on
-/// nothing, and even the lowest of its rim is high. A wreck with sheer sides as high as itself fails the test
-/// too, and stays rejected without a report. The soundings the fit rejected must also be at
-/// least half of the feature's cells and cover [`MIN_FEATURE_AREA_M2`] (a spike or two over a bump of the
-/// terrain is not an object). Their soundings are
-/// flagged as the feature's; the surface stays the fit's (nothing to fill under). A region
-/// that holds cells `find` took instead joins its candidates and the rejected soundings in it
-/// (`join_rejected`).
+/// Adds to `found` the compact objects standing on the seafloor that the fit rejected whole: the
+/// same tests on the surface `z` with the soundings in `above` (outliers above it) put back, and
+/// one more, that the region stands on the seafloor: the lowest tenth of the top-hat on its rim
+/// (its cells with a neighbour outside it) is at most [`STANDING_RIM`] of its height. An object's
+/// flanks come down to the ground; a fish school in mid-water stands on nothing, and even the
+/// lowest of its rim is high. A wreck with sheer sides as high as itself fails the test too, and
+/// stays rejected without a report. The soundings the fit rejected must also be at least half of
+/// the feature's cells and cover [`MIN_FEATURE_AREA_M2`] (a spike or two over a bump of the terrain
+/// is not an object). Their soundings are flagged as the feature's; the surface stays the fit's
+/// (nothing to fill under). A region that holds cells `find` took instead joins its candidates and
+/// the rejected soundings in it (`join_rejected`).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn add_rejected(
     found: &mut Features,
@@ -398,11 +396,11 @@ struct Regions {
 /// The ratio of one level of the top-hat to the next in `regions`.
 const LEVEL_STEP: f64 = 1.25;
 
-/// The regions of the `m x i` surface `z` that pass every test of a feature candidate (module
-/// docs) at the cell spacing `h`; `None` with no spacing, a non-finite value, no observed
-/// cell or a disc under [`MIN_DISC_CELLS`] cells in radius (then `find` and `add_rejected`
-/// find nothing: at 5 m / 3 cells, across-track cells over 1.67 m). The levels run from half [`MIN_FEATURE_HEIGHT_M`] up, [`LEVEL_STEP`] apart, until no
-/// cell is above one; each region keeps the level of its feature.
+/// The regions of the `m x i` surface `z` that pass every test of a feature candidate (module docs)
+/// at the cell spacing `h`; `None` with no spacing, a non-finite value, no observed cell or a disc
+/// under [`MIN_DISC_CELLS`] cells in radius (then `find` and `add_rejected` find nothing: at 5 m /
+/// 3 cells, across-track cells over 1.67 m). The levels run from half [`MIN_FEATURE_HEIGHT_M`] up,
+/// [`LEVEL_STEP`] apart, until no cell is above one; each region keeps the level of its feature.
 fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<Regions> {
     let n = m * i;
     if !h.iter().all(|h| h.is_finite() && *h > 0.0) || !z.iter().all(|v| v.is_finite()) {
@@ -446,8 +444,7 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
     if observed.is_empty() {
         observed = (0..n).filter(|&k| mask[k]).map(|k| top[k]).collect();
     }
-    let at = ((observed.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
-    let block_relief = *observed.select_nth_unstable_by(at, f64::total_cmp).1;
+    let block_relief = relief(&mut observed);
     let grid = (m, i, h);
     // The swath's edge in each row: its first and last observed bin (the grid's first and last
     // with binning by beam; further in where a swath binned across track is narrower than the
@@ -502,8 +499,8 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
             if pr.min(m - 1 - pr) <= 1 || pc.min(i - 1 - pc) <= 1 {
                 continue;
             }
-            // Nor can a region cut by the swath's edge (a row's first or last observed bin), beyond which
-            // there are no soundings at all: an outcrop mostly beyond it shows as a compact
+            // Nor can a region cut by the swath's edge (a row's first or last observed bin), beyond
+            // which there are no soundings at all: an outcrop mostly beyond it shows as a compact
             // bump. A block's first and last pings are inside the survey (the blocks overlap).
             if members.iter().any(|&k| at_edge(k)) {
                 continue;
@@ -540,13 +537,11 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
             let local = if around.is_empty() {
                 0.0
             } else {
-                let at = ((around.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
-                *around.select_nth_unstable_by(at, f64::total_cmp).1
+                relief(&mut around)
             };
             // With the block's relief, or the region's (within `REGION_DISCS` discs of it)
-            // where that is calmer.
-            // Only a candidate a disc or more from the border, where the opening is sound: near
-            // it the region is mostly beyond the grid.
+            // where that is calmer; only for a top a disc or more from the border, where the
+            // opening is sound (near it the region is mostly beyond the grid).
             let tile = (pr / tile_side[0], pc / tile_side[1]);
             let regional = if !inner(peak) {
                 block_relief
@@ -568,11 +563,7 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
                     if cells.len() < MIN_REGION_CELLS {
                         return block_relief;
                     }
-                    let at = ((cells.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
-                    cells
-                        .select_nth_unstable_by(at, f64::total_cmp)
-                        .1
-                        .min(block_relief)
+                    relief(&mut cells).min(block_relief)
                 })
             };
             let cut = (TERRAIN_MULTIPLE * local.max(regional)).max(MIN_FEATURE_HEIGHT_M);
@@ -623,6 +614,13 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
         top,
         regions,
     })
+}
+
+/// The terrain's relief measured on the top-hat `values` (not empty): their
+/// [`TERRAIN_QUANTILE`], reordering them.
+fn relief(values: &mut [f64]) -> f64 {
+    let at = ((values.len() - 1) as f64 * TERRAIN_QUANTILE) as usize;
+    *values.select_nth_unstable_by(at, f64::total_cmp).1
 }
 
 /// The 4-neighbours of cell `k` in an `m x i` grid.

@@ -9,7 +9,7 @@
 
 use crate::baselines::{Estimate, Input, Method, cell_xy, grid_z};
 use crate::picture::{self, Panel};
-use crate::scoring::{Oracle, Score, neighbour_oracle, oracle, score};
+use crate::scoring::{NOISE_KINDS, Oracle, Score, neighbour_oracle, oracle, score};
 use client::sim::{Faults, SceneConfig, Survey, Terrain, simulate};
 use serde_json::json;
 use service::grid::{GridParams, Gridded, tensorize};
@@ -318,6 +318,8 @@ pub struct MethodResult {
     pub recall: Stat,
     /// Seafloor soundings rejected.
     pub false_reject: Stat,
+    /// Recall per kind of noise sounding, in `scoring::NOISE_KINDS` order.
+    pub recall_by_kind: [Stat; NOISE_KINDS.len()],
 }
 
 /// One scenario's results, methods in `Method::ALL` order.
@@ -332,6 +334,8 @@ pub struct ScenarioResult {
     /// that knows the truth but under the sounding judged (`scoring::neighbour_oracle`) at
     /// `ORACLE_FALSE_REJECTS`.
     pub oracle: [Stat; 3],
+    /// The same detectors' recall per kind of noise sounding (`scoring::NOISE_KINDS`).
+    pub oracle_by_kind: [[Stat; NOISE_KINDS.len()]; 3],
 }
 
 /// The picture of one scene: truth, input, ours, best baseline.
@@ -536,11 +540,15 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
                     precision: over(&|s| s.precision),
                     recall: over(&|s| s.recall),
                     false_reject: over(&|s| s.false_reject_rate),
+                    recall_by_kind: std::array::from_fn(|k| over(&|s| s.recall_by_kind[k])),
                 }
             })
             .collect();
         let oracle_recall = |k: usize| stat(runs.iter().map(|&j| outputs[j].1[k].recall));
         let oracle = [oracle_recall(0), oracle_recall(1), oracle_recall(2)];
+        let oracle_by_kind = std::array::from_fn(|k| {
+            std::array::from_fn(|c| stat(runs.iter().map(|&j| outputs[j].1[k].recall_by_kind[c])))
+        });
         let best = best_baseline(&methods);
         if let Some(&j) = runs.first()
             && let Some((scene, estimates)) = outputs[j].2.take()
@@ -552,6 +560,7 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
             scenario: scenario.clone(),
             methods,
             oracle,
+            oracle_by_kind,
         });
     }
     let spectra = params.only.is_empty().then(|| {
@@ -700,6 +709,52 @@ fn oracle_lines(out: &mut String, results: &[&ScenarioResult]) {
     out.push('\n');
 }
 
+/// Ours' recall per kind of noise sounding beside the truth-knowing detectors' at
+/// `ORACLE_FALSE_REJECTS`, per scenario with noise: which outliers ours misses, and whether
+/// knowing the seafloor would catch them.
+fn kind_lines(out: &mut String, results: &[&ScenarioResult]) {
+    let with_noise: Vec<_> = results
+        .iter()
+        .filter(|r| r.methods[0].recall.mean.is_finite())
+        .collect();
+    if with_noise.is_empty() {
+        return;
+    }
+    let limit = 100.0 * ORACLE_FALSE_REJECTS;
+    let _ = write!(
+        out,
+        "Recall by kind of noise sounding (– where the scene has none; mean over seeds): ours, \
+         the truth-knowing detector and the one from the neighbours' truth, both at {limit:.0} % \
+         false rejects. Both are given the ground under an object, which ours must tell from \
+         the terrain's own bumps; the impulsive errors inside the band are split by how far \
+         they lie off the seafloor (`scoring::INSIDE_SPLIT_M`):\n\n| scene | detector |"
+    );
+    for kind in NOISE_KINDS {
+        let _ = write!(out, " {kind} |");
+    }
+    out.push_str("\n|---|---|");
+    out.push_str(&"---|".repeat(NOISE_KINDS.len()));
+    out.push('\n');
+    for r in with_noise {
+        for (who, by_kind) in [
+            ("**ours**", &r.methods[0].recall_by_kind),
+            ("truth-knowing", &r.oracle_by_kind[1]),
+            ("neighbours' truth", &r.oracle_by_kind[2]),
+        ] {
+            let _ = write!(out, "| {} | {who} |", r.scenario.label);
+            for s in by_kind {
+                if s.mean.is_finite() {
+                    let _ = write!(out, " {:.3} |", s.mean);
+                } else {
+                    out.push_str(" – |");
+                }
+            }
+            out.push('\n');
+        }
+    }
+    out.push('\n');
+}
+
 /// The readable report (`eval.md`).
 pub fn markdown(params: &EvalParams, report: &Report) -> String {
     let mut out = String::new();
@@ -759,6 +814,7 @@ pub fn markdown(params: &EvalParams, report: &Report) -> String {
         out.push_str("Rejected soundings, precision / recall:\n\n");
         table(&mut out, &t2, &pr);
         oracle_lines(&mut out, &t2);
+        kind_lines(&mut out, &t2);
         out.push_str("Seafloor soundings falsely rejected (fraction):\n\n");
         table(&mut out, &t2, &|m| fmt_stat(m.false_reject, 4));
         verdicts(&mut out, &t2);
@@ -772,6 +828,7 @@ pub fn markdown(params: &EvalParams, report: &Report) -> String {
         out.push_str("Rejected soundings, precision / recall:\n\n");
         table(&mut out, &rough, &pr);
         oracle_lines(&mut out, &rough);
+        kind_lines(&mut out, &rough);
         out.push_str("Seafloor soundings falsely rejected (fraction):\n\n");
         table(&mut out, &rough, &|m| fmt_stat(m.false_reject, 4));
         verdicts(&mut out, &rough);
@@ -868,6 +925,16 @@ pub fn markdown(params: &EvalParams, report: &Report) -> String {
     out
 }
 
+/// Recall per kind of noise sounding, keyed by `scoring::NOISE_KINDS` (null where none).
+fn kinds_json(by_kind: &[Stat; NOISE_KINDS.len()]) -> serde_json::Value {
+    let map: serde_json::Map<String, serde_json::Value> = NOISE_KINDS
+        .iter()
+        .zip(by_kind)
+        .map(|(kind, s)| ((*kind).into(), finite(s.mean)))
+        .collect();
+    serde_json::Value::Object(map)
+}
+
 /// Picks one statistic of a method's result.
 type StatOf = fn(&MethodResult) -> Stat;
 
@@ -914,9 +981,11 @@ pub fn json(params: &EvalParams, report: &Report) -> serde_json::Value {
         let mut per = serde_json::Map::new();
         for (m, method) in Method::ALL.iter().enumerate() {
             let x = &r.methods[m];
+            let by_kind = kinds_json(&x.recall_by_kind);
             per.insert(
                 method.name().into(),
                 json!({"precision": finite(x.precision.mean), "recall": finite(x.recall.mean),
+                       "recall_by_kind": by_kind,
                        "false_reject_rate": finite(x.false_reject.mean),
                        "xy_shift_m": finite(x.xy_shift.mean),
                        "z_rmse_at_input_xy_m": finite(x.rmse_at_input_xy.mean)}),
@@ -929,8 +998,10 @@ pub fn json(params: &EvalParams, report: &Report) -> serde_json::Value {
                 "at_fixed_false_reject_rate": {
                     "false_reject_rate": ORACLE_FALSE_REJECTS,
                     "recall": finite(r.oracle[1].mean),
+                    "recall_by_kind": kinds_json(&r.oracle_by_kind[1]),
                 },
                 "from_neighbours_truth_at_fixed_false_reject_rate": finite(r.oracle[2].mean),
+                "from_neighbours_truth_by_kind": kinds_json(&r.oracle_by_kind[2]),
             },
         }));
     }
@@ -1028,6 +1099,22 @@ mod tests {
         assert_eq!(json(&tiny(), &a).to_string(), json(&tiny(), &b).to_string());
         assert_eq!(a.pictures.len(), 2);
         assert_eq!(a.pictures[0].png, b.pictures[0].png);
+        // The scene with noise has a row per detector in the recall by kind; the one without
+        // has none. The "all" scene has no impulsive errors inside the band under 0.5 m
+        // missing from its kinds: every kind has a recall there.
+        let md = markdown(&tiny(), &a);
+        let rows: Vec<&str> = md
+            .lines()
+            .filter(|l| l.contains(" | **ours** |") && !l.starts_with("| **ours**"))
+            .collect();
+        assert_eq!(rows.len(), 1, "{md}");
+        assert!(
+            rows[0].starts_with("| all |") && !rows[0].contains('–'),
+            "{md}"
+        );
+        let all = a.results.iter().find(|r| r.scenario.name == "all");
+        let by_kind = all.map(|r| r.methods[0].recall_by_kind);
+        assert!(by_kind.is_some_and(|k| k.iter().all(|s| (0.0..=1.0).contains(&s.mean))));
     }
 
     /// The quick evaluation's scenario `name`, simulated with `seed`.

@@ -6,7 +6,7 @@
 //! (`SoundingKind::is_seafloor`; objects count as noise, as in the paper's Table 2).
 
 use crate::baselines::{Estimate, cell_xy};
-use client::sim::{SceneConfig, Survey, range_sigma_m};
+use client::sim::{BeamTruth, SceneConfig, SoundingKind, Survey, range_sigma_m};
 use service::grid::Gridded;
 use shared::ping::Ping;
 use shared::wire::Beam;
@@ -33,6 +33,38 @@ pub struct Score {
     pub recall: f64,
     /// Seafloor soundings rejected, over all seafloor soundings.
     pub false_reject_rate: f64,
+    /// The recall of each kind of noise sounding, in [`NOISE_KINDS`] order (NaN where the
+    /// scene has none of that kind).
+    pub recall_by_kind: [f64; NOISE_KINDS.len()],
+}
+
+/// The kinds of noise sounding the recall is broken down by: the simulator's kinds, with its
+/// impulsive errors inside the seafloor band split at [`INSIDE_SPLIT_M`] (0.2-1.0 m drawn
+/// uniformly: the smaller are within a few sigmas of the range noise and the terrain).
+pub const NOISE_KINDS: [&str; 6] = [
+    "objects",
+    "fish",
+    "water column",
+    "inside the band, under 0.5 m",
+    "inside the band, 0.5 m and more",
+    "multipath",
+];
+
+/// Where the impulsive errors inside the seafloor band are split, metres off the seafloor.
+pub const INSIDE_SPLIT_M: f64 = 0.5;
+
+/// Which of [`NOISE_KINDS`] a sounding of `kind` is, `offset_m` off the true seafloor (`None`
+/// for a seafloor sounding).
+pub fn noise_kind(kind: SoundingKind, offset_m: f64) -> Option<usize> {
+    match kind {
+        SoundingKind::Seafloor => None,
+        SoundingKind::Object => Some(0),
+        SoundingKind::Fish => Some(1),
+        SoundingKind::WaterColumn => Some(2),
+        SoundingKind::Inside if offset_m.abs() < INSIDE_SPLIT_M => Some(3),
+        SoundingKind::Inside => Some(4),
+        SoundingKind::Multipath => Some(5),
+    }
 }
 
 impl Score {
@@ -46,6 +78,7 @@ impl Score {
             precision: f64::NAN,
             recall: f64::NAN,
             false_reject_rate: f64::NAN,
+            recall_by_kind: [f64::NAN; NOISE_KINDS.len()],
         }
     }
 }
@@ -75,7 +108,8 @@ pub fn score(survey: &Survey, grid: &Gridded, estimate: &Estimate) -> Score {
         }
     }
     let (mut tp, mut fp, mut noise, mut floor) = (0usize, 0usize, 0usize, 0usize);
-    for (s, truth) in survey.truth.iter().flatten().enumerate() {
+    let mut by_kind = [[0usize; 2]; NOISE_KINDS.len()];
+    for (s, (truth, offset)) in off_seafloor(survey).enumerate() {
         let rejected = estimate.rejected.as_ref().is_some_and(|r| r[s]);
         if truth.kind.is_seafloor() {
             floor += 1;
@@ -84,14 +118,11 @@ pub fn score(survey: &Survey, grid: &Gridded, estimate: &Estimate) -> Score {
             noise += 1;
             tp += usize::from(rejected);
         }
-    }
-    let ratio = |a: usize, b: usize| {
-        if b == 0 {
-            f64::NAN
-        } else {
-            a as f64 / b as f64
+        if let Some(kind) = noise_kind(truth.kind, offset) {
+            by_kind[kind][0] += 1;
+            by_kind[kind][1] += usize::from(rejected);
         }
-    };
+    }
     Score {
         rmse_all_m: rmse(all2, n),
         rmse_missing_m: rmse(miss2, n_miss),
@@ -104,6 +135,31 @@ pub fn score(survey: &Survey, grid: &Gridded, estimate: &Estimate) -> Score {
         },
         recall: ratio(tp, noise),
         false_reject_rate: ratio(fp, floor),
+        recall_by_kind: by_kind.map(|[n, r]| ratio(r, n)),
+    }
+}
+
+/// Every sounding's truth and elevation above the true seafloor under it, metres, in survey
+/// order.
+pub fn off_seafloor(survey: &Survey) -> impl Iterator<Item = (&BeamTruth, f64)> {
+    survey
+        .pings
+        .iter()
+        .zip(&survey.truth)
+        .flat_map(|(p, truth)| {
+            p.beams
+                .iter()
+                .zip(truth)
+                .map(move |(b, t)| (t, p.world(b)[2] - t.seafloor_z_m))
+        })
+}
+
+/// `a / b`, NaN where `b` is 0.
+fn ratio(a: usize, b: usize) -> f64 {
+    if b == 0 {
+        f64::NAN
+    } else {
+        a as f64 / b as f64
     }
 }
 
@@ -115,6 +171,8 @@ pub struct Oracle {
     pub recall: f64,
     /// Seafloor soundings rejected, over all seafloor soundings: at most the rate asked for.
     pub false_reject_rate: f64,
+    /// The recall of each kind of noise sounding, in [`NOISE_KINDS`] order (NaN where none).
+    pub recall_by_kind: [f64; NOISE_KINDS.len()],
 }
 
 /// The detector that knows the true seafloor under every sounding and the sounding's noise
@@ -128,7 +186,7 @@ pub fn oracle(survey: &Survey, config: &SceneConfig, false_reject_rate: f64) -> 
         for (beam, t) in ping.beams.iter().zip(truth) {
             let sigma = noise_sigma(config, ping, beam, t.seafloor_z_m);
             let residual = ping.world(beam)[2] - t.seafloor_z_m;
-            u.push((t.kind.is_seafloor(), residual.abs() / sigma));
+            u.push((noise_kind(t.kind, residual), residual.abs() / sigma));
         }
     }
     cut_at(&u, false_reject_rate)
@@ -156,8 +214,10 @@ pub const SPREAD_BAND_M: f64 = 5.0;
 /// or use more than the elevation: so this recall is a reference, not a bound. Its gap to
 /// `oracle` is the seafloor's own detail between neighbouring soundings.
 pub fn neighbour_oracle(survey: &Survey, config: &SceneConfig, false_reject_rate: f64) -> Oracle {
-    // Per sounding: seafloor?, residual to the prediction, noise sigma, band, truth's error.
-    let mut rows: Vec<(bool, f64, f64, usize, f64)> = Vec::with_capacity(survey.n_soundings());
+    // Per sounding: its noise kind (`None`: seafloor), residual to the prediction, noise
+    // sigma, band, truth's error.
+    type Row = (Option<usize>, f64, f64, usize, f64);
+    let mut rows: Vec<Row> = Vec::with_capacity(survey.n_soundings());
     let by_beam: Vec<std::collections::HashMap<u32, usize>> = survey
         .pings
         .iter()
@@ -173,6 +233,7 @@ pub fn neighbour_oracle(survey: &Survey, config: &SceneConfig, false_reject_rate
     for (m, (ping, truth)) in survey.pings.iter().zip(&survey.truth).enumerate() {
         for (beam, t) in ping.beams.iter().zip(truth) {
             let here = ping.world(beam);
+            let kind = noise_kind(t.kind, here[2] - t.seafloor_z_m);
             around.clear();
             for dm in -NEIGHBOUR_HALF..=NEIGHBOUR_HALF {
                 let Some(q) = m
@@ -198,12 +259,12 @@ pub fn neighbour_oracle(survey: &Survey, config: &SceneConfig, false_reject_rate
                 }
             }
             let Some(predicted) = polynomial_at_origin(&around) else {
-                rows.push((t.kind.is_seafloor(), 0.0, 1.0, NO_BAND, 0.0));
+                rows.push((kind, 0.0, 1.0, NO_BAND, 0.0));
                 continue;
             };
             let band = (f64::from(beam.across_m).abs() / SPREAD_BAND_M) as usize;
             rows.push((
-                t.kind.is_seafloor(),
+                kind,
                 here[2] - predicted,
                 noise_sigma(config, ping, beam, predicted),
                 band,
@@ -218,7 +279,7 @@ pub fn neighbour_oracle(survey: &Survey, config: &SceneConfig, false_reject_rate
         .max()
         .unwrap_or(0);
     let mut errors = vec![Vec::new(); bands];
-    for r in rows.iter().filter(|r| r.0 && r.3 != NO_BAND) {
+    for r in rows.iter().filter(|r| r.0.is_none() && r.3 != NO_BAND) {
         errors[r.3].push(r.4.abs());
     }
     let spread: Vec<f64> = errors
@@ -231,11 +292,11 @@ pub fn neighbour_oracle(survey: &Survey, config: &SceneConfig, false_reject_rate
             1.4826 * *e.select_nth_unstable_by(mid, f64::total_cmp).1
         })
         .collect();
-    let u: Vec<(bool, f64)> = rows
+    let u: Vec<(Option<usize>, f64)> = rows
         .iter()
-        .map(|&(floor, r, sigma, band, _)| {
+        .map(|&(kind, r, sigma, band, _)| {
             let spread = spread.get(band).copied().unwrap_or(0.0);
-            (floor, r.abs() / sigma.hypot(spread))
+            (kind, r.abs() / sigma.hypot(spread))
         })
         .collect();
     cut_at(&u, false_reject_rate)
@@ -302,23 +363,30 @@ fn least_squares_at_origin(points: &[[f64; 3]], terms: usize) -> Option<f64> {
     Some(a[0][terms] / a[0][0])
 }
 
-/// Scores the cut on `u` (per sounding: seafloor?, its distance from the seafloor in sigmas)
-/// that rejects at most `false_reject_rate` of the seafloor soundings (`oracle`).
-fn cut_at(u: &[(bool, f64)], false_reject_rate: f64) -> Oracle {
+/// Scores the cut on `u` (per sounding: its noise kind, `None` for seafloor, and its distance
+/// from the seafloor in sigmas) that rejects at most `false_reject_rate` of the seafloor
+/// soundings (`oracle`).
+fn cut_at(u: &[(Option<usize>, f64)], false_reject_rate: f64) -> Oracle {
+    let none = [f64::NAN; NOISE_KINDS.len()];
     if !false_reject_rate.is_finite() {
         return Oracle {
             recall: f64::NAN,
             false_reject_rate: f64::NAN,
+            recall_by_kind: none,
         };
     }
     let of = |seafloor: bool| -> Vec<f64> {
-        u.iter().filter(|v| v.0 == seafloor).map(|v| v.1).collect()
+        u.iter()
+            .filter(|v| v.0.is_none() == seafloor)
+            .map(|v| v.1)
+            .collect()
     };
     let (mut floor, noise) = (of(true), of(false));
     if noise.is_empty() {
         return Oracle {
             recall: f64::NAN,
             false_reject_rate: 0.0,
+            recall_by_kind: none,
         };
     }
     // Descending: the cut is the largest `u` that must stay, so that at most `allowed` of
@@ -329,9 +397,17 @@ fn cut_at(u: &[(bool, f64)], false_reject_rate: f64) -> Oracle {
         (false_reject_rate.clamp(0.0, 1.0) * floor.len() as f64 * (1.0 + 1e-12)).floor() as usize;
     let cut = floor.get(allowed).copied().unwrap_or(0.0);
     let beyond = |v: &[f64]| v.iter().filter(|&&u| u > cut).count();
+    let mut by_kind = [[0usize; 2]; NOISE_KINDS.len()];
+    for &(kind, v) in u {
+        if let Some(kind) = kind {
+            by_kind[kind][0] += 1;
+            by_kind[kind][1] += usize::from(v > cut);
+        }
+    }
     Oracle {
         recall: beyond(&noise) as f64 / noise.len() as f64,
         false_reject_rate: beyond(&floor) as f64 / floor.len().max(1) as f64,
+        recall_by_kind: by_kind.map(|[n, r]| ratio(r, n)),
     }
 }
 
@@ -469,6 +545,48 @@ mod tests {
     }
 
     #[test]
+    fn recall_by_kind_splits_the_inside_band_at_half_a_metre() {
+        let cfg = SceneConfig {
+            seed: 5,
+            pings: 40,
+            beams: 64,
+            faults: Faults {
+                noise_inside: 0.2,
+                noise_above: 0.05,
+                ..Faults::none()
+            },
+            ..SceneConfig::default()
+        };
+        let survey = simulate(&cfg);
+        let grid = tensorize(&survey.pings, &GridParams::default());
+        // Reject exactly the inside-band soundings 0.5 m or more off the seafloor.
+        let offsets: Vec<(SoundingKind, f64)> =
+            off_seafloor(&survey).map(|(t, o)| (t.kind, o)).collect();
+        let rejected: Vec<bool> = offsets
+            .iter()
+            .map(|&(k, o)| k == SoundingKind::Inside && o.abs() >= INSIDE_SPLIT_M)
+            .collect();
+        let [small, large] = [3, 4].map(|c| {
+            offsets
+                .iter()
+                .filter(|&&(k, o)| noise_kind(k, o) == Some(c))
+                .count()
+        });
+        assert!(
+            small > 10 && large > 10,
+            "{small} and {large} inside soundings"
+        );
+        let s = score(&survey, &grid, &perfect(&survey, &grid, Some(rejected)));
+        let r = s.recall_by_kind;
+        check(r[3], 0.0);
+        check(r[4], 1.0);
+        check(r[2], 0.0);
+        assert!(r[0].is_nan() && r[1].is_nan() && r[5].is_nan(), "{r:?}");
+        let noise = offsets.iter().filter(|(k, _)| !k.is_seafloor()).count();
+        check(s.recall, large as f64 / noise as f64);
+    }
+
+    #[test]
     fn a_scene_without_noise_has_no_recall() {
         let cfg = SceneConfig {
             pings: 8,
@@ -529,6 +647,13 @@ mod tests {
             strict.recall < loose.recall && loose.recall < 1.0,
             "{strict:?} {loose:?}"
         );
+        // What it misses are the spikes nearest the seafloor: all the gross noise and the
+        // inside-band spikes of 0.5 m and more (10 sigmas and up) are caught.
+        let by = loose.recall_by_kind;
+        check(by[2], 1.0);
+        check(by[4], 1.0);
+        check(by[5], 1.0);
+        assert!(by[3] < 1.0 && by[3] > 0.5, "{loose:?}");
         // A rate given as a count over the seafloor soundings gets that count exactly.
         let n_floor = survey
             .truth

@@ -193,6 +193,9 @@ pub struct CleanedBlock {
     pub bin_labels: Vec<i64>,
     /// The feature candidates found in the block.
     pub features: Vec<FeatureReport>,
+    /// The cell spacing (along, across track, metres) when the grid was too coarse for the
+    /// feature pass, which then looked for nothing (`clean::Features::too_coarse`).
+    pub features_too_coarse: Option<[f64; 2]>,
 }
 
 impl CleanedBlock {
@@ -365,6 +368,7 @@ pub fn clean_block(
         bin_width_m: g.bin_width_m,
         bin_labels: g.bin_labels,
         features,
+        features_too_coarse: f.features.too_coarse,
     }
 }
 

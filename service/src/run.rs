@@ -12,7 +12,7 @@
 //! the blocks in flight are finished, the final status (state 2) is published and `run` returns.
 
 use crate::block::{self, BlockParams, CleanedBlock, FeatureLedger};
-use crate::clean::StopReason;
+use crate::clean::{MAX_FEATURE_CELL_M, StopReason};
 use crate::grid::Binning;
 use crate::ipc::{ServiceIpc, WorkerWaker};
 use crate::swath::{Assembler, Block, SwathParams};
@@ -274,6 +274,8 @@ struct Pipeline<'a> {
     next_block: u64,
     /// Which feature candidates were reported (each once over the overlapping blocks).
     features: FeatureLedger,
+    /// Whether the last block's grid was too coarse for the feature pass (logged on change).
+    features_too_coarse: bool,
     next_tile_seq: u64,
     silent: bool,
     degraded_since_tick: u64,
@@ -390,6 +392,9 @@ impl Pipeline<'_> {
                 continue;
             };
             let tile = wire_tile(&done, self.next_tile_seq, now_ns());
+            // The features are reported whether or not the tile goes out: they were found in
+            // the pings, and the ledger must see every block to match the next one's twins.
+            self.report_features(&done);
             if let Err(e) = self.ipc.publish_tile(
                 &tile.header,
                 &tile.cells,
@@ -423,35 +428,55 @@ impl Pipeline<'_> {
                 compute_us = done.compute_us,
                 "tile published"
             );
-            // Each feature candidate once (`FeatureLedger`).
-            let pings = &done.block.pings;
-            let span = match (pings.first(), pings.last()) {
-                (Some(a), Some(b)) => a.header.seq..b.header.seq.saturating_add(1),
-                _ => 0..0,
-            };
-            let report = self.features.admit(
-                &done.cleaned.features,
-                done.block.session_id,
-                span,
-                &done.block.publish,
-            );
-            for f in &report {
-                if let Some(ping) = pings.get(f.ping) {
-                    tracing::info!(
-                        ping_seq = ping.header.seq,
-                        x = f.x,
-                        y = f.y,
-                        top_z = f.top_z,
-                        height_m = f.height_m,
-                        width_m = f.width_m,
-                        cells = f.cells,
-                        "feature candidate"
-                    );
-                }
-            }
             self.publish_status(0);
         }
         Ok(())
+    }
+
+    /// Logs each feature candidate of a cleaned block once over the overlapping blocks
+    /// (`FeatureLedger`).
+    fn report_features(&mut self, done: &Done) {
+        let coarse = done.cleaned.features_too_coarse;
+        match (coarse, self.features_too_coarse) {
+            (Some([along_m, across_m]), false) => tracing::warn!(
+                along_m,
+                across_m,
+                limit_m = MAX_FEATURE_CELL_M,
+                block_seq = done.block.block_seq,
+                "cells too coarse for feature candidates: none looked for until they are finer"
+            ),
+            (None, true) => tracing::info!(
+                block_seq = done.block.block_seq,
+                "cells fine enough for feature candidates again"
+            ),
+            _ => {}
+        }
+        self.features_too_coarse = coarse.is_some();
+        let pings = &done.block.pings;
+        let span = match (pings.first(), pings.last()) {
+            (Some(a), Some(b)) => a.header.seq..b.header.seq.saturating_add(1),
+            _ => 0..0,
+        };
+        let report = self.features.admit(
+            &done.cleaned.features,
+            done.block.session_id,
+            span,
+            &done.block.publish,
+        );
+        for f in &report {
+            if let Some(ping) = pings.get(f.ping) {
+                tracing::info!(
+                    ping_seq = ping.header.seq,
+                    x = f.x,
+                    y = f.y,
+                    top_z = f.top_z,
+                    height_m = f.height_m,
+                    width_m = f.width_m,
+                    cells = f.cells,
+                    "feature candidate"
+                );
+            }
+        }
     }
 
     fn publish_status(&mut self, state: u32) {
@@ -599,6 +624,7 @@ pub fn serve(config: &ServiceConfig) -> anyhow::Result<()> {
         results: done_rx,
         reorder: BTreeMap::new(),
         features: FeatureLedger::default(),
+        features_too_coarse: false,
         next_block: 0,
         next_tile_seq: 0,
         silent: true,
@@ -724,6 +750,7 @@ mod tests {
                 bin_width_m: None,
                 bin_labels: vec![0, 1],
                 features: Vec::new(),
+                features_too_coarse: None,
             },
             compute_us: 7,
         };

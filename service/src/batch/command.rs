@@ -257,6 +257,12 @@ pub fn run(args: &CleanArgs) -> Result<()> {
     }
     let mut summary = summary(&soundings, &file, &blocks, seconds);
     summary["features"] = features.len().into();
+    // Blocks whose grid was too coarse for the feature pass looked for none.
+    let coarse = blocks
+        .iter()
+        .filter(|b| b.cleaned.features_too_coarse.is_some())
+        .count();
+    summary["blocks_without_feature_search"] = coarse.into();
     if let Some(path) = &args.summary {
         let mut w = create(path)?;
         serde_json::to_writer_pretty(&mut w, &summary)
@@ -278,6 +284,13 @@ pub fn run(args: &CleanArgs) -> Result<()> {
         && matches!(args.bins, Binning::AcrossAuto)
     {
         eprintln!("across-track bin width picked from the data: {w:.3} m");
+    }
+    if coarse > 0 {
+        eprintln!(
+            "no feature candidates looked for in {coarse} of {} blocks: their cells are coarser than {:.2} m",
+            blocks.len(),
+            crate::clean::MAX_FEATURE_CELL_M
+        );
     }
     Ok(())
 }
@@ -463,12 +476,20 @@ mod tests {
     /// A survey of 160 pings of 120 beams at 0.5 x 0.4 m over a gentle slope with 3 cm of
     /// noise, and a rock of 2.5 m radius and 1.5 m height standing on it at (8, 32).
     fn survey_csv() -> String {
+        survey_csv_at(1.0)
+    }
+
+    /// `survey_csv` with its soundings `scale` times as far apart (the rock as large).
+    fn survey_csv_at(scale: f64) -> String {
         let mut rng = StdRng::seed_from_u64(8);
         let noise = Normal::new(0.0, 0.03).unwrap();
         let mut text = String::from("ping,beam,x,y,depth\n");
         for ping in 0..160 {
             for beam in 0..120 {
-                let (x, y) = ((beam as f64 - 60.0) * 0.5, ping as f64 * 0.4);
+                let (x, y) = (
+                    (beam as f64 - 60.0) * 0.5 * scale,
+                    ping as f64 * 0.4 * scale,
+                );
                 let u = (x - 8.0).hypot(y - 32.0) / 2.5;
                 let rock = if u < 1.0 {
                     1.5 * (0.3 + 0.7 * (1.0 - u * u).sqrt())
@@ -482,13 +503,10 @@ mod tests {
         text
     }
 
-    #[test]
-    fn a_rock_is_listed_as_a_feature_and_its_soundings_flagged() {
-        let dir = std::env::temp_dir().join(format!("swathclean-batch-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+    /// The arguments of a clean of `dir/in.csv` into every output, with the defaults.
+    fn args_in(dir: &std::path::Path) -> CleanArgs {
         let path = |name: &str| dir.join(name);
-        std::fs::write(path("in.csv"), survey_csv()).unwrap();
-        let args = CleanArgs {
+        CleanArgs {
             input: path("in.csv"),
             format: InputFormat::Auto,
             cells: path("cells.csv"),
@@ -499,7 +517,16 @@ mod tests {
             pick: PickRule::Median,
             block_pings: SwathParams::default().block_pings,
             overlap_pings: SwathParams::default().overlap_pings,
-        };
+        }
+    }
+
+    #[test]
+    fn a_rock_is_listed_as_a_feature_and_its_soundings_flagged() {
+        let dir = std::env::temp_dir().join(format!("swathclean-batch-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = |name: &str| dir.join(name);
+        std::fs::write(path("in.csv"), survey_csv()).unwrap();
+        let args = args_in(&dir);
         run(&args).unwrap();
         let features = std::fs::read_to_string(path("features.csv")).unwrap();
         let rows: Vec<Vec<f64>> = features
@@ -531,6 +558,7 @@ mod tests {
             serde_json::from_str(&std::fs::read_to_string(path("summary.json")).unwrap()).unwrap();
         assert_eq!(summary["features"], 1);
         assert_eq!(summary["flags"]["feature"], flagged);
+        assert_eq!(summary["blocks_without_feature_search"], 0);
         // Two outputs in one file are refused before any work.
         let twice = CleanArgs {
             features: Some(path("cells.csv")),
@@ -538,6 +566,28 @@ mod tests {
         };
         let err = run(&twice).unwrap_err().to_string();
         assert!(err.contains("named for two outputs"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_grid_too_coarse_for_features_is_said_so_in_the_summary() {
+        // Soundings 2 x 1.6 m apart: a disc of the feature radius is under 3 cells across, so
+        // no block looks for features, and the summary counts them rather than leaving a
+        // silent zero.
+        let dir = std::env::temp_dir().join(format!("swathclean-coarse-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = |name: &str| dir.join(name);
+        std::fs::write(path("in.csv"), survey_csv_at(4.0)).unwrap();
+        let args = args_in(&dir);
+        run(&args).unwrap();
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(path("summary.json")).unwrap()).unwrap();
+        assert_eq!(summary["features"], 0);
+        assert!(
+            summary["blocks"].as_u64().is_some_and(|b| b > 0),
+            "{summary}"
+        );
+        assert_eq!(summary["blocks_without_feature_search"], summary["blocks"]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

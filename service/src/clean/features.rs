@@ -147,6 +147,20 @@ pub struct Features {
     /// The candidates: those of `find` in the order of their first cell, then those of
     /// `add_rejected` in the same order.
     pub candidates: Vec<FeatureCandidate>,
+    /// The cell spacing (along, across track, metres) when the grid was too coarse for the
+    /// pass (a disc of [`FEATURE_RADIUS_M`] under `MIN_DISC_CELLS` cells across in either
+    /// direction): nothing was looked for. `None` when the pass ran.
+    pub too_coarse: Option<[f64; 2]>,
+}
+
+/// The coarsest cell spacing, in either direction, at which the pass looks for features,
+/// metres (a disc of [`FEATURE_RADIUS_M`] `MIN_DISC_CELLS` cells across; about 120 m of depth
+/// under 1-degree beams across track).
+pub const MAX_FEATURE_CELL_M: f64 = FEATURE_RADIUS_M / MIN_DISC_CELLS;
+
+/// Whether a grid of cell spacing `h` (along, across, metres) is too coarse for the pass.
+fn too_coarse(h: [f64; 2]) -> bool {
+    h.iter().any(|&h| h > MAX_FEATURE_CELL_M)
 }
 
 /// Finds the feature candidates (module docs) of the `m x i` surface `z` (metres), whose cells'
@@ -171,6 +185,10 @@ pub(crate) fn find(
         under: vec![false; n],
         ..Features::default()
     };
+    if h.iter().all(|h| h.is_finite() && *h > 0.0) && too_coarse(h) {
+        out.too_coarse = Some(h);
+        return out;
+    }
     let Some(found) = regions(z, h, mask, m, i) else {
         return out;
     };
@@ -409,10 +427,10 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
     if !mask.contains(&true) {
         return None;
     }
-    let half = [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]];
-    if half.iter().any(|&r| r < MIN_DISC_CELLS) {
+    if too_coarse(h) {
         return None;
     }
+    let half = [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]];
     let ground = opening(z, m, i, half);
     let top: Vec<f64> = z.iter().zip(&ground).map(|(z, g)| z - g).collect();
     let mut regions = Vec::new();
@@ -1156,7 +1174,17 @@ mod tests {
             let g = Grid::new(n, n, [h, h], |x, y| {
                 -30.0 + object(x, y, [40.0, 40.0], 4.0, 2.0)
             });
-            assert_eq!(g.find().candidates.len(), found, "cells of {h} m");
+            let f = g.find();
+            assert_eq!(f.candidates.len(), found, "cells of {h} m");
+            // The caller is told that nothing was looked for, and at which spacing.
+            let near = |s: [f64; 2]| s.iter().all(|s| (s - h).abs() < 1e-9);
+            assert_eq!(
+                f.too_coarse.is_some_and(near),
+                found == 0,
+                "{h} m: {:?}",
+                f.too_coarse
+            );
+            assert!(found == 0 || f.too_coarse.is_none(), "cells of {h} m");
         }
     }
 

@@ -31,8 +31,8 @@
 
 pub use detail::DetailPrior;
 pub use features::{
-    FEATURE_RADIUS_M, FeatureCandidate, Features, MIN_FEATURE_AREA_M2, MIN_FEATURE_HEIGHT_M,
-    STANDING_RIM, TERRAIN_MULTIPLE,
+    FEATURE_RADIUS_M, FeatureCandidate, Features, MAX_FEATURE_CELL_M, MIN_FEATURE_AREA_M2,
+    MIN_FEATURE_HEIGHT_M, STANDING_RIM, TERRAIN_MULTIPLE,
 };
 pub use fill::HoleFill;
 pub use local::LocalDetail;

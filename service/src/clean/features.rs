@@ -250,9 +250,19 @@ pub(crate) fn add_rejected(
 ) {
     let n = m * i;
     assert!(above.len() == n && z.len() == n && y_z.len() == n && mask.len() == n);
-    let raw: Vec<f64> = (0..n)
-        .map(|k| if mask[k] && above[k] { y_z[k] } else { z[k] })
+    let put_back = |above: &[bool]| -> Vec<f64> {
+        (0..n)
+            .map(|k| if mask[k] && above[k] { y_z[k] } else { z[k] })
+            .collect()
+    };
+    // A lone spike among the rejected soundings (a return from the water column over an
+    // object) is not put back: it would be the object's top.
+    let first = put_back(above);
+    let above: Vec<bool> = (0..n)
+        .map(|k| above[k] && !lone_spike(&first, k, m, i))
         .collect();
+    let above = &above[..];
+    let raw = put_back(above);
     let Some(again) = regions(&raw, h, mask, m, i) else {
         return;
     };
@@ -315,6 +325,23 @@ pub(crate) fn add_rejected(
             cells,
         });
     }
+}
+
+/// Whether cell `k` of the surface `z` is a lone spike: it stands above each of its 4-neighbours
+/// by more than [`MIN_FEATURE_HEIGHT_M`] and by more than half its rise over the lowest of them.
+/// The top of an object stands about as high as the cells beside it (a step of the surface over
+/// one cell), a cell of its rim below the cells inside; a single return from the water column
+/// over it stands clear of all of them. A cell of the noise over the cap stands clear of its
+/// neighbours by centimetres: less than a feature's least height, it cannot make a top.
+fn lone_spike(z: &[f64], k: usize, m: usize, i: usize) -> bool {
+    let around = neighbours(k, m, i);
+    let (mut low, mut high) = (f64::INFINITY, f64::NEG_INFINITY);
+    for q in around.into_iter().flatten() {
+        low = low.min(z[q]);
+        high = high.max(z[q]);
+    }
+    let clear = z[k] - high;
+    high.is_finite() && clear > MIN_FEATURE_HEIGHT_M && clear > 0.5 * (z[k] - low)
 }
 
 /// How much higher than the feature candidates it joins a sounding the fit rejected may stand
@@ -1045,6 +1072,37 @@ mod tests {
             assert_eq!(f.cells[k], on_object, "cell {k}");
             assert!(!f.under[k], "nothing to fill under a rejected object");
         }
+    }
+
+    #[test]
+    fn a_return_from_the_water_over_a_rejected_object_is_not_its_top() {
+        // As above, with one sounding 6 m over the object's flank: the object is reported at
+        // its own height and place, and that sounding stays an outlier, not the feature's.
+        let plane = |x: f64, y: f64| -25.0 + 0.05 * x - 0.02 * y;
+        let g = Grid::new(150, 150, [0.3, 0.3], plane);
+        let centre = [12.0, 15.0];
+        let mut y_z = g.z.clone();
+        let mut above = vec![false; g.m * g.i];
+        let mut spike = None;
+        for k in 0..g.m * g.i {
+            let h = object(g.x[k], g.y[k], centre, 3.5, 1.5);
+            if h > 0.0 {
+                y_z[k] += h;
+                above[k] = true;
+                if spike.is_none() && (g.x[k] - centre[0] - 1.5).hypot(g.y[k] - centre[1]) < 0.3 {
+                    y_z[k] += 6.0;
+                    spike = Some(k);
+                }
+            }
+        }
+        let spike = spike.expect("a cell near the flank");
+        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        let c = the_one_at(&f, centre[0], centre[1], [0.3, 0.3]);
+        assert!((c.height_m - 1.5).abs() < 0.2, "{c:?}");
+        assert!(!f.cells[spike], "the spike is not the feature's");
+        let on_object = |k: usize| object(g.x[k], g.y[k], centre, 3.5, 1.5) > 0.0;
+        assert!((0..g.m * g.i).all(|k| f.cells[k] == (on_object(k) && k != spike)));
     }
 
     #[test]

@@ -90,6 +90,13 @@ pub const MIN_FEATURE_AREA_M2: f64 = 1.0;
 /// the seafloor would pass, and a wreck with sheer sides as high as itself would not.
 pub const STANDING_RIM: f64 = 0.6;
 
+/// The least number of rim cells that must come down to the ground for an object the fit
+/// rejected whole to stand on the seafloor (`add_rejected`; the rim's lowest tenth on a rim of
+/// 30 cells or more). In the quick evaluation (rough terrain, all faults, seed 2) a school 18 m
+/// up, 9 cells of it put back, was reported as an 18.8 m feature: one cell of the fit's surface
+/// under it, pulled up by the school, was the lowest tenth of its rim on its own.
+const RIM_CELLS_DOWN: usize = 3;
+
 /// The quantile of the top-hat that measures the terrain's own relief at the disc's scale.
 const TERRAIN_QUANTILE: f64 = 0.9;
 
@@ -298,7 +305,9 @@ pub(crate) fn add_rejected(
         for &k in members {
             inside[k] = false;
         }
-        let low_tenth = rim.len() / 10;
+        // The lowest tenth, and at least the third lowest: on a small region one or two cells
+        // of the fit's surface pulled up under a school would make it stand.
+        let low_tenth = (rim.len() / 10).max(RIM_CELLS_DOWN - 1).min(rim.len() - 1);
         let rim_top = *rim.select_nth_unstable_by(low_tenth, f64::total_cmp).1;
         let height = again.top[region.peak];
         if rim_top > STANDING_RIM * height {
@@ -1072,6 +1081,31 @@ mod tests {
             assert_eq!(f.cells[k], on_object, "cell {k}");
             assert!(!f.under[k], "nothing to fill under a rejected object");
         }
+    }
+
+    #[test]
+    fn a_small_school_over_one_pulled_up_cell_does_not_stand() {
+        // Nine returns of a school 18 m up (3 x 3 cells of 0.3 x 0.5 m) were rejected, and the
+        // fit's surface at one cell beside them followed the school half way: that one cell is
+        // not a rim that comes down to the ground.
+        let plane = |x: f64, y: f64| -25.0 + 0.05 * x - 0.02 * y;
+        let mut g = Grid::new(120, 90, [0.3, 0.5], plane);
+        let mut y_z = g.z.clone();
+        let mut above = vec![false; g.m * g.i];
+        let (r0, c0) = (60, 45);
+        for r in r0 - 1..=r0 + 1 {
+            for c in c0 - 1..=c0 + 1 {
+                let k = r * g.i + c;
+                y_z[k] += 18.0 + 0.1 * (r + c) as f64 % 0.3;
+                above[k] = true;
+            }
+        }
+        let pulled = r0 * g.i + c0 + 2;
+        g.z[pulled] += 9.0;
+        y_z[pulled] = g.z[pulled];
+        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        assert!(f.candidates.is_empty(), "{:?}", f.candidates);
     }
 
     #[test]

@@ -12,13 +12,14 @@ use tests::eval::{self, EvalParams};
 /// Evaluate swathclean against the baselines on simulated scenes with ground truth.
 #[derive(Debug, Parser)]
 struct Args {
-    /// Small scenes and 2 seeds: a few minutes on 2 cores.
+    /// 3 seeds of 128 x 192 scenes: about a minute on 2 cores with `--without ours-detail`, a
+    /// few minutes with it (without: 5 seeds of 256 x 256, about 35 minutes).
     #[arg(long)]
     quick: bool,
     /// Output directory (created if missing).
     #[arg(long)]
     out: PathBuf,
-    /// Seeds per table cell (default 2 with --quick, else 5).
+    /// Seeds per table cell (default 3 with --quick, else 5).
     #[arg(long)]
     seeds: Option<usize>,
     /// Only these scenarios (names as in eval.json, comma separated).

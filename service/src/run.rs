@@ -274,8 +274,10 @@ struct Pipeline<'a> {
     next_block: u64,
     /// Which feature candidates were reported (each once over the overlapping blocks).
     features: FeatureLedger,
-    /// Whether the last block's grid was too coarse for the feature pass (logged on change).
+    /// Whether the last block's grid was too coarse for the feature pass.
     features_too_coarse: bool,
+    /// Whether that was logged as a warning (once per run).
+    warned_too_coarse: bool,
     next_tile_seq: u64,
     silent: bool,
     degraded_since_tick: u64,
@@ -392,15 +394,16 @@ impl Pipeline<'_> {
                 continue;
             };
             let tile = wire_tile(&done, self.next_tile_seq, now_ns());
-            // The features are reported whether or not the tile goes out: they were found in
-            // the pings, and the ledger must see every block to match the next one's twins.
-            self.report_features(&done);
-            if let Err(e) = self.ipc.publish_tile(
+            let published = self.ipc.publish_tile(
                 &tile.header,
                 &tile.cells,
                 &tile.flags_header,
                 &tile.verdicts,
-            ) {
+            );
+            // The features are logged whether or not the tile went out (they were found in the
+            // pings; the line says which), and the ledger then knows this block's.
+            self.report_features(&done, published.is_ok());
+            if let Err(e) = published {
                 // The pings were cleaned but could not be delivered: count them as dropped.
                 tracing::error!(error = %e, block_seq = done.block.block_seq, "tile not published");
                 self.status.dropped_overload += u64::from(tile.header.n_pings);
@@ -434,21 +437,25 @@ impl Pipeline<'_> {
     }
 
     /// Logs each feature candidate of a cleaned block once over the overlapping blocks
-    /// (`FeatureLedger`).
-    fn report_features(&mut self, done: &Done) {
+    /// (`FeatureLedger`), saying whether its tile went out.
+    fn report_features(&mut self, done: &Done, tile_published: bool) {
         let coarse = done.cleaned.features_too_coarse;
+        let block_seq = done.block.block_seq;
         match (coarse, self.features_too_coarse) {
-            (Some([along_m, across_m]), false) => tracing::warn!(
-                along_m,
-                across_m,
-                limit_m = MAX_FEATURE_CELL_M,
-                block_seq = done.block.block_seq,
-                "cells too coarse for feature candidates: none looked for until they are finer"
-            ),
-            (None, true) => tracing::info!(
-                block_seq = done.block.block_seq,
-                "cells fine enough for feature candidates again"
-            ),
+            // A warning the first time; later changes (a depth about the limit would switch
+            // at every block) at debug level.
+            (Some([along_m, across_m]), false) if !self.warned_too_coarse => {
+                self.warned_too_coarse = true;
+                tracing::warn!(
+                    along_m,
+                    across_m,
+                    limit_m = MAX_FEATURE_CELL_M,
+                    block_seq,
+                    "cells too coarse for feature candidates: none looked for while they are"
+                );
+            }
+            (Some(_), false) => tracing::debug!(block_seq, "cells too coarse for features"),
+            (None, true) => tracing::debug!(block_seq, "cells fine enough for features"),
             _ => {}
         }
         self.features_too_coarse = coarse.is_some();
@@ -473,6 +480,7 @@ impl Pipeline<'_> {
                     height_m = f.height_m,
                     width_m = f.width_m,
                     cells = f.cells,
+                    tile_published,
                     "feature candidate"
                 );
             }
@@ -625,6 +633,7 @@ pub fn serve(config: &ServiceConfig) -> anyhow::Result<()> {
         reorder: BTreeMap::new(),
         features: FeatureLedger::default(),
         features_too_coarse: false,
+        warned_too_coarse: false,
         next_block: 0,
         next_tile_seq: 0,
         silent: true,

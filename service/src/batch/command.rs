@@ -571,7 +571,7 @@ mod tests {
 
     #[test]
     fn a_grid_too_coarse_for_features_is_said_so_in_the_summary() {
-        // Soundings 2 x 1.6 m apart: a disc of the feature radius is under 3 cells across, so
+        // Soundings 2 x 1.6 m apart: the feature radius is under 3 cells across track, so
         // no block looks for features, and the summary counts them rather than leaving a
         // silent zero.
         let dir = std::env::temp_dir().join(format!("swathclean-coarse-{}", std::process::id()));

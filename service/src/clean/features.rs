@@ -92,7 +92,7 @@ pub const STANDING_RIM: f64 = 0.6;
 
 /// The least number of rim cells that must come down to the ground for an object the fit
 /// rejected whole to stand on the seafloor (`add_rejected`; the rim's lowest tenth on a rim of
-/// 30 cells or more). In the quick evaluation (rough terrain, all faults, seed 2) a school 18 m
+/// 20 cells or more). In the quick evaluation (rough terrain, all faults, seed 2) a school 18 m
 /// up, 9 cells of it put back, was reported as an 18.8 m feature: one cell of the fit's surface
 /// under it, pulled up by the school, was the lowest tenth of its rim on its own.
 const RIM_CELLS_DOWN: usize = 3;
@@ -155,14 +155,14 @@ pub struct Features {
     /// `add_rejected` in the same order.
     pub candidates: Vec<FeatureCandidate>,
     /// The cell spacing (along, across track, metres) when the grid was too coarse for the
-    /// pass (a disc of [`FEATURE_RADIUS_M`] under `MIN_DISC_CELLS` cells across in either
+    /// pass (the disc's radius of [`FEATURE_RADIUS_M`] under `MIN_DISC_CELLS` cells in either
     /// direction): nothing was looked for. `None` when the pass ran.
     pub too_coarse: Option<[f64; 2]>,
 }
 
 /// The coarsest cell spacing, in either direction, at which the pass looks for features,
-/// metres (a disc of [`FEATURE_RADIUS_M`] `MIN_DISC_CELLS` cells across; about 120 m of depth
-/// under 1-degree beams across track).
+/// metres (the disc's radius of [`FEATURE_RADIUS_M`] `MIN_DISC_CELLS` cells; beams of 1 degree
+/// are this far apart across track at about 95 m under the sonar).
 pub const MAX_FEATURE_CELL_M: f64 = FEATURE_RADIUS_M / MIN_DISC_CELLS;
 
 /// Whether a grid of cell spacing `h` (along, across, metres) is too coarse for the pass.
@@ -234,9 +234,11 @@ pub(crate) fn find(
 }
 
 /// Adds to `found` the compact objects standing on the seafloor that the fit rejected whole: the
-/// same tests on the surface `z` with the soundings in `above` (outliers above it) put back, and
-/// one more, that the region stands on the seafloor: the lowest tenth of the top-hat on its rim
-/// (its cells with a neighbour outside it) is at most [`STANDING_RIM`] of its height. An object's
+/// same tests on the surface `z` with the soundings in `above` (outliers above it) put back, but
+/// for lone spikes among them (`lone_spike`: a return from the water over an object), and one
+/// more, that the region stands on the seafloor: the lowest tenth of the top-hat on its rim (its
+/// cells with a neighbour outside it), and at least its [`RIM_CELLS_DOWN`] lowest cells, is at
+/// most [`STANDING_RIM`] of its height. An object's
 /// flanks come down to the ground; a fish school in mid-water stands on nothing, and even the
 /// lowest of its rim is high. A wreck with sheer sides as high as itself fails the test too, and
 /// stays rejected without a report. The soundings the fit rejected must also be at least half of
@@ -266,7 +268,7 @@ pub(crate) fn add_rejected(
     // object) is not put back: it would be the object's top.
     let first = put_back(above);
     let above: Vec<bool> = (0..n)
-        .map(|k| above[k] && !lone_spike(&first, k, m, i))
+        .map(|k| above[k] && !lone_spike(&first, k, h, m, i))
         .collect();
     let above = &above[..];
     let raw = put_back(above);
@@ -336,13 +338,14 @@ pub(crate) fn add_rejected(
     }
 }
 
-/// Whether cell `k` of the surface `z` is a lone spike: it stands above each of its 4-neighbours
-/// by more than [`MIN_FEATURE_HEIGHT_M`] and by more than half its rise over the lowest of them.
-/// The top of an object stands about as high as the cells beside it (a step of the surface over
-/// one cell), a cell of its rim below the cells inside; a single return from the water column
-/// over it stands clear of all of them. A cell of the noise over the cap stands clear of its
+/// Whether cell `k` of the surface `z` (cells `h` apart, metres) is a lone spike: it stands above
+/// each of its 4-neighbours by more than [`MIN_FEATURE_HEIGHT_M`], more than the wider cell
+/// spacing and more than half its rise over the lowest of them. The top of an object stands
+/// about as high as the cells beside it, a cell of its rim below the cells inside, and a pointed
+/// top no more than a 45-degree slope over one cell; a single return from the water column over
+/// it stands clear of all of them. A cell of the noise over the cap stands clear of its
 /// neighbours by centimetres: less than a feature's least height, it cannot make a top.
-fn lone_spike(z: &[f64], k: usize, m: usize, i: usize) -> bool {
+fn lone_spike(z: &[f64], k: usize, h: [f64; 2], m: usize, i: usize) -> bool {
     let around = neighbours(k, m, i);
     let (mut low, mut high) = (f64::INFINITY, f64::NEG_INFINITY);
     for q in around.into_iter().flatten() {
@@ -350,7 +353,8 @@ fn lone_spike(z: &[f64], k: usize, m: usize, i: usize) -> bool {
         high = high.max(z[q]);
     }
     let clear = z[k] - high;
-    high.is_finite() && clear > MIN_FEATURE_HEIGHT_M && clear > 0.5 * (z[k] - low)
+    let step = MIN_FEATURE_HEIGHT_M.max(h[0]).max(h[1]);
+    high.is_finite() && clear > step && clear > 0.5 * (z[k] - low)
 }
 
 /// How much higher than the feature candidates it joins a sounding the fit rejected may stand
@@ -1081,6 +1085,30 @@ mod tests {
             assert_eq!(f.cells[k], on_object, "cell {k}");
             assert!(!f.under[k], "nothing to fill under a rejected object");
         }
+    }
+
+    #[test]
+    fn a_pointed_rejected_object_on_coarse_cells_keeps_its_top() {
+        // A cone 3 m high on 4 m of radius over cells of 1.5 m, the fit rejected whole: its top
+        // cell stands 1.1 m over each neighbour, a slope, not a spike.
+        let plane = |x: f64, y: f64| -40.0 + 0.02 * x - 0.01 * y;
+        let g = Grid::new(60, 60, [1.5, 1.5], plane);
+        let centre = [45.0, 45.0];
+        let cone =
+            |x: f64, y: f64| (3.0 * (1.0 - (x - centre[0]).hypot(y - centre[1]) / 4.0)).max(0.0);
+        let mut y_z = g.z.clone();
+        let mut above = vec![false; g.m * g.i];
+        for k in 0..g.m * g.i {
+            let h = cone(g.x[k], g.y[k]);
+            if h > 0.0 {
+                y_z[k] += h;
+                above[k] = true;
+            }
+        }
+        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        let c = the_one_at(&f, centre[0], centre[1], [1.5, 1.5]);
+        assert!((c.height_m - 3.0).abs() < 0.3, "{c:?}");
     }
 
     #[test]

@@ -723,11 +723,12 @@ fn kind_lines(out: &mut String, results: &[&ScenarioResult]) {
     let limit = 100.0 * ORACLE_FALSE_REJECTS;
     let _ = write!(
         out,
-        "Recall by kind of noise sounding (– where the scene has none; mean over seeds): ours, \
-         the truth-knowing detector and the one from the neighbours' truth, both at {limit:.0} % \
-         false rejects. Both are given the ground under an object, which ours must tell from \
-         the terrain's own bumps; the impulsive errors inside the band are split by how far \
-         they lie off the seafloor (`scoring::INSIDE_SPLIT_M`):\n\n| scene | detector |"
+        "Recall by kind of noise sounding (– where the scene has none; mean over seeds): ours \
+         at its own false rejects, and at {limit:.0} % false rejects the truth-knowing detector \
+         and the one from the neighbours' truth. Both are given the ground under an object, \
+         which ours must tell from the terrain's own bumps; the impulsive errors inside the band \
+         are split by how far they were measured off the seafloor \
+         (`scoring::INSIDE_SPLIT_M`):\n\n| scene | detector |"
     );
     for kind in NOISE_KINDS {
         let _ = write!(out, " {kind} |");
@@ -1100,8 +1101,7 @@ mod tests {
         assert_eq!(a.pictures.len(), 2);
         assert_eq!(a.pictures[0].png, b.pictures[0].png);
         // The scene with noise has a row per detector in the recall by kind; the one without
-        // has none. The "all" scene has no impulsive errors inside the band under 0.5 m
-        // missing from its kinds: every kind has a recall there.
+        // has none. The "all" scene holds every kind of noise sounding, so each has a recall.
         let md = markdown(&tiny(), &a);
         let rows: Vec<&str> = md
             .lines()

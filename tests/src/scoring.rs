@@ -39,14 +39,16 @@ pub struct Score {
 }
 
 /// The kinds of noise sounding the recall is broken down by: the simulator's kinds, with its
-/// impulsive errors inside the seafloor band split at [`INSIDE_SPLIT_M`] (0.2-1.0 m drawn
-/// uniformly: the smaller are within a few sigmas of the range noise and the terrain).
+/// impulsive errors inside the seafloor band split at [`INSIDE_SPLIT_M`] by their measured
+/// offset from the true seafloor (the 0.2-1.0 m drawn uniformly, plus the range noise, which
+/// moves a few across the split: the truth does not keep the drawn offset). The smaller are
+/// within a few sigmas of the range noise and the terrain.
 pub const NOISE_KINDS: [&str; 6] = [
     "objects",
     "fish",
     "water column",
-    "inside the band, under 0.5 m",
-    "inside the band, 0.5 m and more",
+    "inside the band, measured under 0.5 m",
+    "inside the band, measured 0.5 m and more",
     "multipath",
 ];
 

@@ -1126,6 +1126,26 @@ mod tests {
         Scene::new(&SceneConfig { seed, ..s.config })
     }
 
+    /// The full evaluation's rough scene with all faults, seed 0: a fish school beside a
+    /// missing block that the low rank follows. Its outliers' cells used to keep the low
+    /// rank's surface and stand as known cells at the hole's edge, and the fill trusted the
+    /// low rank's completion beside them: 655 cells more than a metre off, up to 22.6 m, z
+    /// RMSE 0.644 m (`4040c52`). Filled like holes, and with the field taken alone where the
+    /// low rank is more than 4 sigmas from it: 0.130 m, the holes 1.101 to 0.251 m.
+    #[test]
+    fn a_school_the_low_rank_followed_does_not_stay_in_the_surface() {
+        let s = scenarios(&EvalParams::full())
+            .into_iter()
+            .find(|s| s.name == "rough-all")
+            .expect("the full evaluation has rough-all");
+        let scene = Scene::new(&SceneConfig {
+            seed: 0,
+            ..s.config
+        });
+        let sc = score(&scene.survey, &scene.grid, &Method::Ours.run(scene.input()));
+        assert!(sc.rmse_all_m < 0.25 && sc.rmse_missing_m < 0.5, "{sc:?}");
+    }
+
     /// Issue 8: on rough terrain with all faults the detail field must not follow the schools
     /// and objects the sparse term should take, whether it starts at once or at
     /// `detail_start_iter`: the fit with it is no worse than without. Seeds 0-2 of the quick

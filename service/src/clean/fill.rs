@@ -107,6 +107,29 @@ pub(crate) fn fill(
     report
 }
 
+/// The low rank's estimate `lr` of a hole cell and the field's `field`, weighed (`fuse`); where
+/// they disagree by more than [`CONFLICT_SIGMAS`] standard deviations of the two together, the
+/// low rank is wrong there (it followed what the clean cells around do not show, a fish school
+/// it took or a trend it carried across the block) and the field's estimate is taken alone.
+fn weigh(lr: (f64, f64), field: (f64, f64)) -> (f64, f64) {
+    let apart = (lr.0 - field.0).abs();
+    if lr.1.is_finite() && field.1.is_finite() && apart > CONFLICT_SIGMAS * (lr.1 + field.1).sqrt()
+    {
+        field
+    } else {
+        fuse(lr, field)
+    }
+}
+
+/// How far apart, in standard deviations of the two together, the low rank's and the field's
+/// estimates of a hole cell may be and still be multiplied (`weigh`): two Gaussian estimates of
+/// one value are this far apart once in 16,000. In the quick evaluation (`swathclean-eval
+/// --quick`, at `4040c52`) this and the filling of the outliers' cells took the smooth scene
+/// with all faults from 0.0462 to 0.0307 m, rough terrain with all faults from 0.1944 / 0.3605
+/// to 0.1759 / 0.2781 m (all cells / holes), static 10 from 0.0612 to 0.0579 m, and no scene
+/// back; in the full evaluation the rough scene with all faults, seed 0, from 0.644 to 0.130 m.
+const CONFLICT_SIGMAS: f64 = 4.0;
+
 /// The product of two Gaussian estimates `(mean, variance)` of one value, as if independent;
 /// an estimate of infinite or non-finite variance (or NaN mean) carries nothing.
 fn fuse(a: (f64, f64), b: (f64, f64)) -> (f64, f64) {
@@ -316,7 +339,7 @@ impl Work {
         for (r, &k) in order.iter().enumerate() {
             let zh = self.rhs[r];
             let vh = self.inv[at(r, r)].max(0.0) / kappa + self.rhs_var[r].max(0.0);
-            (z[k], var[k]) = fuse((z[k], var[k]), (zh, vh));
+            (z[k], var[k]) = weigh((z[k], var[k]), (zh, vh));
             self.pos[k] = usize::MAX;
         }
         true
@@ -460,11 +483,18 @@ mod tests {
         (z[12], var[12]) = (zh + 1.0, vh);
         fill(&mut z, &mut var, &known, m, i, [1.0, 1.0]);
         assert!((z[12] - (zh + 0.5)).abs() < 1e-12 && (var[12] - vh / 2.0).abs() < 1e-12);
-        // A certain low-rank estimate wins.
+        // A certain low-rank estimate within the field's spread wins.
+        let near = 2.0 * vh.sqrt();
         let (mut z, mut var) = (z0.clone(), unknown_infinite(&known));
-        (z[12], var[12]) = (zh + 1.0, 0.0);
+        (z[12], var[12]) = (zh + near, 0.0);
         fill(&mut z, &mut var, &known, m, i, [1.0, 1.0]);
-        assert_eq!((z[12], var[12]), (zh + 1.0, 0.0));
+        assert_eq!((z[12], var[12]), (zh + near, 0.0));
+        // One farther than 4 sigmas of the two together from the field's (a low rank that
+        // followed a school) is wrong there: the field's alone.
+        let (mut z, mut var) = (z0.clone(), unknown_infinite(&known));
+        (z[12], var[12]) = (zh + 5.0 * vh.sqrt(), vh / 100.0);
+        fill(&mut z, &mut var, &known, m, i, [1.0, 1.0]);
+        assert!((z[12] - zh).abs() < 1e-12 && (var[12] - vh).abs() < 1e-12);
     }
 
     #[test]

@@ -413,7 +413,13 @@ pub fn factorize(
         let feature: Vec<usize> = (0..n)
             .filter(|&k| f.features.under.get(k) == Some(&true))
             .collect();
-        let mut known = tensor.mask.to_vec();
+        // A cell whose z is an outlier has the low rank's surface, which follows a dense
+        // outlier where it took it (a fish school beside a hole): it is filled as a hole is,
+        // the low rank weighed against the field of the clean cells around (`fill`), and it
+        // is no known cell at the edge of another hole.
+        let mut known: Vec<bool> = (0..n)
+            .map(|k| tensor.mask[k] && !f.outlier[2 * n + k])
+            .collect();
         let mut kept = Vec::with_capacity(feature.len());
         for &k in &feature {
             known[k] = false;
@@ -424,9 +430,10 @@ pub fn factorize(
             if !f.var_x_z[k].is_finite() {
                 f.var_x_z[k] = v;
             }
-            if f.outlier[2 * n + k] {
-                f.s[2 * n + k] = y_z[k] - f.x[2 * n + k];
-            }
+        }
+        // ⟨S⟩ is what an outlier stands off the surface it is replaced by.
+        for k in (0..n).filter(|&k| tensor.mask[k] && f.outlier[2 * n + k]) {
+            f.s[2 * n + k] = y_z[k] - f.x[2 * n + k];
         }
     }
     f

@@ -92,9 +92,10 @@ pub const STANDING_RIM: f64 = 0.6;
 
 /// The least number of rim cells that must come down to the ground for an object the fit
 /// rejected whole to stand on the seafloor (`add_rejected`; the rim's lowest tenth on a rim of
-/// 20 cells or more). In the quick evaluation (rough terrain, all faults, seed 2) a school 18 m
-/// up, 9 cells of it put back, was reported as an 18.8 m feature: one cell of the fit's surface
-/// under it, pulled up by the school, was the lowest tenth of its rim on its own.
+/// 20 cells or more). In the quick evaluation (rough terrain, all faults, seed 2; a scratch probe
+/// at `4ee63d3`, no committed command prints it) a school 18 m up, 9 cells of it put back, was
+/// reported as an 18.8 m feature: one cell of the fit's surface under it, pulled up by the
+/// school, was the lowest tenth of its rim on its own.
 const RIM_CELLS_DOWN: usize = 3;
 
 /// The quantile of the top-hat that measures the terrain's own relief at the disc's scale.
@@ -238,14 +239,14 @@ pub(crate) fn find(
 /// for lone spikes among them (`lone_spike`: a return from the water over an object), and one
 /// more, that the region stands on the seafloor: the lowest tenth of the top-hat on its rim (its
 /// cells with a neighbour outside it), and at least its [`RIM_CELLS_DOWN`] lowest cells, is at
-/// most [`STANDING_RIM`] of its height. An object's
-/// flanks come down to the ground; a fish school in mid-water stands on nothing, and even the
-/// lowest of its rim is high. A wreck with sheer sides as high as itself fails the test too, and
-/// stays rejected without a report. The soundings the fit rejected must also be at least half of
-/// the feature's cells and cover [`MIN_FEATURE_AREA_M2`] (a spike or two over a bump of the terrain
-/// is not an object). Their soundings are flagged as the feature's; the surface stays the fit's
-/// (nothing to fill under). A region that holds cells `find` took instead joins its candidates and
-/// the rejected soundings in it (`join_rejected`).
+/// most [`STANDING_RIM`] of its height. An object's flanks come down to the ground; a fish school
+/// in mid-water stands on nothing, and even the lowest of its rim is high. A wreck with sheer
+/// sides as high as itself fails the test too, and stays rejected without a report. The soundings
+/// the fit rejected must also be at least half of the feature's cells and cover
+/// [`MIN_FEATURE_AREA_M2`] (a spike or two over a bump of the terrain is not an object). Their
+/// soundings are flagged as the feature's; the surface stays the fit's (nothing to fill under). A
+/// region that holds cells `find` took instead joins its candidates and the rejected soundings in
+/// it (`join_rejected`).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn add_rejected(
     found: &mut Features,
@@ -259,19 +260,20 @@ pub(crate) fn add_rejected(
 ) {
     let n = m * i;
     assert!(above.len() == n && z.len() == n && y_z.len() == n && mask.len() == n);
-    let put_back = |above: &[bool]| -> Vec<f64> {
-        (0..n)
-            .map(|k| if mask[k] && above[k] { y_z[k] } else { z[k] })
-            .collect()
-    };
+    let mut raw: Vec<f64> = (0..n)
+        .map(|k| if mask[k] && above[k] { y_z[k] } else { z[k] })
+        .collect();
     // A lone spike among the rejected soundings (a return from the water column over an
     // object) is not put back: it would be the object's top.
-    let first = put_back(above);
-    let above: Vec<bool> = (0..n)
-        .map(|k| above[k] && !lone_spike(&first, k, h, m, i))
+    let spikes: Vec<usize> = (0..n)
+        .filter(|&k| mask[k] && above[k] && lone_spike(&raw, k, h, m, i))
         .collect();
+    let mut above = above.to_vec();
+    for &k in &spikes {
+        raw[k] = z[k];
+        above[k] = false;
+    }
     let above = &above[..];
-    let raw = put_back(above);
     let Some(again) = regions(&raw, h, mask, m, i) else {
         return;
     };

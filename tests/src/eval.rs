@@ -1346,10 +1346,11 @@ mod tests {
     /// inside the seafloor band (0.2-1.0 m) hide in it; judged again against the local detail
     /// by their leave-one-out residuals (`CleanParams::local_verdicts`) more of them are
     /// found. Over seeds 0-2 of the quick rough scene with all faults, summed: more of the
-    /// inside-band soundings rejected than without (measured 864 against 711 of 1277), the
-    /// false rejects of every seed at most 0.5 %, and at most 0.01 % added on a smooth scene. (It
-    /// prints the static objects' soundings rejected too, 35 of 2270: the low rank follows
-    /// them, and no test holds it.)
+    /// inside-band soundings rejected than without (measured 980 against 712 of 1277; 864
+    /// with the fixed cut of the block's 4 robust sigmas, to `72b0e7b`), the false rejects
+    /// of every seed at most issue 8's 1 % (0.15-0.52 %), and at most 0.01 % added on a
+    /// smooth scene. (It prints the static objects' soundings rejected too, 1381 of 2270:
+    /// the low rank follows the rest, and no test holds it.)
     #[test]
     fn spikes_on_rough_terrain_are_judged_against_the_local_detail() {
         use client::sim::SoundingKind;
@@ -1382,13 +1383,14 @@ mod tests {
                         .count();
                 }
                 let sc = score(&scene.survey, &scene.grid, &e);
-                assert!(sc.false_reject_rate <= 0.005, "seed {seed}, {m:?}: {sc:?}");
+                assert!(sc.false_reject_rate <= 0.01, "seed {seed}, {m:?}: {sc:?}");
             }
         }
         eprintln!(
             "rough-all, seeds 0-2: inside-band soundings rejected {with} of {n_inside}, without the verdicts against the detail {without}; static objects' soundings rejected {objects} of {n_objects}"
         );
-        assert!(with * 10 >= without * 11, "{with} against {without}");
+        // 1.22 times as many with the fixed cut of `72b0e7b`; 1.38 now.
+        assert!(with * 10 >= without * 13, "{with} against {without}");
         for seed in 0..3 {
             let scene = quick_scene("noise-inside", seed);
             let [ours, plain] = [Method::Ours, Method::OursNoLocalVerdicts]

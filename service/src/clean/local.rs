@@ -21,9 +21,13 @@
 //! The same fit judges the observed z again (`judge`, `CleanParams::local_verdicts`): a spike
 //! that the low rank's noise band hides on rough terrain (that band holds the terrain's
 //! detail, 0.1 m and more against a range noise of 0.05) stands out against its neighbours.
-//! Each used cell's leave-one-out residual to the detail, standardised, is compared with 4
-//! robust sigmas of all of them; the outliers found are left out and the detail fitted again
-//! (at most three rounds), and the caller marks them as z outliers replaced by the surface.
+//! Each used cell's leave-one-out residual to the detail, standardised and divided by the
+//! scatter of those around it (the median over a tile of 16 x 16 cells: rough terrain is
+//! rougher in places than the detail's one prior says), is judged against all of them, taken
+//! as a contaminated normal (inliers of the robust scale, outliers of a wider one, its
+//! fraction and width learned by EM): a cell is an outlier where the wider component is the
+//! more probable. The outliers found are left out and the detail fitted again (at most
+//! three rounds), and the caller marks them as z outliers replaced by the surface.
 //! The noise variance per bin it measured is returned too: a sounding scatters about the low
 //! rank plus the detail by that, not by the low rank's residual variance.
 //!
@@ -311,8 +315,9 @@ const JUDGE_ROUNDS: usize = 3;
 /// too small). A cell left out of `f` (rejected in an earlier round) has no leverage:
 /// `u = (r − d̄) / √(1/τ + 1/A_jj)` with its bin's noise precision `τ`, the same variance.
 ///
-/// A cell is an outlier where `|u|` passes `VERDICT_SIGMAS` times the robust scale of all the
-/// used cells' `u` (`verdict_cut`). `left_out` are the used cells `f` was fitted without.
+/// `u²` is divided by the scatter around the cell (`local_scale`), and a cell is an outlier
+/// where that passes the cut `verdict_cut` learns from all the used cells'. `left_out` are
+/// the used cells `f` was fitted without.
 fn judge_against(f: &Fit, r: &[f64], used: &[bool], left_out: &[bool]) -> Vec<bool> {
     let (n, i) = (r.len(), f.tau_bin.len());
     let u: Vec<f64> = (0..n)
@@ -328,21 +333,107 @@ fn judge_against(f: &Fit, r: &[f64], used: &[bool], left_out: &[bool]) -> Vec<bo
             }
         })
         .collect();
-    let w: Vec<f64> = (0..n).filter(|&k| used[k]).map(|k| u[k] * u[k]).collect();
-    let Some(cut) = verdict_cut(w) else {
+    let scale = local_scale(&u, used, (n / i, i));
+    let w: Vec<f64> = (0..n).map(|k| u[k] * u[k] / scale[k]).collect();
+    let Some(cut) = verdict_cut((0..n).filter(|&k| used[k]).map(|k| w[k]).collect()) else {
         return vec![false; n];
     };
-    (0..n).map(|k| used[k] && u[k] * u[k] > cut).collect()
+    (0..n).map(|k| used[k] && w[k] > cut).collect()
 }
 
-/// The cut of the verdicts against the detail, in inlier sigmas of the leave-one-out
-/// residual: Gaussian noise passes it once in 16,000 cells.
-const VERDICT_SIGMAS: f64 = 4.0;
+/// Cells per side of the tiles over which `local_scale` takes the residuals' scatter: the
+/// start's coarse pass uses the same tiles (`init`), about 5-8 m on the ground at the
+/// service's spacing.
+const SCALE_TILE: usize = 16;
+/// Used cells a tile needs for a scale of its own; one with fewer takes the block's.
+const SCALE_TILE_MIN: usize = 32;
+
+/// The local scatter of the standardised residuals `u` over the `used` cells, relative to
+/// the block's: the median of `u²` per tile of `SCALE_TILE` cells a side over the block's
+/// median of `u²`, bilinear between the tiles' centres (1 everywhere if the block has too
+/// few used cells or no scatter).
+///
+/// The detail's prior is stationary, one pair of precisions for the block, and rough terrain
+/// is not: the smoother predicts a sounding on an outcrop or a scarp worse than one on the
+/// plain beside it, so the leave-one-out residuals of the block are a scale mixture, a tail
+/// that the verdicts' mixture takes for outliers. Divided by their tile's scatter, a spike
+/// is judged against the residuals around it. In the quick evaluation (a scratch switch at
+/// `72b0e7b` with the learned cut): false rejects on rough completion 0.052-0.121 % with the
+/// block's scale, 0.000-0.002 % with the tiles'; rough terrain with all faults 0.61 and
+/// 0.33 % (the fixed cut of 4 sigmas: 0.25 %).
+fn local_scale(u: &[f64], used: &[bool], (m, i): (usize, usize)) -> Vec<f64> {
+    let n = m * i;
+    let median = |v: &mut Vec<f64>| {
+        let mid = v.len() / 2;
+        *v.select_nth_unstable_by(mid, f64::total_cmp).1
+    };
+    let mut all: Vec<f64> = (0..n).filter(|&k| used[k]).map(|k| u[k] * u[k]).collect();
+    if all.len() < SCALE_TILE_MIN {
+        return vec![1.0; n];
+    }
+    let g = median(&mut all);
+    if !(g > 0.0 && g.is_finite()) {
+        return vec![1.0; n];
+    }
+    let t = SCALE_TILE;
+    let (tm, ti) = (m.div_ceil(t), i.div_ceil(t));
+    let mut tile = vec![1.0; tm * ti];
+    let mut buf = Vec::with_capacity(t * t);
+    for a in 0..tm {
+        for b in 0..ti {
+            buf.clear();
+            for p in a * t..((a + 1) * t).min(m) {
+                let row = p * i;
+                buf.extend(
+                    (b * t..((b + 1) * t).min(i))
+                        .filter(|&q| used[row + q])
+                        .map(|q| u[row + q] * u[row + q]),
+                );
+            }
+            if buf.len() >= SCALE_TILE_MIN {
+                tile[a * ti + b] = (median(&mut buf) / g).max(f64::MIN_POSITIVE);
+            }
+        }
+    }
+    // Bilinear between the tiles' centres, constant beyond the outer ones.
+    let axis = |c: usize, tiles: usize| {
+        let f = ((c as f64 + 0.5) / t as f64 - 0.5).clamp(0.0, (tiles - 1) as f64);
+        let lo = f.floor() as usize;
+        (lo, (lo + 1).min(tiles - 1), f - lo as f64)
+    };
+    let mut out = vec![1.0; n];
+    for p in 0..m {
+        let (a0, a1, wa) = axis(p, tm);
+        for q in 0..i {
+            let (b0, b1, wb) = axis(q, ti);
+            let at = |a: usize, b: usize| tile[a * ti + b];
+            out[p * i + q] = (1.0 - wa) * ((1.0 - wb) * at(a0, b0) + wb * at(a0, b1))
+                + wa * ((1.0 - wb) * at(a1, b0) + wb * at(a1, b1));
+        }
+    }
+    out
+}
 
 /// For squared standardised residuals `w`, the squared residual beyond which a cell is an
-/// outlier: `VERDICT_SIGMAS` inlier sigmas, the inliers' variance `v0` taken robustly from
-/// the median of `w` (that of a chi-square with 1 degree of freedom is 0.4549), which also
-/// absorbs the leverage's approximation. `None` if there is nothing to judge.
+/// outlier, learned from `w` with nothing to tune (`None` if there is nothing to judge):
+///
+/// - The inliers' variance `v0` is taken robustly from the median of `w` (that of a chi-square
+///   with 1 degree of freedom is 0.4549), which also absorbs the leverage's approximation.
+/// - `w / v0` is then a contaminated normal's: a share `1 − π` of inliers, `N(0, 1)`, and a
+///   share `π` of outliers, `N(0, k)` with `k > 1` (`contaminated_normal` fits `π` and `k` by
+///   EM). A cell is an outlier where its posterior probability of being in the wider
+///   component passes one half: `w / v0` beyond `(ln((1 − π) / π) + ½ ln k) / (½ (1 − 1/k))`.
+///
+/// So the cut follows the outliers there are. Where they are few the cut is high (a fixed cut
+/// of 4 sigmas, as this was to `72b0e7b`, makes Gaussian noise pass it once in 16,000 cells
+/// whether or not there is an outlier to find); where the residual holds many, such as the
+/// impulsive errors inside the seafloor band, it lowers to where the two densities cross
+/// (3.3-3.4 sigmas in 8 of the 12 judging rounds of the quick evaluation's rough terrain with
+/// all faults and at 10 % missing, 4.5-5.2 in three, and far out in one; a scratch probe's
+/// log). On a residual with no outliers EM finds a component barely wider than the inliers,
+/// or a vanishing share, and the cut is far out. A residual with a heavier tail than the
+/// normal's and no outliers loses part of its tail (`a_heavy_tailed_residual_loses_its_tail_only`);
+/// `local_scale` takes out the tail that rough terrain's uneven roughness makes.
 fn verdict_cut(mut w: Vec<f64>) -> Option<f64> {
     w.retain(|v| v.is_finite());
     if w.len() < 32 {
@@ -351,7 +442,83 @@ fn verdict_cut(mut w: Vec<f64>) -> Option<f64> {
     let mid = w.len() / 2;
     let med = *w.select_nth_unstable_by(mid, f64::total_cmp).1;
     let v0 = med / 0.454_936_423_119_572_8;
-    (v0 > 0.0 && v0.is_finite()).then_some(VERDICT_SIGMAS * VERDICT_SIGMAS * v0)
+    if !(v0 > 0.0 && v0.is_finite()) {
+        return None;
+    }
+    let (pi, k) = contaminated_normal(&w, v0);
+    let cut = v0 * (((1.0 - pi) / pi).ln() + 0.5 * k.ln()) / (0.5 * (1.0 - 1.0 / k));
+    (cut.is_finite() && cut > 0.0).then_some(cut)
+}
+
+/// Where EM starts: the cells beyond this many inlier sigmas are the first guess of the
+/// outliers (Gaussian noise passes it once in 16,000 cells).
+const START_SIGMAS: f64 = 4.0;
+/// Width of a bin of `|u| / √v0` in the histogram EM runs on, inlier sigmas.
+const BIN_SIGMAS: f64 = 1.0 / 64.0;
+/// Bins of the histogram (up to 16 sigmas); cells beyond it are taken one by one.
+const BINS: usize = 1024;
+/// EM's iterations at most, and the change of `π` (relative) at which it stops.
+const EM_ITERS: usize = 500;
+const EM_TOL: f64 = 1e-9;
+
+/// The contaminated normal `(1 − π) N(0, v0) + π N(0, k v0)` of the residuals whose squares
+/// are `w`, fitted by EM with `v0` held (the robust inliers' variance): `(π, k)`, `π` in
+/// `[1/n, ½]` and `k > 1`.
+///
+/// EM runs on a histogram of `|u| / √v0` in bins of `BIN_SIGMAS` (the cells beyond the last
+/// bin one by one), so that each iteration costs 1,024 terms and not one per cell; the bins'
+/// centres move `w` by under 1 % at 1 sigma and less beyond. The responsibilities are in log
+/// odds, so that a residual of any size has one.
+fn contaminated_normal(w: &[f64], v0: f64) -> (f64, f64) {
+    let n = w.len() as f64;
+    let mut counts = vec![0.0f64; BINS];
+    let mut far = Vec::new();
+    for &x in w {
+        let t = x / v0;
+        let b = (t.sqrt() / BIN_SIGMAS) as usize;
+        if b < BINS {
+            counts[b] += 1.0;
+        } else {
+            far.push(t);
+        }
+    }
+    // (t, count) per bin centre, then the far cells.
+    let points: Vec<(f64, f64)> = (0..BINS)
+        .filter(|&b| counts[b] > 0.0)
+        .map(|b| (((b as f64 + 0.5) * BIN_SIGMAS).powi(2), counts[b]))
+        .chain(far.into_iter().map(|t| (t, 1.0)))
+        .collect();
+    let start = START_SIGMAS * START_SIGMAS;
+    let (tail_n, tail_sum) = points
+        .iter()
+        .filter(|p| p.0 > start)
+        .fold((0.0, 0.0), |(c, s), p| (c + p.1, s + p.0 * p.1));
+    let (pi_min, k_min) = (1.0 / n, 1.0 + 1e-6);
+    let mut pi = (tail_n / n).clamp(pi_min, 0.5);
+    let mut k = if tail_n > 0.0 {
+        tail_sum / tail_n
+    } else {
+        2.0 * start
+    }
+    .max(k_min);
+    for _ in 0..EM_ITERS {
+        let base = (pi / (1.0 - pi)).ln() - 0.5 * k.ln();
+        let slope = 0.5 * (1.0 - 1.0 / k);
+        let (mut sr, mut srt) = (0.0, 0.0);
+        for &(t, c) in &points {
+            let r = 1.0 / (1.0 + (-(base + slope * t)).exp());
+            sr += c * r;
+            srt += c * r * t;
+        }
+        let next = (sr / n).clamp(pi_min, 0.5);
+        k = if sr > 0.0 { srt / sr } else { k }.max(k_min);
+        let done = (next - pi).abs() <= EM_TOL * pi;
+        pi = next;
+        if done {
+            break;
+        }
+    }
+    (pi, k)
 }
 
 #[cfg(test)]
@@ -464,7 +631,8 @@ mod tests {
             // All of 7 noise sigmas and more, nine in ten in all.
             assert!(found * 10 >= n_spikes * 9, "seed {seed}");
             assert!((0..M * I).all(|k| !spike(k) || mag(k) < 0.35 || rejected[k]));
-            assert!(false_rej * 1000 <= M * I, "seed {seed}: {false_rej}");
+            // At most 1 in 400 clean cells (3-10 of 5,120 here): 1 % of spikes lower the cut.
+            assert!(false_rej * 400 <= M * I, "seed {seed}: {false_rej}");
             // The surface away from the spikes is no worse, and at the spikes it is what
             // their neighbours say, not pulled towards them.
             assert!(
@@ -494,33 +662,150 @@ mod tests {
                 let out = add_detail(&mut z, &mut var, &r, &all, &all, (M, I), true);
                 let (rep, rejected) = (out.report, out.rejected);
                 let n_rej = rejected.iter().filter(|&&v| v).count();
+                eprintln!("seed {seed}: {n_rej} rejected, {rep:?}");
                 // The correlated residual has a detail, so it was judged (white noise may
                 // give none, and then nothing is judged at all).
                 assert!(r == e || rep.share > 0.0, "seed {seed}: {rep:?}");
-                // At most 1 in 2000 (a 3-sigma cut would reject 1 in 370).
+                // At most 1 in 500 (0-5 of 5,120 here; a 3-sigma cut would reject 1 in 370):
+                // the mixture takes part of the tail that the smoother's misfit leaves at the
+                // detail's crests for outliers.
                 assert!(
-                    n_rej * 2000 <= M * I,
+                    n_rej * 500 <= M * I,
                     "seed {seed}: {n_rej} rejected, {rep:?}"
                 );
             }
         }
     }
 
+    /// Squares of `n` draws of `N(0, sd²)`, seeded.
+    fn squares(seed: u64, n: usize, sd: f64) -> Vec<f64> {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let g = Normal::<f64>::new(0.0, sd).unwrap();
+        (0..n).map(|_| g.sample(&mut rng).powi(2)).collect()
+    }
+
+    /// The robust inlier variance `verdict_cut` takes.
+    fn robust_v0(w: &[f64]) -> f64 {
+        let mut w = w.to_vec();
+        let mid = w.len() / 2;
+        *w.select_nth_unstable_by(mid, f64::total_cmp).1 / 0.454_936_423_119_572_8
+    }
+
     #[test]
-    fn the_cut_is_four_robust_sigmas() {
-        let mut rng = StdRng::seed_from_u64(4);
-        let unit = Normal::<f64>::new(0.0, 2.0).unwrap();
-        let mut w: Vec<f64> = (0..20_000).map(|_| unit.sample(&mut rng).powi(2)).collect();
-        let cut = verdict_cut(w.clone()).unwrap();
-        assert!((cut / 64.0 - 1.0).abs() < 0.05, "{cut}");
-        // 5 % gross outliers move the robust scale by a few per cent only.
+    fn on_gaussian_noise_the_cut_is_far_out() {
+        for seed in 0..4 {
+            for n in [2_000, 20_000, 130_000] {
+                let w = squares(seed, n, 2.0);
+                let cut = verdict_cut(w.clone()).unwrap();
+                // Beyond the 4 sigmas the cut was fixed at (4.25 sigmas and more here).
+                assert!(cut > 16.0 * robust_v0(&w), "seed {seed}, n {n}: {cut}");
+                assert!(w.iter().filter(|&&x| x > cut).count() <= 3);
+            }
+        }
+        assert_eq!(verdict_cut(vec![1.0; 10]), None);
+        assert_eq!(verdict_cut(vec![0.0; 100]), None);
+    }
+
+    #[test]
+    fn a_contaminated_residual_is_cut_where_its_densities_cross() {
+        // 3 % outliers 20 times as wide as the inliers (k = 400): the densities cross at 3.6
+        // sigmas.
+        let (share, wide): (f64, f64) = (0.03, 20.0);
+        let truth = (((1.0 - share) / share).ln() + 0.5 * (wide * wide).ln())
+            / (0.5 * (1.0 - 1.0 / (wide * wide)));
+        for seed in 0..4 {
+            let mut w = squares(seed, 20_000, 1.0);
+            let m = 600;
+            for x in &mut w[..m] {
+                *x *= wide * wide;
+            }
+            let v0 = robust_v0(&w);
+            let (pi, k) = contaminated_normal(&w, v0);
+            assert!((pi / share - 1.0).abs() < 0.2, "seed {seed}: pi {pi}");
+            assert!((k / 400.0 - 1.0).abs() < 0.3, "seed {seed}: k {k}");
+            let cut = verdict_cut(w.clone()).unwrap();
+            assert!(
+                (cut / truth - 1.0).abs() < 0.12,
+                "seed {seed}: {cut} against {truth}"
+            );
+            let caught = w[..m].iter().filter(|&&x| x > cut).count();
+            let falsely = w[m..].iter().filter(|&&x| x > cut).count();
+            assert!(caught * 5 >= m * 4, "seed {seed}: {caught} of {m}");
+            assert!(falsely <= 10, "seed {seed}: {falsely} false");
+        }
+    }
+
+    #[test]
+    fn gross_outliers_are_cut_and_the_rest_kept() {
+        let mut w = squares(4, 20_000, 2.0);
+        // 5 % gross outliers: the robust scale moves a few per cent, the cut stays out.
         for k in 0..1000 {
             w[k * 20] = 1e6;
         }
-        let cut2 = verdict_cut(w.clone()).unwrap();
-        assert!((cut2 / cut - 1.0).abs() < 0.15, "{cut2} against {cut}");
-        assert_eq!(verdict_cut(w[..10].to_vec()), None);
-        assert_eq!(verdict_cut(vec![0.0; 100]), None);
+        let cut = verdict_cut(w.clone()).unwrap();
+        assert!(cut < 1e6 && cut > 16.0 * robust_v0(&w), "{cut}");
+        let falsely = (0..w.len()).filter(|&k| k % 20 != 0 && w[k] > cut).count();
+        assert!(falsely <= 5, "{falsely}");
+    }
+
+    #[test]
+    fn a_heavy_tailed_residual_loses_its_tail_only() {
+        // Student's t with 10 degrees of freedom: no outliers, but a tail the mixture takes in
+        // part for one. What it rejects stays about a per cent (240 of 20,000 here; beyond a
+        // fixed 4 robust sigmas, 41).
+        use rand_distr::StudentT;
+        let mut rng = StdRng::seed_from_u64(7);
+        let t = StudentT::<f64>::new(10.0).unwrap();
+        let w: Vec<f64> = (0..20_000).map(|_| t.sample(&mut rng).powi(2)).collect();
+        let cut = verdict_cut(w.clone()).unwrap();
+        let rejected = w.iter().filter(|&&x| x > cut).count();
+        let fixed = w.iter().filter(|&&x| x > 16.0 * robust_v0(&w)).count();
+        eprintln!("t10: {rejected} of 20,000 rejected, {fixed} beyond 4 robust sigmas");
+        assert!(rejected * 50 < w.len(), "{rejected}");
+    }
+
+    /// The noise three times as large over the second half of the pings (an outcrop the
+    /// detail's one prior does not follow, in effect): spikes on the calm half are found,
+    /// and the rough half is judged by its own scatter.
+    #[test]
+    fn a_rougher_stretch_is_judged_by_its_own_scatter() {
+        let truth = detail();
+        for seed in 0..4 {
+            let e = noise(seed + 20, 0.05);
+            let rough = |k: usize| k / I >= M / 2;
+            let spike = |k: usize| !rough(k) && k % 97 == 13;
+            let r: Vec<f64> = (0..M * I)
+                .map(|k| {
+                    let off = if spike(k) { 0.4 } else { 0.0 };
+                    truth[k] + if rough(k) { 3.0 * e[k] } else { e[k] } + off
+                })
+                .collect();
+            let all = vec![true; M * I];
+            let (mut z, mut var) = (vec![0.0; M * I], vec![0.0; M * I]);
+            let out = add_detail(&mut z, &mut var, &r, &all, &all, (M, I), true);
+            let n_spikes = (0..M * I).filter(|&k| spike(k)).count();
+            let found = (0..M * I).filter(|&k| spike(k) && out.rejected[k]).count();
+            let calm_false = (0..M * I)
+                .filter(|&k| !rough(k) && !spike(k) && out.rejected[k])
+                .count();
+            let rough_false = (0..M * I).filter(|&k| rough(k) && out.rejected[k]).count();
+            eprintln!(
+                "seed {seed}: {found} of {n_spikes} spikes, false {calm_false} calm, {rough_false} rough, {:?}",
+                out.report
+            );
+            // With the block's scale instead, 478-579 of the rough half's 2,560 cells were
+            // rejected (0-3 here), and all the spikes found (25-26 of 27 here).
+            assert!(found * 10 >= n_spikes * 9, "seed {seed}: {found}");
+            assert!(rough_false * 400 <= M * I / 2, "seed {seed}: {rough_false}");
+            assert!(calm_false * 400 <= M * I / 2, "seed {seed}: {calm_false}");
+            // The scale itself: about 9 times as large over the rough half, away from the
+            // tiles that straddle the change.
+            let u: Vec<f64> = (0..M * I).map(|k| r[k] - truth[k]).collect();
+            let scale = local_scale(&u, &all, (M, I));
+            let (c, h) = (scale[8 * I + 40], scale[(M - 8) * I + 40]);
+            eprintln!("scale calm {c:.3} rough {h:.3}");
+            assert!((h / c / 9.0 - 1.0).abs() < 0.3, "seed {seed}: {c} {h}");
+        }
     }
 
     #[test]

@@ -151,14 +151,19 @@ pub struct CleanParams {
     /// filter's 0.095 / 0.119 / 0.137, and leaves the smooth scenes within 0.0005 m.
     pub local_detail: bool,
     /// With the local detail: judge each observed z again by its leave-one-out residual to
-    /// the detail (`local.rs`), beyond 4 robust sigmas an outlier, left out of the detail's
-    /// fit and replaced by the surface (`Factorization::outlier`). A spike that stays inside
-    /// the low rank's noise band on rough terrain (where that band is the terrain's detail)
-    /// stands out against its neighbours. In the quick evaluation (row
-    /// `ours-no-local-verdicts` is `false`), rough terrain with all faults: inside-band
-    /// soundings rejected 56 -> 68 %, outlier recall 0.641 -> 0.660, false rejects 0.19 ->
-    /// 0.25 %; z RMSE within 0.0001 m everywhere; the smooth scenes' verdicts unchanged
-    /// but for 0.002-0.003 % false rejects added where no noise was planted. Off with
+    /// the detail (`local.rs`), divided by the scatter of the residuals around it, an
+    /// outlier where the wider component of a contaminated normal that EM fits to all of
+    /// them is the more probable; left out of the detail's fit and replaced by the surface
+    /// (`Factorization::outlier`). A spike that stays inside the low rank's noise band on
+    /// rough terrain (where that band is the terrain's detail) stands out against its
+    /// neighbours. In the quick evaluation (row `ours-no-local-verdicts` is `false`), rough
+    /// terrain with all faults, with a fixed cut of 4 robust sigmas of the block (to
+    /// `72b0e7b`): inside-band soundings rejected 56 -> 68 %, outlier recall 0.641 -> 0.660,
+    /// false rejects 0.19 -> 0.25 %; z RMSE within 0.0001 m everywhere; the smooth scenes'
+    /// verdicts unchanged but for 0.002-0.003 % false rejects added where no noise was
+    /// planted. The local scatter and the learned cut then took the inside-band errors under
+    /// 0.5 m from 26 to 47 % and recall from 0.828 to 0.844, false rejects 0.25 -> 0.33 %
+    /// (rough completion 0.015-0.024 -> 0.000-0.002 %); no smooth scene changed. Off with
     /// `robust: false`.
     pub local_verdicts: bool,
     /// Find the compact objects standing on the seafloor (rocks, wrecks, debris) that the low

@@ -148,6 +148,10 @@ pub struct Features {
     /// Per cell: the surface there is to be filled under a feature (its `cells`, and the cells
     /// of its region whose sounding was an outlier already but whose surface stands on it).
     pub under: Vec<bool>,
+    /// Per cell: the cell's sounding stands in a region the beams saw through (`SEE_THROUGH`),
+    /// a fish school the fit followed and no solid object: an outlier, filled under (`under`)
+    /// and not reported.
+    pub through: Vec<bool>,
     /// The ground under each cell (the surface's opening), metres; meaningful in `cells`.
     pub ground: Vec<f64>,
     /// The surface the pass saw (the features on it), metres; meaningful in `cells`.
@@ -191,6 +195,7 @@ pub(crate) fn find(
     let mut out = Features {
         cells: vec![false; n],
         under: vec![false; n],
+        through: vec![false; n],
         ..Features::default()
     };
     if h.iter().all(|h| h.is_finite() && *h > 0.0) && too_coarse(h) {
@@ -204,12 +209,18 @@ pub(crate) fn find(
     for region in &found.regions {
         let (members, peak, width) = (&region.members, region.peak, region.width);
         let low = region.level;
+        let through = seen_through(region, z, y_z, ground, mask, (m, i));
         let mut cells = 0;
         for &k in members {
             if !mask[k] {
                 continue;
             }
-            if judged[k] {
+            if through {
+                // The beams saw the ground through it: its soundings above the ground are
+                // outliers (fish), and the surface is filled under them; nothing is reported.
+                out.under[k] = z[k] - ground[k] > low;
+                out.through[k] = !judged[k] && y_z[k] - ground[k] > low;
+            } else if judged[k] {
                 // The fit's surface there stands on the feature too: fill under it, and leave
                 // the sounding its outlier's flag.
                 out.under[k] = z[k] - ground[k] > low;
@@ -234,13 +245,72 @@ pub(crate) fn find(
     out
 }
 
+/// The least share of a region's observed cells through which the beams reached the ground,
+/// and the fewest such cells, for the region to be seen through (`seen_through`).
+pub const SEE_THROUGH: f64 = 0.05;
+const SEE_THROUGH_CELLS: usize = 3;
+
+/// Whether the beams saw the ground through `region` of the surface `z` (cells `m x i`), so
+/// that it is no solid object but a fish school the fit followed. A cell's sounding is *on the
+/// ground* where it stands no higher above the `ground` than the region's level, and *high*
+/// where it stands above half the region's top. The region is seen through:
+///
+/// - where the ground shows through it: more than [`SEE_THROUGH`] of its observed cells, and
+///   at least `SEE_THROUGH_CELLS`, are on the ground with 3 or 4 of their 4-neighbours' soundings
+///   high. A beam does not reach the ground through a rock or a wreck (the cells in an object's
+///   acoustic shadow are empty, not the ground's); a lone sounding on the ground there is
+///   noise, and one at an object's foot, where the surface's blur spreads it, has the ground
+///   beside it. The simulator's schools return 10-50 % of their beams from the seafloor;
+/// - or where the surface stands on nothing: more than half its *core* (its observed cells
+///   where `z` stands above half its top) is on the ground (the fit followed a school whose
+///   fish it flagged, among the soundings of the seafloor).
+///
+/// Its soundings above the ground are then outliers (`Features::through`), the surface is
+/// filled under it, and nothing is reported. A scratch probe at `a7b753f` over the full
+/// evaluation's rough scene with all faults (5 seeds) and the quick evaluation's scenes with
+/// objects (static 5 and 10, all faults, rough with all faults; 3 seeds each) saw 154 regions.
+/// The eight of the schools of seeds 0 and 3 of the first (`find`'s and `add_rejected`'s) had
+/// 5-44 cells shown through, 9.5-19.5 % of their observed cells, or 34 of their 37 core cells
+/// on the ground (at a school's edge). The 146 others (the objects, and terrain) had at most 5
+/// shown through, 1.1 % of theirs, where they had 3 or more, and at most 40 % of their core on
+/// the ground (4 of 10 cells, beside a small object). It removed five candidates there, all
+/// from those schools (four 17-24 m high, one 7 m), and no score moved.
+fn seen_through(
+    region: &Region,
+    z: &[f64],
+    y_z: &[f64],
+    ground: &[f64],
+    mask: &[bool],
+    (m, i): (usize, usize),
+) -> bool {
+    let half = 0.5 * (z[region.peak] - ground[region.peak]);
+    let high = |q: usize| mask[q] && y_z[q] - ground[q] > half;
+    let (mut observed, mut core, mut on_ground, mut shown) = (0usize, 0usize, 0usize, 0usize);
+    for &k in region.members.iter().filter(|&&k| mask[k]) {
+        observed += 1;
+        let is_core = z[k] - ground[k] > half;
+        core += usize::from(is_core);
+        if y_z[k] - ground[k] <= region.level {
+            on_ground += usize::from(is_core);
+            let around = neighbours(k, m, i)
+                .iter()
+                .filter(|q| q.is_some_and(high))
+                .count();
+            shown += usize::from(around >= 3);
+        }
+    }
+    2 * on_ground > core
+        || (shown >= SEE_THROUGH_CELLS && shown as f64 > SEE_THROUGH * observed as f64)
+}
+
 /// Adds to `found` the compact objects standing on the seafloor that the fit rejected whole: the
 /// same tests on the surface `z` with the soundings in `above` (outliers above it) put back, but
 /// for lone spikes among them (`lone_spike`: a return from the water over an object), and one
 /// more, that the region stands on the seafloor: the lowest tenth of the top-hat on its rim (its
 /// cells with a neighbour outside it), and at least its [`RIM_CELLS_DOWN`] lowest cells, is at
 /// most [`STANDING_RIM`] of its height. An object's flanks come down to the ground; a fish school
-/// in mid-water stands on nothing, and even the lowest of its rim is high. A wreck with sheer
+/// in mid-water stands on nothing, and even the lowest of its rim is high. Nor may the beams have
+/// seen the ground through it ([`SEE_THROUGH`]: a school the fit followed in part). A wreck with sheer
 /// sides as high as itself fails the test too, and stays rejected without a report. The soundings
 /// the fit rejected must also be at least half of the feature's cells and cover
 /// [`MIN_FEATURE_AREA_M2`] (a spike or two over a bump of the terrain is not an object). Their
@@ -280,6 +350,7 @@ pub(crate) fn add_rejected(
     if found.cells.len() != n {
         found.cells = vec![false; n];
         found.under = vec![false; n];
+        found.through = vec![false; n];
     }
     if found.ground.len() != n {
         found.ground = vec![0.0; n];
@@ -291,6 +362,11 @@ pub(crate) fn add_rejected(
         let is_own = |k: usize| mask[k] && above[k] && y_z[k] - again.ground[k] > region.level;
         if members.iter().any(|&k| found.cells[k]) {
             join_rejected(found, region, &again, &raw, y_z, is_own, i, h);
+            continue;
+        }
+        // A region the beams saw the ground through is a school (`SEE_THROUGH`); its
+        // soundings stay the outliers they are.
+        if seen_through(region, &raw, y_z, &again.ground, mask, (m, i)) {
             continue;
         }
         for &k in members {
@@ -1031,6 +1107,82 @@ mod tests {
         }
         let none = Grid::new(120, 150, [0.3, 0.2], slope).find();
         assert!(none.candidates.is_empty() && !none.cells.contains(&true));
+    }
+
+    /// A school 8 m high that the fit followed: the surface is its cap, and the beams reach the
+    /// ground through it (`SEE_THROUGH`), the fit flagging those soundings. Where one beam in
+    /// four or one in three does, or all but one in ten (the surface stands on nothing), no
+    /// candidate is reported: the soundings above the ground become outliers
+    /// (`Features::through`) and the surface is filled under it. The same cap with every
+    /// sounding on it, or with the ground behind one sounding in 40, is an object.
+    #[test]
+    fn a_school_the_beams_see_through_is_no_feature() {
+        let g = Grid::new(100, 100, [0.3, 0.3], |x, y| {
+            object(x, y, [15.0, 15.0], 3.0, 8.0)
+        });
+        let on_cap = |k: usize| g.z[k] > 0.0;
+        for (every, all_but, seen) in [
+            (4, false, true),
+            (3, false, true),
+            (10, true, true),
+            (40, false, false),
+            (0, false, false),
+        ] {
+            // Every `every`-th cell of the cap has its sounding on the ground (0: none), or all
+            // but every `every`-th.
+            let ground_beam = |k: usize| {
+                let hash = (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
+                on_cap(k) && every > 0 && hash.is_multiple_of(every) != all_but
+            };
+            let y_z: Vec<f64> = (0..g.m * g.i)
+                .map(|k| if ground_beam(k) { 0.0 } else { g.z[k] })
+                .collect();
+            let judged: Vec<bool> = (0..g.m * g.i).map(ground_beam).collect();
+            let f = find(&g.z, &y_z, g.spacing(), &g.mask, &judged, g.m, g.i);
+            let case = format!("one beam in {every}, all but {all_but}");
+            if seen {
+                assert!(f.candidates.is_empty(), "{case}: {:?}", f.candidates);
+                assert!(!f.cells.contains(&true), "{case}");
+                let centre = 50 * g.i + 50;
+                assert!(f.under[centre], "{case}: not filled under");
+                for k in 0..g.m * g.i {
+                    let fish = on_cap(k) && !judged[k] && y_z[k] > 1.0;
+                    assert_eq!(f.through[k], fish, "{case}: cell {k}");
+                }
+            } else {
+                let c = the_one_at(&f, 15.0, 15.0, g.spacing());
+                assert!((c.height_m - 8.0).abs() < 0.5, "{case}: {c:?}");
+                assert!(!f.through.contains(&true), "{case}");
+            }
+        }
+    }
+
+    /// A school 8 m high that the fit followed half way: the sparse term took the fish above
+    /// its 4 m surface, and the beams through the school, one in four, on the ground. Neither
+    /// `find` on the fit's surface nor `add_rejected` with the fish put back reports it.
+    #[test]
+    fn a_school_the_fit_followed_half_way_is_no_feature() {
+        let g = Grid::new(100, 100, [0.3, 0.3], |x, y| {
+            object(x, y, [15.0, 15.0], 3.0, 8.0)
+        });
+        let n = g.m * g.i;
+        let on_cap = |k: usize| g.z[k] > 0.0;
+        let ground_beam = |k: usize| {
+            let hash = (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
+            on_cap(k) && hash.is_multiple_of(4)
+        };
+        let surface: Vec<f64> = g.z.iter().map(|z| 0.5 * z).collect();
+        let y_z: Vec<f64> = (0..n)
+            .map(|k| if ground_beam(k) { 0.0 } else { g.z[k] })
+            .collect();
+        let judged: Vec<bool> = (0..n).map(on_cap).collect();
+        let above: Vec<bool> = (0..n).map(|k| on_cap(k) && !ground_beam(k)).collect();
+        let h = g.spacing();
+        let mut f = find(&surface, &y_z, h, &g.mask, &judged, g.m, g.i);
+        assert!(f.candidates.is_empty(), "{:?}", f.candidates);
+        add_rejected(&mut f, &surface, &y_z, h, &g.mask, &above, g.m, g.i);
+        assert!(f.candidates.is_empty(), "{:?}", f.candidates);
+        assert!(!f.cells.contains(&true));
     }
 
     #[test]

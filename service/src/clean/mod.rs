@@ -32,7 +32,7 @@
 pub use detail::DetailPrior;
 pub use features::{
     FEATURE_RADIUS_M, FeatureCandidate, Features, MAX_FEATURE_CELL_M, MIN_FEATURE_AREA_M2,
-    MIN_FEATURE_HEIGHT_M, STANDING_RIM, TERRAIN_MULTIPLE,
+    MIN_FEATURE_HEIGHT_M, SEE_THROUGH, STANDING_RIM, TERRAIN_MULTIPLE,
 };
 pub use fill::HoleFill;
 pub use local::LocalDetail;
@@ -407,7 +407,9 @@ pub fn factorize(
                 m,
                 i,
             );
-            for k in (0..n).filter(|&k| f.features.cells[k]) {
+            // A feature's soundings, and the fish of a school the fit followed
+            // (`features::SEE_THROUGH`), are no longer the seafloor's.
+            for k in (0..n).filter(|&k| f.features.cells[k] || f.features.through[k]) {
                 f.outlier[2 * n + k] = true;
             }
         }

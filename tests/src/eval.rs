@@ -1348,7 +1348,7 @@ mod tests {
     /// found. Over seeds 0-2 of the quick rough scene with all faults, summed: more of the
     /// inside-band soundings rejected than without (measured 980 against 712 of 1277; 864
     /// with the fixed cut of the block's 4 robust sigmas, to `72b0e7b`), the false rejects
-    /// of every seed at most issue 8's 1 % (0.15-0.52 %), and at most 0.01 % added on a
+    /// of every seed at most 0.75 % (0.15-0.52 %; issue 8 allows 1 %), and at most 0.01 % added on a
     /// smooth scene. (It prints the static objects' soundings rejected too, 1381 of 2270:
     /// the low rank follows the rest, and no test holds it.)
     #[test]
@@ -1383,7 +1383,7 @@ mod tests {
                         .count();
                 }
                 let sc = score(&scene.survey, &scene.grid, &e);
-                assert!(sc.false_reject_rate <= 0.01, "seed {seed}, {m:?}: {sc:?}");
+                assert!(sc.false_reject_rate <= 0.0075, "seed {seed}, {m:?}: {sc:?}");
             }
         }
         eprintln!(

@@ -34,7 +34,10 @@
 //! not in the surface; `add_rejected` finds it on the surface with its soundings put back, if it
 //! stands on the seafloor, so that it is reported too, not only rejected; where the sparse term
 //! took only an object's middle, it joins the pieces of it that `find` found, and those soundings,
-//! into one candidate.
+//! into one candidate. In either pass a region the beams saw the ground through (`seen_through`,
+//! [`SEE_THROUGH`]) is a fish school the fit followed, not a solid object: nothing is reported,
+//! its soundings above the ground become outliers (`Features::through`) and the surface is
+//! filled under it.
 //!
 //! Values are in metres (the cut and the disc have physical sizes). Pure: no IPC, threads,
 //! clocks or I/O. The opening is separable into columns: a disc's erosion is the minimum over
@@ -252,7 +255,7 @@ const SEE_THROUGH_CELLS: usize = 3;
 
 /// Whether the beams saw the ground through `region` of the surface `z` (cells `m x i`), so
 /// that it is no solid object but a fish school the fit followed. A cell's sounding is *on the
-/// ground* where it stands no higher above the `ground` than the region's level, and *high*
+/// ground* where it stands no further from the `ground` than the region's level, and *high*
 /// where it stands above half the region's top. The region is seen through:
 ///
 /// - where the ground shows through it: more than [`SEE_THROUGH`] of its observed cells, and
@@ -290,7 +293,8 @@ fn seen_through(
         observed += 1;
         let is_core = z[k] - ground[k] > half;
         core += usize::from(is_core);
-        if y_z[k] - ground[k] <= region.level {
+        // On the ground, not under it: multipath below an object is no beam through it.
+        if (y_z[k] - ground[k]).abs() <= region.level {
             on_ground += usize::from(is_core);
             let around = neighbours(k, m, i)
                 .iter()
@@ -364,9 +368,14 @@ pub(crate) fn add_rejected(
             join_rejected(found, region, &again, &raw, y_z, is_own, i, h);
             continue;
         }
-        // A region the beams saw the ground through is a school (`SEE_THROUGH`); its
-        // soundings stay the outliers they are.
+        // A region the beams saw the ground through is a school (`SEE_THROUGH`): as in
+        // `find`, its soundings above the ground are outliers (those the fit took for the
+        // seafloor too) and the surface is filled under it where it stands on the fish.
         if seen_through(region, &raw, y_z, &again.ground, mask, (m, i)) {
+            for &k in members.iter().filter(|&&k| mask[k]) {
+                found.through[k] |= !above[k] && y_z[k] - again.ground[k] > region.level;
+                found.under[k] |= z[k] - again.ground[k] > region.level;
+            }
             continue;
         }
         for &k in members {
@@ -1157,9 +1166,36 @@ mod tests {
         }
     }
 
-    /// A school 8 m high that the fit followed half way: the sparse term took the fish above
-    /// its 4 m surface, and the beams through the school, one in four, on the ground. Neither
-    /// `find` on the fit's surface nor `add_rejected` with the fish put back reports it.
+    /// A rock the fit followed, with multipath under it (one sounding in 15 or in 25, 5 m
+    /// below, flagged): a sounding under the ground is no beam through the rock, and the rock
+    /// is reported (found in a review: with a one-sided test it was taken for a school).
+    #[test]
+    fn multipath_under_a_rock_is_no_beam_through_it() {
+        let g = Grid::new(100, 100, [0.3, 0.3], |x, y| {
+            object(x, y, [15.0, 15.0], 3.0, 2.0)
+        });
+        for every in [15, 25] {
+            let below = |k: usize| {
+                let hash = (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
+                g.z[k] > 0.0 && hash.is_multiple_of(every)
+            };
+            let y_z: Vec<f64> = (0..g.m * g.i)
+                .map(|k| if below(k) { g.z[k] - 5.0 } else { g.z[k] })
+                .collect();
+            let judged: Vec<bool> = (0..g.m * g.i).map(below).collect();
+            let f = find(&g.z, &y_z, g.spacing(), &g.mask, &judged, g.m, g.i);
+            let c = the_one_at(&f, 15.0, 15.0, g.spacing());
+            assert!((c.height_m - 2.0).abs() < 0.2, "one in {every}: {c:?}");
+            assert!(!f.through.contains(&true), "one in {every}");
+        }
+    }
+
+    /// A school 8 m high that the fit followed half way, its surface at 4 m; the beams through
+    /// the school, one in four, are on the ground. The sparse term took all the fish above
+    /// that surface, or half of them and the fit the other half for the seafloor. Neither
+    /// `find` on the fit's surface nor `add_rejected` with the fish put back reports it, and
+    /// the fish the fit took are outliers. (With all the fish taken, `add_rejected`'s test is
+    /// the one that holds; with half, `find`'s.)
     #[test]
     fn a_school_the_fit_followed_half_way_is_no_feature() {
         let g = Grid::new(100, 100, [0.3, 0.3], |x, y| {
@@ -1167,22 +1203,29 @@ mod tests {
         });
         let n = g.m * g.i;
         let on_cap = |k: usize| g.z[k] > 0.0;
-        let ground_beam = |k: usize| {
-            let hash = (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
-            on_cap(k) && hash.is_multiple_of(4)
-        };
+        let hash = |k: usize, key: u64| (k as u64).wrapping_mul(key) >> 40;
+        let ground_beam = |k: usize| on_cap(k) && hash(k, 0x9E37_79B9_7F4A_7C15).is_multiple_of(4);
         let surface: Vec<f64> = g.z.iter().map(|z| 0.5 * z).collect();
         let y_z: Vec<f64> = (0..n)
             .map(|k| if ground_beam(k) { 0.0 } else { g.z[k] })
             .collect();
-        let judged: Vec<bool> = (0..n).map(on_cap).collect();
-        let above: Vec<bool> = (0..n).map(|k| on_cap(k) && !ground_beam(k)).collect();
-        let h = g.spacing();
-        let mut f = find(&surface, &y_z, h, &g.mask, &judged, g.m, g.i);
-        assert!(f.candidates.is_empty(), "{:?}", f.candidates);
-        add_rejected(&mut f, &surface, &y_z, h, &g.mask, &above, g.m, g.i);
-        assert!(f.candidates.is_empty(), "{:?}", f.candidates);
-        assert!(!f.cells.contains(&true));
+        for every in [1, 2] {
+            let taken = |k: usize| hash(k, 0x2545_F491_4F6C_DD1D).is_multiple_of(every);
+            let above: Vec<bool> = (0..n)
+                .map(|k| on_cap(k) && !ground_beam(k) && taken(k))
+                .collect();
+            let judged: Vec<bool> = (0..n).map(|k| above[k] || ground_beam(k)).collect();
+            let h = g.spacing();
+            let mut f = find(&surface, &y_z, h, &g.mask, &judged, g.m, g.i);
+            assert!(f.candidates.is_empty(), "1 in {every}: {:?}", f.candidates);
+            for k in 0..n {
+                let fish = on_cap(k) && !judged[k] && y_z[k] > 1.0;
+                assert_eq!(f.through[k], fish, "1 in {every}: cell {k}");
+            }
+            add_rejected(&mut f, &surface, &y_z, h, &g.mask, &above, g.m, g.i);
+            assert!(f.candidates.is_empty(), "1 in {every}: {:?}", f.candidates);
+            assert!(!f.cells.contains(&true));
+        }
     }
 
     #[test]

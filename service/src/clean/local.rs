@@ -345,8 +345,12 @@ fn judge_against(f: &Fit, r: &[f64], used: &[bool], left_out: &[bool]) -> Vec<bo
 /// start's coarse pass uses the same tiles (`init`), about 5-8 m on the ground at the
 /// service's spacing.
 const SCALE_TILE: usize = 16;
-/// Used cells a tile needs for a scale of its own; one with fewer takes the block's.
-const SCALE_TILE_MIN: usize = 32;
+/// Used cells a tile needs for a scale of its own (a quarter of a full tile: the median of 64
+/// squared normals is within about 30 % of its own); one with fewer takes the block's.
+const SCALE_TILE_MIN: usize = 64;
+/// The least scatter of a tile, relative to the block's: a tile as good as flat would make its
+/// every residual an outlier.
+const SCALE_TILE_FLOOR: f64 = 1e-3;
 
 /// The local scatter of the standardised residuals `u` over the `used` cells, relative to
 /// the block's: the median of `u²` per tile of `SCALE_TILE` cells a side over the block's
@@ -391,7 +395,7 @@ fn local_scale(u: &[f64], used: &[bool], (m, i): (usize, usize)) -> Vec<f64> {
                 );
             }
             if buf.len() >= SCALE_TILE_MIN {
-                tile[a * ti + b] = (median(&mut buf) / g).max(f64::MIN_POSITIVE);
+                tile[a * ti + b] = (median(&mut buf) / g).max(SCALE_TILE_FLOOR);
             }
         }
     }
@@ -429,11 +433,13 @@ fn local_scale(u: &[f64], used: &[bool], (m, i): (usize, usize)) -> Vec<f64> {
 /// whether or not there is an outlier to find); where the residual holds many, such as the
 /// impulsive errors inside the seafloor band, it lowers to where the two densities cross
 /// (3.3-3.4 sigmas in 8 of the 12 judging rounds of the quick evaluation's rough terrain with
-/// all faults and at 10 % missing, 4.5-5.2 in three, and far out in one; a scratch probe's
-/// log). On a residual with no outliers EM finds a component barely wider than the inliers,
-/// or a vanishing share, and the cut is far out. A residual with a heavier tail than the
-/// normal's and no outliers loses part of its tail (`a_heavy_tailed_residual_loses_its_tail_only`);
-/// `local_scale` takes out the tail that rough terrain's uneven roughness makes.
+/// all faults and at 10 % missing, 4.5-5.2 in three, and far out in one; a scratch probe's log
+/// at `a7b753f`). On Gaussian noise EM finds a component barely wider than the inliers, or a
+/// vanishing share, and the cut is far out (3.57 sigmas and more on the unit test's samples,
+/// most beyond 4.4). A residual with a heavier tail than the normal's and no outliers loses
+/// part of its tail (`a_heavy_tailed_residual_loses_its_tail_only`), never more than beyond
+/// `FLOOR_SIGMAS`; `local_scale` takes out the tail that rough terrain's uneven roughness
+/// makes.
 fn verdict_cut(mut w: Vec<f64>) -> Option<f64> {
     w.retain(|v| v.is_finite());
     if w.len() < 32 {
@@ -447,8 +453,17 @@ fn verdict_cut(mut w: Vec<f64>) -> Option<f64> {
     }
     let (pi, k) = contaminated_normal(&w, v0);
     let cut = v0 * (((1.0 - pi) / pi).ln() + 0.5 * k.ln()) / (0.5 * (1.0 - 1.0 / k));
+    let cut = cut.max(FLOOR_SIGMAS * FLOOR_SIGMAS * v0);
     (cut.is_finite() && cut > 0.0).then_some(cut)
 }
+
+/// The verdicts never cut inside this many inlier sigmas (Gaussian noise passes 3 sigmas once
+/// in 370 cells). A residual with a heavier tail than the normal's and no outliers, such as a
+/// Laplace's, is fitted as a contaminated normal too, with a large share of outliers, and the
+/// densities then cross inside 3 sigmas: without the floor 9.5 % of a Laplace sample was
+/// rejected (found in a review; 4.6 % with it, 1.6 % with the fixed 4 sigmas). The quick
+/// evaluation's cuts are all above it (3.25 sigmas and more with `local_scale`).
+const FLOOR_SIGMAS: f64 = 3.0;
 
 /// Where EM starts: the cells beyond this many inlier sigmas are the first guess of the
 /// outliers (Gaussian noise passes it once in 16,000 cells).
@@ -457,7 +472,7 @@ const START_SIGMAS: f64 = 4.0;
 const BIN_SIGMAS: f64 = 1.0 / 64.0;
 /// Bins of the histogram (up to 16 sigmas); cells beyond it are taken one by one.
 const BINS: usize = 1024;
-/// EM's iterations at most, and the change of `π` (relative) at which it stops.
+/// EM's iterations at most, and the change of `π` and of `k` (relative) at which it stops.
 const EM_ITERS: usize = 500;
 const EM_TOL: f64 = 1e-9;
 
@@ -466,8 +481,8 @@ const EM_TOL: f64 = 1e-9;
 /// `[1/n, ½]` and `k > 1`.
 ///
 /// EM runs on a histogram of `|u| / √v0` in bins of `BIN_SIGMAS` (the cells beyond the last
-/// bin one by one), so that each iteration costs 1,024 terms and not one per cell; the bins'
-/// centres move `w` by under 1 % at 1 sigma and less beyond. The responsibilities are in log
+/// bin one by one), so that each iteration costs 1,024 terms and not one per cell; a bin's
+/// centre moves `|u|` by at most 1/128 sigma. The responsibilities are in log
 /// odds, so that a residual of any size has one.
 fn contaminated_normal(w: &[f64], v0: f64) -> (f64, f64) {
     let n = w.len() as f64;
@@ -511,9 +526,9 @@ fn contaminated_normal(w: &[f64], v0: f64) -> (f64, f64) {
             srt += c * r * t;
         }
         let next = (sr / n).clamp(pi_min, 0.5);
-        k = if sr > 0.0 { srt / sr } else { k }.max(k_min);
-        let done = (next - pi).abs() <= EM_TOL * pi;
-        pi = next;
+        let next_k = if sr > 0.0 { srt / sr } else { k }.max(k_min);
+        let done = (next - pi).abs() <= EM_TOL * pi && (next_k - k).abs() <= EM_TOL * k;
+        (pi, k) = (next, next_k);
         if done {
             break;
         }
@@ -666,7 +681,7 @@ mod tests {
                 // The correlated residual has a detail, so it was judged (white noise may
                 // give none, and then nothing is judged at all).
                 assert!(r == e || rep.share > 0.0, "seed {seed}: {rep:?}");
-                // At most 1 in 500 (0-5 of 5,120 here; a 3-sigma cut would reject 1 in 370):
+                // At most 1 in 500 (0-8 of 5,120 here; a 3-sigma cut would reject 1 in 370):
                 // the mixture takes part of the tail that the smoother's misfit leaves at the
                 // detail's crests for outliers.
                 assert!(
@@ -697,8 +712,9 @@ mod tests {
             for n in [2_000, 20_000, 130_000] {
                 let w = squares(seed, n, 2.0);
                 let cut = verdict_cut(w.clone()).unwrap();
-                // Beyond the 4 sigmas the cut was fixed at (4.25 sigmas and more here).
-                assert!(cut > 16.0 * robust_v0(&w), "seed {seed}, n {n}: {cut}");
+                // Beyond 3.5 sigmas (3.57 and more here, most beyond 4.4), and at most 3
+                // cells rejected.
+                assert!(cut > 12.25 * robust_v0(&w), "seed {seed}, n {n}: {cut}");
                 assert!(w.iter().filter(|&&x| x > cut).count() <= 3);
             }
         }
@@ -749,9 +765,33 @@ mod tests {
     }
 
     #[test]
+    fn a_laplace_residual_is_cut_no_closer_than_three_sigmas() {
+        // Found in a review: a Laplace residual has no outliers, but the mixture fits it with a
+        // large share of them and the densities cross inside 3 sigmas.
+        use rand_distr::Exp1;
+        let mut rng = StdRng::seed_from_u64(11);
+        let w: Vec<f64> = (0..20_000)
+            .map(|_| {
+                let e: f64 = Exp1.sample(&mut rng);
+                e * e
+            })
+            .collect();
+        let cut = verdict_cut(w.clone()).unwrap();
+        let v0 = robust_v0(&w);
+        let rejected = w.iter().filter(|&&x| x > cut).count();
+        let fixed = w.iter().filter(|&&x| x > 16.0 * v0).count();
+        eprintln!(
+            "Laplace: cut {:.2} sigmas, {rejected} of 20,000 rejected; beyond 4 sigmas {fixed}",
+            (cut / v0).sqrt()
+        );
+        assert!(cut >= 9.0 * v0 * (1.0 - 1e-12), "{cut} against {v0}");
+        assert!(rejected * 20 < w.len(), "{rejected}");
+    }
+
+    #[test]
     fn a_heavy_tailed_residual_loses_its_tail_only() {
         // Student's t with 10 degrees of freedom: no outliers, but a tail the mixture takes in
-        // part for one. What it rejects stays about a per cent (240 of 20,000 here; beyond a
+        // part for one. What it rejects stays about a per cent (237 of 20,000 here; beyond a
         // fixed 4 robust sigmas, 41).
         use rand_distr::StudentT;
         let mut rng = StdRng::seed_from_u64(7);

@@ -399,17 +399,29 @@ fn local_scale(u: &[f64], used: &[bool], (m, i): (usize, usize)) -> Vec<f64> {
             }
         }
     }
-    // Bilinear between the tiles' centres, constant beyond the outer ones.
-    let axis = |c: usize, tiles: usize| {
-        let f = ((c as f64 + 0.5) / t as f64 - 0.5).clamp(0.0, (tiles - 1) as f64);
-        let lo = f.floor() as usize;
-        (lo, (lo + 1).min(tiles - 1), f - lo as f64)
+    // Bilinear between the tiles' centres, constant beyond the outer ones. A last tile shorter
+    // than the others (a block of 136 pings) has its centre in its own middle.
+    let centre = |a: usize, len: usize| (a * t + ((a + 1) * t).min(len) - 1) as f64 / 2.0;
+    let axis = |c: usize, tiles: usize, len: usize| {
+        let c = c as f64;
+        let lo = (0..tiles)
+            .take_while(|&a| centre(a, len) <= c)
+            .last()
+            .unwrap_or(0);
+        let hi = (lo + 1).min(tiles - 1);
+        let (c0, c1) = (centre(lo, len), centre(hi, len));
+        let w = if hi > lo {
+            ((c - c0) / (c1 - c0)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        (lo, hi, w)
     };
     let mut out = vec![1.0; n];
     for p in 0..m {
-        let (a0, a1, wa) = axis(p, tm);
+        let (a0, a1, wa) = axis(p, tm, m);
         for q in 0..i {
-            let (b0, b1, wb) = axis(q, ti);
+            let (b0, b1, wb) = axis(q, ti, i);
             let at = |a: usize, b: usize| tile[a * ti + b];
             out[p * i + q] = (1.0 - wa) * ((1.0 - wb) * at(a0, b0) + wb * at(a0, b1))
                 + wa * ((1.0 - wb) * at(a1, b0) + wb * at(a1, b1));
@@ -762,6 +774,28 @@ mod tests {
         assert!(cut < 1e6 && cut > 16.0 * robust_v0(&w), "{cut}");
         let falsely = (0..w.len()).filter(|&k| k % 20 != 0 && w[k] > cut).count();
         assert!(falsely <= 5, "{falsely}");
+    }
+
+    /// Tiles of 16: on 40 pings the last tile has 8, centred on its own middle (ping 35.5), where
+    /// a scatter 4 times as large over its pings is read in full. (With its centre where a full
+    /// tile's would be, ping 39.5, ping 35 read 79 % of what the last ping reads; now 97 %.)
+    #[test]
+    fn a_short_last_tile_is_read_at_its_own_middle() {
+        let (m, i) = (40, 32);
+        let mut rng = StdRng::seed_from_u64(3);
+        let g = Normal::<f64>::new(0.0, 1.0).unwrap();
+        let u: Vec<f64> = (0..m * i)
+            .map(|k| g.sample(&mut rng) * if k / i >= 32 { 2.0 } else { 1.0 })
+            .collect();
+        let used = vec![true; m * i];
+        let scale = local_scale(&u, &used, (m, i));
+        let (first, at_35, last) = (scale[3 * i + 5], scale[35 * i + 5], scale[39 * i + 5]);
+        assert!((last / first / 4.0 - 1.0).abs() < 0.4, "{first} {last}");
+        assert!(at_35 / last > 0.9, "{at_35} against {last}");
+        assert!(
+            scale[36 * i + 5] == last,
+            "beyond the last centre the tile's own"
+        );
     }
 
     #[test]

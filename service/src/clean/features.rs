@@ -1085,6 +1085,15 @@ mod tests {
         }
     }
 
+    /// Fibonacci hashing's multiplier (2^64 over the golden ratio).
+    const GOLDEN: u64 = 0x9E37_79B9_7F4A_7C15;
+
+    /// Cell `k` scattered by the odd multiplier `key`: the top 24 bits of the product, so that
+    /// `scatter(k, key) % n` picks about one cell in `n` with no pattern along rows or columns.
+    fn scatter(k: usize, key: u64) -> u64 {
+        (k as u64).wrapping_mul(key) >> 40
+    }
+
     /// The one candidate of `f`, whose top is within a metre of `(x, y)` on a grid of spacing
     /// `h` (along, across).
     fn the_one_at(f: &Features, x: f64, y: f64, h: [f64; 2]) -> &FeatureCandidate {
@@ -1140,8 +1149,7 @@ mod tests {
             // Every `every`-th cell of the cap has its sounding on the ground (0: none), or all
             // but every `every`-th.
             let ground_beam = |k: usize| {
-                let hash = (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
-                on_cap(k) && every > 0 && hash.is_multiple_of(every) != all_but
+                on_cap(k) && every > 0 && scatter(k, GOLDEN).is_multiple_of(every) != all_but
             };
             let y_z: Vec<f64> = (0..g.m * g.i)
                 .map(|k| if ground_beam(k) { 0.0 } else { g.z[k] })
@@ -1175,10 +1183,7 @@ mod tests {
             object(x, y, [15.0, 15.0], 3.0, 2.0)
         });
         for every in [15, 25] {
-            let below = |k: usize| {
-                let hash = (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
-                g.z[k] > 0.0 && hash.is_multiple_of(every)
-            };
+            let below = |k: usize| g.z[k] > 0.0 && scatter(k, GOLDEN).is_multiple_of(every);
             let y_z: Vec<f64> = (0..g.m * g.i)
                 .map(|k| if below(k) { g.z[k] - 5.0 } else { g.z[k] })
                 .collect();
@@ -1203,14 +1208,13 @@ mod tests {
         });
         let n = g.m * g.i;
         let on_cap = |k: usize| g.z[k] > 0.0;
-        let hash = |k: usize, key: u64| (k as u64).wrapping_mul(key) >> 40;
-        let ground_beam = |k: usize| on_cap(k) && hash(k, 0x9E37_79B9_7F4A_7C15).is_multiple_of(4);
+        let ground_beam = |k: usize| on_cap(k) && scatter(k, GOLDEN).is_multiple_of(4);
         let surface: Vec<f64> = g.z.iter().map(|z| 0.5 * z).collect();
         let y_z: Vec<f64> = (0..n)
             .map(|k| if ground_beam(k) { 0.0 } else { g.z[k] })
             .collect();
         for every in [1, 2] {
-            let taken = |k: usize| hash(k, 0x2545_F491_4F6C_DD1D).is_multiple_of(every);
+            let taken = |k: usize| scatter(k, 0x2545_F491_4F6C_DD1D).is_multiple_of(every);
             let above: Vec<bool> = (0..n)
                 .map(|k| on_cap(k) && !ground_beam(k) && taken(k))
                 .collect();

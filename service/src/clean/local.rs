@@ -367,15 +367,11 @@ const SCALE_TILE_FLOOR: f64 = 1e-3;
 /// 0.33 % (the fixed cut of 4 sigmas: 0.25 %).
 fn local_scale(u: &[f64], used: &[bool], (m, i): (usize, usize)) -> Vec<f64> {
     let n = m * i;
-    let median = |v: &mut Vec<f64>| {
-        let mid = v.len() / 2;
-        *v.select_nth_unstable_by(mid, f64::total_cmp).1
-    };
     let mut all: Vec<f64> = (0..n).filter(|&k| used[k]).map(|k| u[k] * u[k]).collect();
     if all.len() < SCALE_TILE_MIN {
         return vec![1.0; n];
     }
-    let g = median(&mut all);
+    let g = upper_median(&mut all);
     if !(g > 0.0 && g.is_finite()) {
         return vec![1.0; n];
     }
@@ -395,7 +391,7 @@ fn local_scale(u: &[f64], used: &[bool], (m, i): (usize, usize)) -> Vec<f64> {
                 );
             }
             if buf.len() >= SCALE_TILE_MIN {
-                tile[a * ti + b] = (median(&mut buf) / g).max(SCALE_TILE_FLOOR);
+                tile[a * ti + b] = (upper_median(&mut buf) / g).max(SCALE_TILE_FLOOR);
             }
         }
     }
@@ -417,11 +413,11 @@ fn local_scale(u: &[f64], used: &[bool], (m, i): (usize, usize)) -> Vec<f64> {
         };
         (lo, hi, w)
     };
+    let across: Vec<_> = (0..i).map(|q| axis(q, ti, i)).collect();
     let mut out = vec![1.0; n];
     for p in 0..m {
         let (a0, a1, wa) = axis(p, tm, m);
-        for q in 0..i {
-            let (b0, b1, wb) = axis(q, ti, i);
+        for (q, &(b0, b1, wb)) in across.iter().enumerate() {
             let at = |a: usize, b: usize| tile[a * ti + b];
             out[p * i + q] = (1.0 - wa) * ((1.0 - wb) * at(a0, b0) + wb * at(a0, b1))
                 + wa * ((1.0 - wb) * at(a1, b0) + wb * at(a1, b1));
@@ -457,9 +453,7 @@ fn verdict_cut(mut w: Vec<f64>) -> Option<f64> {
     if w.len() < 32 {
         return None;
     }
-    let mid = w.len() / 2;
-    let med = *w.select_nth_unstable_by(mid, f64::total_cmp).1;
-    let v0 = med / 0.454_936_423_119_572_8;
+    let v0 = upper_median(&mut w) / 0.454_936_423_119_572_8;
     if !(v0 > 0.0 && v0.is_finite()) {
         return None;
     }
@@ -469,12 +463,21 @@ fn verdict_cut(mut w: Vec<f64>) -> Option<f64> {
     (cut.is_finite() && cut > 0.0).then_some(cut)
 }
 
+/// The element at the middle of `v` in order, the upper of the two middle ones for an even
+/// length (reorders `v`; `v` is not empty). Not `scale::median_in_place`, which averages the
+/// two: the verdicts' figures were measured with this one.
+fn upper_median(v: &mut [f64]) -> f64 {
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
 /// The verdicts never cut inside this many inlier sigmas (Gaussian noise passes 3 sigmas once
 /// in 370 cells). A residual with a heavier tail than the normal's and no outliers, such as a
 /// Laplace's, is fitted as a contaminated normal too, with a large share of outliers, and the
 /// densities then cross inside 3 sigmas: without the floor 9.5 % of a Laplace sample was
-/// rejected (found in a review; 4.6 % with it, 1.6 % with the fixed 4 sigmas). The quick
-/// evaluation's cuts are all above it (3.25 sigmas and more with `local_scale`).
+/// rejected (found in a review; 943 of 20,000, 4.7 %, with it and 329 with the fixed 4 sigmas,
+/// `a_laplace_residual_is_cut_no_closer_than_three_sigmas`). The quick evaluation's cuts were
+/// all above it (3.25 sigmas and more with `local_scale`; a scratch probe's log at `a7b753f`).
 const FLOOR_SIGMAS: f64 = 3.0;
 
 /// Where EM starts: the cells beyond this many inlier sigmas are the first guess of the
@@ -713,9 +716,7 @@ mod tests {
 
     /// The robust inlier variance `verdict_cut` takes.
     fn robust_v0(w: &[f64]) -> f64 {
-        let mut w = w.to_vec();
-        let mid = w.len() / 2;
-        *w.select_nth_unstable_by(mid, f64::total_cmp).1 / 0.454_936_423_119_572_8
+        upper_median(&mut w.to_vec()) / 0.454_936_423_119_572_8
     }
 
     #[test]

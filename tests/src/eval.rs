@@ -1191,8 +1191,9 @@ mod tests {
     /// of 10 static objects on smooth terrain, seeds 0-2, every feature reported stands on a
     /// planted object, its soundings are the objects' (at most 1 % anything else), and with them
     /// the fit rejects at least a quarter more of the objects' soundings than without them
-    /// (18 features, 2741 object soundings flagged and none other; 3892 against 2896
-    /// rejected); on the 10 fish schools' scene, none.
+    /// (22 features, 3184 object soundings flagged and none other; 3892 against 2896
+    /// rejected; 18 and 2741 before the second ladder of `features::regions`); on the 10
+    /// fish schools' scene, none.
     #[test]
     fn static_objects_are_reported_as_features_and_fish_are_not() {
         use crate::baselines::ours::{Variant, params};

@@ -21,7 +21,9 @@
 //! within [`REGION_DISCS`] discs of it where that is calmer) and around it (the same quantile
 //! within two discs of its top, its own cells left out), and at least [`MIN_FEATURE_HEIGHT_M`]; so
 //! a bump among outcrops or ripples, or one crest of a field of sand waves, is terrain where the
-//! same bump on a calm plain is a feature. The feature is then its part above half its cut (or
+//! same bump on a calm plain is a feature. The features a first ladder finds are left out of the
+//! relief of a second, which adds those that stand beside them: a low rock next to a wreck is cut
+//! against the plain, not the wreck. The feature is then its part above half its cut (or
 //! above the level, if higher) about its top, which must cover [`MIN_FEATURE_AREA_M2`]; and a
 //! region taken at a level above the relief around it (the levels below joined it to something)
 //! must stand alone down to that relief too, as an object standing on the terrain does and the
@@ -121,6 +123,10 @@ const REGION_DISCS: f64 = 6.0;
 /// The least number of observed cells a region's relief is measured over; fewer, and the
 /// block's stands.
 const MIN_REGION_CELLS: usize = 16;
+
+/// How far around a feature the second ladder of `regions` leaves the terrain's relief
+/// unmeasured, metres: the surface's blur of its rim.
+const FEATURE_HALO_M: f64 = 1.0;
 
 /// The least radius of the disc in cells, in each direction: on a coarser grid a compact object
 /// is a cell or two, which the opening cannot tell from noise, and nothing is found (a survey
@@ -560,6 +566,43 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
     let half = [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]];
     let ground = opening(z, m, i, half);
     let top: Vec<f64> = z.iter().zip(&ground).map(|(z, g)| z - g).collect();
+    let grid = (m, i, h);
+    let mut regions = ladder(&top, mask, &vec![false; n], grid);
+    // The features found stand in the relief measured around the others (a low rock beside a
+    // wreck, two discs away or less): a second ladder measures the relief on the terrain
+    // without them and their rims (`FEATURE_HALO_M`). The first ladder's regions stand; the
+    // second adds those that touch none of them or their rims.
+    if !regions.is_empty() {
+        let mut found = vec![false; n];
+        for region in &regions {
+            dilate(&region.members, grid, FEATURE_HALO_M, &mut found);
+        }
+        let more: Vec<Region> = ladder(&top, mask, &found, grid)
+            .into_iter()
+            .filter(|r| !r.members.iter().any(|&k| found[k]))
+            .collect();
+        regions.extend(more);
+        regions.sort_by_key(|r| r.members.iter().min().copied());
+    }
+    Some(Regions {
+        ground,
+        top,
+        regions,
+    })
+}
+
+/// One ladder of `regions` on the top-hat `top` of a grid of `m x i` cells `h` apart: the
+/// regions that pass every test, the terrain's relief measured on the observed cells not
+/// `exclude`d.
+fn ladder(
+    top: &[f64],
+    mask: &[bool],
+    exclude: &[bool],
+    (m, i, h): (usize, usize, [f64; 2]),
+) -> Vec<Region> {
+    let n = m * i;
+    let half = [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]];
+    let terrain = |k: usize| mask[k] && !exclude[k];
     let mut regions = Vec::new();
     // Per cell: whether a region took it, and the last pass (level) whose flood reached it
     // (`mark` is `flood`'s own scratch).
@@ -583,11 +626,14 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
         rr >= half[0] && cc >= half[1]
     };
     let mut observed: Vec<f64> = (0..n)
-        .filter(|&k| mask[k] && inner(k))
+        .filter(|&k| terrain(k) && inner(k))
         .map(|k| top[k])
         .collect();
     if observed.is_empty() {
-        observed = (0..n).filter(|&k| mask[k]).map(|k| top[k]).collect();
+        observed = (0..n).filter(|&k| terrain(k)).map(|k| top[k]).collect();
+    }
+    if observed.is_empty() {
+        return regions;
     }
     let block_relief = relief(&mut observed);
     let grid = (m, i, h);
@@ -619,7 +665,7 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
                 continue;
             }
             flood(
-                &top,
+                top,
                 k0,
                 level,
                 grid,
@@ -671,7 +717,7 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
             );
             for r in pr.saturating_sub(dr)..(pr + dr + 1).min(m) {
                 for k in r * i + pc.saturating_sub(dc)..r * i + (pc + dc + 1).min(i) {
-                    if mask[k] && !member[k] {
+                    if terrain(k) && !member[k] {
                         around.push(top[k]);
                     }
                 }
@@ -702,7 +748,7 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
                     );
                     let mut cells: Vec<f64> = (cr.saturating_sub(dr)..(cr + dr + 1).min(m))
                         .flat_map(|r| r * i + cc.saturating_sub(dc)..r * i + (cc + dc + 1).min(i))
-                        .filter(|&k| mask[k] && inner(k))
+                        .filter(|&k| terrain(k) && inner(k))
                         .map(|k| top[k])
                         .collect();
                     if cells.len() < MIN_REGION_CELLS {
@@ -724,7 +770,7 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
             let limit = Some(2.0 * FEATURE_RADIUS_M);
             if base < level
                 && (!flood(
-                    &top, peak, base, grid, limit, &taken, &mut mark, &mut stack, &mut core,
+                    top, peak, base, grid, limit, &taken, &mut mark, &mut stack, &mut core,
                 ) || core.iter().any(|&k| at_edge(k)))
             {
                 continue;
@@ -733,7 +779,7 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
             // area there (a lower level takes in the terrain beside it).
             let low = level.max(0.5 * cut);
             flood(
-                &top, peak, low, grid, None, &taken, &mut mark, &mut stack, &mut core,
+                top, peak, low, grid, None, &taken, &mut mark, &mut stack, &mut core,
             );
             if (core.len() as f64) * h[0] * h[1] < MIN_FEATURE_AREA_M2 {
                 continue;
@@ -754,11 +800,29 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
         active.retain(|&k| !taken[k] && top[k] > level);
     }
     regions.sort_by_key(|r| r.members.iter().min().copied());
-    Some(Regions {
-        ground,
-        top,
-        regions,
-    })
+    regions
+}
+
+/// Marks in `marked` the cells of `cells` and those within `radius_m` of one, on a grid of
+/// `m x i` cells `h` apart.
+fn dilate(
+    cells: &[usize],
+    (m, i, h): (usize, usize, [f64; 2]),
+    radius_m: f64,
+    marked: &mut [bool],
+) {
+    let reach = [(radius_m / h[0]) as usize, (radius_m / h[1]) as usize];
+    for &k in cells {
+        let (r, c) = (k / i, k % i);
+        for rr in r.saturating_sub(reach[0])..(r + reach[0] + 1).min(m) {
+            for cc in c.saturating_sub(reach[1])..(c + reach[1] + 1).min(i) {
+                let d = (rr.abs_diff(r) as f64 * h[0]).hypot(cc.abs_diff(c) as f64 * h[1]);
+                if d <= radius_m {
+                    marked[rr * i + cc] = true;
+                }
+            }
+        }
+    }
 }
 
 /// The terrain's relief measured on the top-hat `values` (not empty): their
@@ -1253,31 +1317,38 @@ mod tests {
         }
     }
 
-    #[test]
-    fn an_object_the_fit_rejected_is_reported_and_a_school_in_mid_water_is_not() {
-        // The fit's surface is the plane; the soundings of an object on it and of a school
-        // 10 m above it were rejected as outliers above.
+    /// The fit's surface is a plane; the soundings of an object 1.5 m high and 3.5 m in radius
+    /// at `object` on it and of a school of `school_radius` 10 m above it at `school` were
+    /// rejected as outliers above. Returns the grid, the soundings and the rejected.
+    fn rejected_object_and_school(
+        object_at: [f64; 2],
+        school: [f64; 2],
+        school_radius: f64,
+    ) -> (Grid, Vec<f64>, Vec<bool>) {
         let plane = |x: f64, y: f64| -25.0 + 0.05 * x - 0.02 * y;
         let g = Grid::new(150, 150, [0.3, 0.3], plane);
-        let school = |x: f64, y: f64| {
-            let d2 = (x - 30.0).powi(2) + (y - 30.0).powi(2);
-            (d2 < 9.0).then(|| 10.0 + (9.0 - d2).sqrt())
-        };
+        let r2 = school_radius * school_radius;
         let mut y_z = g.z.clone();
         let mut above = vec![false; g.m * g.i];
         for k in 0..g.m * g.i {
             let (x, y) = (g.x[k], g.y[k]);
-            let h = object(x, y, [12.0, 15.0], 3.5, 1.5);
-            if let Some(s) = school(x, y) {
-                y_z[k] += s;
+            let h = object(x, y, object_at, 3.5, 1.5);
+            let d2 = (x - school[0]).powi(2) + (y - school[1]).powi(2);
+            if d2 < r2 {
+                y_z[k] += 10.0 + (r2 - d2).sqrt();
                 above[k] = true;
             } else if h > 0.0 {
                 y_z[k] += h;
                 above[k] = true;
             }
         }
-        let judged = above.clone();
-        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &judged, g.m, g.i);
+        (g, y_z, above)
+    }
+
+    #[test]
+    fn an_object_the_fit_rejected_is_reported_and_a_school_in_mid_water_is_not() {
+        let (g, y_z, above) = rejected_object_and_school([12.0, 15.0], [30.0, 30.0], 3.0);
+        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
         assert!(f.candidates.is_empty(), "the fit's surface has no object");
         add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
         the_one_at(&f, 12.0, 15.0, [0.3, 0.3]);
@@ -1286,6 +1357,17 @@ mod tests {
             assert_eq!(f.cells[k], on_object, "cell {k}");
             assert!(!f.under[k], "nothing to fill under a rejected object");
         }
+    }
+
+    #[test]
+    fn an_object_rejected_beside_a_school_is_reported() {
+        // The school (4 m in radius) 1 m clear of the object: put back, its soundings are an
+        // eighth of the cells within two discs of the object, and the relief measured on
+        // them would put the cut at three times the school's height.
+        let (g, y_z, above) = rejected_object_and_school([15.0, 15.0], [22.0, 20.0], 4.0);
+        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        the_one_at(&f, 15.0, 15.0, [0.3, 0.3]);
     }
 
     #[test]
@@ -1617,6 +1699,30 @@ mod tests {
             "{:?}",
             f.candidates
         );
+    }
+
+    #[test]
+    fn a_low_rock_beside_a_wreck_is_judged_on_the_terrain() {
+        // A wreck 3 m high and 4 m in radius and, 1 m clear of it, a rock 0.8 m high on a calm
+        // plain: the wreck is an eighth of the cells within two discs of the rock, and the
+        // relief measured with it there would put the rock's cut above the wreck's height.
+        // Measured on the plain without the wreck found, the rock is a feature too.
+        let g = Grid::new(150, 150, [0.3, 0.3], |x, y| {
+            -30.0
+                + 0.02 * (x / 3.0).sin()
+                + object(x, y, [20.0, 22.0], 4.0, 3.0)
+                + object(x, y, [27.0, 22.0], 2.0, 0.8)
+        });
+        let f = g.find();
+        assert_eq!(f.candidates.len(), 2, "{:?}", f.candidates);
+        let (wreck, rock) = if f.candidates[0].bin < f.candidates[1].bin {
+            (&f.candidates[0], &f.candidates[1])
+        } else {
+            (&f.candidates[1], &f.candidates[0])
+        };
+        assert!((wreck.height_m - 3.0).abs() < 0.2, "{wreck:?}");
+        assert!((rock.height_m - 0.8).abs() < 0.2, "{rock:?}");
+        assert!((rock.bin as f64 * 0.3 - 27.0).abs() < 1.0, "{rock:?}");
     }
 
     #[test]

@@ -34,7 +34,9 @@
 //! too where the surface stands on the feature); the caller takes them out of the surface (the hole
 //! fill fills under them) and flags their soundings. An object the sparse term rejected whole is
 //! not in the surface; `add_rejected` finds it on the surface with its soundings put back, if it
-//! stands on the seafloor, so that it is reported too, not only rejected; where the sparse term
+//! stands on the seafloor (its rim comes down to the ground, and that ground is the fit's
+//! surface, not soundings put back: the opening rises inside a school wider than the disc), so
+//! that it is reported too, not only rejected; where the sparse term
 //! took only an object's middle, it joins the pieces of it that `find` found, and those soundings,
 //! into one candidate. In either pass a region the beams saw the ground through (`seen_through`,
 //! [`SEE_THROUGH`]) is a fish school the fit followed, not a solid object: nothing is reported,
@@ -382,6 +384,15 @@ pub(crate) fn add_rejected(
                 found.through[k] |= !above[k] && y_z[k] - again.ground[k] > region.level;
                 found.under[k] |= z[k] - again.ground[k] > region.level;
             }
+            continue;
+        }
+        // Nor is a region whose ground is the soundings put back: a school wider than the
+        // disc holds it, and the opening rises inside the school to stand on the fish.
+        let raised = members
+            .iter()
+            .filter(|&&k| again.ground[k] - z[k] > MIN_FEATURE_HEIGHT_M)
+            .count();
+        if 2 * raised > members.len() {
             continue;
         }
         for &k in members {
@@ -1365,6 +1376,18 @@ mod tests {
         // eighth of the cells within two discs of the object, and the relief measured on
         // them would put the cut at three times the school's height.
         let (g, y_z, above) = rejected_object_and_school([15.0, 15.0], [22.0, 20.0], 4.0);
+        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        the_one_at(&f, 15.0, 15.0, [0.3, 0.3]);
+    }
+
+    #[test]
+    fn a_school_wider_than_the_disc_does_not_stand_on_itself() {
+        // A dense school 6 m in radius, 10 m up, 1 m clear of the object, every sounding
+        // rejected: put back, the disc fits inside it, and the ground rises onto the fish
+        // (3 m and 11 m "features" on it stood on that ground). Only the object stands on the
+        // seafloor.
+        let (g, y_z, above) = rejected_object_and_school([15.0, 15.0], [25.5, 15.0], 6.0);
         let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
         add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
         the_one_at(&f, 15.0, 15.0, [0.3, 0.3]);

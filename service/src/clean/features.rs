@@ -21,9 +21,10 @@
 //! within [`REGION_DISCS`] discs of it where that is calmer) and around it (the same quantile
 //! within two discs of its top, its own cells left out), and at least [`MIN_FEATURE_HEIGHT_M`]; so
 //! a bump among outcrops or ripples, or one crest of a field of sand waves, is terrain where the
-//! same bump on a calm plain is a feature. The features a first ladder finds are left out of the
-//! relief of a second, which adds those that stand beside them: a low rock next to a wreck is cut
-//! against the plain, not the wreck. The feature is then its part above half its cut (or
+//! same bump on a calm plain is a feature. The features a first ladder finds, and a rim of
+//! [`FEATURE_HALO_M`] around them, are left out of the relief of a second ladder, which adds the
+//! regions that do not touch them: a low rock next to a wreck is cut against the plain, not the
+//! wreck. The feature is then its part above half its cut (or
 //! above the level, if higher) about its top, which must cover [`MIN_FEATURE_AREA_M2`]; and a
 //! region taken at a level above the relief around it (the levels below joined it to something)
 //! must stand alone down to that relief too, as an object standing on the terrain does and the
@@ -34,9 +35,9 @@
 //! too where the surface stands on the feature); the caller takes them out of the surface (the hole
 //! fill fills under them) and flags their soundings. An object the sparse term rejected whole is
 //! not in the surface; `add_rejected` finds it on the surface with its soundings put back, if it
-//! stands on the seafloor (its rim comes down to the ground, and that ground is the fit's
-//! surface, not soundings put back: the opening rises inside a school wider than the disc), so
-//! that it is reported too, not only rejected; where the sparse term
+//! stands on the seafloor (its rim comes down to the ground, and that ground is not the soundings
+//! put back: the opening rises inside a school wider than the disc, where a disc fits among
+//! them), so that it is reported too, not only rejected; where the sparse term
 //! took only an object's middle, it joins the pieces of it that `find` found, and those soundings,
 //! into one candidate. In either pass a region the beams saw the ground through (`seen_through`,
 //! [`SEE_THROUGH`]) is a fish school the fit followed, not a solid object: nothing is reported,
@@ -369,6 +370,13 @@ pub(crate) fn add_rejected(
         found.surface = z.to_vec();
     }
     let mut inside = vec![false; n];
+    // Where a disc fits inside the soundings put back (their binary opening), the ground stands
+    // on them, whatever the seafloor's slope.
+    let put_back: Vec<f64> = (0..n)
+        .map(|k| f64::from(u8::from(mask[k] && above[k])))
+        .collect();
+    let half = [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]];
+    let on_put_back = opening(&put_back, m, i, half);
     for region in &again.regions {
         let members = &region.members;
         let is_own = |k: usize| mask[k] && above[k] && y_z[k] - again.ground[k] > region.level;
@@ -387,12 +395,12 @@ pub(crate) fn add_rejected(
             continue;
         }
         // Nor is a region whose ground is the soundings put back: a school wider than the
-        // disc holds it, and the opening rises inside the school to stand on the fish.
-        let raised = members
-            .iter()
-            .filter(|&&k| again.ground[k] - z[k] > MIN_FEATURE_HEIGHT_M)
-            .count();
-        if 2 * raised > members.len() {
+        // disc holds it, and the opening rises inside the school to stand on the fish. (Not
+        // the ground's height over the fit's surface: on a slope the ground under an object
+        // rises above it too, by the slope times the object's radius squared over the
+        // disc's diameter.)
+        let on_fish = members.iter().filter(|&&k| on_put_back[k] > 0.5).count();
+        if 2 * on_fish > members.len() {
             continue;
         }
         for &k in members {
@@ -563,6 +571,9 @@ const LEVEL_STEP: f64 = 1.25;
 /// under [`MIN_DISC_CELLS`] cells in radius (then `find` and `add_rejected` find nothing: at 5 m /
 /// 3 cells, across-track cells over 1.67 m). The levels run from half [`MIN_FEATURE_HEIGHT_M`] up,
 /// [`LEVEL_STEP`] apart, until no cell is above one; each region keeps the level of its feature.
+/// Two ladders run on the one opening: the first measures the terrain's relief on every observed
+/// cell, the second (only if the first found a region) without the first's regions and
+/// [`FEATURE_HALO_M`] around them, and adds its regions that do not touch the first's.
 fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<Regions> {
     let n = m * i;
     if !h.iter().all(|h| h.is_finite() && *h > 0.0) || !z.iter().all(|v| v.is_finite()) {
@@ -582,15 +593,17 @@ fn regions(z: &[f64], h: [f64; 2], mask: &[bool], m: usize, i: usize) -> Option<
     // The features found stand in the relief measured around the others (a low rock beside a
     // wreck, two discs away or less): a second ladder measures the relief on the terrain
     // without them and their rims (`FEATURE_HALO_M`). The first ladder's regions stand; the
-    // second adds those that touch none of them or their rims.
+    // second adds those that touch none of them (a cell or more apart: the gap between two
+    // objects may be narrower than the rim).
     if !regions.is_empty() {
-        let mut found = vec![false; n];
+        let (mut halo, mut first) = (vec![false; n], vec![false; n]);
         for region in &regions {
-            dilate(&region.members, grid, FEATURE_HALO_M, &mut found);
+            dilate(&region.members, grid, FEATURE_HALO_M, &mut halo);
+            dilate(&region.members, grid, h[0].max(h[1]), &mut first);
         }
-        let more: Vec<Region> = ladder(&top, mask, &found, grid)
+        let more: Vec<Region> = ladder(&top, mask, &halo, grid)
             .into_iter()
-            .filter(|r| !r.members.iter().any(|&k| found[k]))
+            .filter(|r| !r.members.iter().any(|&k| first[k]))
             .collect();
         regions.extend(more);
         regions.sort_by_key(|r| r.members.iter().min().copied());
@@ -822,7 +835,10 @@ fn dilate(
     radius_m: f64,
     marked: &mut [bool],
 ) {
-    let reach = [(radius_m / h[0]) as usize, (radius_m / h[1]) as usize];
+    let reach = [
+        ((radius_m / h[0]) as usize).min(m),
+        ((radius_m / h[1]) as usize).min(i),
+    ];
     for &k in cells {
         let (r, c) = (k / i, k % i);
         for rr in r.saturating_sub(reach[0])..(r + reach[0] + 1).min(m) {
@@ -1328,25 +1344,28 @@ mod tests {
         }
     }
 
-    /// The fit's surface is a plane; the soundings of an object 1.5 m high and 3.5 m in radius
-    /// at `object` on it and of a school of `school_radius` 10 m above it at `school` were
-    /// rejected as outliers above. Returns the grid, the soundings and the rejected.
+    /// The fit's surface is a plane of `slope` along x; the soundings of an object 1.5 m high
+    /// and 3.5 m in radius at `object_at` on it and, with a `school` (centre, radius), of a
+    /// school 10 m above it were rejected as outliers above. Returns the grid, the soundings and
+    /// the rejected.
     fn rejected_object_and_school(
+        slope: f64,
         object_at: [f64; 2],
-        school: [f64; 2],
-        school_radius: f64,
+        school: Option<([f64; 2], f64)>,
     ) -> (Grid, Vec<f64>, Vec<bool>) {
-        let plane = |x: f64, y: f64| -25.0 + 0.05 * x - 0.02 * y;
+        let plane = |x: f64, y: f64| -25.0 + slope * x - 0.02 * y;
         let g = Grid::new(150, 150, [0.3, 0.3], plane);
-        let r2 = school_radius * school_radius;
         let mut y_z = g.z.clone();
         let mut above = vec![false; g.m * g.i];
         for k in 0..g.m * g.i {
             let (x, y) = (g.x[k], g.y[k]);
             let h = object(x, y, object_at, 3.5, 1.5);
-            let d2 = (x - school[0]).powi(2) + (y - school[1]).powi(2);
-            if d2 < r2 {
-                y_z[k] += 10.0 + (r2 - d2).sqrt();
+            let fish = school.and_then(|([cx, cy], r)| {
+                let d2 = (x - cx).powi(2) + (y - cy).powi(2);
+                (d2 < r * r).then(|| 10.0 + (r * r - d2).sqrt())
+            });
+            if let Some(s) = fish {
+                y_z[k] += s;
                 above[k] = true;
             } else if h > 0.0 {
                 y_z[k] += h;
@@ -1358,7 +1377,8 @@ mod tests {
 
     #[test]
     fn an_object_the_fit_rejected_is_reported_and_a_school_in_mid_water_is_not() {
-        let (g, y_z, above) = rejected_object_and_school([12.0, 15.0], [30.0, 30.0], 3.0);
+        let (g, y_z, above) =
+            rejected_object_and_school(0.05, [12.0, 15.0], Some(([30.0, 30.0], 3.0)));
         let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
         assert!(f.candidates.is_empty(), "the fit's surface has no object");
         add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
@@ -1375,7 +1395,8 @@ mod tests {
         // The school (4 m in radius) 1 m clear of the object: put back, its soundings are an
         // eighth of the cells within two discs of the object, and the relief measured on
         // them would put the cut at three times the school's height.
-        let (g, y_z, above) = rejected_object_and_school([15.0, 15.0], [22.0, 20.0], 4.0);
+        let (g, y_z, above) =
+            rejected_object_and_school(0.05, [15.0, 15.0], Some(([22.0, 20.0], 4.0)));
         let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
         add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
         the_one_at(&f, 15.0, 15.0, [0.3, 0.3]);
@@ -1387,10 +1408,29 @@ mod tests {
         // rejected: put back, the disc fits inside it, and the ground rises onto the fish
         // (3 m and 11 m "features" on it stood on that ground). Only the object stands on the
         // seafloor.
-        let (g, y_z, above) = rejected_object_and_school([15.0, 15.0], [25.5, 15.0], 6.0);
+        let (g, y_z, above) =
+            rejected_object_and_school(0.05, [15.0, 15.0], Some(([25.5, 15.0], 6.0)));
         let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
         add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
         the_one_at(&f, 15.0, 15.0, [0.3, 0.3]);
+    }
+
+    #[test]
+    fn an_object_rejected_on_a_steep_slope_is_reported() {
+        // On a slope of 35 degrees the ground under the object stands above the plane (the
+        // discs that reach its middle rest on the slope uphill of it): a review found it dropped
+        // by `0a5f6fe`'s test of the ground's height over the fit's surface.
+        let (g, y_z, above) = rejected_object_and_school(0.7, [22.0, 22.0], None);
+        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        // Reported where it is, the slope taking part of its height off the top-hat.
+        assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
+        let c = &f.candidates[0];
+        let (x, y) = (c.bin as f64 * 0.3, c.ping as f64 * 0.3);
+        assert!(
+            (x - 22.0).hypot(y - 22.0) < 3.5 && c.height_m > 0.9,
+            "{c:?}"
+        );
     }
 
     #[test]
@@ -1726,15 +1766,16 @@ mod tests {
 
     #[test]
     fn a_low_rock_beside_a_wreck_is_judged_on_the_terrain() {
-        // A wreck 3 m high and 4 m in radius and, 1 m clear of it, a rock 0.8 m high on a calm
-        // plain: the wreck is an eighth of the cells within two discs of the rock, and the
+        // A wreck 3 m high and 4 m in radius and, 0.5 m clear of it, a rock 0.8 m high on a
+        // calm plain: the wreck is an eighth of the cells within two discs of the rock, and the
         // relief measured with it there would put the rock's cut above the wreck's height.
-        // Measured on the plain without the wreck found, the rock is a feature too.
+        // Measured on the plain without the wreck found, the rock is a feature too, though it
+        // is inside the wreck's rim (a review found it dropped at gaps under 0.6 m).
         let g = Grid::new(150, 150, [0.3, 0.3], |x, y| {
             -30.0
                 + 0.02 * (x / 3.0).sin()
                 + object(x, y, [20.0, 22.0], 4.0, 3.0)
-                + object(x, y, [27.0, 22.0], 2.0, 0.8)
+                + object(x, y, [26.5, 22.0], 2.0, 0.8)
         });
         let f = g.find();
         assert_eq!(f.candidates.len(), 2, "{:?}", f.candidates);
@@ -1745,7 +1786,7 @@ mod tests {
         };
         assert!((wreck.height_m - 3.0).abs() < 0.2, "{wreck:?}");
         assert!((rock.height_m - 0.8).abs() < 0.2, "{rock:?}");
-        assert!((rock.bin as f64 * 0.3 - 27.0).abs() < 1.0, "{rock:?}");
+        assert!((rock.bin as f64 * 0.3 - 26.5).abs() < 1.0, "{rock:?}");
     }
 
     #[test]

@@ -371,12 +371,8 @@ pub(crate) fn add_rejected(
     }
     let mut inside = vec![false; n];
     // Where a disc fits inside the soundings put back (their binary opening), the ground stands
-    // on them, whatever the seafloor's slope.
-    let put_back: Vec<f64> = (0..n)
-        .map(|k| f64::from(u8::from(mask[k] && above[k])))
-        .collect();
-    let half = [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]];
-    let on_put_back = opening(&put_back, m, i, half);
+    // on them, whatever the seafloor's slope; computed when a region first needs it.
+    let mut on_put_back: Option<Vec<f64>> = None;
     for region in &again.regions {
         let members = &region.members;
         let is_own = |k: usize| mask[k] && above[k] && y_z[k] - again.ground[k] > region.level;
@@ -399,6 +395,17 @@ pub(crate) fn add_rejected(
         // the ground's height over the fit's surface: on a slope the ground under an object
         // rises above it too, by the slope times the object's radius squared over the
         // disc's diameter.)
+        let on_put_back = on_put_back.get_or_insert_with(|| {
+            let put_back: Vec<f64> = (0..n)
+                .map(|k| f64::from(u8::from(mask[k] && above[k])))
+                .collect();
+            opening(
+                &put_back,
+                m,
+                i,
+                [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]],
+            )
+        });
         let on_fish = members.iter().filter(|&&k| on_put_back[k] > 0.5).count();
         if 2 * on_fish > members.len() {
             continue;
@@ -1375,6 +1382,14 @@ mod tests {
         (g, y_z, above)
     }
 
+    /// `find` and then `add_rejected` on the soundings `y_z` of `g` whose `above` were
+    /// rejected.
+    fn find_with_rejected(g: &Grid, y_z: &[f64], above: &[bool]) -> Features {
+        let mut f = find(&g.z, y_z, g.spacing(), &g.mask, above, g.m, g.i);
+        add_rejected(&mut f, &g.z, y_z, g.spacing(), &g.mask, above, g.m, g.i);
+        f
+    }
+
     #[test]
     fn an_object_the_fit_rejected_is_reported_and_a_school_in_mid_water_is_not() {
         let (g, y_z, above) =
@@ -1397,8 +1412,7 @@ mod tests {
         // them would put the cut at three times the school's height.
         let (g, y_z, above) =
             rejected_object_and_school(0.05, [15.0, 15.0], Some(([22.0, 20.0], 4.0)));
-        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
-        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        let f = find_with_rejected(&g, &y_z, &above);
         the_one_at(&f, 15.0, 15.0, [0.3, 0.3]);
     }
 
@@ -1410,8 +1424,7 @@ mod tests {
         // seafloor.
         let (g, y_z, above) =
             rejected_object_and_school(0.05, [15.0, 15.0], Some(([25.5, 15.0], 6.0)));
-        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
-        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        let f = find_with_rejected(&g, &y_z, &above);
         the_one_at(&f, 15.0, 15.0, [0.3, 0.3]);
     }
 
@@ -1421,8 +1434,7 @@ mod tests {
         // discs that reach its middle rest on the slope uphill of it): a review found it dropped
         // by `0a5f6fe`'s test of the ground's height over the fit's surface.
         let (g, y_z, above) = rejected_object_and_school(0.7, [22.0, 22.0], None);
-        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
-        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        let f = find_with_rejected(&g, &y_z, &above);
         // Reported where it is, the slope taking part of its height off the top-hat.
         assert_eq!(f.candidates.len(), 1, "{:?}", f.candidates);
         let c = &f.candidates[0];
@@ -1451,8 +1463,7 @@ mod tests {
                 above[k] = true;
             }
         }
-        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
-        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        let f = find_with_rejected(&g, &y_z, &above);
         let c = the_one_at(&f, centre[0], centre[1], [1.5, 1.5]);
         assert!((c.height_m - 3.0).abs() < 0.3, "{c:?}");
     }
@@ -1477,8 +1488,7 @@ mod tests {
         let pulled = r0 * g.i + c0 + 2;
         g.z[pulled] += 9.0;
         y_z[pulled] = g.z[pulled];
-        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
-        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        let f = find_with_rejected(&g, &y_z, &above);
         assert!(f.candidates.is_empty(), "{:?}", f.candidates);
     }
 
@@ -1504,8 +1514,7 @@ mod tests {
             }
         }
         let spike = spike.expect("a cell near the flank");
-        let mut f = find(&g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
-        add_rejected(&mut f, &g.z, &y_z, g.spacing(), &g.mask, &above, g.m, g.i);
+        let f = find_with_rejected(&g, &y_z, &above);
         let c = the_one_at(&f, centre[0], centre[1], [0.3, 0.3]);
         assert!((c.height_m - 1.5).abs() < 0.2, "{c:?}");
         assert!(!f.cells[spike], "the spike is not the feature's");

@@ -320,6 +320,11 @@ pub struct MethodResult {
     pub false_reject: Stat,
     /// Recall per kind of noise sounding, in `scoring::NOISE_KINDS` order.
     pub recall_by_kind: [Stat; NOISE_KINDS.len()],
+    /// Each kind's share of the noise soundings (`Score::share_by_kind`).
+    pub share_by_kind: [Stat; NOISE_KINDS.len()],
+    /// The noise soundings of each kind left in, over all noise soundings
+    /// (`Score::missed_by_kind`).
+    pub missed_by_kind: [Stat; NOISE_KINDS.len()],
 }
 
 /// One scenario's results, methods in `Method::ALL` order.
@@ -336,6 +341,9 @@ pub struct ScenarioResult {
     pub oracle: [Stat; 3],
     /// The same detectors' recall per kind of noise sounding (`scoring::NOISE_KINDS`).
     pub oracle_by_kind: [[Stat; NOISE_KINDS.len()]; 3],
+    /// The noise of each kind the same detectors leave in, over all noise soundings (as
+    /// `Score::missed_by_kind`; 0 for a kind the seed's scene has none of).
+    pub oracle_missed_by_kind: [[Stat; NOISE_KINDS.len()]; 3],
 }
 
 /// The picture of one scene: truth, input, ours, best baseline.
@@ -541,6 +549,8 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
                     recall: over(&|s| s.recall),
                     false_reject: over(&|s| s.false_reject_rate),
                     recall_by_kind: std::array::from_fn(|k| over(&|s| s.recall_by_kind[k])),
+                    share_by_kind: std::array::from_fn(|k| over(&|s| s.share_by_kind[k])),
+                    missed_by_kind: std::array::from_fn(|k| over(&|s| s.missed_by_kind[k])),
                 }
             })
             .collect();
@@ -548,6 +558,18 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
         let oracle = [oracle_recall(0), oracle_recall(1), oracle_recall(2)];
         let oracle_by_kind = std::array::from_fn(|k| {
             std::array::from_fn(|c| stat(runs.iter().map(|&j| outputs[j].1[k].recall_by_kind[c])))
+        });
+        let oracle_missed_by_kind = std::array::from_fn(|k| {
+            std::array::from_fn(|c| {
+                stat(runs.iter().map(|&j| {
+                    let share = outputs[j].0[0].share_by_kind[c];
+                    if share == 0.0 {
+                        0.0
+                    } else {
+                        share * (1.0 - outputs[j].1[k].recall_by_kind[c])
+                    }
+                }))
+            })
         });
         let best = best_baseline(&methods);
         if let Some(&j) = runs.first()
@@ -561,6 +583,7 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
             methods,
             oracle,
             oracle_by_kind,
+            oracle_missed_by_kind,
         });
     }
     let spectra = params.only.is_empty().then(|| {
@@ -711,7 +734,8 @@ fn oracle_lines(out: &mut String, results: &[&ScenarioResult]) {
 
 /// Ours' recall per kind of noise sounding beside the truth-knowing detectors' at
 /// `ORACLE_FALSE_REJECTS`, per scenario with noise: which outliers ours misses, and whether
-/// knowing the seafloor would catch them.
+/// knowing the seafloor would catch them; then each kind's share of the noise and of ours'
+/// misses, which say what a target recall leaves to each kind.
 fn kind_lines(out: &mut String, results: &[&ScenarioResult]) {
     let with_noise: Vec<_> = results
         .iter()
@@ -736,7 +760,7 @@ fn kind_lines(out: &mut String, results: &[&ScenarioResult]) {
     out.push_str("\n|---|---|");
     out.push_str(&"---|".repeat(NOISE_KINDS.len()));
     out.push('\n');
-    for r in with_noise {
+    for r in &with_noise {
         for (who, by_kind) in [
             ("**ours**", &r.methods[0].recall_by_kind),
             ("truth-knowing", &r.oracle_by_kind[1]),
@@ -751,6 +775,50 @@ fn kind_lines(out: &mut String, results: &[&ScenarioResult]) {
                 }
             }
             out.push('\n');
+        }
+    }
+    let _ = write!(
+        out,
+        "\nWhere the misses are (mean over seeds; – where the scene has none of a kind): each \
+         kind's share of the noise soundings, and the noise of that kind left in over all the \
+         noise, by ours at its own false rejects and by the two detectors at {limit:.0} %. A row \
+         of what is left in sums to 1 minus the recall, so a recall of 0.99 leaves 0.010 to all \
+         kinds together:\n\n| scene | of all noise |"
+    );
+    for kind in NOISE_KINDS {
+        let _ = write!(out, " {kind} |");
+    }
+    out.push_str(" all kinds |\n|---|---|");
+    out.push_str(&"---|".repeat(NOISE_KINDS.len() + 1));
+    out.push('\n');
+    for r in with_noise {
+        let ours = &r.methods[0];
+        for (what, by_kind) in [
+            ("share".to_string(), &ours.share_by_kind),
+            ("**ours** left in".to_string(), &ours.missed_by_kind),
+            (
+                format!("truth-knowing, at {limit:.0} %, left in"),
+                &r.oracle_missed_by_kind[1],
+            ),
+            (
+                format!("neighbours' truth, at {limit:.0} %, left in"),
+                &r.oracle_missed_by_kind[2],
+            ),
+        ] {
+            let _ = write!(out, "| {} | {what} |", r.scenario.label);
+            for (s, share) in by_kind.iter().zip(&ours.share_by_kind) {
+                if s.mean.is_finite() && share.mean > 0.0 {
+                    let _ = write!(out, " {:.3} |", s.mean);
+                } else {
+                    out.push_str(" – |");
+                }
+            }
+            let all: f64 = by_kind
+                .iter()
+                .map(|s| s.mean)
+                .filter(|v| v.is_finite())
+                .sum();
+            let _ = writeln!(out, " {all:.3} |");
         }
     }
     out.push('\n');
@@ -987,6 +1055,7 @@ pub fn json(params: &EvalParams, report: &Report) -> serde_json::Value {
                 method.name().into(),
                 json!({"precision": finite(x.precision.mean), "recall": finite(x.recall.mean),
                        "recall_by_kind": by_kind,
+                       "missed_by_kind": kinds_json(&x.missed_by_kind),
                        "false_reject_rate": finite(x.false_reject.mean),
                        "xy_shift_m": finite(x.xy_shift.mean),
                        "z_rmse_at_input_xy_m": finite(x.rmse_at_input_xy.mean)}),
@@ -994,15 +1063,18 @@ pub fn json(params: &EvalParams, report: &Report) -> serde_json::Value {
         }
         detection.push(json!({
             "name": r.scenario.name, "table": table, "results": per,
+            "noise_share_by_kind": kinds_json(&r.methods[0].share_by_kind),
             "truth_knowing_recall": {
                 "at_ours_false_reject_rate": finite(r.oracle[0].mean),
                 "at_fixed_false_reject_rate": {
                     "false_reject_rate": ORACLE_FALSE_REJECTS,
                     "recall": finite(r.oracle[1].mean),
                     "recall_by_kind": kinds_json(&r.oracle_by_kind[1]),
+                    "missed_by_kind": kinds_json(&r.oracle_missed_by_kind[1]),
                 },
                 "from_neighbours_truth_at_fixed_false_reject_rate": finite(r.oracle[2].mean),
                 "from_neighbours_truth_by_kind": kinds_json(&r.oracle_by_kind[2]),
+                "from_neighbours_truth_missed_by_kind": kinds_json(&r.oracle_missed_by_kind[2]),
             },
         }));
     }
@@ -1115,6 +1187,19 @@ mod tests {
         let all = a.results.iter().find(|r| r.scenario.name == "all");
         let by_kind = all.map(|r| r.methods[0].recall_by_kind);
         assert!(by_kind.is_some_and(|k| k.iter().all(|s| (0.0..=1.0).contains(&s.mean))));
+        // What ours left in, by kind, adds up to what its recall misses (means over seeds of
+        // per-seed sums), and the shares to all the noise.
+        let ours = all
+            .map(|r| r.methods[0])
+            .expect("the tiny run has the all scene");
+        let left: f64 = ours.missed_by_kind.iter().map(|s| s.mean).sum();
+        let share: f64 = ours.share_by_kind.iter().map(|s| s.mean).sum();
+        assert!(
+            (left - (1.0 - ours.recall.mean)).abs() < 1e-9,
+            "{left} {ours:?}"
+        );
+        assert!((share - 1.0).abs() < 1e-9, "{share}");
+        assert!(md.contains("| all | **ours** left in |"), "{md}");
     }
 
     /// The quick evaluation's scenario `name`, simulated with `seed`.

@@ -36,6 +36,12 @@ pub struct Score {
     /// The recall of each kind of noise sounding, in [`NOISE_KINDS`] order (NaN where the
     /// scene has none of that kind).
     pub recall_by_kind: [f64; NOISE_KINDS.len()],
+    /// Each kind's share of the scene's noise soundings, in [`NOISE_KINDS`] order (NaN if
+    /// the scene has no noise): a property of the scene, the same for every method.
+    pub share_by_kind: [f64; NOISE_KINDS.len()],
+    /// The noise soundings of each kind left in, over all the scene's noise soundings (NaN if
+    /// it has none): they sum to `1 - recall`, so a recall of 0.99 leaves 0.01 to all kinds.
+    pub missed_by_kind: [f64; NOISE_KINDS.len()],
 }
 
 /// The kinds of noise sounding the recall is broken down by: the simulator's kinds, with its
@@ -81,6 +87,8 @@ impl Score {
             recall: f64::NAN,
             false_reject_rate: f64::NAN,
             recall_by_kind: [f64::NAN; NOISE_KINDS.len()],
+            share_by_kind: [f64::NAN; NOISE_KINDS.len()],
+            missed_by_kind: [f64::NAN; NOISE_KINDS.len()],
         }
     }
 }
@@ -138,6 +146,8 @@ pub fn score(survey: &Survey, grid: &Gridded, estimate: &Estimate) -> Score {
         recall: ratio(tp, noise),
         false_reject_rate: ratio(fp, floor),
         recall_by_kind: by_kind.map(|[n, r]| ratio(r, n)),
+        share_by_kind: by_kind.map(|[n, _]| ratio(n, noise)),
+        missed_by_kind: by_kind.map(|[n, r]| ratio(n - r, noise)),
     }
 }
 
@@ -586,6 +596,22 @@ mod tests {
         assert!(r[0].is_nan() && r[1].is_nan() && r[5].is_nan(), "{r:?}");
         let noise = offsets.iter().filter(|(k, _)| !k.is_seafloor()).count();
         check(s.recall, large as f64 / noise as f64);
+        // The shares are of all the noise: the water column's and both inside kinds'; what
+        // is left in is the small inside errors and the water column, 1 - recall together.
+        let above = offsets
+            .iter()
+            .filter(|(k, _)| noise_kind(*k, 0.0) == Some(2))
+            .count();
+        let share = s.share_by_kind;
+        check(share[3], small as f64 / noise as f64);
+        check(share[4], large as f64 / noise as f64);
+        check(share[2], above as f64 / noise as f64);
+        check(share[0], 0.0);
+        let left = s.missed_by_kind;
+        check(left[3], share[3]);
+        check(left[4], 0.0);
+        check(left[2], share[2]);
+        check(left.iter().sum::<f64>(), 1.0 - s.recall);
     }
 
     #[test]

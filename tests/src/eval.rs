@@ -341,8 +341,8 @@ pub struct ScenarioResult {
     pub oracle: [Stat; 3],
     /// The same detectors' recall per kind of noise sounding (`scoring::NOISE_KINDS`).
     pub oracle_by_kind: [[Stat; NOISE_KINDS.len()]; 3],
-    /// The noise of each kind the same detectors leave in, over all noise soundings (as
-    /// `Score::missed_by_kind`; 0 for a kind the seed's scene has none of).
+    /// The noise of each kind the same detectors leave in, over all noise soundings
+    /// (`scoring::Oracle::missed_by_kind`).
     pub oracle_missed_by_kind: [[Stat; NOISE_KINDS.len()]; 3],
 }
 
@@ -560,16 +560,7 @@ pub fn run(params: &EvalParams, progress: &(dyn Fn(&str) + Sync)) -> Report {
             std::array::from_fn(|c| stat(runs.iter().map(|&j| outputs[j].1[k].recall_by_kind[c])))
         });
         let oracle_missed_by_kind = std::array::from_fn(|k| {
-            std::array::from_fn(|c| {
-                stat(runs.iter().map(|&j| {
-                    let share = outputs[j].0[0].share_by_kind[c];
-                    if share == 0.0 {
-                        0.0
-                    } else {
-                        share * (1.0 - outputs[j].1[k].recall_by_kind[c])
-                    }
-                }))
-            })
+            std::array::from_fn(|c| stat(runs.iter().map(|&j| outputs[j].1[k].missed_by_kind[c])))
         });
         let best = best_baseline(&methods);
         if let Some(&j) = runs.first()
@@ -734,8 +725,9 @@ fn oracle_lines(out: &mut String, results: &[&ScenarioResult]) {
 
 /// Ours' recall per kind of noise sounding beside the truth-knowing detectors' at
 /// `ORACLE_FALSE_REJECTS`, per scenario with noise: which outliers ours misses, and whether
-/// knowing the seafloor would catch them; then each kind's share of the noise and of ours'
-/// misses, which say what a target recall leaves to each kind.
+/// knowing the seafloor would catch them; then each kind's share of the noise, and the noise
+/// of that kind left in over all noise by ours and by both detectors, which say what a target
+/// recall leaves to each kind.
 fn kind_lines(out: &mut String, results: &[&ScenarioResult]) {
     let with_noise: Vec<_> = results
         .iter()
@@ -813,12 +805,19 @@ fn kind_lines(out: &mut String, results: &[&ScenarioResult]) {
                     out.push_str(" – |");
                 }
             }
-            let all: f64 = by_kind
-                .iter()
-                .map(|s| s.mean)
-                .filter(|v| v.is_finite())
-                .sum();
-            let _ = writeln!(out, " {all:.3} |");
+            let present = || {
+                by_kind
+                    .iter()
+                    .zip(&ours.share_by_kind)
+                    .filter(|(_, share)| share.mean > 0.0)
+                    .map(|(s, _)| s.mean)
+            };
+            if present().all(f64::is_finite) {
+                let all: f64 = present().sum();
+                let _ = writeln!(out, " {all:.3} |");
+            } else {
+                out.push_str(" – |\n");
+            }
         }
     }
     out.push('\n');
@@ -1199,6 +1198,13 @@ mod tests {
             "{left} {ours:?}"
         );
         assert!((share - 1.0).abs() < 1e-9, "{share}");
+        // And the same for both detectors at the fixed rate.
+        let all = all.expect("the tiny run has the all scene");
+        for k in 1..3 {
+            let left: f64 = all.oracle_missed_by_kind[k].iter().map(|s| s.mean).sum();
+            let recall = all.oracle[k].mean;
+            assert!((left - (1.0 - recall)).abs() < 1e-9, "{k}: {left} {recall}");
+        }
         assert!(md.contains("| all | **ours** left in |"), "{md}");
     }
 

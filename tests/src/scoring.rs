@@ -185,6 +185,9 @@ pub struct Oracle {
     pub false_reject_rate: f64,
     /// The recall of each kind of noise sounding, in [`NOISE_KINDS`] order (NaN where none).
     pub recall_by_kind: [f64; NOISE_KINDS.len()],
+    /// The noise soundings of each kind left in, over all noise soundings, as
+    /// [`Score::missed_by_kind`] (NaN if the scene has no noise).
+    pub missed_by_kind: [f64; NOISE_KINDS.len()],
 }
 
 /// The detector that knows the true seafloor under every sounding and the sounding's noise
@@ -385,6 +388,7 @@ fn cut_at(u: &[(Option<usize>, f64)], false_reject_rate: f64) -> Oracle {
             recall: f64::NAN,
             false_reject_rate: f64::NAN,
             recall_by_kind: none,
+            missed_by_kind: none,
         };
     }
     let of = |seafloor: bool| -> Vec<f64> {
@@ -399,6 +403,7 @@ fn cut_at(u: &[(Option<usize>, f64)], false_reject_rate: f64) -> Oracle {
             recall: f64::NAN,
             false_reject_rate: 0.0,
             recall_by_kind: none,
+            missed_by_kind: none,
         };
     }
     // Descending: the cut is the largest `u` that must stay, so that at most `allowed` of
@@ -420,6 +425,7 @@ fn cut_at(u: &[(Option<usize>, f64)], false_reject_rate: f64) -> Oracle {
         recall: beyond(&noise) as f64 / noise.len() as f64,
         false_reject_rate: beyond(&floor) as f64 / floor.len().max(1) as f64,
         recall_by_kind: by_kind.map(|[n, r]| ratio(r, n)),
+        missed_by_kind: by_kind.map(|[n, r]| ratio(n - r, noise.len())),
     }
 }
 

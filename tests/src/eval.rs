@@ -744,14 +744,9 @@ fn kind_lines(out: &mut String, results: &[&ScenarioResult]) {
          and the one from the neighbours' truth. Both are given the ground under an object, \
          which ours must tell from the terrain's own bumps; the impulsive errors inside the band \
          are split by how far they were measured off the seafloor \
-         (`scoring::INSIDE_SPLIT_M`):\n\n| scene | detector |"
+         (`scoring::INSIDE_SPLIT_M`):\n\n"
     );
-    for kind in NOISE_KINDS {
-        let _ = write!(out, " {kind} |");
-    }
-    out.push_str("\n|---|---|");
-    out.push_str(&"---|".repeat(NOISE_KINDS.len()));
-    out.push('\n');
+    kinds_header(out, "detector", "");
     for r in &with_noise {
         for (who, by_kind) in [
             ("**ours**", &r.methods[0].recall_by_kind),
@@ -760,11 +755,7 @@ fn kind_lines(out: &mut String, results: &[&ScenarioResult]) {
         ] {
             let _ = write!(out, "| {} | {who} |", r.scenario.label);
             for s in by_kind {
-                if s.mean.is_finite() {
-                    let _ = write!(out, " {:.3} |", s.mean);
-                } else {
-                    out.push_str(" – |");
-                }
+                push_cell(out, s.mean);
             }
             out.push('\n');
         }
@@ -775,14 +766,9 @@ fn kind_lines(out: &mut String, results: &[&ScenarioResult]) {
          kind's share of the noise soundings, and the noise of that kind left in over all the \
          noise, by ours at its own false rejects and by the two detectors at {limit:.0} %. A row \
          of what is left in sums to 1 minus the recall, so a recall of 0.99 leaves 0.010 to all \
-         kinds together:\n\n| scene | of all noise |"
+         kinds together:\n\n"
     );
-    for kind in NOISE_KINDS {
-        let _ = write!(out, " {kind} |");
-    }
-    out.push_str(" all kinds |\n|---|---|");
-    out.push_str(&"---|".repeat(NOISE_KINDS.len() + 1));
-    out.push('\n');
+    kinds_header(out, "of all noise", " all kinds |");
     for r in with_noise {
         let ours = &r.methods[0];
         for (what, by_kind) in [
@@ -798,29 +784,43 @@ fn kind_lines(out: &mut String, results: &[&ScenarioResult]) {
             ),
         ] {
             let _ = write!(out, "| {} | {what} |", r.scenario.label);
+            // A kind the scene has none of is –, and takes no part in the sum (a NaN among
+            // the kinds present makes the sum – too).
+            let mut all = 0.0;
             for (s, share) in by_kind.iter().zip(&ours.share_by_kind) {
-                if s.mean.is_finite() && share.mean > 0.0 {
-                    let _ = write!(out, " {:.3} |", s.mean);
-                } else {
-                    out.push_str(" – |");
+                let present = share.mean > 0.0;
+                push_cell(out, if present { s.mean } else { f64::NAN });
+                if present {
+                    all += s.mean;
                 }
             }
-            let present = || {
-                by_kind
-                    .iter()
-                    .zip(&ours.share_by_kind)
-                    .filter(|(_, share)| share.mean > 0.0)
-                    .map(|(s, _)| s.mean)
-            };
-            if present().all(f64::is_finite) {
-                let all: f64 = present().sum();
-                let _ = writeln!(out, " {all:.3} |");
-            } else {
-                out.push_str(" – |\n");
-            }
+            push_cell(out, all);
+            out.push('\n');
         }
     }
     out.push('\n');
+}
+
+/// The header of a table with a column per kind of noise sounding (`NOISE_KINDS`): the scene,
+/// `second`, the kinds, then `extra` (its own ` name |` cells) if any.
+fn kinds_header(out: &mut String, second: &str, extra: &str) {
+    let _ = write!(out, "| scene | {second} |");
+    for kind in NOISE_KINDS {
+        let _ = write!(out, " {kind} |");
+    }
+    out.push_str(extra);
+    out.push_str("\n|---|---|");
+    out.push_str(&"---|".repeat(NOISE_KINDS.len() + extra.matches('|').count()));
+    out.push('\n');
+}
+
+/// One table cell: `v` to 3 decimals, – where it is not finite.
+fn push_cell(out: &mut String, v: f64) {
+    if v.is_finite() {
+        let _ = write!(out, " {v:.3} |");
+    } else {
+        out.push_str(" – |");
+    }
 }
 
 /// The readable report (`eval.md`).
@@ -1188,9 +1188,8 @@ mod tests {
         assert!(by_kind.is_some_and(|k| k.iter().all(|s| (0.0..=1.0).contains(&s.mean))));
         // What ours left in, by kind, adds up to what its recall misses (means over seeds of
         // per-seed sums), and the shares to all the noise.
-        let ours = all
-            .map(|r| r.methods[0])
-            .expect("the tiny run has the all scene");
+        let all = all.expect("the tiny run has the all scene");
+        let ours = &all.methods[0];
         let left: f64 = ours.missed_by_kind.iter().map(|s| s.mean).sum();
         let share: f64 = ours.share_by_kind.iter().map(|s| s.mean).sum();
         assert!(
@@ -1199,7 +1198,6 @@ mod tests {
         );
         assert!((share - 1.0).abs() < 1e-9, "{share}");
         // And the same for both detectors at the fixed rate.
-        let all = all.expect("the tiny run has the all scene");
         for k in 1..3 {
             let left: f64 = all.oracle_missed_by_kind[k].iter().map(|s| s.mean).sum();
             let recall = all.oracle[k].mean;

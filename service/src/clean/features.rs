@@ -629,8 +629,9 @@ fn ladder(
     top: &[f64],
     mask: &[bool],
     exclude: &[bool],
-    (m, i, h): (usize, usize, [f64; 2]),
+    grid: (usize, usize, [f64; 2]),
 ) -> Vec<Region> {
+    let (m, i, h) = grid;
     let n = m * i;
     let half = [FEATURE_RADIUS_M / h[0], FEATURE_RADIUS_M / h[1]];
     let terrain = |k: usize| mask[k] && !exclude[k];
@@ -667,7 +668,6 @@ fn ladder(
         return regions;
     }
     let block_relief = relief(&mut observed);
-    let grid = (m, i, h);
     // The swath's edge in each row: its first and last observed bin (the grid's first and last
     // with binning by beam; further in where a swath binned across track is narrower than the
     // block's widest); a row with none takes the nearest earlier one's, or the first later.

@@ -366,12 +366,14 @@ pub fn plant(pings: &[Ping], params: &RealParams, rng: &mut StdRng) -> PlantedBl
 }
 
 /// The methods of the real table: ours, its variants that show which stage rejects
-/// (`ours-no-tvu-gate`: every statistical outlier rejected, `swathclean_core::iho` off), and the
+/// (`ours-no-tvu-gate`: every statistical outlier rejected, `swathclean_core::iho` off;
+/// `ours-no-continuity`: no z outlier restored as terrain, `swathclean_core::continuity` off), and the
 /// filters (the 5 x 5 median twice: at 3 robust sigmas and at a fixed tolerance) and CUBE
 /// (scored with its node sigma).
-pub const METHODS: [&str; 10] = [
+pub const METHODS: [&str; 11] = [
     "ours",
     "ours-no-tvu-gate",
+    "ours-no-continuity",
     "ours-no-local-verdicts",
     "ours-no-features",
     "no-cleaning",
@@ -549,13 +551,16 @@ pub fn run_method(name: &str, block: &PlantedBlock, params: &RealParams) -> Tall
         "ours-no-features" => Some(baselines::ours::Variant::NoFeatures),
         _ => None,
     };
-    let variant =
-        variant.or((name == "ours-no-tvu-gate").then_some(baselines::ours::Variant::Default));
+    let gate_or_continuity = name == "ours-no-tvu-gate" || name == "ours-no-continuity";
+    let variant = variant.or(gate_or_continuity.then_some(baselines::ours::Variant::Default));
     if let Some(v) = variant {
         let mut p = baselines::ours::params(v);
         if name == "ours-no-tvu-gate" {
             // Fraction 0: every statistical outlier is rejected, as before the gate.
             p.verdicts.tvu_fraction = 0.0;
+        }
+        if name == "ours-no-continuity" {
+            p.continuity.min_support = 0;
         }
         let (e, sigma) = ours(&block.pings, &p);
         return tally(&g, block, &e, Some(&sigma));
@@ -665,6 +670,10 @@ pub struct FileResult {
 
 /// Runs the real evaluation on every file.
 pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> Vec<FileResult> {
+    let median_at = METHODS
+        .iter()
+        .position(|m| *m == "median-0.15m")
+        .unwrap_or(0);
     let mut out = Vec::new();
     for (f, file) in files.iter().enumerate() {
         let mut tallies = vec![Tally::default(); METHODS.len()];
@@ -685,7 +694,7 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
                 "{} block {b}: ours false rejects {:.2} %, median-0.15m {:.2} %",
                 file.name,
                 100.0 * tallies[0].false_rejects(),
-                100.0 * tallies[6].false_rejects()
+                100.0 * tallies[median_at].false_rejects()
             ));
         }
         let mut depths: Vec<f64> = file

@@ -1,11 +1,13 @@
-//! Cleaning one block of pings: tensorise, factorise, then give every cell a value and a class
-//! and every sounding a verdict.
+//! Cleaning one block of pings: tensorise, factorise, restore the z outliers continuous with
+//! the accepted seafloor (`continuity`), then give every cell a value and a class and every
+//! sounding a verdict.
 //!
 //! This is the one function the onboard service, the batch command, the evaluation and the
 //! benchmarks all call. Pure: pings in, `CleanedBlock` out; the caller owns the clock through
 //! the `keep_going` callback.
 
 use crate::clean::{self, CleanParams, StopReason, Tensor};
+use crate::continuity::{self, ContinuityParams};
 use crate::grid::{self, GridParams};
 use crate::iho::VerdictParams;
 use crate::ping::Ping;
@@ -20,6 +22,8 @@ pub struct BlockParams {
     pub clean: CleanParams,
     /// The survey's IHO order and the part of its TVU a z outlier must stand off the surface.
     pub verdicts: VerdictParams,
+    /// Which z outliers are restored as terrain continuous with the accepted seafloor.
+    pub continuity: ContinuityParams,
 }
 
 /// One cleaned cell, in world coordinates.
@@ -244,12 +248,58 @@ pub fn clean_block(
 
     // A z outlier of the fit stands only if its sounding is off the surface by a meaningful
     // part of the order's TVU (`iho`); nearer, it is kept, whatever its improbability.
-    let z_outlier = |k: usize| {
-        let (y, x) = (g.values[2 * n_cells + k], f.x[2 * n_cells + k]);
-        f.outlier[2 * n_cells + k] && params.verdicts.meaningful(g.origin[2] + y, y - x)
+    let feature = |k: usize| f.features.cells.get(k) == Some(&true);
+    let mut z_outliers: Vec<bool> = (0..n_cells)
+        .map(|k| {
+            let (y, x) = (g.values[2 * n_cells + k], f.x[2 * n_cells + k]);
+            g.mask[k]
+                && !f.outlier[k]
+                && !f.outlier[n_cells + k]
+                && !feature(k)
+                && f.outlier[2 * n_cells + k]
+                && params.verdicts.meaningful(g.origin[2] + y, y - x)
+        })
+        .collect();
+    // A z outlier continuous with the accepted seafloor is terrain (`continuity`): its cell
+    // keeps its sounding's z.
+    let restored = {
+        let mut accepted: Vec<bool> = (0..n_cells)
+            .map(|k| {
+                g.mask[k]
+                    && !f.outlier[k]
+                    && !f.outlier[n_cells + k]
+                    && !z_outliers[k]
+                    && !feature(k)
+            })
+            .collect();
+        let before = z_outliers.clone();
+        let z_obs = &g.values[2 * n_cells..3 * n_cells];
+        let residual: Vec<f64> = z_obs
+            .iter()
+            .zip(&f.x[2 * n_cells..3 * n_cells])
+            .map(|(y, x)| y - x)
+            .collect();
+        let step = |k: usize| {
+            params.continuity.step_offsets * params.verdicts.min_offset_m(g.origin[2] + z_obs[k])
+        };
+        continuity::restore(
+            (g.n_pings, g.n_bins),
+            &residual,
+            &g.mask,
+            &mut z_outliers,
+            &mut accepted,
+            &step,
+            &params.continuity,
+        );
+        before
+            .iter()
+            .zip(&z_outliers)
+            .map(|(&b, &a)| b && !a)
+            .collect::<Vec<bool>>()
     };
+    let z_outlier = |k: usize| z_outliers[k];
     let mut cells = Vec::with_capacity(n_cells);
-    for k in 0..n_cells {
+    for (k, &restored) in restored.iter().enumerate() {
         let sigma_z = (f.var_x_z[k] + f.noise_var_z_bin[k % g.n_bins]).sqrt();
         let class = if no_data {
             CellClass::Empty
@@ -272,10 +322,15 @@ pub fn clean_block(
                 f.x[c * n_cells + k]
             }
         };
+        let z = if restored {
+            g.values[2 * n_cells + k]
+        } else {
+            f.x[2 * n_cells + k]
+        };
         cells.push(CleanedCell {
             x: g.origin[0] + horizontal(0),
             y: g.origin[1] + horizontal(1),
-            z: g.origin[2] + f.x[2 * n_cells + k],
+            z: g.origin[2] + z,
             sigma_z,
             class,
             n_soundings: g.counts[k],

@@ -5,7 +5,8 @@
 //! it is both a statistical outlier (the factorisation's and the local verdicts' rules) and
 //! off the cleaned surface by a meaningful part of that tolerance (`VerdictParams`): real
 //! residuals are heavy-tailed, so "improbable under the noise" alone rejects soundings the
-//! order cannot tell from the surface.
+//! order cannot tell from the surface. A z outlier that survives both is restored still when
+//! it is continuous with the accepted seafloor (`crate::continuity`): a pit, not a blunder.
 //!
 //! Pure: no IPC, threads, clocks or I/O.
 

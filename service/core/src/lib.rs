@@ -35,6 +35,7 @@
 pub mod batch;
 pub mod block;
 pub mod clean;
+pub mod continuity;
 pub mod grid;
 pub mod iho;
 pub mod ping;

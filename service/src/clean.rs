@@ -53,11 +53,12 @@ pub struct CleanArgs {
     /// content, else LAS if the name ends in `.las` or `.laz`, else CSV), `csv` or `las`.
     #[arg(long, value_enum, default_value_t = InputFormat::Auto)]
     pub format: InputFormat,
-    /// Output cells: CSV ping,bin,x,y,z|depth,sigma_z,class, or LAS 1.4 format 6 if the name
-    /// ends in `.las`.
+    /// Output cells: CSV ping,bin,x,y,z|depth,sigma_z,class,meets_order (1 where 1.96 sigma_z
+    /// is within the order's TVU), or LAS 1.4 format 6 if the name ends in `.las`.
     #[arg(long, value_name = "FILE")]
     pub cells: PathBuf,
-    /// Output soundings: CSV ping,beam,x,y,z|depth,flag,residual_m,residual_sigma (input order),
+    /// Output soundings: CSV ping,beam,x,y,z|depth,flag,residual_m,residual_sigma,residual_tvu
+    /// (input order; the residual in metres, predictive sigmas and TVUs of the order),
     /// or LAS (the input's points, classified, rejected ones withheld) if the name ends in `.las`;
     /// for a GSF input, a GSF copy with the automatic rejects' beam flags OR-ed with 0x09 if the
     /// name ends in `.gsf`. A sonar input's CSV has a last column `sonar_flags`.
@@ -395,15 +396,14 @@ fn clean(args: &CleanArgs) -> Result<()> {
     }
     let seconds = started.elapsed().as_secs_f64();
 
-    write_cells(&args.cells, &soundings, &file, &blocks, las_source.as_ref())?;
-    write_soundings(
-        &args.soundings,
-        &args.input,
-        &soundings,
-        &file,
-        &blocks,
-        las_source.as_ref(),
-    )?;
+    let out = Written {
+        file: &file,
+        blocks: &blocks,
+        las_source: las_source.as_ref(),
+        verdicts: &params.verdicts,
+    };
+    write_cells(&args.cells, &soundings, &out)?;
+    write_soundings(&args.soundings, &args.input, &soundings, &out)?;
     let features = features(&blocks, &file.ping_ids);
     if let Some(path) = &args.features {
         let mut w = create(path)?;
@@ -515,13 +515,16 @@ fn check_sizes(
     Ok(())
 }
 
-fn write_cells(
-    path: &Path,
-    s: &Soundings,
-    file: &swathclean_formats::FilePings,
-    blocks: &[PublishedBlock],
-    las_source: Option<&LasSource>,
-) -> Result<()> {
+/// What the cells and soundings outputs are written from.
+struct Written<'a> {
+    file: &'a swathclean_formats::FilePings,
+    blocks: &'a [PublishedBlock],
+    las_source: Option<&'a LasSource>,
+    verdicts: &'a VerdictParams,
+}
+
+fn write_cells(path: &Path, s: &Soundings, out: &Written<'_>) -> Result<()> {
+    let (file, blocks, las_source) = (out.file, out.blocks, out.las_source);
     if las_output(path)? {
         let gps_time = |ping: u64| {
             las_source
@@ -559,6 +562,7 @@ fn write_cells(
                     xyz: [c.x, c.y, c.z],
                     sigma_z: c.sigma_z,
                     class: c.class.name(),
+                    meets_order: out.verdicts.meets_order(c.z, c.sigma_z),
                 }
             })
         })
@@ -569,14 +573,8 @@ fn write_cells(
         .with_context(|| format!("cannot write {}", path.display()))
 }
 
-fn write_soundings(
-    path: &Path,
-    input: &Path,
-    s: &Soundings,
-    file: &swathclean_formats::FilePings,
-    blocks: &[PublishedBlock],
-    las_source: Option<&LasSource>,
-) -> Result<()> {
+fn write_soundings(path: &Path, input: &Path, s: &Soundings, out: &Written<'_>) -> Result<()> {
+    let (file, blocks, las_source) = (out.file, out.blocks, out.las_source);
     // Verdicts by input row, so the output keeps the input's order.
     let mut by_row: Vec<Option<(swathclean_core::verdict::Flag, f64, f64)>> = vec![None; s.len()];
     // Index of each ping's first beam in `file.row_of`.
@@ -634,6 +632,7 @@ fn write_soundings(
             flag: flag.name(),
             residual_m,
             residual_sigma,
+            residual_tvu: out.verdicts.deviation_tvu(s.xyz[r][2], residual_m),
             sonar_flags: None,
         }
     });

@@ -242,6 +242,9 @@ pub struct CellRow {
     pub sigma_z: f64,
     /// Cell class name.
     pub class: &'static str,
+    /// Whether the cell's 95 % uncertainty (1.96 sigma_z) is within the survey order's TVU at
+    /// its depth; written as `meets_order`, 1 or 0.
+    pub meets_order: bool,
 }
 
 /// Writes the cells table.
@@ -259,21 +262,26 @@ pub fn write_cells(
 
 /// Writes the header line of the cells table, for a table written row by row.
 pub fn write_cell_header(mut w: impl Write, vertical: Vertical) -> std::io::Result<()> {
-    writeln!(w, "ping,bin,x,y,{},sigma_z,class", vertical_name(vertical))
+    writeln!(
+        w,
+        "ping,bin,x,y,{},sigma_z,class,meets_order",
+        vertical_name(vertical)
+    )
 }
 
 /// Writes one row of the cells table.
 pub fn write_cell_row(mut w: impl Write, vertical: Vertical, r: &CellRow) -> std::io::Result<()> {
     writeln!(
         w,
-        "{},{},{:.4},{:.4},{:.4},{:.4},{}",
+        "{},{},{:.4},{:.4},{:.4},{:.4},{},{}",
         r.ping,
         r.bin,
         r.xyz[0],
         r.xyz[1],
         vertical_value(vertical, r.xyz[2]),
         r.sigma_z,
-        r.class
+        r.class,
+        u8::from(r.meets_order)
     )
 }
 
@@ -291,6 +299,8 @@ pub struct SoundingRow {
     pub residual_m: f64,
     /// The residual in predictive sigmas.
     pub residual_sigma: f64,
+    /// The residual in units of the survey order's TVU at the sounding's depth.
+    pub residual_tvu: f64,
     /// The sonar's own flag bits of the sounding (`sonar::RawBeam::raw_flags`), for a raw
     /// sonar input: written as a last column `sonar_flags` when the table has it.
     pub sonar_flags: Option<u16>,
@@ -318,7 +328,7 @@ pub fn write_sounding_header(
 ) -> std::io::Result<()> {
     writeln!(
         w,
-        "ping,beam,x,y,{},flag,residual_m,residual_sigma{}",
+        "ping,beam,x,y,{},flag,residual_m,residual_sigma,residual_tvu{}",
         vertical_name(vertical),
         if sonar_flags { ",sonar_flags" } else { "" }
     )
@@ -332,7 +342,7 @@ pub fn write_sounding_row(
 ) -> std::io::Result<()> {
     write!(
         w,
-        "{},{},{},{},{},{},{:.4},{:.3}",
+        "{},{},{},{},{},{},{:.4},{:.3},{:.3}",
         r.ping,
         r.beam,
         r.xyz[0],
@@ -340,7 +350,8 @@ pub fn write_sounding_row(
         vertical_value(vertical, r.xyz[2]),
         r.flag,
         r.residual_m,
-        r.residual_sigma
+        r.residual_sigma,
+        r.residual_tvu
     )?;
     match r.sonar_flags {
         Some(f) => writeln!(w, ",{f}"),
@@ -473,12 +484,13 @@ mod tests {
                 xyz: [1.0, 2.0, -20.0],
                 sigma_z: 0.05,
                 class: "kept",
+                meets_order: true,
             }),
         )
         .unwrap();
         assert_eq!(
             String::from_utf8(buf).unwrap(),
-            "ping,bin,x,y,depth,sigma_z,class\n1,-2,1.0000,2.0000,20.0000,0.0500,kept\n"
+            "ping,bin,x,y,depth,sigma_z,class,meets_order\n1,-2,1.0000,2.0000,20.0000,0.0500,kept,1\n"
         );
     }
 }

@@ -15,8 +15,11 @@ use std::io::{BufReader, BufWriter, IsTerminal, Read, Write};
 use std::path::Path;
 use std::rc::Rc;
 use std::time::Instant;
-use swathclean_core::batch::{BatchCleaner, PublishedBlock, block_features, totals};
+use swathclean_core::batch::{
+    BatchCleaner, PublishedBlock, block_features, cells_meeting_order, totals,
+};
 use swathclean_core::block::{BlockParams, FeatureLedger, FeatureReport, FitReport};
+use swathclean_core::iho::VerdictParams;
 use swathclean_core::swath::SwathParams;
 use swathclean_core::verdict::Flag;
 use swathclean_formats::Vertical;
@@ -73,6 +76,9 @@ struct Outputs {
     bin_width_m: Option<f64>,
     blocks: usize,
     coarse: usize,
+    verdicts: VerdictParams,
+    cells_with_a_value: usize,
+    cells_meeting_order: usize,
 }
 
 impl Outputs {
@@ -85,6 +91,9 @@ impl Outputs {
         for (t, c) in self.classes.iter_mut().zip(classes) {
             *t += c;
         }
+        let (cells, meeting) = cells_meeting_order(std::slice::from_ref(b), &self.verdicts);
+        self.cells_with_a_value += cells;
+        self.cells_meeting_order += meeting;
         self.fits.push(b.cleaned.fit);
         self.bin_width_m = self.bin_width_m.or(b.cleaned.bin_width_m);
         self.blocks += 1;
@@ -109,6 +118,7 @@ impl Outputs {
                 .context("a cleaned ping was published twice or out of order")?;
             for (bin, c) in b.cleaned.cells[row * nb..(row + 1) * nb].iter().enumerate() {
                 let xyz = [c.x, c.y, c.z];
+                let meets_order = self.verdicts.meets_order(c.z, c.sigma_z);
                 match &mut self.cells {
                     Some(w) => {
                         let cell = CellRow {
@@ -117,6 +127,7 @@ impl Outputs {
                             xyz,
                             sigma_z: c.sigma_z,
                             class: c.class.name(),
+                            meets_order,
                         };
                         csv::write_cell_row(w, Vertical::Depth, &cell)?;
                     }
@@ -151,6 +162,7 @@ impl Outputs {
                             flag: v.flag.name(),
                             residual_m: v.residual_m,
                             residual_sigma: v.residual_sigma,
+                            residual_tvu: self.verdicts.deviation_tvu(n.xyz[2], v.residual_m),
                             sonar_flags: Some(n.raw_flags),
                         };
                         csv::write_sounding_row(w, Vertical::Depth, &row)?;
@@ -198,7 +210,10 @@ pub(super) fn run(
     };
     let mut reader = PingReader::new(format, counted);
     eprintln!("{}: {} file", input.display(), format.extension());
-    let mut out = Outputs::default();
+    let mut out = Outputs {
+        verdicts: params.verdicts,
+        ..Outputs::default()
+    };
     if las_output(&args.cells)? {
         out.las_cells = Vec::new();
     } else {
@@ -331,6 +346,9 @@ pub(super) fn run(
     summary["features"] = out.features.len().into();
     summary["blocks_without_feature_search"] = out.coarse.into();
     summary["format"] = format.extension().into();
+    summary["order"] = out.verdicts.order.name().into();
+    summary["cells_with_a_value"] = out.cells_with_a_value.into();
+    summary["cells_meeting_order"] = out.cells_meeting_order.into();
     summary["sonar_invalid"] = invalid.into();
     summary["read"] = serde_json::json!({
         "errors": errors,

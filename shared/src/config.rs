@@ -10,6 +10,8 @@
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+pub mod kongsberg;
+
 /// Why a config could not be loaded.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
@@ -308,26 +310,11 @@ impl Default for TimingConfig {
 impl ServiceConfig {
     /// Reads and validates `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigLoadError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigLoadError::Read {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        let mut config: Self = toml::from_str(&text).map_err(|source| ConfigLoadError::Parse {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let mut config: Self = read_toml(path)?;
         // A relative iceoryx2 config path names a file beside this one (never the working
         // directory), so `/etc/swathclean/service.toml` finds `/etc/swathclean/iceoryx2.toml`.
-        let ice = &config.ipc.iceoryx2_config;
-        if !ice.as_os_str().is_empty() && ice.is_relative() {
-            let dir = path.parent().unwrap_or_else(|| Path::new(""));
-            config.ipc.iceoryx2_config = dir.join(ice);
-        }
-        let state = &config.state.file;
-        if !state.as_os_str().is_empty() && state.is_relative() {
-            let dir = path.parent().unwrap_or_else(|| Path::new(""));
-            config.state.file = dir.join(state);
-        }
+        resolve_beside(path, &mut config.ipc.iceoryx2_config);
+        resolve_beside(path, &mut config.state.file);
         config.validate()?;
         Ok(config)
     }
@@ -435,6 +422,28 @@ impl ServiceConfig {
             "10 to 10000",
         )?;
         Ok(())
+    }
+}
+
+/// Reads the TOML file `path` into a config type; the errors name the file (and the TOML
+/// parser's the key, the line and the column).
+pub(crate) fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConfigLoadError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigLoadError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    toml::from_str(&text).map_err(|source| ConfigLoadError::Parse {
+        path: path.to_path_buf(),
+        source,
+    })
+}
+
+/// Makes a relative, non-empty `file` named in the config file `path` relative to that file's
+/// directory (never to the working directory).
+pub(crate) fn resolve_beside(path: &Path, file: &mut PathBuf) {
+    if !file.as_os_str().is_empty() && file.is_relative() {
+        let dir = path.parent().unwrap_or_else(|| Path::new(""));
+        *file = dir.join(&*file);
     }
 }
 

@@ -15,7 +15,7 @@ use swathclean_formats::sonar::gsf_write::REJECT_FLAG_BITS;
 const CSV_TOLERANCE_M: f64 = 0.002;
 
 /// `shared/realdata/<name>`, found by walking up from this crate.
-fn realdata(name: &str) -> PathBuf {
+pub(crate) fn realdata(name: &str) -> PathBuf {
     let here = Path::new(env!("CARGO_MANIFEST_DIR"));
     here.ancestors()
         .map(|a| a.join("shared/realdata").join(name))

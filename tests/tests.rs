@@ -6,6 +6,7 @@
 
 mod config_files;
 mod faults;
+mod kongsberg;
 mod pipeline;
 mod realdata;
 mod tidy;

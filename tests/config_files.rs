@@ -221,3 +221,46 @@ fn errors_are_printed_once_plainly_without_repeating_their_cause() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn shipped_kongsberg_toml_is_the_defaults_and_the_driver_checks_it() {
+    use shared::config::kongsberg::KongsbergConfig;
+    let config = KongsbergConfig::load(&deploy("kongsberg.toml")).unwrap();
+    let defaults = KongsbergConfig {
+        ipc: IpcConfig {
+            iceoryx2_config: deploy("iceoryx2.toml"),
+            ..IpcConfig::default()
+        },
+        ..KongsbergConfig::default()
+    };
+    assert_eq!(config, defaults);
+
+    let driver = |config: &Path| {
+        let out = Command::new(env!("CARGO_BIN_EXE_it-kongsberg"))
+            .args(["--check", "--config"])
+            .arg(config)
+            .env("RUST_LOG", "warn")
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        (out.status.success(), stderr)
+    };
+    let (ok, stderr) = driver(&deploy("kongsberg.toml"));
+    assert!(ok, "{stderr}");
+    // A typo is refused naming the file, the key and the line, once.
+    let dir = std::env::temp_dir().join(format!("swathclean-kongsberg-cfg-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("typo.toml");
+    std::fs::write(&bad, "[udp]\nport = 7000\nprot = 7001\n").unwrap();
+    let (ok, stderr) = driver(&bad);
+    let _ = std::fs::remove_dir_all(&dir);
+    assert!(!ok, "a typo is refused");
+    for want in ["typo.toml", "prot", "line 3"] {
+        assert!(stderr.contains(want), "{want:?} not in {stderr}");
+    }
+    assert_eq!(
+        stderr.matches("swathclean-kongsberg:").count(),
+        1,
+        "{stderr}"
+    );
+}

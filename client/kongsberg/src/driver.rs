@@ -75,6 +75,9 @@ struct Args {
     /// Write the final counts here (`name = value` lines).
     #[arg(long, value_name = "FILE")]
     summary: Option<PathBuf>,
+    /// Check the config and the flags, print the settings and exit.
+    #[arg(long)]
+    check: bool,
 }
 
 /// Entry point of `swathclean-kongsberg` (the binary and the tests' shim both call it).
@@ -432,6 +435,10 @@ fn listen(config: &KongsbergConfig) -> anyhow::Result<UdpSocket> {
 fn run(args: Args) -> anyhow::Result<()> {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
     let config = settings(&args)?;
+    if args.check {
+        println!("swathclean-kongsberg: config ok: {config:?}");
+        return Ok(());
+    }
     client::process::watch_termination().map_err(anyhow::Error::msg)?;
     let socket = listen(&config)?;
     let mut publisher = PingPublisher::create(&config.ipc, "swathclean-kongsberg")?;

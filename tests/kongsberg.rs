@@ -131,6 +131,11 @@ fn every_ping_of_a_kmall_file_sent_over_udp_ends_in_a_tile() {
     assert_eq!(count(&sent, "mrz"), PINGS);
     assert_eq!(count(&sent, "mrz_partitions"), 5 * PINGS);
     assert_eq!(
+        count(&sent, "sent"),
+        5 * PINGS + 11,
+        "the partitions and 11 other datagrams"
+    );
+    assert_eq!(
         count(&got, "datagrams"),
         count(&sent, "sent"),
         "nothing lost on loopback"
@@ -184,7 +189,16 @@ fn the_driver_counts_exactly_the_faults_the_replay_injected() {
         "nothing lost on loopback"
     );
     let injected = count(&sent, "pings_incomplete");
-    assert!(injected > 0 && count(&sent, "duplicated") > 0 && count(&sent, "reordered") > 0);
+    // Every Nth of the 125 partitions, so the figures of tests/FAULTS.md.
+    let done = [
+        "dropped",
+        "truncated",
+        "duplicated",
+        "reordered",
+        "pings_incomplete",
+        "sent",
+    ];
+    assert_eq!(done.map(|key| count(&sent, key)), [11, 6, 15, 15, 15, 140]);
     assert_eq!(count(&got, "pings_incomplete"), injected, "pings timed out");
     assert_eq!(count(&got, "malformed"), count(&sent, "truncated"));
     assert_eq!(count(&got, "duplicates"), count(&sent, "duplicated"));

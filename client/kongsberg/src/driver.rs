@@ -26,7 +26,7 @@ use std::net::{IpAddr, Ipv4Addr, SocketAddr, UdpSocket};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-use swathclean_formats::sonar::kmall::{MrzAssembler, MrzPing, decode_spo};
+use swathclean_formats::sonar::kmall::{MrzAssembler, MrzPing, RxFans, decode_spo};
 use swathclean_formats::sonar::{LocalFrame, RawPing};
 
 use crate::partition::mrz_partition;
@@ -38,7 +38,7 @@ use crate::partition::mrz_partition;
 /// override the file. Counts of what was received, reassembled, published and refused are
 /// logged every `status.every-ms` and printed at exit.
 #[derive(Debug, Parser)]
-#[command(name = "swathclean-kongsberg", version, about, long_about = None)]
+#[command(name = "swathclean-kongsberg", version)]
 struct Args {
     /// The driver's config (TOML); the defaults without it.
     #[arg(long, value_name = "FILE")]
@@ -104,7 +104,7 @@ pub struct DriverCounts {
     pub duplicates: u64,
     /// `#MRZ` partitions that arrived after one later in (ping time, partition number).
     pub out_of_order: u64,
-    /// Pings complete (all their partitions in).
+    /// `#MRZ` complete (all their partitions in): one per ping, or one per rx fan.
     pub pings_complete: u64,
     /// Pings dropped with partitions missing: timed out, pushed out by newer partial pings, or
     /// still partial at exit.
@@ -152,8 +152,16 @@ const RECENT_PINGS: usize = 32;
 
 /// The driver's handling of datagrams, without sockets or IPC: datagrams in, complete and
 /// positioned pings out, everything counted.
+///
+/// The `#MRZ` of the rx fans of one ping (rxFansPerPing > 1, a dual-head EM2040) are merged
+/// into one ping by the formats crate's `RxFans`, as the file reader merges them; a ping whose
+/// fans do not all arrive within the partition timeout is published with those that did.
 pub struct Receiver {
     assembler: MrzAssembler,
+    fans: RxFans,
+    /// When the fans held now started to arrive.
+    fans_since: Option<u64>,
+    timeout_ns: u64,
     /// (header time, partition number) of the latest partition in order.
     latest: Option<(u64, u16)>,
     /// Header time and rx fan of the pings completed lately.
@@ -170,6 +178,9 @@ impl Receiver {
         let timeout_ns = u64::try_from(partition_timeout.as_nanos()).unwrap_or(u64::MAX);
         Self {
             assembler: MrzAssembler::new(timeout_ns).with_max_pending(max_pending),
+            fans: RxFans::default(),
+            fans_since: None,
+            timeout_ns,
             latest: None,
             recent: VecDeque::new(),
             last_fix: None,
@@ -193,26 +204,47 @@ impl Receiver {
         self.assembler.pending()
     }
 
-    /// Takes one datagram received at `now_ns` (a monotonic clock); returns the ping it
-    /// completes, positioned.
-    pub fn push(&mut self, datagram: &[u8], now_ns: u64) -> Option<RawPing> {
+    /// Takes one datagram received at `now_ns` (a monotonic clock); returns the pings it
+    /// completes, positioned (none, one, or an unfinished ping of rx fans and this one).
+    pub fn push(&mut self, datagram: &[u8], now_ns: u64) -> Vec<RawPing> {
         self.counts.datagrams += 1;
-        let ping = self.take(datagram, now_ns);
-        self.expire(now_ns);
-        ping
+        let mut pings = Vec::new();
+        if let Some(mrz) = self.take(datagram, now_ns) {
+            let merged = self.fans.add(&mrz);
+            pings.extend(merged.into_iter().map(|p| self.positioned(p)));
+            if self.fans.is_empty() {
+                self.fans_since = None;
+            } else {
+                self.fans_since.get_or_insert(now_ns);
+            }
+        }
+        pings.extend(self.expire(now_ns));
+        pings
     }
 
-    /// Drops partial pings past the timeout at `now_ns`.
-    pub fn expire(&mut self, now_ns: u64) {
+    /// Drops partial pings past the timeout at `now_ns`; returns a ping of rx fans that waited
+    /// past it for its other fans, with those it has.
+    pub fn expire(&mut self, now_ns: u64) -> Option<RawPing> {
         let dropped = self.assembler.expire(now_ns);
         if dropped > 0 {
             tracing::warn!(dropped, "partial pings timed out");
         }
+        let waited = self
+            .fans_since
+            .is_some_and(|t| now_ns.saturating_sub(t) > self.timeout_ns);
+        if waited { self.flush_fans() } else { None }
     }
 
-    /// Drops every partial ping (at exit); returns how many there were.
-    pub fn expire_all(&mut self) -> usize {
-        self.assembler.expire(u64::MAX)
+    /// Drops every partial ping (at exit); returns how many there were, and the ping of rx
+    /// fans still held, if any.
+    pub fn expire_all(&mut self) -> (usize, Option<RawPing>) {
+        (self.assembler.expire(u64::MAX), self.flush_fans())
+    }
+
+    fn flush_fans(&mut self) -> Option<RawPing> {
+        self.fans_since = None;
+        let ping = self.fans.flush()?;
+        Some(self.positioned(ping))
     }
 
     /// Counts a published ping, or one the publisher refused.
@@ -229,7 +261,7 @@ impl Receiver {
         self.counts.receive_errors += 1;
     }
 
-    fn take(&mut self, datagram: &[u8], now_ns: u64) -> Option<RawPing> {
+    fn take(&mut self, datagram: &[u8], now_ns: u64) -> Option<MrzPing> {
         let n = datagram.len();
         let framed = n >= 24
             && datagram.get(..4) == Some((n as u32).to_le_bytes().as_slice())
@@ -263,7 +295,7 @@ impl Receiver {
         }
     }
 
-    fn mrz(&mut self, datagram: &[u8], now_ns: u64) -> Option<RawPing> {
+    fn mrz(&mut self, datagram: &[u8], now_ns: u64) -> Option<MrzPing> {
         self.counts.mrz_partitions += 1;
         if let Some((_, part)) = mrz_partition(datagram) {
             let time = header_time_ns(datagram);
@@ -292,11 +324,10 @@ impl Receiver {
         }
         self.recent.push_back(key);
         self.counts.pings_complete += 1;
-        Some(self.positioned(&mrz))
+        Some(mrz)
     }
 
-    fn positioned(&mut self, mrz: &MrzPing) -> RawPing {
-        let mut ping = mrz.to_raw_ping();
+    fn positioned(&mut self, mut ping: RawPing) -> RawPing {
         if !(ping.lat_deg.is_finite() && ping.lon_deg.is_finite()) {
             match self.last_fix {
                 Some((lat, lon)) => {
@@ -349,6 +380,23 @@ fn wire_ping(
         })
         .collect();
     (header, beams)
+}
+
+/// Publishes one ping, numbered by the pings published before it, and counts it.
+fn publish(
+    publisher: &mut PingPublisher,
+    receiver: &mut Receiver,
+    frame: &mut LocalFrame,
+    raw: &RawPing,
+    session_id: u64,
+) {
+    let seq = receiver.counts().pings_published;
+    let (header, beams) = wire_ping(frame, raw, session_id, seq);
+    let sent = publisher.publish(&header, &beams);
+    if let Err(e) = &sent {
+        tracing::warn!(seq, error = %e, "ping not published");
+    }
+    receiver.note_published(sent.is_ok());
 }
 
 /// The config of the file, if any, with the flags on top, validated.
@@ -498,14 +546,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         match socket.recv_from(&mut buffer) {
             Ok((n, _)) => {
                 last_datagram = Some(Instant::now());
-                if let Some(raw) = receiver.push(&buffer[..n], clock()) {
-                    let seq = receiver.counts().pings_published;
-                    let (header, beams) = wire_ping(&mut frame, &raw, session_id, seq);
-                    let sent = publisher.publish(&header, &beams);
-                    if let Err(e) = &sent {
-                        tracing::warn!(seq, error = %e, "ping not published");
-                    }
-                    receiver.note_published(sent.is_ok());
+                for raw in receiver.push(&buffer[..n], clock()) {
+                    publish(&mut publisher, &mut receiver, &mut frame, &raw, session_id);
                 }
             }
             Err(e)
@@ -516,7 +558,9 @@ fn run(args: Args) -> anyhow::Result<()> {
                         | std::io::ErrorKind::Interrupted
                 ) =>
             {
-                receiver.expire(clock());
+                if let Some(raw) = receiver.expire(clock()) {
+                    publish(&mut publisher, &mut receiver, &mut frame, &raw, session_id);
+                }
             }
             Err(e) => {
                 receiver.note_receive_error();
@@ -525,7 +569,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
         }
     };
-    let left = receiver.expire_all();
+    let (left, fans) = receiver.expire_all();
+    if let Some(raw) = fans {
+        publish(&mut publisher, &mut receiver, &mut frame, &raw, session_id);
+    }
     if left > 0 {
         tracing::warn!(left, "partial pings dropped at exit");
     }
@@ -578,7 +625,7 @@ mod tests {
         for (i, d) in sent.iter().enumerate() {
             pings.extend(receiver.push(d, i as u64));
         }
-        receiver.expire_all();
+        pings.extend(receiver.expire_all().1);
         (injector.counts(), receiver.counts(), pings)
     }
 
@@ -642,16 +689,16 @@ mod tests {
             .into_iter()
             .find(|d| &d[4..8] == b"#MRZ")
             .expect("an MRZ");
-        assert!(receiver.push(b"", 0).is_none());
-        assert!(receiver.push(&[0xAB; 100], 0).is_none());
+        assert!(receiver.push(b"", 0).is_empty());
+        assert!(receiver.push(&[0xAB; 100], 0).is_empty());
         let mut lying = whole.clone();
         lying[0] ^= 1;
-        assert!(receiver.push(&lying, 0).is_none());
+        assert!(receiver.push(&lying, 0).is_empty());
         let mut bad_partition = whole.clone();
         bad_partition[22] = 9;
-        assert!(receiver.push(&bad_partition, 0).is_none());
-        assert!(receiver.push(&whole, 0).is_some());
-        assert!(receiver.push(&whole, 0).is_none());
+        assert!(receiver.push(&bad_partition, 0).is_empty());
+        assert_eq!(receiver.push(&whole, 0).len(), 1);
+        assert!(receiver.push(&whole, 0).is_empty());
         let c = receiver.counts();
         assert_eq!(
             (c.datagrams, c.malformed, c.duplicates, c.pings_complete),
@@ -675,15 +722,61 @@ mod tests {
         no_position.latitude_deg = f64::NAN;
         no_position.longitude_deg = f64::NAN;
         let mut receiver = Receiver::new(Duration::from_secs(1), 8);
-        let ping = receiver.positioned(&no_position);
+        let ping = receiver.positioned(no_position.to_raw_ping());
         assert!(ping.lat_deg.is_nan());
         receiver.push(spo, 0);
-        let ping = receiver.positioned(&no_position);
+        let ping = receiver.positioned(no_position.to_raw_ping());
         assert_eq!((ping.lat_deg, ping.lon_deg), (fix.lat_deg, fix.lon_deg));
         let c = receiver.counts();
         assert_eq!(
             (c.pings_without_position, c.pings_positioned_by_spo),
             (1, 1)
         );
+    }
+
+    /// Two copies of a real MRZ posing as the two rx fans of one ping, in partitions, the
+    /// starboard fan first: one ping of 1024 beams. A lone fan is published with what it has
+    /// once the partition timeout has passed.
+    #[test]
+    fn rx_fans_are_merged_into_one_ping() {
+        let whole = file()
+            .into_iter()
+            .find(|d| &d[4..8] == b"#MRZ")
+            .expect("an MRZ");
+        let fan = |index: u8| {
+            let mut d = whole.clone();
+            d[28] = 2; // rxFansPerPing
+            d[29] = index; // rxFanIndex
+            split_mrz(&d, 18_000).expect("splits")
+        };
+        let mut receiver = Receiver::new(Duration::from_nanos(100), 8);
+        let mut pings = Vec::new();
+        for p in fan(1).iter().chain(&fan(0)) {
+            pings.extend(receiver.push(p, 0));
+        }
+        assert_eq!(pings.len(), 1);
+        assert_eq!(pings[0].beams.len(), 1024);
+        assert!(
+            pings[0]
+                .beams
+                .iter()
+                .enumerate()
+                .all(|(i, b)| b.beam == i as u32)
+        );
+
+        let mut later = fan(0);
+        for p in &mut later {
+            p[16] ^= 1; // another header time: another ping
+        }
+        for p in &later {
+            assert!(
+                receiver.push(p, 1_000).is_empty(),
+                "waits for the other fan"
+            );
+        }
+        assert!(receiver.expire(1_050).is_none());
+        let lone = receiver.expire(1_101).expect("published after the timeout");
+        assert_eq!(lone.beams.len(), 512);
+        assert_eq!(receiver.counts().pings_complete, 3);
     }
 }

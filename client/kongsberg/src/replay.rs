@@ -27,7 +27,7 @@ use crate::partition::{KmallDatagrams, UDP_MAX_PAYLOAD, split_mrz};
 /// (each partition with that probability, drawn from --seed); they touch `#MRZ` partitions
 /// only.
 #[derive(Debug, Parser)]
-#[command(name = "kmall-replay", version, about, long_about = None)]
+#[command(name = "kmall-replay", version)]
 struct Args {
     /// The .kmall file.
     file: PathBuf,

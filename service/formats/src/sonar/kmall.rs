@@ -555,21 +555,24 @@ const FILE_PARTITION_TIMEOUT_NS: u64 = 10_000_000_000;
 pub struct KmallReader<R> {
     scan: Scanner<R>,
     assembler: MrzAssembler,
-    fans: Fans,
+    fans: RxFans,
 }
 
-/// The rx fans of the ping being gathered.
-#[derive(Default)]
-struct Fans {
+/// The rx fans of the ping being gathered: a ping of several rx fans (rxFansPerPing > 1, e.g.
+/// a dual-head EM2040) arrives as one `#MRZ` per fan, merged here in rxFanIndex order, beams
+/// renumbered from 0, the ping fields taken from the lowest fan. `KmallReader` merges a
+/// file's fans with it, and a UDP driver the fans its `MrzAssembler` completes.
+#[derive(Debug, Default)]
+pub struct RxFans {
     /// (ping counter, system id, fans expected).
     key: Option<(u16, u8, u8)>,
     parts: Vec<(u8, RawPing)>,
 }
 
-impl Fans {
+impl RxFans {
     /// Adds one fan; returns pings now complete (an unfinished earlier one
     /// first, then this one if it completes its ping).
-    fn add(&mut self, mrz: &MrzPing) -> Vec<RawPing> {
+    pub fn add(&mut self, mrz: &MrzPing) -> Vec<RawPing> {
         let mut out = Vec::new();
         let key = (mrz.ping_counter, mrz.system_id, mrz.rx_fans_per_ping);
         let repeated_fan = self.parts.iter().any(|(fan, _)| *fan == mrz.rx_fan_index);
@@ -588,8 +591,13 @@ impl Fans {
         out
     }
 
-    /// Merges the fans gathered so far into one ping.
-    fn flush(&mut self) -> Option<RawPing> {
+    /// Whether fans of an unfinished ping are held.
+    pub fn is_empty(&self) -> bool {
+        self.parts.is_empty()
+    }
+
+    /// Merges the fans gathered so far into one ping (`None` if none is held).
+    pub fn flush(&mut self) -> Option<RawPing> {
         self.key = None;
         self.parts.sort_by_key(|(fan, _)| *fan);
         let mut parts = std::mem::take(&mut self.parts).into_iter();
@@ -611,7 +619,7 @@ impl<R: Read> KmallReader<R> {
         KmallReader {
             scan: Scanner::new(inner),
             assembler: MrzAssembler::new(FILE_PARTITION_TIMEOUT_NS),
-            fans: Fans::default(),
+            fans: RxFans::default(),
         }
     }
 

@@ -755,13 +755,9 @@ mod tests {
             pings.extend(receiver.push(p, 0));
         }
         assert_eq!(pings.len(), 1);
-        assert_eq!(pings[0].beams.len(), 1024);
         assert!(
-            pings[0]
-                .beams
-                .iter()
-                .enumerate()
-                .all(|(i, b)| b.beam == i as u32)
+            pings[0].beams.iter().map(|b| b.beam).eq(0..1024),
+            "in fan order"
         );
 
         let mut later = fan(0);

@@ -53,25 +53,36 @@ fn service(p: &TestPipeline) -> (ChildGuard, StatusSubscriber) {
     (service, status)
 }
 
-/// The driver on `port`, exiting 3 s after the last datagram, once it listens.
+/// The driver on 127.0.0.1 `port`, exiting 3 s after the last datagram, once it listens.
 fn driver(p: &TestPipeline, port: u16) -> ChildGuard {
+    driver_with(p, port, &[])
+}
+
+/// The driver on `port` with `extra` flags (`--address` is 127.0.0.1 unless given there).
+fn driver_with(p: &TestPipeline, port: u16, extra: &[&str]) -> ChildGuard {
+    let mut list = args(extra);
+    if !extra.contains(&"--address") {
+        list.extend(args(&["--address", "127.0.0.1"]));
+    }
     let driver = ChildGuard::spawn(
         "driver",
         DRIVER,
-        &args(&[
-            "--prefix",
-            &p.prefix,
-            "--address",
-            "127.0.0.1",
-            "--port",
-            &port.to_string(),
-            "--partition-timeout-ms",
-            "1000",
-            "--idle-exit-ms",
-            "3000",
-            "--summary",
-            p.path("driver.toml").to_str().unwrap(),
-        ]),
+        &[
+            list,
+            args(&[
+                "--prefix",
+                &p.prefix,
+                "--port",
+                &port.to_string(),
+                "--partition-timeout-ms",
+                "1000",
+                "--idle-exit-ms",
+                "3000",
+                "--summary",
+                p.path("driver.toml").to_str().unwrap(),
+            ]),
+        ]
+        .concat(),
         &p.dir,
     );
     wait_for("the driver to listen", LONG, || {
@@ -80,13 +91,18 @@ fn driver(p: &TestPipeline, port: u16) -> ChildGuard {
     driver
 }
 
-/// Replays the file to `port` in partitions of at most 18 kB (five per ping), with `faults`;
-/// waits for it to finish.
+/// Replays the file to 127.0.0.1 `port` in partitions of at most 18 kB (five per ping), with
+/// `faults`; waits for it to finish.
 fn replay(p: &TestPipeline, port: u16, faults: &[&str]) {
+    replay_to(p, &format!("127.0.0.1:{port}"), faults);
+}
+
+/// Replays the file to `to` (ADDR:PORT) as `replay` does, with `extra` flags.
+fn replay_to(p: &TestPipeline, to: &str, extra: &[&str]) {
     let mut list = args(&[
         kmall_file().to_str().unwrap(),
         "--to",
-        &format!("127.0.0.1:{port}"),
+        to,
         "--max-datagram-bytes",
         "18000",
         "--gap-ms",
@@ -94,7 +110,7 @@ fn replay(p: &TestPipeline, port: u16, faults: &[&str]) {
         "--summary",
         p.path("replay.toml").to_str().unwrap(),
     ]);
-    list.extend(args(faults));
+    list.extend(args(extra));
     let mut replay = ChildGuard::spawn("replay", REPLAY, &list, &p.dir);
     assert!(replay.wait(LONG).success(), "kmall-replay exits 0");
 }
@@ -225,9 +241,33 @@ fn the_driver_counts_exactly_the_faults_the_replay_injected() {
 }
 
 #[test]
+fn the_driver_joins_a_multicast_group() {
+    let p = TestPipeline::new("kongsberg-multicast");
+    let port = free_port();
+    // A group of the organisation-local scope, on the loopback interface only.
+    let group = "239.255.28.3";
+    let mut driver = driver_with(&p, port, &["--address", group, "--interface", "127.0.0.1"]);
+    replay_to(
+        &p,
+        &format!("{group}:{port}"),
+        &["--multicast-interface", "127.0.0.1"],
+    );
+    assert!(driver.wait(LONG).success(), "the driver exits 0 when idle");
+    let got = counts(&p, "driver.toml");
+    assert_eq!(
+        count(&got, "datagrams"),
+        count(&counts(&p, "replay.toml"), "sent")
+    );
+    assert_eq!(count(&got, "pings_published"), PINGS);
+}
+
+#[test]
 fn a_stopped_and_continued_driver_runs_on_and_sigterm_stops_it() {
     let p = TestPipeline::new("kongsberg-signals");
-    let mut driver = driver(&p, free_port());
+    let mut driver = driver_with(&p, free_port(), &["--status-every-ms", "100"]);
+    wait_for("a status line", LONG, || {
+        std::fs::read_to_string(p.path("driver.log")).is_ok_and(|log| log.contains(" status "))
+    });
     driver.stop_and_continue();
     std::thread::sleep(std::time::Duration::from_millis(300));
     assert!(

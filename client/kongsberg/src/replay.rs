@@ -46,6 +46,10 @@ struct Args {
     /// Time to live of multicast datagrams, hops.
     #[arg(long, default_value_t = 1)]
     multicast_ttl: u32,
+    /// The local interface address to send multicast datagrams from (the kernel's choice
+    /// without it; 127.0.0.1 keeps them on this host).
+    #[arg(long, value_name = "ADDR")]
+    multicast_interface: Option<std::net::Ipv4Addr>,
     /// Drop `#MRZ` partitions: N for every Nth, F for a fraction.
     #[arg(long, default_value = "0")]
     drop_every: Every,
@@ -105,6 +109,12 @@ fn run(args: Args) -> anyhow::Result<()> {
         socket
             .set_multicast_ttl_v4(args.multicast_ttl)
             .context("setting the multicast TTL")?;
+        if let Some(interface) = args.multicast_interface {
+            // std has no IP_MULTICAST_IF; socket2 sets it on the same socket.
+            socket2::SockRef::from(&socket)
+                .set_multicast_if_v4(&interface)
+                .with_context(|| format!("sending multicast from {interface}"))?;
+        }
     }
     let mut injector = Injector::new(FaultPlan {
         drop: args.drop_every,

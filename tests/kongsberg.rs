@@ -64,7 +64,7 @@ fn driver_with(p: &TestPipeline, port: u16, extra: &[&str]) -> ChildGuard {
     if !extra.contains(&"--address") {
         list.extend(args(&["--address", "127.0.0.1"]));
     }
-    let driver = ChildGuard::spawn(
+    let mut driver = ChildGuard::spawn(
         "driver",
         DRIVER,
         &[
@@ -86,7 +86,12 @@ fn driver_with(p: &TestPipeline, port: u16, extra: &[&str]) -> ChildGuard {
         &p.dir,
     );
     wait_for("the driver to listen", LONG, || {
-        std::fs::read_to_string(p.path("driver.log")).is_ok_and(|log| log.contains("listening"))
+        let log = std::fs::read_to_string(p.path("driver.log")).unwrap_or_default();
+        assert!(
+            driver.running(),
+            "the driver exited before listening: {log}"
+        );
+        log.contains("listening")
     });
     driver
 }

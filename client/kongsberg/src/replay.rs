@@ -76,6 +76,11 @@ pub fn main() -> ExitCode {
     crate::exit_code("kmall-replay", run(Args::parse()))
 }
 
+/// `s` seconds (0 or more), saturating at the longest `Duration` rather than panicking.
+fn seconds(s: f64) -> Duration {
+    Duration::try_from_secs_f64(s).unwrap_or(Duration::MAX)
+}
+
 /// The datagram's header time, ns since the epoch.
 fn header_time_ns(d: &[u8]) -> Option<u64> {
     let word = |at: usize| Some(u32::from_le_bytes(d.get(at..at + 4)?.try_into().ok()?));
@@ -153,12 +158,12 @@ fn run(args: Args) -> anyhow::Result<()> {
         // times of their own, out of order with the pings); every other datagram as soon as
         // the one before it.
         due = match args.gap_ms {
-            Some(gap) => due + Duration::from_secs_f64(gap / 1e3),
+            Some(gap) => due.saturating_add(seconds(gap / 1e3)),
             None if is_mrz => {
                 let t = header_time_ns(&datagram).unwrap_or(0);
                 let t0 = *first_time.get_or_insert(t);
                 let offset = t.saturating_sub(t0) as f64 / 1e9 / args.rate_scale;
-                due.max(Duration::from_secs_f64(offset))
+                due.max(seconds(offset))
             }
             None => due,
         };

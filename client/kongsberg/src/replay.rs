@@ -40,7 +40,8 @@ struct Args {
     /// Ignore the recorded times and send one datagram every this many milliseconds.
     #[arg(long)]
     gap_ms: Option<f64>,
-    /// Largest datagram sent, bytes; larger `#MRZ` are split into partitions.
+    /// Largest datagram sent, bytes; larger `#MRZ` are split into partitions (a processing
+    /// unit keeps each under 64 kB, the UDP limit).
     #[arg(long, default_value_t = 64_000)]
     max_datagram_bytes: usize,
     /// Time to live of multicast datagrams, hops.

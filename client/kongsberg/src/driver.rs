@@ -102,7 +102,7 @@ pub struct DriverCounts {
     pub malformed: u64,
     /// Partitions, or whole pings, received a second time, ignored.
     pub duplicates: u64,
-    /// `#MRZ` partitions that arrived after one later in (ping time, partition number).
+    /// `#MRZ` partitions that arrived after one later in (ping time, rx fan, partition number).
     pub out_of_order: u64,
     /// `#MRZ` complete (all their partitions in): one per ping, or one per rx fan.
     pub pings_complete: u64,
@@ -162,8 +162,8 @@ pub struct Receiver {
     /// When the fans held now started to arrive.
     fans_since: Option<u64>,
     timeout_ns: u64,
-    /// (header time, partition number) of the latest partition in order.
-    latest: Option<(u64, u16)>,
+    /// (header time, rx fan, partition number) of the latest partition in order.
+    latest: Option<(u64, u8, u16)>,
     /// Header time and rx fan of the pings completed lately.
     recent: VecDeque<(u64, u8, u8)>,
     last_fix: Option<(f64, f64)>,
@@ -298,8 +298,14 @@ impl Receiver {
     fn mrz(&mut self, datagram: &[u8], now_ns: u64) -> Option<MrzPing> {
         self.counts.mrz_partitions += 1;
         if let Some((_, part)) = mrz_partition(datagram) {
-            let time = header_time_ns(datagram);
-            let key = (time, part);
+            // The rx fan is in every partition from version 3 on (the common part is repeated),
+            // so the partitions of a ping's two fans, sent one fan after the other, are in
+            // order; before version 3 only the first partition has it.
+            let fan = match datagram.get(29) {
+                Some(&fan) if datagram[8] >= 3 => fan,
+                _ => 0,
+            };
+            let key = (header_time_ns(datagram), fan, part);
             match self.latest {
                 Some(latest) if key < latest => self.counts.out_of_order += 1,
                 _ => self.latest = Some(key),
@@ -749,6 +755,17 @@ mod tests {
             d[29] = index; // rxFanIndex
             split_mrz(&d, 18_000).expect("splits")
         };
+        let mut receiver = Receiver::new(Duration::from_nanos(100), 8);
+        let mut pings = Vec::new();
+        for p in fan(0).iter().chain(&fan(1)) {
+            pings.extend(receiver.push(p, 0));
+        }
+        assert_eq!(pings.len(), 1);
+        assert_eq!(
+            receiver.counts().out_of_order,
+            0,
+            "one fan after the other is in order"
+        );
         let mut receiver = Receiver::new(Duration::from_nanos(100), 8);
         let mut pings = Vec::new();
         for p in fan(1).iter().chain(&fan(0)) {

@@ -5,6 +5,7 @@
 //! (`fake-sonar`, `tile-tap`, the demo) are `swathclean-tools`.
 #![warn(missing_docs)]
 
+mod clean_ping;
 pub mod ports;
 pub mod process;
 pub mod publisher;

@@ -12,7 +12,8 @@ use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use shared::config::{IpcConfig, qos};
 use shared::wire::{
-    Beam, Cell, FlagsHeader, PingHeader, ServiceStatus, SoundingVerdict, TileHeader,
+    Beam, Cell, CleanPingHeader, CleanSounding, FlagsHeader, PingHeader, ServiceStatus,
+    SoundingVerdict, TileHeader,
 };
 
 /// Why an iceoryx2 resource could not be set up.
@@ -90,6 +91,8 @@ pub type Tiles = PortFactory<ipc::Service, [Cell], TileHeader>;
 pub type Flags = PortFactory<ipc::Service, [SoundingVerdict], FlagsHeader>;
 /// The status service (counters and health).
 pub type Status = PortFactory<ipc::Service, ServiceStatus, ()>;
+/// The `sonar/pings-clean` service.
+pub type CleanPings = PortFactory<ipc::Service, [CleanSounding], CleanPingHeader>;
 
 /// A node with the pipeline's iceoryx2 config (never read from the working directory).
 ///
@@ -285,6 +288,26 @@ pub fn flags(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Flags, PortOp
         .enable_safe_overflow(true)
         .history_size(0)
         .subscriber_max_buffer_size(qos::TILES_BUFFER)
+        .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
+        .max_publishers(1)
+        .max_nodes(qos::MAX_NODES)
+        .open_or_create()
+        .map_err(|e| open_failed(&name, e))
+}
+
+/// Opens or creates `<prefix>/sonar/pings-clean`: one cleaned ping per sample, with the
+/// frames' subscriber buffer and the tiles' subscriber count.
+pub fn clean_pings(
+    node: &Node<ipc::Service>,
+    ipc: &IpcConfig,
+) -> Result<CleanPings, PortOpenError> {
+    let (name, service) = service_name(ipc, shared::topics::CLEAN_PINGS)?;
+    node.service_builder(&service)
+        .publish_subscribe::<[CleanSounding]>()
+        .user_header::<CleanPingHeader>()
+        .enable_safe_overflow(true)
+        .history_size(0)
+        .subscriber_max_buffer_size(qos::FRAMES_BUFFER)
         .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
         .max_publishers(1)
         .max_nodes(qos::MAX_NODES)

@@ -31,6 +31,9 @@
 //! # Ok::<_, Box<dyn std::error::Error>>(())
 //! ```
 
+pub use crate::clean_ping::{
+    CleanPingEvent, CleanPingIter, CleanPingStats, CleanPingSubscriber, CleanedPing,
+};
 use crate::ports::{self, PortOpenError};
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::subscriber::Subscriber;

@@ -8,6 +8,9 @@ pub const FRAMES: &str = "sonar/frames";
 pub const TILES: &str = "sonar/tiles";
 /// Per-sounding verdicts of each tile: `[wire::SoundingVerdict]` slice with a `wire::FlagsHeader`.
 pub const FLAGS: &str = "sonar/flags";
+/// Pings cleaned by the stream, one per sample as each arrives: `[wire::CleanSounding]` slice
+/// with a `wire::CleanPingHeader`.
+pub const CLEAN_PINGS: &str = "sonar/pings-clean";
 /// Service health and counters: one `wire::ServiceStatus` per sample.
 pub const STATUS: &str = "sonar/status";
 

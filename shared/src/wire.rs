@@ -10,7 +10,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// The layout version of every payload in this module; bump it on any change.
-pub const LAYOUT_VERSION: u32 = 3;
+pub const LAYOUT_VERSION: u32 = 4;
 
 /// The most beams one ping may carry: the frame publisher's slice capacity.
 pub const MAX_BEAMS: usize = 4096;
@@ -236,6 +236,75 @@ pub struct SoundingVerdict {
 const _: () = assert!(core::mem::size_of::<SoundingVerdict>() == 24);
 const _: () = assert!(core::mem::align_of::<SoundingVerdict>() == 8);
 
+/// The header of one ping cleaned by the stream (the user header of a `sonar/pings-clean`
+/// sample), published as soon as the ping's streaming solve returns.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("SwathcleanCleanPingHeader")]
+#[repr(C)]
+pub struct CleanPingHeader {
+    /// `LAYOUT_VERSION` of the sender.
+    pub layout_version: u32,
+    /// Number of soundings in the slice (the ping's beams, in their order).
+    pub n_soundings: u32,
+    /// Driver session of the ping.
+    pub session_id: u64,
+    /// The ping's sequence number.
+    pub ping_seq: u64,
+    /// The ping's time, ns since the Unix epoch.
+    pub ping_time_ns: u64,
+    /// Time the service received the ping, ns since the Unix epoch.
+    pub received_time_ns: u64,
+    /// Time the service published the cleaned ping, ns since the Unix epoch.
+    pub published_time_ns: u64,
+    /// Origin of the offsets, easting in metres (the ping's origin).
+    pub origin_x_m: f64,
+    /// Origin, northing in metres.
+    pub origin_y_m: f64,
+    /// Origin, elevation in metres, positive up.
+    pub origin_z_m: f64,
+    /// Wall time of the streaming solve, microseconds.
+    pub solve_us: u32,
+    /// 1 if the ping was cleaned before any block had converged (the bootstrap block or its
+    /// posterior), else 0.
+    pub bootstrap: u32,
+    /// Soundings per `Flag` code (accepted, noise above, noise below, outlier, invalid,
+    /// feature).
+    pub soundings_per_flag: [u32; 6],
+    /// CP rank of the streaming state (0 for a ping of the bootstrap block itself).
+    pub rank: u32,
+    /// Zero (explicit padding to the 8-byte alignment).
+    pub reserved: u32,
+}
+
+const _: () = assert!(core::mem::size_of::<CleanPingHeader>() == 112);
+const _: () = assert!(core::mem::align_of::<CleanPingHeader>() == 8);
+
+/// One sounding of a cleaned ping (an element of the `sonar/pings-clean` slice).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("SwathcleanCleanSounding")]
+#[repr(C)]
+pub struct CleanSounding {
+    /// The sounding's easting offset from the header's origin, metres.
+    pub dx_m: f32,
+    /// Its northing offset, metres.
+    pub dy_m: f32,
+    /// Its elevation offset, metres, positive up.
+    pub dz_m: f32,
+    /// The cleaned surface's elevation offset at its cell, metres (its own if invalid).
+    pub dz_clean_m: f32,
+    /// Posterior predictive standard deviation of z there, metres (0 if invalid).
+    pub sigma_z_m: f32,
+    /// Beam number of the sounding.
+    pub beam: u32,
+    /// `Flag` code.
+    pub flag: u8,
+    /// Zero padding to pin the layout.
+    pub reserved: [u8; 3],
+}
+
+const _: () = assert!(core::mem::size_of::<CleanSounding>() == 28);
+const _: () = assert!(core::mem::align_of::<CleanSounding>() == 4);
+
 /// Service health and counters (one `sonar/status` sample, published periodically and at exit).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("SwathcleanServiceStatus")]
@@ -283,6 +352,14 @@ pub struct ServiceStatus {
     /// A number drawn when this service started: a change tells a subscriber the service
     /// restarted.
     pub run_id: u64,
+    /// Pings published on `sonar/pings-clean` (by the stream or the bootstrap block).
+    pub pings_streamed: u64,
+    /// Of those, pings cleaned before any block had converged (bootstrap).
+    pub pings_bootstrap: u64,
+    /// Soundings of published tiles whose block verdict differs from the stream's.
+    pub stream_verdict_disagreements: u64,
+    /// Soundings of published tiles that the stream had judged (the disagreements' total).
+    pub stream_verdicts_compared: u64,
 }
 
 impl ServiceStatus {
@@ -296,7 +373,7 @@ impl ServiceStatus {
     }
 }
 
-const _: () = assert!(core::mem::size_of::<ServiceStatus>() == 144);
+const _: () = assert!(core::mem::size_of::<ServiceStatus>() == 176);
 const _: () = assert!(core::mem::align_of::<ServiceStatus>() == 8);
 
 #[cfg(test)]

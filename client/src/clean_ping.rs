@@ -98,7 +98,7 @@ impl CleanPingSubscriber {
         let node = ports::node(ipc, node_name)?;
         let pings = ports::clean_pings(&node, ipc)?
             .subscriber_builder()
-            .buffer_size(qos::FRAMES_BUFFER)
+            .buffer_size(qos::CLEAN_PINGS_BUFFER)
             .create()
             .map_err(|e| ports::port_failed("subscriber", topics::CLEAN_PINGS, e))?;
         let status = ports::status(&node, ipc)?

@@ -295,8 +295,8 @@ pub fn flags(node: &Node<ipc::Service>, ipc: &IpcConfig) -> Result<Flags, PortOp
         .map_err(|e| open_failed(&name, e))
 }
 
-/// Opens or creates `<prefix>/sonar/pings-clean`: one cleaned ping per sample, with the
-/// frames' subscriber buffer and the tiles' subscriber count.
+/// Opens or creates `<prefix>/sonar/pings-clean`: one cleaned ping per sample, with
+/// `qos::CLEAN_PINGS_BUFFER` samples per subscriber and the tiles' subscriber count.
 pub fn clean_pings(
     node: &Node<ipc::Service>,
     ipc: &IpcConfig,
@@ -307,7 +307,7 @@ pub fn clean_pings(
         .user_header::<CleanPingHeader>()
         .enable_safe_overflow(true)
         .history_size(0)
-        .subscriber_max_buffer_size(qos::FRAMES_BUFFER)
+        .subscriber_max_buffer_size(qos::CLEAN_PINGS_BUFFER)
         .max_subscribers(qos::TILES_MAX_SUBSCRIBERS)
         .max_publishers(1)
         .max_nodes(qos::MAX_NODES)

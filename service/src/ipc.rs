@@ -1,6 +1,7 @@
 //! The service's iceoryx2 adapter: one node, the frames subscriber and listener, the tiles,
-//! flags and status publishers with their notifiers, and the in-process "block done" event the
-//! worker threads use to wake the I/O thread. Sample <-> domain conversion only; the event loop
+//! flags, status and (with the stream on) cleaned-ping publishers with their notifiers, and the
+//! in-process "block done" event the worker threads and the stream's thread use to wake the
+//! I/O thread. Sample <-> domain conversion only; the event loop
 //! lives in `run`.
 //!
 //! The services are opened through `client::ports`, with the QoS numbers of
@@ -19,7 +20,8 @@ use iceoryx2::prelude::*;
 use shared::config::{IpcConfig, qos};
 use shared::topics;
 use shared::wire::{
-    Beam, Cell, FlagsHeader, MAX_BEAMS, PingHeader, ServiceStatus, SoundingVerdict, TileHeader,
+    Beam, Cell, CleanPingHeader, CleanSounding, FlagsHeader, MAX_BEAMS, PingHeader, ServiceStatus,
+    SoundingVerdict, TileHeader,
 };
 
 /// The internal event service on which workers announce finished blocks.
@@ -77,6 +79,11 @@ pub struct ServiceIpc {
     status: Publisher<ipc::Service, ServiceStatus, ()>,
     tiles_notifier: Notifier<ipc::Service>,
     status_notifier: Notifier<ipc::Service>,
+    /// The `sonar/pings-clean` publisher and its notifier, once `open_clean_pings` ran.
+    clean_pings: Option<(
+        Publisher<ipc::Service, [CleanSounding], CleanPingHeader>,
+        Notifier<ipc::Service>,
+    )>,
     node: Node<ipc::Service>,
 }
 
@@ -128,8 +135,45 @@ impl ServiceIpc {
             status,
             tiles_notifier: ports::notifier(&node, ipc, topics::TILES)?,
             status_notifier: ports::notifier(&node, ipc, topics::STATUS)?,
+            clean_pings: None,
             node,
         })
+    }
+
+    /// Creates the `sonar/pings-clean` publisher and notifier (the stream is on).
+    pub fn open_clean_pings(&mut self, ipc: &IpcConfig) -> Result<(), IpcError> {
+        let publisher = ports::clean_pings(&self.node, ipc)?
+            .publisher_builder()
+            .initial_max_slice_len(qos::CLEAN_PINGS_INITIAL_SOUNDINGS)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| ports::port_failed("publisher", topics::CLEAN_PINGS, e))?;
+        let notifier = ports::notifier(&self.node, ipc, topics::CLEAN_PINGS)?;
+        self.clean_pings = Some((publisher, notifier));
+        Ok(())
+    }
+
+    /// Publishes one cleaned ping and wakes its subscribers (nothing without
+    /// `open_clean_pings`).
+    pub fn publish_clean_ping(
+        &self,
+        header: &CleanPingHeader,
+        soundings: &[CleanSounding],
+    ) -> Result<(), IpcError> {
+        let Some((publisher, notifier)) = &self.clean_pings else {
+            return Ok(());
+        };
+        let mut sample = publisher
+            .loan_slice_uninit(soundings.len())
+            .map_err(|e| publish_failed(topics::CLEAN_PINGS, e))?;
+        *sample.user_header_mut() = *header;
+        sample
+            .write_from_slice(soundings)
+            .send()
+            .map_err(|e| publish_failed(topics::CLEAN_PINGS, e))?;
+        let _ = notifier.notify();
+        Ok(())
     }
 
     /// The node (for `try_cleanup_dead_nodes`).
@@ -218,7 +262,8 @@ impl ServiceIpc {
     }
 }
 
-/// A worker thread's own node and notifier on the "block done" event (created on that thread).
+/// A worker thread's (or the stream thread's) own node and notifier on the "block done" event
+/// (created on that thread).
 pub struct WorkerWaker {
     notifier: Notifier<ipc::Service>,
     _node: Node<ipc::Service>,
@@ -233,7 +278,12 @@ impl core::fmt::Debug for WorkerWaker {
 impl WorkerWaker {
     /// Creates the worker's node (named after `worker`) and notifier.
     pub fn create(ipc: &IpcConfig, worker: usize) -> Result<Self, IpcError> {
-        let node = ports::node(ipc, &format!("swathclean-worker-{worker}"))?;
+        Self::named(ipc, &format!("swathclean-worker-{worker}"))
+    }
+
+    /// Creates a node named `node_name` and its notifier.
+    pub fn named(ipc: &IpcConfig, node_name: &str) -> Result<Self, IpcError> {
+        let node = ports::node(ipc, node_name)?;
         let notifier = ports::notifier(&node, ipc, WORKER_DONE)?;
         Ok(Self {
             notifier,

@@ -10,9 +10,15 @@
 //! then a status sample. The partial block is flushed when the sonar falls silent past the
 //! deadline, when a driver dies, when the session changes, and on SIGTERM / SIGINT, after which
 //! the blocks in flight are finished, the final status (state 2) is published and `run` returns.
+//!
+//! With `[stream] enabled` (the default) each accepted ping is also handed to the stream's own
+//! thread (`crate::stream`) with `try_send`, and the I/O thread publishes the cleaned ping on
+//! `sonar/pings-clean` as soon as it comes back; each published tile is compared with the
+//! stream's verdicts of its pings and hands the block's posterior to the stream.
 
 use crate::ipc::{ServiceIpc, WorkerWaker};
 use crate::state::ServeState;
+use crate::stream::{NextState, StateSlot, StreamDone, StreamJob, StreamVerdicts};
 use crate::validate::{FrameCheck, FrameValidator};
 use anyhow::Context as _;
 use client::process::now_ns;
@@ -31,6 +37,7 @@ use swathclean_core::block::{self, BlockParams, CleanedBlock, FeatureLedger};
 use swathclean_core::clean::{FeatureParams, StopReason};
 use swathclean_core::grid::Binning;
 use swathclean_core::iho::{IhoOrder, VerdictParams};
+use swathclean_core::stream::StreamState;
 use swathclean_core::swath::{Assembler, Block, SwathParams};
 
 /// `swathclean serve`: clean pings from the frames topic into tiles.
@@ -98,6 +105,8 @@ struct Done {
     block: Block,
     cleaned: CleanedBlock,
     compute_us: u64,
+    /// The stream's state after the block, if the stream is on and the fit finished.
+    stream_state: Option<StreamState>,
 }
 
 /// A slot of the reorder buffer.
@@ -145,10 +154,19 @@ fn worker(
             rank = cleaned.fit.rank,
             "block cleaned"
         );
+        // A fit cut short by the deadline, or with nothing to fit, is no prior for the stream.
+        let finished = matches!(
+            cleaned.fit.stop,
+            StopReason::Converged | StopReason::IterationCap
+        );
+        let stream_state = (config.stream.enabled && finished)
+            .then(|| StreamState::from_block(&cleaned, &params, false))
+            .flatten();
         let done = Done {
             block: job.block,
             cleaned,
             compute_us,
+            stream_state,
         };
         if results.send(done).is_err() {
             break;
@@ -291,6 +309,21 @@ struct Pipeline<'a> {
     warned_state: bool,
     silent: bool,
     degraded_since_tick: u64,
+    /// The stream, if it is on.
+    stream: Option<StreamLink>,
+}
+
+/// The I/O thread's side of the stream (`crate::stream`).
+struct StreamLink {
+    /// Pings to the stream's thread; `None` once closed at shutdown.
+    jobs: Option<Sender<StreamJob>>,
+    results: Receiver<StreamDone>,
+    slot: Arc<StateSlot>,
+    verdicts: StreamVerdicts,
+    /// Pings dropped from the stream since the last housekeeping tick (logged there once).
+    dropped_since_tick: u64,
+    /// A flush the full queue refused, retried on the next wake-up.
+    flush_pending: bool,
 }
 
 impl Pipeline<'_> {
@@ -303,6 +336,7 @@ impl Pipeline<'_> {
         let events = self.ipc.take_frame_events();
         let mut received = 0u64;
         while let Some(frame) = self.ipc.receive_frame()? {
+            let received_ns = now_ns();
             received += 1;
             self.silent = false;
             self.status.pings_received += 1;
@@ -362,6 +396,7 @@ impl Pipeline<'_> {
                             "invalid beams"
                         );
                     }
+                    self.stream_ping(&ping, received_ns);
                     for block in self.assembler.push(ping) {
                         self.dispatch(block);
                     }
@@ -399,7 +434,94 @@ impl Pipeline<'_> {
         }
     }
 
+    /// Hands a copy of an accepted ping to the stream; a full queue drops it from the stream
+    /// and counts it (the frames side never blocks).
+    fn stream_ping(&mut self, ping: &swathclean_core::ping::Ping, received_ns: u64) {
+        let Some(link) = &mut self.stream else { return };
+        let Some(jobs) = &link.jobs else { return };
+        let job = StreamJob::Ping {
+            ping: ping.clone(),
+            received_ns,
+        };
+        if jobs.try_send(job).is_err() {
+            self.status.stream_pings_dropped += 1;
+            link.dropped_since_tick += 1;
+            self.degraded_since_tick += 1;
+            tracing::debug!(
+                seq = ping.header.seq,
+                "stream queue full, ping not streamed"
+            );
+        }
+    }
+
+    /// Asks the stream to clean what its bootstrap holds (retried later if its queue is full).
+    fn flush_stream(&mut self) {
+        let Some(link) = &mut self.stream else { return };
+        let Some(jobs) = &link.jobs else { return };
+        link.flush_pending = jobs.try_send(StreamJob::Flush).is_err();
+    }
+
+    /// Publishes every cleaned ping the stream has sent back.
+    fn collect_stream(&mut self) {
+        while let Some(link) = &self.stream
+            && let Ok(done) = link.results.try_recv()
+        {
+            self.publish_clean_ping(done);
+        }
+    }
+
+    fn publish_clean_ping(&mut self, done: StreamDone) {
+        let (header, soundings) = crate::stream::wire_clean_ping(&done, now_ns());
+        let published = self.ipc.publish_clean_ping(&header, &soundings);
+        let h = &done.ping.header;
+        if let Some(link) = &mut self.stream {
+            link.verdicts.insert(
+                h.session_id,
+                h.seq,
+                crate::stream::flag_codes(&done.cleaned),
+            );
+        }
+        match published {
+            Ok(()) => {
+                self.status.pings_streamed += 1;
+                self.status.pings_bootstrap += u64::from(done.cleaned.bootstrap);
+            }
+            Err(e) => {
+                self.status.stream_pings_dropped += 1;
+                tracing::debug!(error = %e, seq = h.seq, "cleaned ping not published");
+            }
+        }
+    }
+
+    /// Compares a published block's verdicts with the stream's and hands its posterior to the
+    /// stream.
+    fn stream_block(&mut self, done: &mut Done) -> crate::stream::Agreement {
+        let Some(link) = &mut self.stream else {
+            return crate::stream::Agreement::default();
+        };
+        let block = &done.block;
+        let rows = block.publish.start.min(done.cleaned.n_pings)
+            ..block.publish.end.min(done.cleaned.n_pings);
+        let found = link.verdicts.compare(
+            block.session_id,
+            rows,
+            |row| block.pings.get(row).map(|p| p.header.seq),
+            &done.cleaned.soundings,
+        );
+        self.status.stream_verdicts_compared += found.compared;
+        self.status.stream_verdict_disagreements += found.disagreements;
+        if let Some(state) = done.stream_state.take() {
+            link.slot.put(NextState {
+                session_id: block.session_id,
+                block_seq: block.block_seq,
+                state,
+            });
+        }
+        found
+    }
+
     fn flush(&mut self) {
+        self.flush_stream();
         if let Some(block) = self.assembler.flush() {
             tracing::info!(
                 block_seq = block.block_seq,
@@ -421,7 +543,7 @@ impl Pipeline<'_> {
     fn publish_ready(&mut self) -> anyhow::Result<()> {
         while let Some(outcome) = self.reorder.remove(&self.next_block) {
             self.next_block += 1;
-            let Outcome::Cleaned(done) = outcome else {
+            let Outcome::Cleaned(mut done) = outcome else {
                 continue;
             };
             let tile = wire_tile(&done, self.next_tile_seq, now_ns());
@@ -434,6 +556,8 @@ impl Pipeline<'_> {
             // The features are logged whether or not the tile went out (they were found in the
             // pings; the line says which), and the ledger then knows this block's.
             self.report_features(&done, published.is_ok());
+            // The same for the stream: the block's fit is good whether or not it went out.
+            let agreement = self.stream_block(&mut done);
             if let Err(e) = published {
                 // The pings were cleaned but could not be delivered: count them as dropped.
                 tracing::error!(error = %e, block_seq = done.block.block_seq, "tile not published");
@@ -461,6 +585,8 @@ impl Pipeline<'_> {
                 rank = tile.header.rank,
                 iterations = tile.header.iterations,
                 compute_us = done.compute_us,
+                stream_compared = agreement.compared,
+                stream_disagreements = agreement.disagreements,
                 "tile published"
             );
             self.publish_status(0);
@@ -577,6 +703,18 @@ impl Pipeline<'_> {
             Wake::WorkerDone => self.ipc.take_done_events(),
             Wake::Housekeeping => {
                 self.handle_frames()?;
+                if self.stream.as_ref().is_some_and(|link| link.flush_pending) {
+                    self.flush_stream();
+                }
+                if let Some(link) = &mut self.stream
+                    && link.dropped_since_tick > 0
+                {
+                    tracing::warn!(
+                        dropped = std::mem::take(&mut link.dropped_since_tick),
+                        total = self.status.stream_pings_dropped,
+                        "stream queue full, pings not streamed (their tiles still carry them)"
+                    );
+                }
                 let cleaned = self.ipc.node().try_cleanup_dead_nodes();
                 if cleaned.cleanups > 0 {
                     tracing::info!(nodes = cleaned.cleanups, "dead nodes cleaned up");
@@ -589,9 +727,28 @@ impl Pipeline<'_> {
     }
 
     /// Flushes, finishes every block in flight and publishes the final status.
-    fn shut_down(&mut self, workers: Vec<std::thread::JoinHandle<()>>) -> anyhow::Result<()> {
+    fn shut_down(
+        &mut self,
+        workers: Vec<std::thread::JoinHandle<()>>,
+        stream: Option<std::thread::JoinHandle<()>>,
+    ) -> anyhow::Result<()> {
         // Frames that arrived before the signal are still cleaned.
         self.handle_frames()?;
+        // The stream first: it is quick, and its verdicts are then there for the last tiles.
+        // Closing its queue makes it clean what its bootstrap holds and end.
+        if let Some(link) = &mut self.stream {
+            link.jobs = None;
+        }
+        while let Some(link) = &self.stream
+            && let Ok(done) = link.results.recv()
+        {
+            self.publish_clean_ping(done);
+        }
+        if let Some(handle) = stream
+            && handle.join().is_err()
+        {
+            tracing::error!("the stream's thread panicked");
+        }
         if let Some(block) = self.assembler.flush()
             && let Some(jobs) = &self.jobs
         {
@@ -624,6 +781,11 @@ impl Pipeline<'_> {
             rejected_malformed = self.status.rejected_malformed,
             rejected_out_of_order = self.status.rejected_out_of_order,
             dropped_overload = self.status.dropped_overload,
+            pings_streamed = self.status.pings_streamed,
+            pings_bootstrap = self.status.pings_bootstrap,
+            stream_pings_dropped = self.status.stream_pings_dropped,
+            stream_verdicts_compared = self.status.stream_verdicts_compared,
+            stream_verdict_disagreements = self.status.stream_verdict_disagreements,
             "stopped"
         );
         Ok(())
@@ -684,7 +846,11 @@ pub fn serve(config: &ServiceConfig) -> anyhow::Result<()> {
              blocks before it levels off (deploy/systemd/swathclean.service sets it)"
         );
     }
-    let ipc = ServiceIpc::create(&config.ipc).context("setting up iceoryx2")?;
+    let mut ipc = ServiceIpc::create(&config.ipc).context("setting up iceoryx2")?;
+    if config.stream.enabled {
+        ipc.open_clean_pings(&config.ipc)
+            .context("setting up the cleaned-ping publisher")?;
+    }
     let config_arc = Arc::new(config.clone());
     let params = Arc::new(block_params(config));
     let (job_tx, job_rx) = crossbeam_channel::bounded::<Job>(config.workers.queue_depth);
@@ -706,6 +872,35 @@ pub fn serve(config: &ServiceConfig) -> anyhow::Result<()> {
         );
     }
     drop((job_rx, done_tx));
+    let (stream, stream_thread) = if config.stream.enabled {
+        let (jobs, jobs_rx) = crossbeam_channel::bounded::<StreamJob>(config.stream.queue_depth);
+        // Room for a bootstrap block's pings as well as the queue's.
+        let (results_tx, results) = crossbeam_channel::bounded::<StreamDone>(
+            config.stream.queue_depth
+                + swathclean_core::stream::StreamParams::default().bootstrap_pings,
+        );
+        let slot = Arc::new(StateSlot::default());
+        let (config, params, thread_slot) = (
+            Arc::clone(&config_arc),
+            Arc::clone(&params),
+            Arc::clone(&slot),
+        );
+        let handle = std::thread::Builder::new()
+            .name("swathclean-stream".to_string())
+            .spawn(move || crate::stream::worker(config, params, jobs_rx, results_tx, thread_slot))
+            .context("spawning the stream's thread")?;
+        let link = StreamLink {
+            jobs: Some(jobs),
+            results,
+            slot,
+            verdicts: StreamVerdicts::new(StreamVerdicts::capacity_for(&config_arc)),
+            dropped_since_tick: 0,
+            flush_pending: false,
+        };
+        (Some(link), Some(handle))
+    } else {
+        (None, None)
+    };
 
     let restored = restore_state(config);
     let mut pipeline = Pipeline {
@@ -734,6 +929,7 @@ pub fn serve(config: &ServiceConfig) -> anyhow::Result<()> {
         warned_state: false,
         silent: true,
         degraded_since_tick: 0,
+        stream,
     };
 
     let waitset =
@@ -755,6 +951,8 @@ pub fn serve(config: &ServiceConfig) -> anyhow::Result<()> {
         workers = config.workers.count,
         queue_depth = config.workers.queue_depth,
         block_deadline_ms = config.workers.block_deadline_ms,
+        stream = config.stream.enabled,
+        stream_queue_depth = config.stream.queue_depth,
         "serving"
     );
     pipeline.publish_status(0);
@@ -788,9 +986,11 @@ pub fn serve(config: &ServiceConfig) -> anyhow::Result<()> {
         for wake in wakes {
             pipeline.on_wake(wake)?;
         }
+        // Cleaned pings before tiles: they are the low-latency path.
+        pipeline.collect_stream();
         pipeline.collect_results()?;
     }
-    pipeline.shut_down(workers)
+    pipeline.shut_down(workers, stream_thread)
 }
 
 #[cfg(test)]
@@ -862,6 +1062,7 @@ mod tests {
                 posterior: Default::default(),
             },
             compute_us: 7,
+            stream_state: None,
         };
         let tile = wire_tile(&done, 3, 0);
         assert_eq!(tile.header.n_pings, 2);

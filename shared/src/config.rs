@@ -86,6 +86,30 @@ pub struct ServiceConfig {
     pub state: StateConfig,
     /// `[verdicts]`: the survey's IHO S-44 order and how the verdicts use it.
     pub verdicts: VerdictsConfig,
+    /// `[stream]`: each ping cleaned on arrival and published on `sonar/pings-clean`.
+    pub stream: StreamConfig,
+}
+
+/// The stream: each ping cleaned as it arrives from the last block's posterior, on a thread of
+/// its own, and published on `sonar/pings-clean` (the navigation profile's output).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct StreamConfig {
+    /// Whether pings are cleaned and published one by one as they arrive. Default true.
+    pub enabled: bool,
+    /// Pings waiting for the stream's thread, pings, 1 to 1024; a ping that finds the queue
+    /// full is not streamed (its tile still carries it) and is counted
+    /// (`stream_pings_dropped`). Default 16.
+    pub queue_depth: usize,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            queue_depth: 16,
+        }
+    }
 }
 
 /// The survey's IHO S-44 order (its TVU bounds the verdicts and the cells' uncertainty).
@@ -421,6 +445,12 @@ impl ServiceConfig {
                 budget_mib: w.memory_budget_mib,
             });
         }
+        range(
+            "stream.queue-depth",
+            self.stream.queue_depth,
+            (1..=1024).contains(&self.stream.queue_depth),
+            "1 to 1024",
+        )?;
         let t = &self.timing;
         range(
             "timing.sonar-silence-ms",
@@ -523,6 +553,12 @@ pub mod qos {
     pub const TILES_INITIAL_CELLS: usize = 256 * 256;
     /// Flags: initial slice capacity in verdicts (grown by powers of two as needed), verdicts.
     pub const FLAGS_INITIAL_SOUNDINGS: usize = 256 * 512;
+    /// Cleaned pings: samples a subscriber buffers before the oldest is overwritten (3 s of
+    /// pings at 20 Hz), samples.
+    pub const CLEAN_PINGS_BUFFER: usize = 64;
+    /// Cleaned pings: initial slice capacity in soundings (grown by powers of two as needed),
+    /// soundings.
+    pub const CLEAN_PINGS_INITIAL_SOUNDINGS: usize = 512;
     /// Status: samples a subscriber buffers, samples.
     pub const STATUS_BUFFER: usize = 64;
     /// Status: history a late subscriber receives (the last status), samples.
@@ -603,6 +639,10 @@ mod tests {
         );
         check("[workers]\ncount = 0\n", Err("workers.count"));
         check("[ipc]\nprefix = \"a/b\"\n", Err("ipc.prefix"));
+        check("[stream]\nqueue-depth = 0\n", Err("stream.queue-depth"));
+        check("[stream]\nenabled = \"yes\"\n", Err("invalid type"));
+        check("[stream]\nenabled = false\nqueue-depth = 4\n", Ok(()));
+        assert!(ServiceConfig::default().stream.enabled);
     }
 
     #[test]

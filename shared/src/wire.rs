@@ -358,8 +358,12 @@ pub struct ServiceStatus {
     pub pings_bootstrap: u64,
     /// Soundings of published tiles whose block verdict differs from the stream's.
     pub stream_verdict_disagreements: u64,
-    /// Soundings of published tiles that the stream had judged (the disagreements' total).
+    /// Soundings of published tiles that the stream had judged too: the denominator of the
+    /// disagreements (agreement = 1 - disagreements / compared).
     pub stream_verdicts_compared: u64,
+    /// Pings not streamed because the stream's queue was full (their tiles still carry them),
+    /// or whose cleaned ping could not be published.
+    pub stream_pings_dropped: u64,
 }
 
 impl ServiceStatus {
@@ -371,9 +375,17 @@ impl ServiceStatus {
             + self.rejected_out_of_order
             + self.dropped_overload
     }
+
+    /// The fraction of compared soundings whose stream verdict was the block's (`None` before
+    /// any tile was compared).
+    pub fn stream_agreement(&self) -> Option<f64> {
+        (self.stream_verdicts_compared > 0).then(|| {
+            1.0 - self.stream_verdict_disagreements as f64 / self.stream_verdicts_compared as f64
+        })
+    }
 }
 
-const _: () = assert!(core::mem::size_of::<ServiceStatus>() == 176);
+const _: () = assert!(core::mem::size_of::<ServiceStatus>() == 184);
 const _: () = assert!(core::mem::align_of::<ServiceStatus>() == 8);
 
 #[cfg(test)]
@@ -398,5 +410,17 @@ mod tests {
         assert_eq!(copy, h);
         assert!(!core::mem::needs_drop::<TileHeader>());
         assert!(!core::mem::needs_drop::<Cell>());
+        assert!(!core::mem::needs_drop::<CleanPingHeader>());
+        assert!(!core::mem::needs_drop::<CleanSounding>());
+        assert!(!core::mem::needs_drop::<ServiceStatus>());
+    }
+
+    #[test]
+    fn stream_agreement_is_one_less_the_disagreeing_fraction() {
+        let mut s = ServiceStatus::default();
+        assert_eq!(s.stream_agreement(), None);
+        s.stream_verdicts_compared = 200;
+        s.stream_verdict_disagreements = 3;
+        assert_eq!(s.stream_agreement(), Some(0.985));
     }
 }

@@ -11,7 +11,7 @@ const SERVICE: &str = env!("CARGO_BIN_EXE_it-service");
 const SONAR: &str = env!("CARGO_BIN_EXE_it-fake-sonar");
 const TAP: &str = env!("CARGO_BIN_EXE_it-tile-tap");
 
-const PINGS: usize = 160;
+pub(crate) const PINGS: usize = 160;
 const BEAMS: usize = 96;
 
 fn service(p: &TestPipeline) -> ChildGuard {
@@ -24,7 +24,7 @@ fn service(p: &TestPipeline) -> ChildGuard {
     )
 }
 
-fn tap(p: &TestPipeline, name: &str, extra: &[&str]) -> ChildGuard {
+pub(crate) fn tap(p: &TestPipeline, name: &str, extra: &[&str]) -> ChildGuard {
     let mut list = args(&["--prefix", &p.prefix, "--quiet", "--idle-timeout-s", "600"]);
     list.extend(args(&["--expect-pings", &PINGS.to_string()]));
     list.extend(args(&[
@@ -39,7 +39,7 @@ fn tap(p: &TestPipeline, name: &str, extra: &[&str]) -> ChildGuard {
     ChildGuard::spawn(name, TAP, &list, &p.dir)
 }
 
-fn sonar(p: &TestPipeline, rate: &str, tile_subscribers: usize) -> ChildGuard {
+pub(crate) fn sonar(p: &TestPipeline, rate: &str, tile_subscribers: usize) -> ChildGuard {
     let scene = p.scene(PINGS, BEAMS, 3);
     ChildGuard::spawn(
         "sonar",

@@ -8,4 +8,5 @@ mod config_files;
 mod faults;
 mod pipeline;
 mod realdata;
+mod stream;
 mod tidy;

@@ -99,7 +99,8 @@ pub struct StreamConfig {
     pub enabled: bool,
     /// Pings waiting for the stream's thread, pings, 1 to 1024; a ping that finds the queue
     /// full is not streamed (its tile still carries it) and is counted
-    /// (`stream_pings_dropped`). Default 16.
+    /// (`stream_pings_dropped`). Default 64 (3.2 s of pings at 20 Hz: the bootstrap block is
+    /// solved on the same thread).
     pub queue_depth: usize,
 }
 
@@ -107,7 +108,7 @@ impl Default for StreamConfig {
     fn default() -> Self {
         Self {
             enabled: true,
-            queue_depth: 16,
+            queue_depth: 64,
         }
     }
 }

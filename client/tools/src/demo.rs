@@ -190,6 +190,8 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
             .arg(args.out.join("cells.csv"))
             .arg("--flags-csv")
             .arg(args.out.join("flags.csv"))
+            .arg("--clean-pings-csv")
+            .arg(args.out.join("clean-pings.csv"))
             .args(["--timeout-s", &args.timeout_s.to_string()])
             .stderr(log_file(&args.out, "tile-tap.log")?),
     )?;
@@ -265,6 +267,14 @@ pub fn run(args: DemoArgs) -> anyhow::Result<()> {
         "ping_to_tile_ms_p50": pick("ping_to_tile_ms_p50"),
         "ping_to_tile_ms_p99": pick("ping_to_tile_ms_p99"),
         "compute_ms_total": pick("compute_ms_total"),
+        "clean_pings": pick("clean_pings"),
+        "clean_pings_bootstrap": pick("clean_pings_bootstrap"),
+        "stream_pings_dropped": pick("stream_pings_dropped"),
+        "ping_to_clean_ms_p50": pick("ping_to_clean_ms_p50"),
+        "ping_to_clean_ms_p99": pick("ping_to_clean_ms_p99"),
+        "stream_solve_us_p50": pick("stream_solve_us_p50"),
+        "stream_verdict_agreement": pick("stream_verdict_agreement"),
+        "stream_verdicts_compared": pick("stream_verdicts_compared"),
         "rate": args.rate,
         "picture": picture.display().to_string(),
     });
@@ -350,6 +360,17 @@ fn print_result(
         num("ping_to_tile_ms_p50"),
         num("ping_to_tile_ms_p99"),
         num("compute_ms_total") / 1e3,
+    );
+    println!(
+        "  stream     {} cleaned pings ({} bootstrap, {} dropped), ping to clean ping p50 {:.1} ms, p99 {:.1} ms; solve p50 {:.0} us; verdicts as the tiles' on {:.2} % of {} soundings",
+        num("clean_pings"),
+        num("clean_pings_bootstrap"),
+        num("stream_pings_dropped"),
+        num("ping_to_clean_ms_p50"),
+        num("ping_to_clean_ms_p99"),
+        num("stream_solve_us_p50"),
+        100.0 * num("stream_verdict_agreement"),
+        num("stream_verdicts_compared"),
     );
     println!(
         "  files      picture {}, summary {}, logs and CSVs in {}",

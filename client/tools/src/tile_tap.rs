@@ -3,6 +3,10 @@
 //! surface, verdicts in colour), and, given `fake-sonar`'s truth file, a JSON summary that
 //! scores the tiles against the simulator's truth.
 //!
+//! Beside the tiles it receives the stream's cleaned pings (`sonar/pings-clean`, on a thread of
+//! its own: `crate::stream_tap`) and prints their latency beside the tiles', with the stream's
+//! agreement with the tiles from the service's status.
+//!
 //! It stops when the service's status shows every expected ping accounted for
 //! (`--expect-pings`), when the service publishes its final status, after `--idle-timeout-s`
 //! without any event, or on SIGINT / SIGTERM.
@@ -11,6 +15,7 @@
     reason = "a command-line tool that reports on stdout"
 )]
 
+use crate::stream_tap::{StreamRecord, StreamTap};
 use anyhow::Context as _;
 use clap::Parser;
 use client::process::now_ns;
@@ -65,6 +70,13 @@ struct Args {
     /// Do not print a line per tile.
     #[arg(long)]
     quiet: bool,
+    /// Write every cleaned ping of the stream as CSV:
+    /// session_id,ping_seq,bootstrap,n_soundings,rejected,rank,solve_us,ping_to_clean_ms.
+    #[arg(long, value_name = "FILE")]
+    clean_pings_csv: Option<PathBuf>,
+    /// Do not subscribe to the stream's cleaned pings (`sonar/pings-clean`).
+    #[arg(long)]
+    no_stream: bool,
 }
 
 /// Entry point of `tile-tap` (the binary and the tests' shim both call it).
@@ -145,6 +157,12 @@ fn run(args: Args) -> anyhow::Result<()> {
     if let Some(path) = &args.iceoryx2_config {
         ipc.iceoryx2_config.clone_from(path);
     }
+    // The stream's subscriber first: a driver waiting for this tile subscriber then finds it.
+    let stream = if args.no_stream {
+        None
+    } else {
+        Some(StreamTap::start(&ipc, args.expect_pings)?)
+    };
     let mut subscriber = TileSubscriber::create(&ipc, "tile-tap")?;
     let start = Instant::now();
     let idle = Duration::from_secs(args.idle_timeout_s);
@@ -197,6 +215,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
         }
     }
+    let stream = stream.map(StreamTap::finish).transpose()?;
     let stats = subscriber.stats();
     println!(
         "tile-tap: {} tiles, {} pings in tiles, {} tiles missed, {} pings missing in holes between tiles, {} service restarts, stopped: {reason}",
@@ -213,6 +232,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     if let Some(path) = &args.flags_csv {
         write_flags_csv(path, &tiles)?;
     }
+    if let (Some(path), Some(record)) = (&args.clean_pings_csv, &stream) {
+        crate::stream_tap::write_csv(path, record)?;
+    }
     let truth = match &args.truth {
         Some(path) => {
             let file = TruthFile::load(path)?;
@@ -228,6 +250,10 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut summary = summarise(&tiles, last_status, stats.tiles_missed, truth.as_ref());
     summary["pings_missing"] = stats.pings_missing.into();
     summary["service_restarts"] = stats.service_restarts.into();
+    if let Some(record) = &stream {
+        summarise_stream(&mut summary, record, last_status);
+        println!("tile-tap: {}", stream_line(&summary));
+    }
     println!("tile-tap: {}", serde_json::to_string(&summary)?);
     if let Some(path) = &args.summary {
         std::fs::write(path, serde_json::to_string_pretty(&summary)?)
@@ -443,6 +469,64 @@ fn summarise(
         summary["seafloor_soundings"] = floor.into();
     }
     summary
+}
+
+/// Adds the stream's figures to `summary`: what arrived, its latency, and from the service's
+/// status its agreement with the tiles.
+fn summarise_stream(
+    summary: &mut serde_json::Value,
+    record: &StreamRecord,
+    status: Option<ServiceStatus>,
+) {
+    let mut latencies: Vec<f64> = record.pings.iter().map(|p| p.latency_ms()).collect();
+    latencies.sort_by(f64::total_cmp);
+    let mut solve_us: Vec<f64> = record
+        .pings
+        .iter()
+        .filter(|p| p.header.bootstrap == 0)
+        .map(|p| f64::from(p.header.solve_us))
+        .collect();
+    solve_us.sort_by(f64::total_cmp);
+    let bootstrap = record
+        .pings
+        .iter()
+        .filter(|p| p.header.bootstrap != 0)
+        .count();
+    summary["clean_pings"] = record.pings.len().into();
+    summary["clean_pings_bootstrap"] = bootstrap.into();
+    summary["clean_pings_missed"] = record.stats.pings_missed.into();
+    summary["clean_pings_out_of_order"] = record.stats.out_of_order.into();
+    summary["ping_to_clean_ms_p50"] = percentile(&latencies, 0.5).into();
+    summary["ping_to_clean_ms_p99"] = percentile(&latencies, 0.99).into();
+    summary["stream_solve_us_p50"] = percentile(&solve_us, 0.5).into();
+    if let Some(s) = status {
+        summary["pings_streamed"] = s.pings_streamed.into();
+        summary["pings_bootstrap"] = s.pings_bootstrap.into();
+        summary["stream_pings_dropped"] = s.stream_pings_dropped.into();
+        summary["stream_verdicts_compared"] = s.stream_verdicts_compared.into();
+        summary["stream_verdict_disagreements"] = s.stream_verdict_disagreements.into();
+        summary["stream_verdict_agreement"] = s.stream_agreement().into();
+    }
+}
+
+/// The stream's line: its latency beside the tiles', and its agreement with them.
+fn stream_line(summary: &serde_json::Value) -> String {
+    let num = |key: &str| summary[key].as_f64().unwrap_or(f64::NAN);
+    let count = |key: &str| summary[key].as_u64().unwrap_or(0);
+    format!(
+        "{} cleaned pings ({} bootstrap, {} missed, {} dropped by the service), ping to clean ping p50 {:.1} ms p99 {:.1} ms (ping to tile p50 {:.0} ms p99 {:.0} ms), stream solve p50 {:.0} us, verdicts as the tiles' on {:.2} % of {} soundings",
+        count("clean_pings"),
+        count("clean_pings_bootstrap"),
+        count("clean_pings_missed"),
+        count("stream_pings_dropped"),
+        num("ping_to_clean_ms_p50"),
+        num("ping_to_clean_ms_p99"),
+        num("ping_to_tile_ms_p50"),
+        num("ping_to_tile_ms_p99"),
+        num("stream_solve_us_p50"),
+        100.0 * num("stream_verdict_agreement"),
+        count("stream_verdicts_compared"),
+    )
 }
 
 /// A blue-to-yellow colour ramp for `t` in 0..=1.

@@ -1,0 +1,98 @@
+//! The stream of cleaned pings (`sonar/pings-clean`) across real processes: `it-service` with
+//! the stream on or off, `it-fake-sonar` and `it-tile-tap`, which receives the cleaned pings on
+//! a thread of its own and writes one CSV line per ping. Nothing here depends on timing: the
+//! stream's queue holds every ping of the run, so none can be dropped however slow the
+//! machine, and every wait has a generous deadline.
+
+use crate::pipeline::{PINGS, service_with, sonar, summary, tap};
+use tests::procs::{LONG, TestPipeline};
+
+/// `(session_id, ping_seq, bootstrap)` of every line of tile-tap's clean-pings CSV.
+fn clean_pings(p: &TestPipeline, name: &str) -> Vec<(String, u64, bool)> {
+    let text = std::fs::read_to_string(p.path(name)).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some("session_id,ping_seq,bootstrap,n_soundings,rejected,rank,solve_us,ping_to_clean_ms")
+    );
+    lines
+        .map(|line| {
+            let f: Vec<&str> = line.split(',').collect();
+            (f[0].to_string(), f[1].parse().unwrap(), f[2] == "1")
+        })
+        .collect()
+}
+
+/// Runs the service with `stream_toml`, a tap writing the cleaned pings, and the sonar to the
+/// end; returns the tap's summary.
+fn run(p: &TestPipeline, stream_toml: &str) -> serde_json::Value {
+    let config = p.service_config_with(48, 8, 500, stream_toml);
+    let mut service = service_with(p, &config);
+    let csv = p.path("clean-pings.csv");
+    let mut tap = tap(p, "tap", &["--clean-pings-csv", csv.to_str().unwrap()]);
+    let mut sonar = sonar(p, "max", 1);
+    assert!(sonar.wait(LONG).success());
+    assert!(tap.wait(LONG).success());
+    assert!(
+        service.stop(LONG).is_some_and(|s| s.success()),
+        "service exits 0 on SIGTERM"
+    );
+    summary(p, "tap")
+}
+
+#[test]
+fn every_ping_is_streamed_once_in_order_and_compared_with_its_tile() {
+    let p = TestPipeline::new("stream");
+    // A queue longer than the run: no ping can find it full.
+    let s = run(&p, &format!("[stream]\nqueue-depth = {}\n", 2 * PINGS));
+    let pings = clean_pings(&p, "clean-pings.csv");
+    let truth = swathclean_sim::truth::TruthFile::load(&p.path("truth.json")).unwrap();
+    let session = format!("{:#x}", truth.session_id);
+    assert!(pings.iter().all(|(s, _, _)| *s == session), "one session");
+    let seqs: Vec<u64> = pings.iter().map(|(_, seq, _)| *seq).collect();
+    assert_eq!(
+        seqs,
+        (0..PINGS as u64).collect::<Vec<_>>(),
+        "every published ping once, in order"
+    );
+    // The first pings are the bootstrap block's and say so; once the stream follows a block,
+    // no later ping of the session is bootstrap.
+    let boot = swathclean_core::stream::StreamParams::default().bootstrap_pings;
+    assert!(pings[..boot].iter().all(|(_, _, b)| *b), "{pings:?}");
+    let n_boot = pings.iter().filter(|(_, _, b)| *b).count();
+    assert!(
+        pings[..n_boot].iter().all(|(_, _, b)| *b),
+        "bootstrap pings come first: {pings:?}"
+    );
+    assert_eq!(s["clean_pings"], PINGS as u64, "{s}");
+    assert_eq!(s["clean_pings_bootstrap"], n_boot as u64, "{s}");
+    assert_eq!(s["pings_bootstrap"], n_boot as u64, "{s}");
+    assert_eq!(s["pings_streamed"], PINGS as u64, "{s}");
+    assert_eq!(s["stream_pings_dropped"], 0, "{s}");
+    assert_eq!(s["clean_pings_missed"], 0, "{s}");
+    assert_eq!(s["clean_pings_out_of_order"], 0, "{s}");
+    // The tiles are still every ping's, and each was compared with the stream's verdicts.
+    assert_eq!(s["pings_in_tiles"], PINGS as u64, "{s}");
+    let compared = s["stream_verdicts_compared"].as_u64().unwrap();
+    let disagreements = s["stream_verdict_disagreements"].as_u64().unwrap();
+    assert!(compared > 0 && disagreements <= compared, "{s}");
+    let agreement = s["stream_verdict_agreement"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&agreement), "{s}");
+}
+
+#[test]
+fn a_service_with_the_stream_off_publishes_tiles_only() {
+    let p = TestPipeline::new("nostream");
+    let s = run(&p, "[stream]\nenabled = false\n");
+    assert!(clean_pings(&p, "clean-pings.csv").is_empty());
+    assert_eq!(
+        (
+            &s["clean_pings"],
+            &s["pings_streamed"],
+            &s["stream_verdicts_compared"]
+        ),
+        (&0.into(), &0.into(), &0.into()),
+        "{s}"
+    );
+    assert_eq!(s["pings_in_tiles"], PINGS as u64, "{s}");
+}

@@ -96,3 +96,27 @@ fn a_service_with_the_stream_off_publishes_tiles_only() {
     );
     assert_eq!(s["pings_in_tiles"], PINGS as u64, "{s}");
 }
+
+#[test]
+fn a_full_stream_queue_drops_pings_from_the_stream_counted_and_their_tiles_keep_them() {
+    let p = TestPipeline::new("streamfull");
+    // A queue of one ping, while the bootstrap block and the blocks' solves take the cores:
+    // how many find it full depends on the machine, so only the accounting is asserted.
+    let s = run(&p, "[stream]\nqueue-depth = 1\n");
+    let pings = clean_pings(&p, "clean-pings.csv");
+    let streamed = s["pings_streamed"].as_u64().unwrap();
+    let dropped = s["stream_pings_dropped"].as_u64().unwrap();
+    eprintln!("stream queue of 1: {streamed} pings streamed, {dropped} dropped");
+    assert_eq!(streamed + dropped, PINGS as u64, "{s}");
+    assert_eq!(
+        pings.len() as u64,
+        streamed,
+        "every streamed ping arrived: {s}"
+    );
+    assert!(
+        pings.windows(2).all(|w| w[0].1 < w[1].1),
+        "in order, each once: {pings:?}"
+    );
+    assert_eq!(s["pings_in_tiles"], PINGS as u64, "{s}");
+    assert_eq!(s["dropped_overload"], 0, "{s}");
+}

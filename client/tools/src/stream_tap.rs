@@ -2,14 +2,15 @@
 //! received on a thread of its own so that each ping's arrival is timed when it happens, not
 //! when the next tile wakes the tile subscriber.
 //!
-//! The thread keeps one `StreamPing` per ping (its header and when it arrived, not its
-//! soundings, so memory stays small over a long survey) and hands them back when stopped.
+//! The thread keeps one `StreamPing` per ping (its header and when it arrived; its soundings
+//! only if asked, so that memory stays small over a long survey) and hands them back when
+//! stopped. The benchmark uses it too, keeping the soundings to score them.
 
 use anyhow::Context as _;
 use client::process::now_ns;
 use client::subscriber::{CleanPingStats, CleanPingSubscriber};
 use shared::config::IpcConfig;
-use shared::wire::CleanPingHeader;
+use shared::wire::{CleanPingHeader, CleanSounding};
 use std::io::Write as _;
 use std::path::Path;
 use std::sync::Arc;
@@ -17,12 +18,14 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 /// One cleaned ping as received.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct StreamPing {
     /// Its header.
     pub header: CleanPingHeader,
     /// When it arrived here, ns since the Unix epoch.
     pub received_ns: u64,
+    /// Its soundings, if the tap keeps them (`StreamTap::start`), else empty.
+    pub soundings: Vec<CleanSounding>,
 }
 
 impl StreamPing {
@@ -55,14 +58,18 @@ impl StreamTap {
     /// Starts the thread and returns once its subscriber exists (so that a publisher that
     /// waits for this process's tile subscriber, created after, finds this one too). Once
     /// stopped, the thread waits up to `LINGER` for pings still on their way while it has fewer
-    /// than `expect`.
-    pub fn start(ipc: &IpcConfig, expect: Option<u64>) -> anyhow::Result<Self> {
+    /// than `expect`. With `keep_soundings` each ping keeps its soundings.
+    pub fn start(
+        ipc: &IpcConfig,
+        expect: Option<u64>,
+        keep_soundings: bool,
+    ) -> anyhow::Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
         let (ipc, thread_stop) = (ipc.clone(), Arc::clone(&stop));
         let handle = std::thread::Builder::new()
             .name("tile-tap-pings".to_string())
-            .spawn(move || receive(&ipc, expect, &thread_stop, &ready_tx))
+            .spawn(move || receive(&ipc, expect, keep_soundings, &thread_stop, &ready_tx))
             .context("spawning the clean-ping thread")?;
         match ready_rx.recv() {
             Ok(Ok(())) => Ok(Self { stop, handle }),
@@ -87,10 +94,11 @@ impl StreamTap {
 fn receive(
     ipc: &IpcConfig,
     expect: Option<u64>,
+    keep_soundings: bool,
     stop: &AtomicBool,
     ready: &std::sync::mpsc::Sender<Result<(), String>>,
 ) -> anyhow::Result<StreamRecord> {
-    let mut subscriber = match CleanPingSubscriber::create(ipc, "tile-tap-pings") {
+    let mut subscriber = match CleanPingSubscriber::create(ipc, "stream-tap") {
         Ok(s) => s,
         Err(e) => {
             let _ = ready.send(Err(e.to_string()));
@@ -117,9 +125,15 @@ fn receive(
             .context("receiving a cleaned ping")?
         {
             Some(ping) => {
+                let received_ns = now_ns();
                 record.pings.push(StreamPing {
                     header: ping.header,
-                    received_ns: now_ns(),
+                    received_ns,
+                    soundings: if keep_soundings {
+                        ping.soundings
+                    } else {
+                        Vec::new()
+                    },
                 });
                 // Once stopping, every ping that comes renews the wait.
                 if stopping_since.is_some() {

@@ -161,7 +161,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let stream = if args.no_stream {
         None
     } else {
-        Some(StreamTap::start(&ipc, args.expect_pings)?)
+        Some(StreamTap::start(&ipc, args.expect_pings, false)?)
     };
     let mut subscriber = TileSubscriber::create(&ipc, "tile-tap")?;
     let start = Instant::now();

@@ -10,6 +10,7 @@ pub mod dense;
 pub mod formats;
 pub mod ipc;
 pub mod pipeline;
+pub mod stream;
 
 use dense::{DenseParams, factorize_dense};
 use faer::linalg::matmul::matmul;

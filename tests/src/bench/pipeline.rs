@@ -1,7 +1,9 @@
 //! The end-to-end half of `swathclean-bench`: `service::run::serve` in a child process (the
 //! whole onboard service: I/O thread, swath assembler, worker pool, publishers), fed by a
 //! `client::publisher::PingPublisher` at a fixed ping rate from the benchmark process and read
-//! back by a `client::subscriber::TileSubscriber` in the same thread, event-driven.
+//! back by a `client::subscriber::TileSubscriber` in the same thread, event-driven, and the
+//! stream's cleaned pings by a `client::subscriber::CleanPingSubscriber` on a thread of its own
+//! (`swathclean_tools::stream_tap`, scored in `super::stream`).
 //!
 //! Per ping, latency is the time from its send to the arrival of the tile that holds it; it
 //! includes waiting for the rest of the block, by design (DESIGN.md section 5). The child's peak
@@ -78,6 +80,8 @@ pub struct E2eResult {
     pub service_hwm_kb: u64,
     /// Shared-memory files of the prefix while everything ran: bytes as sized, bytes committed.
     pub shm_bytes: (u64, u64),
+    /// The stream's cleaned pings of the same run.
+    pub stream: super::stream::StreamResult,
 }
 
 /// `(apparent, committed)` bytes of the `/dev/shm/<prefix>_*` files.
@@ -145,6 +149,10 @@ pub fn measure(
     let mut service = Reaped(child);
     let status_path = format!("/proc/{}/status", service.0.id());
 
+    // The clean-ping subscriber first, so it exists before the first ping.
+    let stream_tap =
+        swathclean_tools::stream_tap::StreamTap::start(&ipc, Some(n_pings as u64), true)
+            .context("clean-ping subscriber")?;
     let mut tap = TileSubscriber::create(&ipc, "bench-tap").context("tile subscriber")?;
     let mut driver = PingPublisher::create(&ipc, "bench-driver").context("ping publisher")?;
     let up = Instant::now();
@@ -175,26 +183,39 @@ pub fn measure(
         rss_kb_per_tile: Vec::new(),
         service_hwm_kb: 0,
         shm_bytes: (0, 0),
+        stream: Default::default(),
     };
-    let on_tile =
-        |tile: client::subscriber::Tile, sent_at: &HashMap<u64, Instant>, out: &mut E2eResult| {
-            let now = Instant::now();
-            let h = tile.header;
-            for seq in h.first_ping_seq..=h.last_ping_seq {
-                if let Some(t) = sent_at.get(&seq) {
-                    out.ping_to_tile_ms.push((now - *t).as_secs_f64() * 1e3);
-                    out.pings_in_tiles += 1;
+    // The tiles' z by (ping, beam), for the stream's score (beam bins: one bin per beam).
+    let mut tile_z = vec![f64::NAN; n_pings * n_beams];
+    let on_tile = |tile: client::subscriber::Tile,
+                   sent_at: &HashMap<u64, Instant>,
+                   out: &mut E2eResult,
+                   tile_z: &mut Vec<f64>| {
+        let now = Instant::now();
+        let h = tile.header;
+        if h.n_bins as usize == n_beams {
+            for (i, c) in tile.cells.iter().enumerate() {
+                let k = (h.first_ping_seq as usize + i / n_beams) * n_beams + i % n_beams;
+                if let Some(z) = tile_z.get_mut(k) {
+                    *z = h.origin_z_m + f64::from(c.dz_m);
                 }
             }
-            if let Some(t) = sent_at.get(&h.last_ping_seq) {
-                out.last_ping_to_tile_ms
-                    .push((now - *t).as_secs_f64() * 1e3);
+        }
+        for seq in h.first_ping_seq..=h.last_ping_seq {
+            if let Some(t) = sent_at.get(&seq) {
+                out.ping_to_tile_ms.push((now - *t).as_secs_f64() * 1e3);
+                out.pings_in_tiles += 1;
             }
-            out.compute_ms.push(h.compute_us as f64 / 1e3);
-            out.iterations.push(h.iterations);
-            out.rss_kb_per_tile.push(super::status_kb(&status_path).1);
-            out.tiles += 1;
-        };
+        }
+        if let Some(t) = sent_at.get(&h.last_ping_seq) {
+            out.last_ping_to_tile_ms
+                .push((now - *t).as_secs_f64() * 1e3);
+        }
+        out.compute_ms.push(h.compute_us as f64 / 1e3);
+        out.iterations.push(h.iterations);
+        out.rss_kb_per_tile.push(super::status_kb(&status_path).1);
+        out.tiles += 1;
+    };
 
     let start = Instant::now();
     let progress_every = (n_pings / 4).max(1);
@@ -207,7 +228,7 @@ pub fn measure(
                 break;
             }
             if let Some(tile) = tap.next_tile(tick - now).context("receiving a tile")? {
-                on_tile(tile, &sent_at, &mut out);
+                on_tile(tile, &sent_at, &mut out, &mut tile_z);
             }
         }
         let mut frame = service::frame::WireFrame::from_core(ping);
@@ -245,9 +266,17 @@ pub fn measure(
             .next_tile(Duration::from_millis(500))
             .context("receiving a tile")?
         {
-            on_tile(tile, &sent_at, &mut out);
+            on_tile(tile, &sent_at, &mut out, &mut tile_z);
         }
     }
+    let record = stream_tap.finish().context("the clean-ping subscriber")?;
+    out.stream = super::stream::analyse(
+        &record,
+        tap.last_status().as_ref(),
+        &scene.truth_z,
+        &tile_z,
+        n_beams,
+    );
     if let Some(st) = tap.last_status() {
         out.pings_dropped = st.dropped_overload;
         out.blocks_dropped = st.blocks_dropped;

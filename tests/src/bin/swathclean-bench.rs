@@ -424,6 +424,18 @@ impl Report {
                 percentile(&r.compute_ms, 99.0),
                 r.service_hwm_kb as f64 / 1024.0
             );
+            let st = &r.stream;
+            eprintln!(
+                "  stream: {} cleaned pings ({} bootstrap, {} dropped), received to published p50 {:.0} us p99 {:.0} us, solve p50 {:.0} us, agreement {:.4}, z rmse ratio {:.3}",
+                st.pings,
+                st.bootstrap,
+                st.dropped,
+                percentile(&st.received_to_published_us, 50.0),
+                percentile(&st.received_to_published_us, 99.0),
+                percentile(&st.solve_us, 50.0),
+                st.agreement.unwrap_or(f64::NAN),
+                st.rmse_ratio()
+            );
             e2e.push(r);
         }
         let gflops_end = bench::gemm_gflops(384, 5);
@@ -690,6 +702,7 @@ impl Report {
         let _ = writeln!(md);
         let ipc_js = self.render_ipc(&mut md);
         let (e2e_js, memory_js) = self.render_e2e(&mut md);
+        let stream_js = self.render_stream(&mut md);
         let formats_js = self.render_formats(&mut md);
 
         let js = json!({
@@ -750,6 +763,7 @@ impl Report {
             "scaling": rows_js,
             "ipc": ipc_js,
             "e2e": e2e_js,
+            "stream": stream_js,
             "memory": memory_js,
             "formats": formats_js,
         });
@@ -758,6 +772,120 @@ impl Report {
 }
 
 impl Report {
+    /// The stream's table and `bench.json`'s `stream` (its headline keys from the mapping
+    /// profile, whose large blocks load the workers most while the stream runs).
+    fn render_stream(&self, md: &mut String) -> Value {
+        let _ = writeln!(
+            md,
+            "## The stream: each ping cleaned on arrival (`sonar/pings-clean`), {RATE_HZ} Hz, {N_BEAMS} beams\n"
+        );
+        let _ = writeln!(
+            md,
+            "The same runs as the end-to-end table: the service in its own process with its \
+             blocks solved on the workers at the same time, the cleaned pings received in the \
+             benchmark process on a thread of their own. Received to published = the service's \
+             receipt of a ping to its publication cleaned (the clean ping header's stamps); \
+             stamp to subscriber = the driver's stamp to the subscriber's receipt (two \
+             iceoryx2 hops and the solve), beside the raw iceoryx2 one-way hop of the IPC \
+             table and the tiles' ping to tile of the same run. Solve = the streaming solve \
+             alone (`swathclean_core::stream::clean_ping`), pings after the bootstrap. \
+             Verdicts = the service's own count of soundings whose stream verdict was the \
+             block's, over every published tile; z RMSE = against the scene's truth at the \
+             cells of every valid sounding of the pings after the bootstrap, the stream's \
+             surface beside the tile's at the same cells. Issue 29 asks for received to \
+             published p99 at most 10 ms, the solve at most 1 ms median, verdicts at least \
+             99 % the block's and z RMSE at most 1.2 x the block's.\n"
+        );
+        let _ = writeln!(
+            md,
+            "| profile | cleaned / bootstrap / dropped / missed | received to published p50 / p99 | stamp to subscriber p50 / p99 | raw iceoryx2 one way p50 / p99 | solve p50 / p99 | verdicts as the block's | z RMSE stream / block | ping to tile p50 / p99 (same run) |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+        let (raw50, raw99) = (
+            percentile(&self.ipc.raw_one_way_us, 50.0),
+            percentile(&self.ipc.raw_one_way_us, 99.0),
+        );
+        let mut profiles = Vec::new();
+        for r in &self.e2e {
+            let st = &r.stream;
+            let rp = |q| percentile(&st.received_to_published_us, q);
+            let sp = |q| percentile(&st.stamp_to_received_us, q);
+            let solve = |q| percentile(&st.solve_us, q);
+            let _ = writeln!(
+                md,
+                "| {} ({} x {N_BEAMS} blocks) | {} / {} / {} / {} | {:.0} / **{:.0} µs** | {:.0} / {:.0} µs | {raw50:.0} / {raw99:.0} µs | **{:.0}** / {:.0} µs | **{:.2} %** of {} | {:.4} / {:.4} m (**{:.2}x**) | {:.0} / {:.0} ms |",
+                r.profile.name,
+                r.profile.block_pings,
+                st.pings,
+                st.bootstrap,
+                st.dropped,
+                st.missed,
+                rp(50.0),
+                rp(99.0),
+                sp(50.0),
+                sp(99.0),
+                solve(50.0),
+                solve(99.0),
+                100.0 * st.agreement.unwrap_or(f64::NAN),
+                st.compared,
+                st.rmse_stream_m,
+                st.rmse_block_m,
+                st.rmse_ratio(),
+                percentile(&r.ping_to_tile_ms, 50.0),
+                percentile(&r.ping_to_tile_ms, 99.0),
+            );
+            profiles.push(json!({
+                "profile": r.profile.name,
+                "block": format!("{}x{}", r.profile.block_pings, N_BEAMS),
+                "ping_to_clean_p50_us": rp(50.0),
+                "ping_to_clean_p99_us": rp(99.0),
+                "stamp_to_subscriber_p50_us": sp(50.0),
+                "stamp_to_subscriber_p99_us": sp(99.0),
+                "solve_p50_us": solve(50.0),
+                "solve_p99_us": solve(99.0),
+                "verdict_agreement": st.agreement,
+                "verdicts_compared": st.compared,
+                "rmse_ratio": st.rmse_ratio(),
+                "rmse_stream_m": st.rmse_stream_m,
+                "rmse_block_m": st.rmse_block_m,
+                "cells_scored": st.cells_scored,
+                "pings_cleaned": st.pings,
+                "pings_bootstrap": st.bootstrap,
+                "pings_dropped": st.dropped,
+                "pings_missed": st.missed,
+                "pings_sent": r.pings_sent,
+                "blocks_dropped": r.blocks_dropped,
+                "ping_to_tile_p50_ms": percentile(&r.ping_to_tile_ms, 50.0),
+                "ping_to_tile_p99_ms": percentile(&r.ping_to_tile_ms, 99.0),
+            }));
+        }
+        let _ = writeln!(md);
+        let head = profiles.first().cloned().unwrap_or_else(|| json!({}));
+        let pick = |key: &str| head.get(key).cloned().unwrap_or(Value::Null);
+        json!({
+            "profile": pick("profile"),
+            "ping_to_clean_p99_us": pick("ping_to_clean_p99_us"),
+            "ping_to_clean_p50_us": pick("ping_to_clean_p50_us"),
+            "ping_to_clean_is": "the service's receipt of a ping to its publication cleaned, from the clean ping header's stamps",
+            "solve_p50_us": pick("solve_p50_us"),
+            "verdict_agreement": pick("verdict_agreement"),
+            "rmse_ratio": pick("rmse_ratio"),
+            "stamp_to_subscriber_p50_us": pick("stamp_to_subscriber_p50_us"),
+            "stamp_to_subscriber_p99_us": pick("stamp_to_subscriber_p99_us"),
+            "raw_iceoryx2_p50_us": raw50,
+            "raw_iceoryx2_p99_us": raw99,
+            "ping_to_tile_p50_ms": pick("ping_to_tile_p50_ms"),
+            "ping_to_tile_p99_ms": pick("ping_to_tile_p99_ms"),
+            "targets": {
+                "ping_to_clean_p99_us": 10_000,
+                "solve_p50_us": 1_000,
+                "verdict_agreement": 0.99,
+                "rmse_ratio": 1.2,
+            },
+            "profiles": profiles,
+        })
+    }
+
     fn render_formats(&self, md: &mut String) -> Value {
         let _ = writeln!(md, "## Reading the sonar formats\n");
         let _ = writeln!(

@@ -24,7 +24,7 @@ fn service(p: &TestPipeline) -> ChildGuard {
     )
 }
 
-pub(crate) fn tap(p: &TestPipeline, name: &str, extra: &[&str]) -> ChildGuard {
+fn tap(p: &TestPipeline, name: &str, extra: &[&str]) -> ChildGuard {
     let mut list = args(&["--prefix", &p.prefix, "--quiet", "--idle-timeout-s", "600"]);
     list.extend(args(&["--expect-pings", &PINGS.to_string()]));
     list.extend(args(&[
@@ -39,7 +39,7 @@ pub(crate) fn tap(p: &TestPipeline, name: &str, extra: &[&str]) -> ChildGuard {
     ChildGuard::spawn(name, TAP, &list, &p.dir)
 }
 
-pub(crate) fn sonar(p: &TestPipeline, rate: &str, tile_subscribers: usize) -> ChildGuard {
+fn sonar(p: &TestPipeline, rate: &str, tile_subscribers: usize) -> ChildGuard {
     let scene = p.scene(PINGS, BEAMS, 3);
     ChildGuard::spawn(
         "sonar",
@@ -78,8 +78,19 @@ fn cells(p: &TestPipeline, name: &str) -> Vec<String> {
 
 /// Runs service, one tap and the sonar at `rate` to the end; returns the tap's cells CSV.
 fn run_once(p: &TestPipeline, rate: &str) -> Vec<String> {
-    let mut service = service(p);
-    let mut tap = tap(p, "tap", &[]);
+    run_to_end(p, service(p), &[], rate);
+    cells(p, "tap")
+}
+
+/// With `service` started: runs a tap named "tap" (with `tap_extra` arguments) and the sonar
+/// at `rate` to the end, then stops the service, which must exit 0.
+pub(crate) fn run_to_end(
+    p: &TestPipeline,
+    mut service: ChildGuard,
+    tap_extra: &[&str],
+    rate: &str,
+) {
+    let mut tap = tap(p, "tap", tap_extra);
     let mut sonar = sonar(p, rate, 1);
     assert!(sonar.wait(LONG).success());
     assert!(tap.wait(LONG).success());
@@ -87,7 +98,6 @@ fn run_once(p: &TestPipeline, rate: &str) -> Vec<String> {
         service.stop(LONG).is_some_and(|s| s.success()),
         "service exits 0 on SIGTERM"
     );
-    cells(p, "tap")
 }
 
 #[test]

@@ -4,8 +4,8 @@
 //! stream's queue holds every ping of the run, so none can be dropped however slow the
 //! machine, and every wait has a generous deadline.
 
-use crate::pipeline::{PINGS, service_with, sonar, summary, tap};
-use tests::procs::{LONG, TestPipeline};
+use crate::pipeline::{PINGS, run_to_end, service_with, summary};
+use tests::procs::TestPipeline;
 
 /// `(session_id, ping_seq, bootstrap)` of every line of tile-tap's clean-pings CSV.
 fn clean_pings(p: &TestPipeline, name: &str) -> Vec<(String, u64, bool)> {
@@ -27,16 +27,9 @@ fn clean_pings(p: &TestPipeline, name: &str) -> Vec<(String, u64, bool)> {
 /// end; returns the tap's summary.
 fn run(p: &TestPipeline, stream_toml: &str) -> serde_json::Value {
     let config = p.service_config_with(48, 8, 500, stream_toml);
-    let mut service = service_with(p, &config);
     let csv = p.path("clean-pings.csv");
-    let mut tap = tap(p, "tap", &["--clean-pings-csv", csv.to_str().unwrap()]);
-    let mut sonar = sonar(p, "max", 1);
-    assert!(sonar.wait(LONG).success());
-    assert!(tap.wait(LONG).success());
-    assert!(
-        service.stop(LONG).is_some_and(|s| s.success()),
-        "service exits 0 on SIGTERM"
-    );
+    let tap_args = ["--clean-pings-csv", csv.to_str().unwrap()];
+    run_to_end(p, service_with(p, &config), &tap_args, "max");
     summary(p, "tap")
 }
 

@@ -1,5 +1,6 @@
-//! swathclean's client library: the ping publisher that sonar drivers link and the tile
-//! subscriber that navigation and mapping processes link, over iceoryx2 shared memory.
+//! swathclean's client library: the ping publisher that sonar drivers link, the tile
+//! subscriber that mapping processes link and the cleaned-ping subscriber that navigation
+//! processes link, over iceoryx2 shared memory.
 //!
 //! It carries no simulator and no maths; the simulator is `swathclean-sim`, the tools
 //! (`fake-sonar`, `tile-tap`, the demo) are `swathclean-tools`.

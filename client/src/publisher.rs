@@ -72,6 +72,7 @@ pub struct PingPublisher {
     notifier: Notifier<ipc::Service>,
     frames: ports::Frames,
     tiles: Option<ports::Tiles>,
+    clean_pings: Option<ports::CleanPings>,
     stats: PublisherStats,
     node: Node<ipc::Service>,
 }
@@ -102,6 +103,7 @@ impl PingPublisher {
             notifier,
             frames,
             tiles: ports::tiles(&node, ipc).ok(),
+            clean_pings: ports::clean_pings(&node, ipc).ok(),
             stats: PublisherStats::default(),
             node,
         })
@@ -162,6 +164,15 @@ impl PingPublisher {
         self.tiles
             .as_ref()
             .map_or(0, |t| t.dynamic_config().number_of_subscribers())
+    }
+
+    /// Publishers on the cleaned-ping service: 1 while a service with the stream on runs
+    /// (0 if it could not be opened).
+    pub fn stream_publishers(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory as _;
+        self.clean_pings
+            .as_ref()
+            .map_or(0, |t| t.dynamic_config().number_of_publishers())
     }
 
     /// The node, e.g. for `node.wait(cycle)` pacing that also notices SIGTERM.

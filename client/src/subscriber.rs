@@ -9,6 +9,7 @@
 //! in neither show as a counted hole, and a service restart (its status `run_id` changes) is
 //! counted.
 //! Use it as a blocking iterator or with a callback.
+//! `CleanPingSubscriber` (re-exported here) is the same for the stream's cleaned pings.
 //!
 //! ```no_run
 //! use client::subscriber::{TileEvent, TileSubscriber};
@@ -453,6 +454,7 @@ pub struct StatusSubscriber {
     status: Subscriber<ipc::Service, ServiceStatus, ()>,
     listener: Listener<ipc::Service>,
     last: Option<ServiceStatus>,
+    pace_stream: bool,
     node: Node<ipc::Service>,
 }
 
@@ -478,8 +480,15 @@ impl StatusSubscriber {
             status,
             listener,
             last: None,
+            pace_stream: false,
             node,
         })
+    }
+
+    /// Whether `wait_for_room` also waits for the service's stream (`[stream] enabled`; see
+    /// `PingPublisher::stream_publishers`).
+    pub fn pace_stream(&mut self, on: bool) {
+        self.pace_stream = on;
     }
 
     /// The newest status received so far, after taking what is buffered.
@@ -517,7 +526,8 @@ impl StatusSubscriber {
 
     /// Paces a publisher that sends as fast as the service takes pings: waits until fewer than
     /// half the service's frame buffer are unread and fewer than `max_in_flight` pings are
-    /// unread or in the service's work, counting only pings since `base` (the status before the
+    /// unread or in the service's work (and, with `pace_stream`, fewer than half the frame
+    /// buffer wait for the stream), counting only pings since `base` (the status before the
     /// publisher's first ping). `sent` is what the publisher has sent since then. Gives up
     /// when the service makes no progress for `give_up_after`; `node` is the publisher's, so
     /// SIGINT / SIGTERM end the wait.
@@ -541,11 +551,21 @@ impl StatusSubscriber {
                 .saturating_sub(base.pings_accounted());
             let in_buffer = sent.saturating_sub(received);
             let in_flight = received.saturating_sub(done);
-            if in_buffer < window && in_flight + in_buffer < max_in_flight {
+            // Pings received that the stream has not yet published or counted as dropped.
+            let stream_done = |s: &ServiceStatus| {
+                s.pings_streamed
+                    + s.stream_pings_dropped
+                    + s.rejected_malformed
+                    + s.rejected_out_of_order
+            };
+            let streamed = stream_done(&latest).saturating_sub(stream_done(base));
+            let stream_backlog = received.saturating_sub(streamed);
+            let stream_room = !self.pace_stream || stream_backlog < window;
+            if in_buffer < window && in_flight + in_buffer < max_in_flight && stream_room {
                 return Ok(Room::Ready);
             }
-            if progress != Some((received, done)) {
-                progress = Some((received, done));
+            if progress != Some((received, done, streamed)) {
+                progress = Some((received, done, streamed));
                 stalled_since = Instant::now();
             } else if stalled_since.elapsed() > give_up_after {
                 return Err(PaceError::Stalled {

@@ -79,12 +79,15 @@ pub struct ServiceIpc {
     status: Publisher<ipc::Service, ServiceStatus, ()>,
     tiles_notifier: Notifier<ipc::Service>,
     status_notifier: Notifier<ipc::Service>,
-    /// The `sonar/pings-clean` publisher and its notifier, once `open_clean_pings` ran.
-    clean_pings: Option<(
-        Publisher<ipc::Service, [CleanSounding], CleanPingHeader>,
-        Notifier<ipc::Service>,
-    )>,
+    /// The `sonar/pings-clean` ports, once `open_clean_pings` ran.
+    clean_pings: Option<CleanPingPorts>,
     node: Node<ipc::Service>,
+}
+
+/// The `sonar/pings-clean` publisher and its notifier.
+struct CleanPingPorts {
+    publisher: Publisher<ipc::Service, [CleanSounding], CleanPingHeader>,
+    notifier: Notifier<ipc::Service>,
 }
 
 impl core::fmt::Debug for ServiceIpc {
@@ -150,7 +153,10 @@ impl ServiceIpc {
             .create()
             .map_err(|e| ports::port_failed("publisher", topics::CLEAN_PINGS, e))?;
         let notifier = ports::notifier(&self.node, ipc, topics::CLEAN_PINGS)?;
-        self.clean_pings = Some((publisher, notifier));
+        self.clean_pings = Some(CleanPingPorts {
+            publisher,
+            notifier,
+        });
         Ok(())
     }
 
@@ -161,7 +167,11 @@ impl ServiceIpc {
         header: &CleanPingHeader,
         soundings: &[CleanSounding],
     ) -> Result<(), IpcError> {
-        let Some((publisher, notifier)) = &self.clean_pings else {
+        let Some(CleanPingPorts {
+            publisher,
+            notifier,
+        }) = &self.clean_pings
+        else {
             return Ok(());
         };
         let mut sample = publisher

@@ -461,12 +461,18 @@ impl Pipeline<'_> {
         link.flush_pending = jobs.try_send(StreamJob::Flush).is_err();
     }
 
-    /// Publishes every cleaned ping the stream has sent back.
+    /// Publishes every cleaned ping the stream has sent back, and a status sample every
+    /// `timing.status-every-pings` of them (a driver pacing itself to the stream reads it).
     fn collect_stream(&mut self) {
+        let before = self.status.pings_streamed;
         while let Some(link) = &self.stream
             && let Ok(done) = link.results.try_recv()
         {
             self.publish_clean_ping(done);
+        }
+        let every = self.config.timing.status_every_pings;
+        if every > 0 && before / every != self.status.pings_streamed / every {
+            self.publish_status(0);
         }
     }
 

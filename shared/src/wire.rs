@@ -262,7 +262,8 @@ pub struct CleanPingHeader {
     pub origin_y_m: f64,
     /// Origin, elevation in metres, positive up.
     pub origin_z_m: f64,
-    /// Wall time of the streaming solve, microseconds.
+    /// Wall time of the streaming solve, microseconds (for a ping of the bootstrap block, the
+    /// whole block's solve).
     pub solve_us: u32,
     /// 1 if the ping was cleaned before any block had converged (the bootstrap block or its
     /// posterior), else 0.

@@ -183,7 +183,9 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
             }
             (None, Some(status)) => {
-                // Pace to the service: keep its frame buffer and its work in flight bounded.
+                // Pace to the service: keep its frame buffer, its work in flight and, with its
+                // stream on, the stream's queue bounded.
+                status.pace_stream(publisher.stream_publishers() > 0);
                 let room = status.wait_for_room(
                     publisher.node(),
                     &base,

@@ -483,7 +483,8 @@ fn summarise_stream(
     let mut solve_us: Vec<f64> = record
         .pings
         .iter()
-        .filter(|p| p.header.bootstrap == 0)
+        // The stream's own solves (rank 0 is a ping of the bootstrap block itself).
+        .filter(|p| p.header.rank != 0)
         .map(|p| f64::from(p.header.solve_us))
         .collect();
     solve_us.sort_by(f64::total_cmp);

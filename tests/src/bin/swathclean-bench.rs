@@ -783,24 +783,29 @@ impl Report {
             md,
             "The same runs as the end-to-end table: the service in its own process with its \
              blocks solved on the workers at the same time, the cleaned pings received in the \
-             benchmark process on a thread of their own. Received to published = the service's \
+             benchmark process on a thread of their own. Latencies and the solve are of the \
+             pings cleaned from a block's state; the pings marked bootstrap (the bootstrap \
+             block's own, which wait for it, and those queued behind its solve on the stream's \
+             thread or cleaned from its state) are timed apart (last column but one). \
+             Received to published = the service's \
              receipt of a ping to its publication cleaned (the clean ping header's stamps); \
              stamp to subscriber = the driver's stamp to the subscriber's receipt (two \
              iceoryx2 hops and the solve), beside the raw iceoryx2 one-way hop of the IPC \
              table and the tiles' ping to tile of the same run. Solve = the streaming solve \
-             alone (`swathclean_core::stream::clean_ping`), pings after the bootstrap. \
+             alone (`swathclean_core::stream::clean_ping`). \
              Verdicts = the service's own count of soundings whose stream verdict was the \
              block's, over every published tile; z RMSE = against the scene's truth at the \
-             cells of every valid sounding of the pings after the bootstrap, the stream's \
+             cells of every valid sounding of every cleaned ping (and after the bootstrap \
+             only, in brackets), the stream's \
              surface beside the tile's at the same cells. Issue 29 asks for received to \
              published p99 at most 10 ms, the solve at most 1 ms median, verdicts at least \
              99 % the block's and z RMSE at most 1.2 x the block's.\n"
         );
         let _ = writeln!(
             md,
-            "| profile | cleaned / bootstrap / dropped / missed | received to published p50 / p99 | stamp to subscriber p50 / p99 | raw iceoryx2 one way p50 / p99 | solve p50 / p99 | verdicts as the block's | z RMSE stream / block | ping to tile p50 / p99 (same run) |"
+            "| profile | cleaned / bootstrap / of the bootstrap block / dropped / missed | received to published p50 / p99 | stamp to subscriber p50 / p99 | raw iceoryx2 one way p50 / p99 | solve p50 / p99 | verdicts as the block's | z RMSE stream / block (after the bootstrap) | bootstrap pings, received to published p50 / max | ping to tile p50 / p99 (same run) |"
         );
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
         let (raw50, raw99) = (
             percentile(&self.ipc.raw_one_way_us, 50.0),
             percentile(&self.ipc.raw_one_way_us, 99.0),
@@ -813,11 +818,12 @@ impl Report {
             let solve = |q| percentile(&st.solve_us, q);
             let _ = writeln!(
                 md,
-                "| {} ({} x {N_BEAMS} blocks) | {} / {} / {} / {} | {:.0} / **{:.0} µs** | {:.0} / {:.0} µs | {raw50:.0} / {raw99:.0} µs | **{:.0}** / {:.0} µs | **{:.2} %** of {} | {:.4} / {:.4} m (**{:.2}x**) | {:.0} / {:.0} ms |",
+                "| {} ({} x {N_BEAMS} blocks) | {} / {} / {} / {} / {} | {:.0} / **{:.0} µs** | {:.0} / {:.0} µs | {raw50:.0} / {raw99:.0} µs | **{:.0}** / {:.0} µs | **{:.2} %** of {} | {:.4} / {:.4} m (**{:.2}x**) ({:.4} / {:.4} m, {:.2}x) | {:.0} / {:.0} ms | {:.0} / {:.0} ms |",
                 r.profile.name,
                 r.profile.block_pings,
                 st.pings,
                 st.bootstrap,
+                st.bootstrap_block,
                 st.dropped,
                 st.missed,
                 rp(50.0),
@@ -831,6 +837,11 @@ impl Report {
                 st.rmse_stream_m,
                 st.rmse_block_m,
                 st.rmse_ratio(),
+                st.rmse_stream_after_bootstrap_m,
+                st.rmse_block_after_bootstrap_m,
+                st.rmse_ratio_after_bootstrap(),
+                percentile(&st.bootstrap_received_to_published_us, 50.0) / 1e3,
+                percentile(&st.bootstrap_received_to_published_us, 100.0) / 1e3,
                 percentile(&r.ping_to_tile_ms, 50.0),
                 percentile(&r.ping_to_tile_ms, 99.0),
             );
@@ -851,6 +862,10 @@ impl Report {
                 "cells_scored": st.cells_scored,
                 "pings_cleaned": st.pings,
                 "pings_bootstrap": st.bootstrap,
+                "pings_bootstrap_block": st.bootstrap_block,
+                "bootstrap_received_to_published_p50_us": percentile(&st.bootstrap_received_to_published_us, 50.0),
+                "bootstrap_received_to_published_max_us": percentile(&st.bootstrap_received_to_published_us, 100.0),
+                "rmse_ratio_after_bootstrap": st.rmse_ratio_after_bootstrap(),
                 "pings_dropped": st.dropped,
                 "pings_missed": st.missed,
                 "pings_sent": r.pings_sent,
@@ -866,10 +881,11 @@ impl Report {
             "profile": pick("profile"),
             "ping_to_clean_p99_us": pick("ping_to_clean_p99_us"),
             "ping_to_clean_p50_us": pick("ping_to_clean_p50_us"),
-            "ping_to_clean_is": "the service's receipt of a ping to its publication cleaned, from the clean ping header's stamps",
+            "ping_to_clean_is": "the service's receipt of a ping to its publication cleaned, from the clean ping header's stamps, every ping after the bootstrap (the bootstrap's apart, under profiles)",
             "solve_p50_us": pick("solve_p50_us"),
             "verdict_agreement": pick("verdict_agreement"),
             "rmse_ratio": pick("rmse_ratio"),
+            "rmse_ratio_after_bootstrap": pick("rmse_ratio_after_bootstrap"),
             "stamp_to_subscriber_p50_us": pick("stamp_to_subscriber_p50_us"),
             "stamp_to_subscriber_p99_us": pick("stamp_to_subscriber_p99_us"),
             "raw_iceoryx2_p50_us": raw50,

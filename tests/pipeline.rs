@@ -11,7 +11,7 @@ const SERVICE: &str = env!("CARGO_BIN_EXE_it-service");
 const SONAR: &str = env!("CARGO_BIN_EXE_it-fake-sonar");
 const TAP: &str = env!("CARGO_BIN_EXE_it-tile-tap");
 
-const PINGS: usize = 160;
+pub(crate) const PINGS: usize = 160;
 const BEAMS: usize = 96;
 
 fn service(p: &TestPipeline) -> ChildGuard {
@@ -78,8 +78,19 @@ fn cells(p: &TestPipeline, name: &str) -> Vec<String> {
 
 /// Runs service, one tap and the sonar at `rate` to the end; returns the tap's cells CSV.
 fn run_once(p: &TestPipeline, rate: &str) -> Vec<String> {
-    let mut service = service(p);
-    let mut tap = tap(p, "tap", &[]);
+    run_to_end(p, service(p), &[], rate);
+    cells(p, "tap")
+}
+
+/// With `service` started: runs a tap named "tap" (with `tap_extra` arguments) and the sonar
+/// at `rate` to the end, then stops the service, which must exit 0.
+pub(crate) fn run_to_end(
+    p: &TestPipeline,
+    mut service: ChildGuard,
+    tap_extra: &[&str],
+    rate: &str,
+) {
+    let mut tap = tap(p, "tap", tap_extra);
     let mut sonar = sonar(p, rate, 1);
     assert!(sonar.wait(LONG).success());
     assert!(tap.wait(LONG).success());
@@ -87,7 +98,6 @@ fn run_once(p: &TestPipeline, rate: &str) -> Vec<String> {
         service.stop(LONG).is_some_and(|s| s.success()),
         "service exits 0 on SIGTERM"
     );
-    cells(p, "tap")
 }
 
 #[test]

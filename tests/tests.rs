@@ -9,4 +9,5 @@ mod faults;
 mod kongsberg;
 mod pipeline;
 mod realdata;
+mod stream;
 mod tidy;

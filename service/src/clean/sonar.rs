@@ -20,6 +20,7 @@ use swathclean_core::batch::{
 };
 use swathclean_core::block::{BlockParams, FeatureLedger, FeatureReport, FitReport};
 use swathclean_core::iho::VerdictParams;
+use swathclean_core::ping::MAX_BEAMS;
 use swathclean_core::swath::SwathParams;
 use swathclean_core::verdict::Flag;
 use swathclean_formats::Vertical;
@@ -247,6 +248,20 @@ pub(super) fn run(
                 continue;
             }
         };
+        if raw.beams.len() > MAX_BEAMS {
+            // More beams than any sonar forms: a damaged count, not a ping to grid.
+            errors += 1;
+            let e = format!(
+                "ping {} has {} beams, more than the {MAX_BEAMS} a ping may have",
+                raw.ping_counter,
+                raw.beams.len()
+            );
+            if errors <= ERRORS_SHOWN {
+                eprintln!("{}: skipped: {e}", input.display());
+            }
+            first_error.get_or_insert(e);
+            continue;
+        }
         let ping = frame.ping(&raw, seq);
         seq += 1;
         invalid += raw.beams.iter().filter(|b| !b.valid).count();

@@ -25,11 +25,12 @@
 //! Pure: no IPC, threads, clocks or I/O.
 
 use crate::block::{BlockParams, CleanedBlock, CleanedCell, clean_block};
-use crate::clean::small::{cholesky_in_place, cholesky_solve_in_place};
+use crate::clean::small::{cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place};
 use crate::grid::{self, Binning, GridParams};
 use crate::iho::VerdictParams;
 use crate::ping::Ping;
 use crate::verdict::{CellClass, Flag};
+use std::collections::VecDeque;
 
 /// The posterior a block's factorisation ended with, in the iteration's scaled units
 /// (coordinate `c` of a cell is `centre[c] + scale[c] * value` metres from `origin`).
@@ -95,6 +96,13 @@ pub struct StreamParams {
     /// The step of the detail's random walk along track, per ping, in noise standard
     /// deviations of its bin (dimensionless).
     pub detail_step_sigmas: f64,
+    /// The weight the across-track factor's earlier evidence keeps per ping
+    /// (dimensionless; `1 / (1 − forgetting)` pings is its memory; 1: the block's factor
+    /// held fixed).
+    pub forgetting: f64,
+    /// Pings a state keeps for `StreamState::catch_up` (count): at least the most pings a
+    /// block takes to converge after its last one; 0 keeps none.
+    pub replay_pings: usize,
     /// With the Gamma outlier prior (no spike and slab to take over): the outlier
     /// probability the stream uses (dimensionless).
     pub fallback_pi: f64,
@@ -109,8 +117,10 @@ impl Default for StreamParams {
             tol_sigmas: 1e-3,
             suspect_sigmas: 5.0,
             suspect_window_bins: 5,
-            bootstrap_pings: 16,
+            bootstrap_pings: 24,
             detail_step_sigmas: 0.5,
+            forgetting: 0.95,
+            replay_pings: 64,
             fallback_pi: 0.05,
             fallback_slab_ratio: 1e-4,
         }
@@ -157,6 +167,26 @@ pub struct CleanPing {
     pub detail: Vec<f64>,
     /// Its posterior variance.
     pub detail_var: Vec<f64>,
+    /// What `StreamState::follow` learns the across-track factor from (empty for a ping of
+    /// the bootstrap block itself).
+    pub evidence: RowEvidence,
+}
+
+/// A streamed ping's evidence about the across-track factor `A²`: the second moment of its
+/// ping factor and, per observed bin, its data less the sparse part and the extra terms.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RowEvidence {
+    /// The ping, kept by the state for `StreamState::catch_up`.
+    ping: Option<Ping>,
+    /// The weight the state's earlier evidence keeps per ping (`StreamParams::forgetting`).
+    forgetting: f64,
+    /// Pings the state keeps for `StreamState::catch_up` (`StreamParams::replay_pings`).
+    replay_pings: usize,
+    /// `Ψ¹ = μ¹μ¹ᵀ + Σ¹` of the ping factor, `R x R`.
+    psi1: Vec<f64>,
+
+    /// Per observed state bin: the bin and the target of each coordinate, scaled units.
+    bins: Vec<(usize, [f64; 3])>,
 }
 
 /// The streaming prior: a block's posterior with the per-bin matrices of the row solve.
@@ -174,6 +204,14 @@ pub struct StreamState {
     k: Vec<f64>,
     /// `Ψ²_i ⊛ Ψ³_z`, `I` blocks (for `E[x_z²]`).
     mz: Vec<f64>,
+    /// `Ψ³_c = μ³_c μ³_cᵀ + Σ³_c`, three `R x R` blocks.
+    psi3: Vec<f64>,
+    /// The data part of the precision of each row of `A²`, `I` blocks of `R x R`.
+    prec2: Vec<f64>,
+    /// The linear term of each row of `A²` (`precision x mean`), `I x R`.
+    lin2: Vec<f64>,
+    /// The pings followed last, oldest first (`StreamParams::replay_pings`).
+    recent: VecDeque<Ping>,
     /// The factor row the next ping starts from.
     start: Vec<f64>,
     /// The detail of z per bin after the previous ping, and its variance (scaled units).
@@ -201,9 +239,6 @@ impl StreamState {
         // The row is the ping factor (R) and the ping's offset and across-track slope of z
         // (`EXTRA`), which a block's across-track factor need not span.
         let d = r + EXTRA;
-        let mut u = vec![0.0; 3 * n * d];
-        let mut k = vec![0.0; n * d * d];
-        let mut mz = vec![0.0; n * d * d];
         let psi3: Vec<f64> = (0..3)
             .flat_map(|c| {
                 (0..r * r).map(move |ab| {
@@ -212,36 +247,20 @@ impl StreamState {
                 })
             })
             .collect();
+        // The data part of each across-track row's posterior precision and its linear term,
+        // `Σ₂ᵢ⁻¹ − Λ` and `Σ₂ᵢ⁻¹ μ²ᵢ`, which the pings after the block update with forgetting.
+        let mut prec2 = vec![0.0; n * r * r];
+        let mut lin2 = vec![0.0; n * r];
+        let mut work = vec![0.0; r * r];
         for i in 0..n {
-            let e = extra(i, n);
-            for c in 0..3 {
-                let row = &mut u[(c * n + i) * d..(c * n + i + 1) * d];
-                for (a, v) in row[..r].iter_mut().enumerate() {
-                    *v = post.a2[i * r + a] * post.a3[c * r + a];
-                }
-                if c == 2 {
-                    row[r..].copy_from_slice(&e);
-                }
-            }
-            let uz: Vec<f64> = u[(2 * n + i) * d..(2 * n + i + 1) * d].to_vec();
-            let tz = post.tau_bin[2][i];
-            for a in 0..d {
-                for b in 0..d {
-                    let (kv, mv) = if a < r && b < r {
-                        let ab = a * r + b;
-                        let psi2 =
-                            post.a2[i * r + a] * post.a2[i * r + b] + post.s2[i * r * r + ab];
-                        let w3: f64 = (0..3)
-                            .map(|c| post.tau_bin[c][i] * psi3[c * r * r + ab])
-                            .sum();
-                        (psi2 * w3, psi2 * psi3[2 * r * r + ab])
-                    } else {
-                        // An extra term meets z alone, with no uncertainty of its own.
-                        (tz * uz[a] * uz[b], uz[a] * uz[b])
-                    };
-                    k[(i * d + a) * d + b] = kv;
-                    mz[(i * d + a) * d + b] = mv;
-                }
+            let mut l = post.s2[i * r * r..(i + 1) * r * r].to_vec();
+            cholesky_in_place(r, &mut l);
+            let p = &mut prec2[i * r * r..(i + 1) * r * r];
+            cholesky_inverse_in_place(r, &l, &mut work, p);
+            let h = &mut lin2[i * r..(i + 1) * r];
+            for a in 0..r {
+                h[a] = (0..r).map(|b| p[a * r + b] * post.a2[i * r + b]).sum();
+                p[a * r + a] -= post.lambda[a];
             }
         }
         let binning = match block.bin_width_m {
@@ -250,7 +269,7 @@ impl StreamState {
         };
         let mut start = post.a1_last.clone();
         start.resize(d, 0.0);
-        Some(Self {
+        let mut state = Self {
             post: post.clone(),
             bootstrap,
             grid: GridParams {
@@ -260,16 +279,69 @@ impl StreamState {
             labels: block.bin_labels.clone(),
             outlier_sigmas: params.clean.outlier_sigmas,
             verdicts: params.verdicts,
-            u,
-            k,
-            mz,
+            u: vec![0.0; 3 * n * d],
+            k: vec![0.0; n * d * d],
+            mz: vec![0.0; n * d * d],
+            psi3,
+            prec2,
+            lin2,
+            recent: VecDeque::new(),
             start,
             detail: vec![0.0; n],
             detail_var: post.tau_bin[2]
                 .iter()
                 .map(|t| DETAIL_START_VARS / t)
                 .collect(),
-        })
+        };
+        for i in 0..n {
+            state.fill_bin(i);
+        }
+        Some(state)
+    }
+
+    /// The design rows `u` and the matrices `k` and `mz` of bin `i` from the current posterior
+    /// of its across-track row.
+    fn fill_bin(&mut self, i: usize) {
+        let post = &self.post;
+        let (r, n) = (post.rank, post.n_bins);
+        let d = r + EXTRA;
+        let e = extra(i, n);
+        let mut uz = [0.0; MAX_ROW];
+        for c in 0..3 {
+            let row = &mut self.u[(c * n + i) * d..(c * n + i + 1) * d];
+            for (a, v) in row[..r].iter_mut().enumerate() {
+                *v = post.a2[i * r + a] * post.a3[c * r + a];
+            }
+            if c == 2 {
+                row[r..].copy_from_slice(&e);
+                uz[..d].copy_from_slice(row);
+            }
+        }
+        let tau = [0, 1, 2].map(|c| post.tau_bin[c][i]);
+        let k = &mut self.k[i * d * d..(i + 1) * d * d];
+        let mz = &mut self.mz[i * d * d..(i + 1) * d * d];
+        let (a2, s2) = (
+            &post.a2[i * r..(i + 1) * r],
+            &post.s2[i * r * r..(i + 1) * r * r],
+        );
+        let psi3 = &self.psi3;
+        for a in 0..d {
+            for b in 0..d {
+                let (kv, mv) = if a < r && b < r {
+                    let ab = a * r + b;
+                    let psi2 = a2[a] * a2[b] + s2[ab];
+                    let w3 = tau[0] * psi3[ab]
+                        + tau[1] * psi3[r * r + ab]
+                        + tau[2] * psi3[2 * r * r + ab];
+                    (psi2 * w3, psi2 * psi3[2 * r * r + ab])
+                } else {
+                    // An extra term meets z alone, with no uncertainty of its own.
+                    (tau[2] * uz[a] * uz[b], uz[a] * uz[b])
+                };
+                k[a * d + b] = kv;
+                mz[a * d + b] = mv;
+            }
+        }
     }
 
     /// Whether the state is a bootstrap block's.
@@ -292,10 +364,101 @@ impl StreamState {
     pub fn follow(&mut self, cleaned: &CleanPing) {
         if cleaned.factor.len() == self.start.len() {
             self.start.clone_from(&cleaned.factor);
+            self.learn(&cleaned.evidence, &cleaned.factor);
         }
         if cleaned.detail.len() == self.detail.len() {
             self.detail.clone_from(&cleaned.detail);
             self.detail_var.clone_from(&cleaned.detail_var);
+        }
+        let ev = &cleaned.evidence;
+        if let Some(ping) = &ev.ping {
+            while self.recent.len() >= ev.replay_pings {
+                self.recent.pop_front();
+            }
+            self.recent.push_back(ping.clone());
+        }
+    }
+
+    /// Brings a state made from a block (`from_block`) up to the stream: the pings that
+    /// `previous` (the state in use until now) followed after the block's last ping,
+    /// `block_last_seq` (its `header.seq`), are cleaned and followed again through this state,
+    /// in order, so that its across-track factor, ping factor and detail have learned from them
+    /// as the stream's had. A block converges some pings after its last one; without this its
+    /// posterior is that many pings behind the stream. Only the pings of the session of
+    /// `previous`'s last one are taken. Returns how many were; costs one `clean_ping` each.
+    pub fn catch_up(
+        &mut self,
+        previous: &StreamState,
+        block_last_seq: u64,
+        params: &StreamParams,
+    ) -> usize {
+        let Some(session) = previous.recent.back().map(|p| p.header.session_id) else {
+            return 0;
+        };
+        let mut replayed = 0;
+        for ping in previous
+            .recent
+            .iter()
+            .filter(|p| p.header.session_id == session && p.header.seq > block_last_seq)
+        {
+            let out = clean_ping(self, ping, params);
+            self.follow(&out);
+            replayed += 1;
+        }
+        replayed
+    }
+
+    /// The online update of the across-track factor `A²` by one ping (Hawkins and Zhang's
+    /// streaming VB with a forgetting factor): the data part of each observed row's precision
+    /// and its linear term are discounted by the forgetting factor and the ping's evidence
+    /// added, `P²ᵢ ← ρ P²ᵢ + Σ_c τ_ci Ψ¹ ⊛ Ψ³_c`, `h²ᵢ ← ρ h²ᵢ + Σ_c τ_ci t_ci (μ¹ ⊛ μ³_c)`,
+    /// then `Σ²ᵢ = (P²ᵢ + Λ)⁻¹`, `μ²ᵢ = Σ²ᵢ h²ᵢ`. A bin the ping did not see keeps its row.
+    fn learn(&mut self, ev: &RowEvidence, factor: &[f64]) {
+        let r = self.post.rank;
+        if ev.psi1.len() != r * r || ev.forgetting >= 1.0 {
+            return;
+        }
+        let rho = ev.forgetting.max(0.0);
+        let mut w = vec![0.0; 3 * r * r];
+        for (c, wc) in w.chunks_exact_mut(r * r).enumerate() {
+            for (ab, v) in wc.iter_mut().enumerate() {
+                *v = ev.psi1[ab] * self.psi3[c * r * r + ab];
+            }
+        }
+        let mut g = [[0.0; MAX_ROW]; 3];
+        for (c, gc) in g.iter_mut().enumerate() {
+            for a in 0..r {
+                gc[a] = factor[a] * self.post.a3[c * r + a];
+            }
+        }
+        let mut chol = vec![0.0; r * r];
+        let mut work = vec![0.0; r * r];
+        for &(j, t) in &ev.bins {
+            let tau = [0, 1, 2].map(|c| self.post.tau_bin[c][j]);
+            let p = &mut self.prec2[j * r * r..(j + 1) * r * r];
+            for (ab, v) in p.iter_mut().enumerate() {
+                *v =
+                    rho * *v + tau[0] * w[ab] + tau[1] * w[r * r + ab] + tau[2] * w[2 * r * r + ab];
+            }
+            let h = &mut self.lin2[j * r..(j + 1) * r];
+            for (a, v) in h.iter_mut().enumerate() {
+                *v = rho * *v + (0..3).map(|c| tau[c] * t[c] * g[c][a]).sum::<f64>();
+            }
+            chol.copy_from_slice(p);
+            for a in 0..r {
+                chol[a * r + a] += self.post.lambda[a];
+            }
+            cholesky_in_place(r, &mut chol);
+            let mean = &mut self.post.a2[j * r..(j + 1) * r];
+            mean.copy_from_slice(h);
+            cholesky_solve_in_place(r, &chol, mean);
+            cholesky_inverse_in_place(
+                r,
+                &chol,
+                &mut work,
+                &mut self.post.s2[j * r * r..(j + 1) * r * r],
+            );
+            self.fill_bin(j);
         }
     }
 }
@@ -305,6 +468,9 @@ const DETAIL_START_VARS: f64 = 4.0;
 
 /// Extra terms of the row beside the ping factor: the ping's z offset and across-track slope.
 const EXTRA: usize = 2;
+/// The longest factor row the stream solves (rank plus `EXTRA`).
+const LEARN_MINUS_DETAIL: bool = false;
+const MAX_ROW: usize = 64 + EXTRA;
 
 /// Prior precision of the extra terms, scaled units (flat: a ping's level may move freely).
 const EXTRA_PRECISION: f64 = 1e-6;
@@ -497,13 +663,35 @@ pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> Cl
     }
 
     // The posterior of the row and the profile.
-    let sigma = cholesky_inverse(d, &chol);
-    let mut psi1 = sigma;
+    let mut psi1 = vec![0.0; d * d];
+    cholesky_inverse_in_place(d, &chol, &mut vec![0.0; d * d], &mut psi1);
     for a in 0..d {
         for b in 0..d {
             psi1[a * d + b] += mu[a] * mu[b];
         }
     }
+    let evidence = RowEvidence {
+        ping: (params.replay_pings > 0).then(|| ping.clone()),
+        forgetting: params.forgetting,
+        replay_pings: params.replay_pings,
+        psi1: (0..r * r).map(|ab| psi1[(ab / r) * d + ab % r]).collect(),
+        bins: obs
+            .iter()
+            .enumerate()
+            .map(|(q, &(j, _))| {
+                let ex: f64 = extra(j, n).iter().zip(&mu[r..]).map(|(e, m)| e * m).sum();
+                let dz = if LEARN_MINUS_DETAIL { detail[j] } else { 0.0 };
+                (
+                    j,
+                    [
+                        y[q][0] - s[q][0],
+                        y[q][1] - s[q][1],
+                        y[q][2] - s[q][2] - ex - dz,
+                    ],
+                )
+            })
+            .collect(),
+    };
     let of_bin: Vec<Option<usize>> = {
         let mut v = vec![None; n];
         for (q, &(j, _)) in obs.iter().enumerate() {
@@ -625,6 +813,7 @@ pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> Cl
         factor: mu,
         detail,
         detail_var,
+        evidence,
     }
 }
 
@@ -703,6 +892,7 @@ pub fn block_row(block: &CleanedBlock, pings: &[Ping], row: usize, bootstrap: bo
         factor: Vec::new(),
         detail: Vec::new(),
         detail_var: Vec::new(),
+        evidence: RowEvidence::default(),
     }
 }
 
@@ -767,21 +957,6 @@ fn above_or_below(residual_m: f64) -> Flag {
     }
 }
 
-/// `(L Lᵀ)⁻¹`, row-major, column by column.
-fn cholesky_inverse(r: usize, l: &[f64]) -> Vec<f64> {
-    let mut inv = vec![0.0; r * r];
-    let mut e = vec![0.0; r];
-    for col in 0..r {
-        e.fill(0.0);
-        e[col] = 1.0;
-        cholesky_solve_in_place(r, l, &mut e);
-        for row in 0..r {
-            inv[row * r + col] = e[row];
-        }
-    }
-    inv
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -802,18 +977,31 @@ mod tests {
     /// each ping from the last block that had converged `lag` pings before it arrived, and
     /// compares with the blocks' published verdicts and surfaces.
     fn compare(scene: &ReferenceScene, swath: SwathParams, lag: usize) -> Compared {
+        compare_with(scene, swath, lag, &StreamParams::default())
+    }
+
+    fn compare_with(
+        scene: &ReferenceScene,
+        swath: SwathParams,
+        lag: usize,
+        sp: &StreamParams,
+    ) -> Compared {
         let params = BlockParams::default();
-        let sp = StreamParams::default();
+        let sp = *sp;
         let mut cleaner = BatchCleaner::new(swath, params.clone());
         let mut blocks: Vec<PublishedBlock> = Vec::new();
-        let mut ready: Vec<(usize, StreamState)> = Vec::new();
+        let mut ready: Vec<(usize, (StreamState, u64))> = Vec::new();
         let mut streamed: Vec<Option<CleanPing>> = vec![None; scene.pings.len()];
         let mut boot = Bootstrap::default();
         let mut state: Option<StreamState> = None;
         let mut from_block = false;
         for (p, ping) in scene.pings.iter().enumerate() {
             while let Some(k) = ready.iter().position(|(at, _)| *at <= p) {
-                state = Some(ready.remove(k).1);
+                let (mut st, last) = ready.remove(k).1;
+                if let Some(old) = &state {
+                    st.catch_up(old, last, &sp);
+                }
+                state = Some(st);
                 from_block = true;
             }
             match state.as_mut() {
@@ -834,7 +1022,8 @@ mod tests {
             }
             for b in cleaner.push(ping.clone()) {
                 if let Some(st) = StreamState::from_block(&b.cleaned, &params, false) {
-                    ready.push((p + 1 + lag, st));
+                    let last = (b.first_ping + b.cleaned.n_pings - 1) as u64;
+                    ready.push((p + 1 + lag, (st, last)));
                 }
                 blocks.push(b);
             }
@@ -874,6 +1063,176 @@ mod tests {
             rmse_block: (sb / cells.max(1) as f64).sqrt(),
             bootstrap,
             max_sweeps,
+        }
+    }
+
+    #[test]
+    fn diag_sweep() {
+        let swath = SwathParams {
+            block_pings: 32,
+            overlap_pings: 8,
+        };
+        let spec = std::env::var("DIAG").unwrap_or_default();
+        let mut sp = StreamParams::default();
+        for kv in spec.split(',').filter(|s| !s.is_empty()) {
+            let (k, v) = kv.split_once('=').unwrap();
+            let v: f64 = v.parse().unwrap();
+            match k {
+                "forgetting" => sp.forgetting = v,
+                "detail" => sp.detail_step_sigmas = v,
+                "sweeps" => sp.sweeps = v as usize,
+                "boot" => sp.bootstrap_pings = v as usize,
+                _ => panic!("{k}"),
+            }
+        }
+        let (mut wa, mut wr) = (1.0f64, 0.0f64);
+        for seed in [7u64, 11, 3] {
+            for lag in [0usize, 8, 16] {
+                let sc = scene(seed, 200, 100, 0.2, 0.05);
+                let c = compare_with(&sc, swath, lag, &sp);
+                let ratio = c.rmse_stream / c.rmse_block;
+                wa = wa.min(c.agreement);
+                wr = wr.max(ratio);
+                eprintln!(
+                    "seed {seed} lag {lag}: agreement {:.4} rmse {:.4} / {:.4} = {:.3}",
+                    c.agreement, c.rmse_stream, c.rmse_block, ratio
+                );
+            }
+        }
+        eprintln!("WORST agreement {wa:.4} ratio {wr:.3}");
+    }
+
+    #[test]
+    fn diag_stream() {
+        let swath = SwathParams {
+            block_pings: 32,
+            overlap_pings: 8,
+        };
+        for (seed, lag) in [(7usize, 16usize), (11, 0)] {
+            let sc = scene(seed as u64, 200, 100, 0.2, 0.05);
+            let params = BlockParams::default();
+            let sp = StreamParams::default();
+            let mut cleaner = BatchCleaner::new(swath, params.clone());
+            let mut blocks: Vec<PublishedBlock> = Vec::new();
+            let mut ready: Vec<(usize, StreamState)> = Vec::new();
+            let mut streamed: Vec<Option<(CleanPing, u8)>> = vec![None; sc.pings.len()];
+            let mut boot = Bootstrap::default();
+            let mut state: Option<StreamState> = None;
+            let mut kind = 0u8;
+            for (p, ping) in sc.pings.iter().enumerate() {
+                while let Some(k) = ready.iter().position(|(at, _)| *at <= p) {
+                    let mut st = ready.remove(k).1;
+                    for q in p.saturating_sub(lag)..p {
+                        let out = clean_ping(&st, &sc.pings[q], &sp);
+                        st.follow(&out);
+                    }
+                    state = Some(st);
+                    kind = 2;
+                }
+                match state.as_mut() {
+                    Some(st) => {
+                        let out = clean_ping(st, ping, &sp);
+                        st.follow(&out);
+                        streamed[p] = Some((out, kind.max(1)));
+                    }
+                    None => {
+                        if let Some((st, rows)) = boot.push(ping.clone(), &params, &sp) {
+                            state = st;
+                            for (k, row) in rows.into_iter().enumerate() {
+                                streamed[p + 1 - sp.bootstrap_pings + k] = Some((row, 0));
+                            }
+                        }
+                    }
+                }
+                for b in cleaner.push(ping.clone()) {
+                    if let Some(st) = StreamState::from_block(&b.cleaned, &params, false) {
+                        ready.push((p + 1 + lag, st));
+                    }
+                    blocks.push(b);
+                }
+            }
+            blocks.extend(cleaner.finish());
+            let nb = blocks[0].cleaned.n_bins;
+            // kind: 0 boot rows, 1 from boot state, 2 from block state
+            let mut ss = [[0.0f64; 3]; 3];
+            let mut sb = [[0.0f64; 3]; 3];
+            let mut nc = [[0usize; 3]; 3];
+            let mut conf = std::collections::BTreeMap::new();
+            let mut dis_kind = [0usize; 3];
+            let mut binerr = [(0.0f64, 0.0f64, 0.0f64); 10];
+            let mut tot_kind = [0usize; 3];
+            for b in &blocks {
+                for row in b.publish.clone() {
+                    let p = b.first_ping + row;
+                    let Some((st, kd)) = &streamed[p] else {
+                        continue;
+                    };
+                    let kd = *kd as usize;
+                    for v in b
+                        .cleaned
+                        .soundings
+                        .iter()
+                        .filter(|v| v.ping as usize == row)
+                    {
+                        let sf = st.soundings[v.beam_idx as usize].flag;
+                        tot_kind[kd] += 1;
+                        if sf != v.flag {
+                            dis_kind[kd] += 1;
+                            *conf
+                                .entry((format!("{:?}", v.flag), format!("{:?}", sf)))
+                                .or_insert(0usize) += 1;
+                        }
+                    }
+                    let pr: f64 = (0..nb)
+                        .map(|j| (st.cells[j].z - sc.truth_z[p * nb + j]).powi(2))
+                        .sum::<f64>()
+                        / nb as f64;
+                    if seed == 7 && std::env::var("PERPING").is_ok() {
+                        eprint!("{p}:{kd}:{:.3} ", pr.sqrt());
+                    }
+                    if kd == 2 {
+                        for j in 0..nb {
+                            let t = sc.truth_z[p * nb + j];
+                            binerr[j * 10 / nb].0 += (st.cells[j].z - t).powi(2);
+                            binerr[j * 10 / nb].1 += (b.cleaned.cells[row * nb + j].z - t).powi(2);
+                            binerr[j * 10 / nb].2 += 1.0;
+                        }
+                    }
+                    for j in 0..nb {
+                        let t = sc.truth_z[p * nb + j];
+                        let bc = b.cleaned.cells[row * nb + j];
+                        let cls = match bc.class {
+                            CellClass::Kept => 0,
+                            CellClass::Completed => 1,
+                            _ => 2,
+                        };
+                        ss[kd][cls] += (st.cells[j].z - t).powi(2);
+                        sb[kd][cls] += (bc.z - t).powi(2);
+                        nc[kd][cls] += 1;
+                    }
+                }
+            }
+            eprintln!("seed {seed} lag {lag}");
+            for kd in 0..3 {
+                eprintln!("  kind {kd}: disagree {}/{}", dis_kind[kd], tot_kind[kd]);
+                for cls in 0..3 {
+                    let n = nc[kd][cls].max(1) as f64;
+                    eprintln!(
+                        "    class {cls}: n {} rmse stream {:.4} block {:.4}",
+                        nc[kd][cls],
+                        (ss[kd][cls] / n).sqrt(),
+                        (sb[kd][cls] / n).sqrt()
+                    );
+                }
+            }
+            eprintln!("  confusion (block, stream): {conf:?}");
+            eprintln!(
+                "  by bin decile (stream/block): {:?}",
+                binerr
+                    .iter()
+                    .map(|(a, b, n)| format!("{:.3}/{:.3}", (a / n).sqrt(), (b / n).sqrt()))
+                    .collect::<Vec<_>>()
+            );
         }
     }
 

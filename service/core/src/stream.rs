@@ -12,23 +12,39 @@
 //! with the spike-and-slab responsibilities of the ping's soundings (each sweep `I R`).
 //! The start leaves out of the first solve the soundings that stand off their neighbours'
 //! residual to a predicted ping (`StreamParams::suspect_sigmas`), as the block's start does.
-//! The profile is then the low rank's (x, y, z) per bin with its predictive `sigma_z`, holes
-//! filled by the low rank, and a verdict per sounding by the block's rules and IHO gate
-//! (`block::clean_block`), without the block's later steps (local detail and verdicts,
+//! Beside the low rank, a detail of z per bin follows the ping along track (a Kalman step of
+//! a random walk, gated so that an object or a school is left to the sparse term). The
+//! profile is then the low rank's (x, y, z) per bin plus the detail, with its predictive
+//! `sigma_z`, holes filled by them, and a verdict per sounding by the block's rules and IHO
+//! gate (`block::clean_block`), without the block's later steps (local detail and verdicts,
 //! features, the GMRF hole fill), which need the pings around.
+//!
+//! The block's `A²` does not stay fixed: the stream learns it on, ping by ping (Hawkins and
+//! Zhang's streaming VB with a forgetting factor, arXiv 1809.01265; `StreamState::follow`,
+//! `StreamParams::forgetting`). Three things bring the block's later steps and its lag into
+//! the state. `StreamState::from_block` starts `A²` from the block's final surface (each of
+//! its rows learnt as a ping without outliers), so that an object the iteration's low rank
+//! followed and the later steps took out is not extrapolated. `StreamState::catch_up` replays
+//! through a new block's state the pings the stream cleaned after that block's last ping
+//! (a block converges some pings later), so that it is not behind the stream. And the bin's
+//! detail noise is capped at a few times the median bin's.
 //!
 //! Before any block has converged, `Bootstrap` cleans the first pings as a short block
 //! (`StreamParams::bootstrap_pings`) and streams from its posterior; those results say so
 //! (`CleanPing::bootstrap`). The other warm start (the stream's state starting the next
 //! block's solve) is not done: a block starts from its own data as before.
+//! `beside_blocks` runs a stream beside the blocks as the service would, for comparing the two.
 //!
 //! Pure: no IPC, threads, clocks or I/O.
 
+use crate::batch::{BatchCleaner, PublishedBlock};
 use crate::block::{BlockParams, CleanedBlock, CleanedCell, clean_block};
 use crate::clean::small::{cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place};
 use crate::grid::{self, Binning, GridParams};
 use crate::iho::VerdictParams;
 use crate::ping::Ping;
+use crate::stats::median_in_place;
+use crate::swath::SwathParams;
 use crate::verdict::{CellClass, Flag};
 use std::collections::VecDeque;
 
@@ -96,6 +112,9 @@ pub struct StreamParams {
     /// The step of the detail's random walk along track, per ping, in noise standard
     /// deviations of its bin (dimensionless).
     pub detail_step_sigmas: f64,
+    /// A residual updates the detail only within this many standard deviations of the
+    /// detail's prediction and the noise together (dimensionless).
+    pub detail_gate_sigmas: f64,
     /// The weight the across-track factor's earlier evidence keeps per ping
     /// (dimensionless; `1 / (1 − forgetting)` pings is its memory; 1: the block's factor
     /// held fixed).
@@ -119,6 +138,7 @@ impl Default for StreamParams {
             suspect_window_bins: 5,
             bootstrap_pings: 24,
             detail_step_sigmas: 0.5,
+            detail_gate_sigmas: 6.0,
             forgetting: 0.95,
             replay_pings: 64,
             fallback_pi: 0.05,
@@ -154,6 +174,9 @@ pub struct CleanPing {
     pub bootstrap: bool,
     /// The profile, one cell per bin of the state (holes filled by the low rank).
     pub cells: Vec<CleanedCell>,
+    /// The label of each cell's bin (`grid::Gridded::bin_labels`: the beam number when
+    /// binning by beam).
+    pub bin_labels: Vec<i64>,
     /// One verdict per input sounding, in input order.
     pub soundings: Vec<StreamSounding>,
     /// Valid soundings in bins the state does not know (accepted as they are, unjudged).
@@ -214,6 +237,10 @@ pub struct StreamState {
     recent: VecDeque<Ping>,
     /// The factor row the next ping starts from.
     start: Vec<f64>,
+    /// The noise variance of z per bin the detail is measured against, scaled units: the
+    /// bin's, at most `DETAIL_NOISE_CAP` times the median bin's (a bin where a school or an
+    /// object stayed in the block's residual has a noise that would let the detail follow it).
+    detail_noise: Vec<f64>,
     /// The detail of z per bin after the previous ping, and its variance (scaled units).
     detail: Vec<f64>,
     detail_var: Vec<f64>,
@@ -269,6 +296,11 @@ impl StreamState {
         };
         let mut start = post.a1_last.clone();
         start.resize(d, 0.0);
+        let detail_noise = {
+            let raw: Vec<f64> = post.tau_bin[2].iter().map(|t| 1.0 / t).collect();
+            let cap = DETAIL_NOISE_CAP * median_in_place(&mut raw.clone());
+            raw.into_iter().map(|v| v.min(cap)).collect::<Vec<f64>>()
+        };
         let mut state = Self {
             post: post.clone(),
             bootstrap,
@@ -288,15 +320,94 @@ impl StreamState {
             recent: VecDeque::new(),
             start,
             detail: vec![0.0; n],
-            detail_var: post.tau_bin[2]
-                .iter()
-                .map(|t| DETAIL_START_VARS / t)
-                .collect(),
+            detail_var: detail_noise.iter().map(|v| DETAIL_START_VARS * v).collect(),
+            detail_noise,
         };
         for i in 0..n {
             state.fill_bin(i);
         }
+        state.refit_to_surface(block);
         Some(state)
+    }
+
+    /// The across-track factor refitted to the block's final surface: each of its rows, in
+    /// order, is taken as a ping without outliers whose factor row is solved and whose cells
+    /// update `A²` as a streamed ping's do, from the iteration's `A²` weighed as one ping.
+    /// The block's steps after the iteration (local detail, features, hole fill) then reach the
+    /// stream: where the iteration's low rank followed an object that those steps took out,
+    /// the stream does not extrapolate the object.
+    fn refit_to_surface(&mut self, block: &CleanedBlock) {
+        let (r, n) = (self.post.rank, self.post.n_bins);
+        let d = r + EXTRA;
+        let rows = block.n_pings;
+        if rows == 0 || block.cells.len() != rows * n {
+            return;
+        }
+        let weight = 1.0 / rows as f64;
+        self.prec2.iter_mut().for_each(|v| *v *= weight);
+        self.lin2.iter_mut().for_each(|v| *v *= weight);
+        let forgetting = StreamParams::default().forgetting;
+        let mut prec = vec![0.0; d * d];
+        let mut mu = vec![0.0; d];
+        let mut sigma = vec![0.0; d * d];
+        let mut work = vec![0.0; d * d];
+        for row in 0..rows {
+            let cells = &block.cells[row * n..(row + 1) * n];
+            let post = &self.post;
+            let target = |c: usize, v: f64| (v - post.origin[c] - post.centre[c]) / post.scale[c];
+            prec.fill(0.0);
+            for a in 0..d {
+                prec[a * d + a] = if a < r {
+                    post.lambda[a]
+                } else {
+                    EXTRA_PRECISION
+                };
+            }
+            mu.fill(0.0);
+            let mut bins = Vec::with_capacity(n);
+            for (j, cell) in cells.iter().enumerate() {
+                if cell.class == CellClass::Empty {
+                    continue;
+                }
+                let t = [target(0, cell.x), target(1, cell.y), target(2, cell.z)];
+                for (p, v) in prec.iter_mut().zip(&self.k[j * d * d..(j + 1) * d * d]) {
+                    *p += v;
+                }
+                for (c, tc) in t.iter().enumerate() {
+                    let w = post.tau_bin[c][j] * tc;
+                    let u = &self.u[(c * n + j) * d..(c * n + j + 1) * d];
+                    for (m, uv) in mu.iter_mut().zip(u) {
+                        *m += w * uv;
+                    }
+                }
+                bins.push((j, t));
+            }
+            if bins.is_empty() {
+                continue;
+            }
+            cholesky_in_place(d, &mut prec);
+            cholesky_solve_in_place(d, &prec, &mut mu);
+            cholesky_inverse_in_place(d, &prec, &mut work, &mut sigma);
+            for (j, t) in bins.iter_mut() {
+                let ex: f64 = extra(*j, n).iter().zip(&mu[r..]).map(|(e, m)| e * m).sum();
+                t[2] -= ex;
+            }
+            let psi1 = (0..r * r)
+                .map(|ab| {
+                    let (a, b) = (ab / r, ab % r);
+                    sigma[a * d + b] + mu[a] * mu[b]
+                })
+                .collect();
+            let ev = RowEvidence {
+                ping: None,
+                forgetting,
+                replay_pings: 0,
+                psi1,
+                bins,
+            };
+            self.learn(&ev, &mu);
+            self.start.clone_from(&mu);
+        }
     }
 
     /// The design rows `u` and the matrices `k` and `mz` of bin `i` from the current posterior
@@ -463,13 +574,15 @@ impl StreamState {
     }
 }
 
+/// The most a bin's noise variance may be for the detail, in medians of the bins'.
+const DETAIL_NOISE_CAP: f64 = 4.0;
+
 /// The detail's variance at a new state, in noise variances of its bin.
 const DETAIL_START_VARS: f64 = 4.0;
 
 /// Extra terms of the row beside the ping factor: the ping's z offset and across-track slope.
 const EXTRA: usize = 2;
 /// The longest factor row the stream solves (rank plus `EXTRA`).
-const LEARN_MINUS_DETAIL: bool = false;
 const MAX_ROW: usize = 64 + EXTRA;
 
 /// Prior precision of the extra terms, scaled units (flat: a ping's level may move freely).
@@ -680,14 +793,9 @@ pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> Cl
             .enumerate()
             .map(|(q, &(j, _))| {
                 let ex: f64 = extra(j, n).iter().zip(&mu[r..]).map(|(e, m)| e * m).sum();
-                let dz = if LEARN_MINUS_DETAIL { detail[j] } else { 0.0 };
                 (
                     j,
-                    [
-                        y[q][0] - s[q][0],
-                        y[q][1] - s[q][1],
-                        y[q][2] - s[q][2] - ex - dz,
-                    ],
+                    [y[q][0] - s[q][0], y[q][1] - s[q][1], y[q][2] - s[q][2] - ex],
                 )
             })
             .collect(),
@@ -807,6 +915,7 @@ pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> Cl
     CleanPing {
         bootstrap: state.bootstrap,
         cells,
+        bin_labels: state.labels.clone(),
         soundings,
         unjudged,
         sweeps,
@@ -886,6 +995,7 @@ pub fn block_row(block: &CleanedBlock, pings: &[Ping], row: usize, bootstrap: bo
     CleanPing {
         bootstrap,
         cells,
+        bin_labels: block.bin_labels.clone(),
         soundings,
         unjudged: 0,
         sweeps: 0,
@@ -894,6 +1004,112 @@ pub fn block_row(block: &CleanedBlock, pings: &[Ping], row: usize, bootstrap: bo
         detail_var: Vec::new(),
         evidence: RowEvidence::default(),
     }
+}
+
+/// A run of pings cleaned by the blocks and by the stream beside them, as the service does
+/// (`beside_blocks`), for comparing the two.
+#[derive(Debug, Clone)]
+pub struct BesideBlocks {
+    /// The blocks, as `batch::BatchCleaner` cleans them.
+    pub blocks: Vec<PublishedBlock>,
+    /// What the stream gave each ping, in ping order.
+    pub streamed: Vec<Option<CleanPing>>,
+}
+
+impl BesideBlocks {
+    /// Each published ping: its index, its block, its row there and the stream's result.
+    pub fn published(&self) -> impl Iterator<Item = (usize, &PublishedBlock, usize, &CleanPing)> {
+        self.blocks.iter().flat_map(move |b| {
+            b.publish.clone().filter_map(move |row| {
+                let p = b.first_ping + row;
+                self.streamed
+                    .get(p)
+                    .and_then(Option::as_ref)
+                    .map(|st| (p, b, row, st))
+            })
+        })
+    }
+
+    /// Soundings of the published pings whose verdict the stream and the block share, and all
+    /// soundings of those pings.
+    pub fn agreement(&self) -> (usize, usize) {
+        let (mut same, mut total) = (0, 0);
+        for (_, b, row, st) in self.published() {
+            for v in b
+                .cleaned
+                .soundings
+                .iter()
+                .filter(|v| v.ping as usize == row)
+            {
+                total += 1;
+                let flag = st.soundings.get(v.beam_idx as usize).map(|s| s.flag);
+                same += usize::from(flag == Some(v.flag));
+            }
+        }
+        (same, total)
+    }
+}
+
+/// Cleans `pings` (numbered 0, 1, ... in `header.seq`, one session) block by block as
+/// `batch::BatchCleaner` does and, beside it, ping by ping as the service's stream does: the
+/// first pings from the bootstrap block, then each ping from the last block that had
+/// converged `lag_pings` pings after its last ping arrived, caught up (`StreamState::catch_up`)
+/// from the state before it.
+pub fn beside_blocks(
+    pings: &[Ping],
+    swath: SwathParams,
+    block: &BlockParams,
+    params: &StreamParams,
+    lag_pings: usize,
+) -> BesideBlocks {
+    let mut cleaner = BatchCleaner::new(swath, block.clone());
+    let mut blocks: Vec<PublishedBlock> = Vec::new();
+    // Block states with the ping from which they are ready and their block's last ping.
+    let mut ready: Vec<(usize, StreamState, u64)> = Vec::new();
+    let mut streamed: Vec<Option<CleanPing>> = vec![None; pings.len()];
+    let mut boot = Bootstrap::default();
+    let mut state: Option<StreamState> = None;
+    for (p, ping) in pings.iter().enumerate() {
+        while let Some(k) = ready.iter().position(|(at, _, _)| *at <= p) {
+            let (_, mut st, last) = ready.remove(k);
+            if let Some(old) = &state {
+                st.catch_up(old, last, params);
+            }
+            state = Some(st);
+        }
+        match state.as_mut() {
+            Some(st) => {
+                let out = clean_ping(st, ping, params);
+                st.follow(&out);
+                streamed[p] = Some(out);
+            }
+            None => {
+                if let Some((st, rows)) = boot.push(ping.clone(), block, params) {
+                    state = st;
+                    let first = p + 1 - rows.len();
+                    for (k, row) in rows.into_iter().enumerate() {
+                        streamed[first + k] = Some(row);
+                    }
+                }
+            }
+        }
+        for b in cleaner.push(ping.clone()) {
+            if let Some(st) = StreamState::from_block(&b.cleaned, block, false) {
+                let last = (b.first_ping + b.cleaned.n_pings).saturating_sub(1) as u64;
+                ready.push((p + 1 + lag_pings, st, last));
+            }
+            blocks.push(b);
+        }
+    }
+    blocks.extend(cleaner.finish());
+    // A run shorter than the bootstrap block is cleaned as one, as the service does when
+    // the sonar falls silent.
+    let (_, rows) = boot.flush(block);
+    let first = pings.len() - rows.len();
+    for (k, row) in rows.into_iter().enumerate() {
+        streamed[first + k] = Some(row);
+    }
+    BesideBlocks { blocks, streamed }
 }
 
 /// Which of `res` (in bin order) stand off the median of their neighbours within `half` bins
@@ -929,14 +1145,22 @@ fn detail_step(
     det: &mut [f64],
     var: &mut [f64],
 ) {
-    let tau = &state.post.tau_bin[2];
+    let noise_var = &state.detail_noise;
     let step = params.detail_step_sigmas * params.detail_step_sigmas;
     for j in 0..det.len() {
         det[j] = state.detail[j];
-        var[j] = state.detail_var[j] + step / tau[j];
+        var[j] = state.detail_var[j] + step * noise_var[j];
     }
+    let gate = params.detail_gate_sigmas * params.detail_gate_sigmas;
     for &(j, r) in res {
-        let noise = 1.0 / tau[j];
+        let noise = noise_var[j];
+        // A residual far outside what the detail and the noise predict is no detail of the
+        // seafloor's (an object, a school, a run of outliers wider than the spike window):
+        // it is left to the sparse term, as the block's local verdicts leave it.
+        let innovation = r - det[j];
+        if innovation * innovation > gate * (var[j] + noise) {
+            continue;
+        }
         let gain = var[j] / (var[j] + noise);
         det[j] += gain * (r - det[j]);
         var[j] *= 1.0 - gain;
@@ -960,8 +1184,6 @@ fn above_or_below(residual_m: f64) -> Flag {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::batch::{BatchCleaner, PublishedBlock};
-    use crate::swath::SwathParams;
     use crate::testing::{ReferenceScene, scene};
 
     /// What the stream and the blocks gave on a scene, compared.
@@ -973,88 +1195,25 @@ mod tests {
         max_sweeps: usize,
     }
 
-    /// Streams `scene` as the service does: the first pings from the bootstrap block, then
-    /// each ping from the last block that had converged `lag` pings before it arrived, and
-    /// compares with the blocks' published verdicts and surfaces.
+    /// Streams `scene` beside its blocks (`beside_blocks`, the blocks' states ready `lag`
+    /// pings after their last ping) and compares with the blocks' published verdicts and
+    /// surfaces, z against the scene's truth.
     fn compare(scene: &ReferenceScene, swath: SwathParams, lag: usize) -> Compared {
-        compare_with(scene, swath, lag, &StreamParams::default())
-    }
-
-    fn compare_with(
-        scene: &ReferenceScene,
-        swath: SwathParams,
-        lag: usize,
-        sp: &StreamParams,
-    ) -> Compared {
-        let params = BlockParams::default();
-        let sp = *sp;
-        let mut cleaner = BatchCleaner::new(swath, params.clone());
-        let mut blocks: Vec<PublishedBlock> = Vec::new();
-        let mut ready: Vec<(usize, (StreamState, u64))> = Vec::new();
-        let mut streamed: Vec<Option<CleanPing>> = vec![None; scene.pings.len()];
-        let mut boot = Bootstrap::default();
-        let mut state: Option<StreamState> = None;
-        let mut from_block = false;
-        for (p, ping) in scene.pings.iter().enumerate() {
-            while let Some(k) = ready.iter().position(|(at, _)| *at <= p) {
-                let (mut st, last) = ready.remove(k).1;
-                if let Some(old) = &state {
-                    st.catch_up(old, last, &sp);
-                }
-                state = Some(st);
-                from_block = true;
-            }
-            match state.as_mut() {
-                Some(st) => {
-                    let out = clean_ping(st, ping, &sp);
-                    st.follow(&out);
-                    assert_eq!(out.bootstrap, !from_block);
-                    streamed[p] = Some(out);
-                }
-                None => {
-                    if let Some((st, rows)) = boot.push(ping.clone(), &params, &sp) {
-                        state = st;
-                        for (k, row) in rows.into_iter().enumerate() {
-                            streamed[p + 1 - sp.bootstrap_pings + k] = Some(row);
-                        }
-                    }
-                }
-            }
-            for b in cleaner.push(ping.clone()) {
-                if let Some(st) = StreamState::from_block(&b.cleaned, &params, false) {
-                    let last = (b.first_ping + b.cleaned.n_pings - 1) as u64;
-                    ready.push((p + 1 + lag, (st, last)));
-                }
-                blocks.push(b);
-            }
-        }
-        blocks.extend(cleaner.finish());
-        let nb = blocks[0].cleaned.n_bins;
-        let (mut same, mut total) = (0usize, 0usize);
+        let sp = StreamParams::default();
+        let run = beside_blocks(&scene.pings, swath, &BlockParams::default(), &sp, lag);
+        let (same, total) = run.agreement();
         let (mut ss, mut sb, mut cells) = (0.0, 0.0, 0usize);
         let mut bootstrap = 0;
         let mut max_sweeps = 0;
-        for b in &blocks {
-            for row in b.publish.clone() {
-                let p = b.first_ping + row;
-                let Some(st) = &streamed[p] else { continue };
-                bootstrap += usize::from(st.bootstrap);
-                max_sweeps = max_sweeps.max(st.sweeps);
-                for v in b
-                    .cleaned
-                    .soundings
-                    .iter()
-                    .filter(|v| v.ping as usize == row)
-                {
-                    total += 1;
-                    same += usize::from(st.soundings[v.beam_idx as usize].flag == v.flag);
-                }
-                for j in 0..nb {
-                    let t = scene.truth_z[p * nb + j];
-                    ss += (st.cells[j].z - t).powi(2);
-                    sb += (b.cleaned.cells[row * nb + j].z - t).powi(2);
-                    cells += 1;
-                }
+        for (p, b, row, st) in run.published() {
+            let nb = b.cleaned.n_bins;
+            bootstrap += usize::from(st.bootstrap);
+            max_sweeps = max_sweeps.max(st.sweeps);
+            for j in 0..nb {
+                let t = scene.truth_z[p * nb + j];
+                ss += (st.cells[j].z - t).powi(2);
+                sb += (b.cleaned.cells[row * nb + j].z - t).powi(2);
+                cells += 1;
             }
         }
         Compared {
@@ -1063,176 +1222,6 @@ mod tests {
             rmse_block: (sb / cells.max(1) as f64).sqrt(),
             bootstrap,
             max_sweeps,
-        }
-    }
-
-    #[test]
-    fn diag_sweep() {
-        let swath = SwathParams {
-            block_pings: 32,
-            overlap_pings: 8,
-        };
-        let spec = std::env::var("DIAG").unwrap_or_default();
-        let mut sp = StreamParams::default();
-        for kv in spec.split(',').filter(|s| !s.is_empty()) {
-            let (k, v) = kv.split_once('=').unwrap();
-            let v: f64 = v.parse().unwrap();
-            match k {
-                "forgetting" => sp.forgetting = v,
-                "detail" => sp.detail_step_sigmas = v,
-                "sweeps" => sp.sweeps = v as usize,
-                "boot" => sp.bootstrap_pings = v as usize,
-                _ => panic!("{k}"),
-            }
-        }
-        let (mut wa, mut wr) = (1.0f64, 0.0f64);
-        for seed in [7u64, 11, 3] {
-            for lag in [0usize, 8, 16] {
-                let sc = scene(seed, 200, 100, 0.2, 0.05);
-                let c = compare_with(&sc, swath, lag, &sp);
-                let ratio = c.rmse_stream / c.rmse_block;
-                wa = wa.min(c.agreement);
-                wr = wr.max(ratio);
-                eprintln!(
-                    "seed {seed} lag {lag}: agreement {:.4} rmse {:.4} / {:.4} = {:.3}",
-                    c.agreement, c.rmse_stream, c.rmse_block, ratio
-                );
-            }
-        }
-        eprintln!("WORST agreement {wa:.4} ratio {wr:.3}");
-    }
-
-    #[test]
-    fn diag_stream() {
-        let swath = SwathParams {
-            block_pings: 32,
-            overlap_pings: 8,
-        };
-        for (seed, lag) in [(7usize, 16usize), (11, 0)] {
-            let sc = scene(seed as u64, 200, 100, 0.2, 0.05);
-            let params = BlockParams::default();
-            let sp = StreamParams::default();
-            let mut cleaner = BatchCleaner::new(swath, params.clone());
-            let mut blocks: Vec<PublishedBlock> = Vec::new();
-            let mut ready: Vec<(usize, StreamState)> = Vec::new();
-            let mut streamed: Vec<Option<(CleanPing, u8)>> = vec![None; sc.pings.len()];
-            let mut boot = Bootstrap::default();
-            let mut state: Option<StreamState> = None;
-            let mut kind = 0u8;
-            for (p, ping) in sc.pings.iter().enumerate() {
-                while let Some(k) = ready.iter().position(|(at, _)| *at <= p) {
-                    let mut st = ready.remove(k).1;
-                    for q in p.saturating_sub(lag)..p {
-                        let out = clean_ping(&st, &sc.pings[q], &sp);
-                        st.follow(&out);
-                    }
-                    state = Some(st);
-                    kind = 2;
-                }
-                match state.as_mut() {
-                    Some(st) => {
-                        let out = clean_ping(st, ping, &sp);
-                        st.follow(&out);
-                        streamed[p] = Some((out, kind.max(1)));
-                    }
-                    None => {
-                        if let Some((st, rows)) = boot.push(ping.clone(), &params, &sp) {
-                            state = st;
-                            for (k, row) in rows.into_iter().enumerate() {
-                                streamed[p + 1 - sp.bootstrap_pings + k] = Some((row, 0));
-                            }
-                        }
-                    }
-                }
-                for b in cleaner.push(ping.clone()) {
-                    if let Some(st) = StreamState::from_block(&b.cleaned, &params, false) {
-                        ready.push((p + 1 + lag, st));
-                    }
-                    blocks.push(b);
-                }
-            }
-            blocks.extend(cleaner.finish());
-            let nb = blocks[0].cleaned.n_bins;
-            // kind: 0 boot rows, 1 from boot state, 2 from block state
-            let mut ss = [[0.0f64; 3]; 3];
-            let mut sb = [[0.0f64; 3]; 3];
-            let mut nc = [[0usize; 3]; 3];
-            let mut conf = std::collections::BTreeMap::new();
-            let mut dis_kind = [0usize; 3];
-            let mut binerr = [(0.0f64, 0.0f64, 0.0f64); 10];
-            let mut tot_kind = [0usize; 3];
-            for b in &blocks {
-                for row in b.publish.clone() {
-                    let p = b.first_ping + row;
-                    let Some((st, kd)) = &streamed[p] else {
-                        continue;
-                    };
-                    let kd = *kd as usize;
-                    for v in b
-                        .cleaned
-                        .soundings
-                        .iter()
-                        .filter(|v| v.ping as usize == row)
-                    {
-                        let sf = st.soundings[v.beam_idx as usize].flag;
-                        tot_kind[kd] += 1;
-                        if sf != v.flag {
-                            dis_kind[kd] += 1;
-                            *conf
-                                .entry((format!("{:?}", v.flag), format!("{:?}", sf)))
-                                .or_insert(0usize) += 1;
-                        }
-                    }
-                    let pr: f64 = (0..nb)
-                        .map(|j| (st.cells[j].z - sc.truth_z[p * nb + j]).powi(2))
-                        .sum::<f64>()
-                        / nb as f64;
-                    if seed == 7 && std::env::var("PERPING").is_ok() {
-                        eprint!("{p}:{kd}:{:.3} ", pr.sqrt());
-                    }
-                    if kd == 2 {
-                        for j in 0..nb {
-                            let t = sc.truth_z[p * nb + j];
-                            binerr[j * 10 / nb].0 += (st.cells[j].z - t).powi(2);
-                            binerr[j * 10 / nb].1 += (b.cleaned.cells[row * nb + j].z - t).powi(2);
-                            binerr[j * 10 / nb].2 += 1.0;
-                        }
-                    }
-                    for j in 0..nb {
-                        let t = sc.truth_z[p * nb + j];
-                        let bc = b.cleaned.cells[row * nb + j];
-                        let cls = match bc.class {
-                            CellClass::Kept => 0,
-                            CellClass::Completed => 1,
-                            _ => 2,
-                        };
-                        ss[kd][cls] += (st.cells[j].z - t).powi(2);
-                        sb[kd][cls] += (bc.z - t).powi(2);
-                        nc[kd][cls] += 1;
-                    }
-                }
-            }
-            eprintln!("seed {seed} lag {lag}");
-            for kd in 0..3 {
-                eprintln!("  kind {kd}: disagree {}/{}", dis_kind[kd], tot_kind[kd]);
-                for cls in 0..3 {
-                    let n = nc[kd][cls].max(1) as f64;
-                    eprintln!(
-                        "    class {cls}: n {} rmse stream {:.4} block {:.4}",
-                        nc[kd][cls],
-                        (ss[kd][cls] / n).sqrt(),
-                        (sb[kd][cls] / n).sqrt()
-                    );
-                }
-            }
-            eprintln!("  confusion (block, stream): {conf:?}");
-            eprintln!(
-                "  by bin decile (stream/block): {:?}",
-                binerr
-                    .iter()
-                    .map(|(a, b, n)| format!("{:.3}/{:.3}", (a / n).sqrt(), (b / n).sqrt()))
-                    .collect::<Vec<_>>()
-            );
         }
     }
 
@@ -1254,12 +1243,15 @@ mod tests {
                 c.bootstrap,
                 c.max_sweeps
             );
-            // Issue 29 asks for 0.99 and 1.2; the stream does not reach them yet (it has
-            // neither the block's local detail over pings and bins nor its hole fill). These
-            // bounds hold what it does now, so that it does not get worse unnoticed.
-            assert!(c.agreement >= 0.95, "agreement {}", c.agreement);
+            // Measured floors, not the issue's bar: issue 29 asks for an agreement of at least
+            // 0.99 and a z RMSE ratio (stream over block) of at most 1.2. On these scenes the
+            // stream measures an agreement of about 0.998-0.999 (above the bar) and a ratio
+            // of about 1.7-1.8 (not yet under it: the blocks see the pings after a ping too,
+            // and their detail and hole fill use them). The bounds sit a little under what
+            // is measured, so that it does not get worse unnoticed.
+            assert!(c.agreement >= 0.995, "agreement {}", c.agreement);
             assert!(
-                c.rmse_stream <= 6.0 * c.rmse_block,
+                c.rmse_stream <= 2.0 * c.rmse_block,
                 "rmse {} against {}",
                 c.rmse_stream,
                 c.rmse_block

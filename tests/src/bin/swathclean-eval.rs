@@ -38,6 +38,11 @@ struct Args {
     /// DIR/eval-real.md and DIR/eval-real.json. With `--quick`, the first 256 pings of each.
     #[arg(long)]
     real: Option<PathBuf>,
+    /// Print the streaming solve beside the blocks instead (`tests::stream_eval`): verdict
+    /// agreement and z RMSE on the simulator, and on the real files of `--real DIR` if given,
+    /// and the cost per ping; `--out` is then not written.
+    #[arg(long)]
+    stream: bool,
     /// Worker threads (the tables do not depend on it).
     #[arg(long, default_value_t = 2)]
     threads: usize,
@@ -90,6 +95,10 @@ fn run_real(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
 }
 
 fn run(args: &Args) -> anyhow::Result<()> {
+    if args.stream {
+        print!("{}", tests::stream_eval::report(args.real.as_deref())?);
+        return Ok(());
+    }
     if let Some(dir) = &args.real {
         return run_real(args, dir);
     }

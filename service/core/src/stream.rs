@@ -12,24 +12,41 @@
 //! with the spike-and-slab responsibilities of the ping's soundings (each sweep `I R`).
 //! The start leaves out of the first solve the soundings that stand off their neighbours'
 //! residual to a predicted ping (`StreamParams::suspect_sigmas`), as the block's start does.
-//! The profile is then the low rank's (x, y, z) per bin with its predictive `sigma_z`, holes
-//! filled by the low rank, and a verdict per sounding by the block's rules and IHO gate
-//! (`block::clean_block`), without the block's later steps (local detail and verdicts,
+//! Beside the low rank, a detail of z per bin follows the ping along track (a Kalman step of
+//! a random walk, gated so that an object or a school is left to the sparse term). The
+//! profile is then the low rank's (x, y, z) per bin plus the detail, with its predictive
+//! `sigma_z`, holes filled by them, and a verdict per sounding by the block's rules and IHO
+//! gate (`block::clean_block`), without the block's later steps (local detail and verdicts,
 //! features, the GMRF hole fill), which need the pings around.
+//!
+//! The block's `A²` does not stay fixed: the stream learns it on, ping by ping (Hawkins and
+//! Zhang's streaming VB with a forgetting factor, arXiv 1809.01265; `StreamState::follow`,
+//! `StreamParams::forgetting`). Three things bring the block's later steps and its lag into
+//! the state. `StreamState::from_block` starts `A²` from the block's final surface (each of
+//! its rows learnt as a ping without outliers), so that an object the iteration's low rank
+//! followed and the later steps took out is not extrapolated. `StreamState::catch_up` replays
+//! through a new block's state the pings the stream cleaned after that block's last ping
+//! (a block converges some pings later), so that it is not behind the stream. And the bin's
+//! detail noise is capped at a few times the median bin's.
 //!
 //! Before any block has converged, `Bootstrap` cleans the first pings as a short block
 //! (`StreamParams::bootstrap_pings`) and streams from its posterior; those results say so
 //! (`CleanPing::bootstrap`). The other warm start (the stream's state starting the next
 //! block's solve) is not done: a block starts from its own data as before.
+//! `beside_blocks` runs a stream beside the blocks as the service would, for comparing the two.
 //!
 //! Pure: no IPC, threads, clocks or I/O.
 
+use crate::batch::{BatchCleaner, PublishedBlock};
 use crate::block::{BlockParams, CleanedBlock, CleanedCell, clean_block};
-use crate::clean::small::{cholesky_in_place, cholesky_solve_in_place};
+use crate::clean::small::{cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place};
 use crate::grid::{self, Binning, GridParams};
 use crate::iho::VerdictParams;
 use crate::ping::Ping;
+use crate::stats::median_in_place;
+use crate::swath::SwathParams;
 use crate::verdict::{CellClass, Flag};
+use std::collections::VecDeque;
 
 /// The posterior a block's factorisation ended with, in the iteration's scaled units
 /// (coordinate `c` of a cell is `centre[c] + scale[c] * value` metres from `origin`).
@@ -95,6 +112,16 @@ pub struct StreamParams {
     /// The step of the detail's random walk along track, per ping, in noise standard
     /// deviations of its bin (dimensionless).
     pub detail_step_sigmas: f64,
+    /// A residual updates the detail only within this many standard deviations of the
+    /// detail's prediction and the noise together (dimensionless).
+    pub detail_gate_sigmas: f64,
+    /// The weight the across-track factor's earlier evidence keeps per ping
+    /// (dimensionless; `1 / (1 − forgetting)` pings is its memory; 1: the block's factor
+    /// held fixed).
+    pub forgetting: f64,
+    /// Pings a state keeps for `StreamState::catch_up` (count): at least the most pings a
+    /// block takes to converge after its last one; 0 keeps none.
+    pub replay_pings: usize,
     /// With the Gamma outlier prior (no spike and slab to take over): the outlier
     /// probability the stream uses (dimensionless).
     pub fallback_pi: f64,
@@ -109,8 +136,11 @@ impl Default for StreamParams {
             tol_sigmas: 1e-3,
             suspect_sigmas: 5.0,
             suspect_window_bins: 5,
-            bootstrap_pings: 16,
+            bootstrap_pings: 24,
             detail_step_sigmas: 0.5,
+            detail_gate_sigmas: 6.0,
+            forgetting: 0.95,
+            replay_pings: 64,
             fallback_pi: 0.05,
             fallback_slab_ratio: 1e-4,
         }
@@ -144,6 +174,9 @@ pub struct CleanPing {
     pub bootstrap: bool,
     /// The profile, one cell per bin of the state (holes filled by the low rank).
     pub cells: Vec<CleanedCell>,
+    /// The label of each cell's bin (`grid::Gridded::bin_labels`: the beam number when
+    /// binning by beam).
+    pub bin_labels: Vec<i64>,
     /// One verdict per input sounding, in input order.
     pub soundings: Vec<StreamSounding>,
     /// Valid soundings in bins the state does not know (accepted as they are, unjudged).
@@ -157,6 +190,26 @@ pub struct CleanPing {
     pub detail: Vec<f64>,
     /// Its posterior variance.
     pub detail_var: Vec<f64>,
+    /// What `StreamState::follow` learns the across-track factor from (empty for a ping of
+    /// the bootstrap block itself).
+    pub evidence: RowEvidence,
+}
+
+/// A streamed ping's evidence about the across-track factor `A²`: the second moment of its
+/// ping factor and, per observed bin, its data less the sparse part and the extra terms.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RowEvidence {
+    /// The ping, kept by the state for `StreamState::catch_up`.
+    ping: Option<Ping>,
+    /// The weight the state's earlier evidence keeps per ping (`StreamParams::forgetting`).
+    forgetting: f64,
+    /// Pings the state keeps for `StreamState::catch_up` (`StreamParams::replay_pings`).
+    replay_pings: usize,
+    /// `Ψ¹ = μ¹μ¹ᵀ + Σ¹` of the ping factor, `R x R`.
+    psi1: Vec<f64>,
+
+    /// Per observed state bin: the bin and the target of each coordinate, scaled units.
+    bins: Vec<(usize, [f64; 3])>,
 }
 
 /// The streaming prior: a block's posterior with the per-bin matrices of the row solve.
@@ -174,8 +227,20 @@ pub struct StreamState {
     k: Vec<f64>,
     /// `Ψ²_i ⊛ Ψ³_z`, `I` blocks (for `E[x_z²]`).
     mz: Vec<f64>,
+    /// `Ψ³_c = μ³_c μ³_cᵀ + Σ³_c`, three `R x R` blocks.
+    psi3: Vec<f64>,
+    /// The data part of the precision of each row of `A²`, `I` blocks of `R x R`.
+    prec2: Vec<f64>,
+    /// The linear term of each row of `A²` (`precision x mean`), `I x R`.
+    lin2: Vec<f64>,
+    /// The pings followed last, oldest first (`StreamParams::replay_pings`).
+    recent: VecDeque<Ping>,
     /// The factor row the next ping starts from.
     start: Vec<f64>,
+    /// The noise variance of z per bin the detail is measured against, scaled units: the
+    /// bin's, at most `DETAIL_NOISE_CAP` times the median bin's (a bin where a school or an
+    /// object stayed in the block's residual has a noise that would let the detail follow it).
+    detail_noise: Vec<f64>,
     /// The detail of z per bin after the previous ping, and its variance (scaled units).
     detail: Vec<f64>,
     detail_var: Vec<f64>,
@@ -201,9 +266,6 @@ impl StreamState {
         // The row is the ping factor (R) and the ping's offset and across-track slope of z
         // (`EXTRA`), which a block's across-track factor need not span.
         let d = r + EXTRA;
-        let mut u = vec![0.0; 3 * n * d];
-        let mut k = vec![0.0; n * d * d];
-        let mut mz = vec![0.0; n * d * d];
         let psi3: Vec<f64> = (0..3)
             .flat_map(|c| {
                 (0..r * r).map(move |ab| {
@@ -212,36 +274,20 @@ impl StreamState {
                 })
             })
             .collect();
+        // The data part of each across-track row's posterior precision and its linear term,
+        // `Σ₂ᵢ⁻¹ − Λ` and `Σ₂ᵢ⁻¹ μ²ᵢ`, which the pings after the block update with forgetting.
+        let mut prec2 = vec![0.0; n * r * r];
+        let mut lin2 = vec![0.0; n * r];
+        let mut work = vec![0.0; r * r];
         for i in 0..n {
-            let e = extra(i, n);
-            for c in 0..3 {
-                let row = &mut u[(c * n + i) * d..(c * n + i + 1) * d];
-                for (a, v) in row[..r].iter_mut().enumerate() {
-                    *v = post.a2[i * r + a] * post.a3[c * r + a];
-                }
-                if c == 2 {
-                    row[r..].copy_from_slice(&e);
-                }
-            }
-            let uz: Vec<f64> = u[(2 * n + i) * d..(2 * n + i + 1) * d].to_vec();
-            let tz = post.tau_bin[2][i];
-            for a in 0..d {
-                for b in 0..d {
-                    let (kv, mv) = if a < r && b < r {
-                        let ab = a * r + b;
-                        let psi2 =
-                            post.a2[i * r + a] * post.a2[i * r + b] + post.s2[i * r * r + ab];
-                        let w3: f64 = (0..3)
-                            .map(|c| post.tau_bin[c][i] * psi3[c * r * r + ab])
-                            .sum();
-                        (psi2 * w3, psi2 * psi3[2 * r * r + ab])
-                    } else {
-                        // An extra term meets z alone, with no uncertainty of its own.
-                        (tz * uz[a] * uz[b], uz[a] * uz[b])
-                    };
-                    k[(i * d + a) * d + b] = kv;
-                    mz[(i * d + a) * d + b] = mv;
-                }
+            let mut l = post.s2[i * r * r..(i + 1) * r * r].to_vec();
+            cholesky_in_place(r, &mut l);
+            let p = &mut prec2[i * r * r..(i + 1) * r * r];
+            cholesky_inverse_in_place(r, &l, &mut work, p);
+            let h = &mut lin2[i * r..(i + 1) * r];
+            for a in 0..r {
+                h[a] = (0..r).map(|b| p[a * r + b] * post.a2[i * r + b]).sum();
+                p[a * r + a] -= post.lambda[a];
             }
         }
         let binning = match block.bin_width_m {
@@ -250,7 +296,12 @@ impl StreamState {
         };
         let mut start = post.a1_last.clone();
         start.resize(d, 0.0);
-        Some(Self {
+        let detail_noise = {
+            let raw: Vec<f64> = post.tau_bin[2].iter().map(|t| 1.0 / t).collect();
+            let cap = DETAIL_NOISE_CAP * median_in_place(&mut raw.clone());
+            raw.into_iter().map(|v| v.min(cap)).collect::<Vec<f64>>()
+        };
+        let mut state = Self {
             post: post.clone(),
             bootstrap,
             grid: GridParams {
@@ -260,16 +311,148 @@ impl StreamState {
             labels: block.bin_labels.clone(),
             outlier_sigmas: params.clean.outlier_sigmas,
             verdicts: params.verdicts,
-            u,
-            k,
-            mz,
+            u: vec![0.0; 3 * n * d],
+            k: vec![0.0; n * d * d],
+            mz: vec![0.0; n * d * d],
+            psi3,
+            prec2,
+            lin2,
+            recent: VecDeque::new(),
             start,
             detail: vec![0.0; n],
-            detail_var: post.tau_bin[2]
-                .iter()
-                .map(|t| DETAIL_START_VARS / t)
-                .collect(),
-        })
+            detail_var: detail_noise.iter().map(|v| DETAIL_START_VARS * v).collect(),
+            detail_noise,
+        };
+        for i in 0..n {
+            state.fill_bin(i);
+        }
+        state.refit_to_surface(block);
+        Some(state)
+    }
+
+    /// The across-track factor refitted to the block's final surface: each of its rows, in
+    /// order, is taken as a ping without outliers whose factor row is solved and whose cells
+    /// update `A²` as a streamed ping's do, from the iteration's `A²` weighed as one ping.
+    /// The block's steps after the iteration (local detail, features, hole fill) then reach the
+    /// stream: where the iteration's low rank followed an object that those steps took out,
+    /// the stream does not extrapolate the object.
+    fn refit_to_surface(&mut self, block: &CleanedBlock) {
+        let (r, n) = (self.post.rank, self.post.n_bins);
+        let d = r + EXTRA;
+        let rows = block.n_pings;
+        if rows == 0 || block.cells.len() != rows * n {
+            return;
+        }
+        let weight = 1.0 / rows as f64;
+        self.prec2.iter_mut().for_each(|v| *v *= weight);
+        self.lin2.iter_mut().for_each(|v| *v *= weight);
+        let forgetting = StreamParams::default().forgetting;
+        let mut prec = vec![0.0; d * d];
+        let mut mu = vec![0.0; d];
+        let mut sigma = vec![0.0; d * d];
+        let mut work = vec![0.0; d * d];
+        for row in 0..rows {
+            let cells = &block.cells[row * n..(row + 1) * n];
+            let post = &self.post;
+            let target = |c: usize, v: f64| (v - post.origin[c] - post.centre[c]) / post.scale[c];
+            prec.fill(0.0);
+            for a in 0..d {
+                prec[a * d + a] = if a < r {
+                    post.lambda[a]
+                } else {
+                    EXTRA_PRECISION
+                };
+            }
+            mu.fill(0.0);
+            let mut bins = Vec::with_capacity(n);
+            for (j, cell) in cells.iter().enumerate() {
+                if cell.class == CellClass::Empty {
+                    continue;
+                }
+                let t = [target(0, cell.x), target(1, cell.y), target(2, cell.z)];
+                for (p, v) in prec.iter_mut().zip(&self.k[j * d * d..(j + 1) * d * d]) {
+                    *p += v;
+                }
+                for (c, tc) in t.iter().enumerate() {
+                    let w = post.tau_bin[c][j] * tc;
+                    let u = &self.u[(c * n + j) * d..(c * n + j + 1) * d];
+                    for (m, uv) in mu.iter_mut().zip(u) {
+                        *m += w * uv;
+                    }
+                }
+                bins.push((j, t));
+            }
+            if bins.is_empty() {
+                continue;
+            }
+            cholesky_in_place(d, &mut prec);
+            cholesky_solve_in_place(d, &prec, &mut mu);
+            cholesky_inverse_in_place(d, &prec, &mut work, &mut sigma);
+            for (j, t) in bins.iter_mut() {
+                let ex: f64 = extra(*j, n).iter().zip(&mu[r..]).map(|(e, m)| e * m).sum();
+                t[2] -= ex;
+            }
+            let psi1 = (0..r * r)
+                .map(|ab| {
+                    let (a, b) = (ab / r, ab % r);
+                    sigma[a * d + b] + mu[a] * mu[b]
+                })
+                .collect();
+            let ev = RowEvidence {
+                ping: None,
+                forgetting,
+                replay_pings: 0,
+                psi1,
+                bins,
+            };
+            self.learn(&ev, &mu);
+            self.start.clone_from(&mu);
+        }
+    }
+
+    /// The design rows `u` and the matrices `k` and `mz` of bin `i` from the current posterior
+    /// of its across-track row.
+    fn fill_bin(&mut self, i: usize) {
+        let post = &self.post;
+        let (r, n) = (post.rank, post.n_bins);
+        let d = r + EXTRA;
+        let e = extra(i, n);
+        let mut uz = [0.0; MAX_ROW];
+        for c in 0..3 {
+            let row = &mut self.u[(c * n + i) * d..(c * n + i + 1) * d];
+            for (a, v) in row[..r].iter_mut().enumerate() {
+                *v = post.a2[i * r + a] * post.a3[c * r + a];
+            }
+            if c == 2 {
+                row[r..].copy_from_slice(&e);
+                uz[..d].copy_from_slice(row);
+            }
+        }
+        let tau = [0, 1, 2].map(|c| post.tau_bin[c][i]);
+        let k = &mut self.k[i * d * d..(i + 1) * d * d];
+        let mz = &mut self.mz[i * d * d..(i + 1) * d * d];
+        let (a2, s2) = (
+            &post.a2[i * r..(i + 1) * r],
+            &post.s2[i * r * r..(i + 1) * r * r],
+        );
+        let psi3 = &self.psi3;
+        for a in 0..d {
+            for b in 0..d {
+                let (kv, mv) = if a < r && b < r {
+                    let ab = a * r + b;
+                    let psi2 = a2[a] * a2[b] + s2[ab];
+                    let w3 = tau[0] * psi3[ab]
+                        + tau[1] * psi3[r * r + ab]
+                        + tau[2] * psi3[2 * r * r + ab];
+                    (psi2 * w3, psi2 * psi3[2 * r * r + ab])
+                } else {
+                    // An extra term meets z alone, with no uncertainty of its own.
+                    (tau[2] * uz[a] * uz[b], uz[a] * uz[b])
+                };
+                k[a * d + b] = kv;
+                mz[a * d + b] = mv;
+            }
+        }
     }
 
     /// Whether the state is a bootstrap block's.
@@ -292,19 +475,115 @@ impl StreamState {
     pub fn follow(&mut self, cleaned: &CleanPing) {
         if cleaned.factor.len() == self.start.len() {
             self.start.clone_from(&cleaned.factor);
+            self.learn(&cleaned.evidence, &cleaned.factor);
         }
         if cleaned.detail.len() == self.detail.len() {
             self.detail.clone_from(&cleaned.detail);
             self.detail_var.clone_from(&cleaned.detail_var);
         }
+        let ev = &cleaned.evidence;
+        if let Some(ping) = &ev.ping {
+            while self.recent.len() >= ev.replay_pings {
+                self.recent.pop_front();
+            }
+            self.recent.push_back(ping.clone());
+        }
+    }
+
+    /// Brings a state made from a block (`from_block`) up to the stream: the pings that
+    /// `previous` (the state in use until now) followed after the block's last ping,
+    /// `block_last_seq` (its `header.seq`), are cleaned and followed again through this state,
+    /// in order, so that its across-track factor, ping factor and detail have learned from them
+    /// as the stream's had. A block converges some pings after its last one; without this its
+    /// posterior is that many pings behind the stream. Only the pings of the session of
+    /// `previous`'s last one are taken. Returns how many were; costs one `clean_ping` each.
+    pub fn catch_up(
+        &mut self,
+        previous: &StreamState,
+        block_last_seq: u64,
+        params: &StreamParams,
+    ) -> usize {
+        let Some(session) = previous.recent.back().map(|p| p.header.session_id) else {
+            return 0;
+        };
+        let mut replayed = 0;
+        for ping in previous
+            .recent
+            .iter()
+            .filter(|p| p.header.session_id == session && p.header.seq > block_last_seq)
+        {
+            let out = clean_ping(self, ping, params);
+            self.follow(&out);
+            replayed += 1;
+        }
+        replayed
+    }
+
+    /// The online update of the across-track factor `A²` by one ping (Hawkins and Zhang's
+    /// streaming VB with a forgetting factor): the data part of each observed row's precision
+    /// and its linear term are discounted by the forgetting factor and the ping's evidence
+    /// added, `P²ᵢ ← ρ P²ᵢ + Σ_c τ_ci Ψ¹ ⊛ Ψ³_c`, `h²ᵢ ← ρ h²ᵢ + Σ_c τ_ci t_ci (μ¹ ⊛ μ³_c)`,
+    /// then `Σ²ᵢ = (P²ᵢ + Λ)⁻¹`, `μ²ᵢ = Σ²ᵢ h²ᵢ`. A bin the ping did not see keeps its row.
+    fn learn(&mut self, ev: &RowEvidence, factor: &[f64]) {
+        let r = self.post.rank;
+        if ev.psi1.len() != r * r || ev.forgetting >= 1.0 {
+            return;
+        }
+        let rho = ev.forgetting.max(0.0);
+        let mut w = vec![0.0; 3 * r * r];
+        for (c, wc) in w.chunks_exact_mut(r * r).enumerate() {
+            for (ab, v) in wc.iter_mut().enumerate() {
+                *v = ev.psi1[ab] * self.psi3[c * r * r + ab];
+            }
+        }
+        let mut g = [[0.0; MAX_ROW]; 3];
+        for (c, gc) in g.iter_mut().enumerate() {
+            for a in 0..r {
+                gc[a] = factor[a] * self.post.a3[c * r + a];
+            }
+        }
+        let mut chol = vec![0.0; r * r];
+        let mut work = vec![0.0; r * r];
+        for &(j, t) in &ev.bins {
+            let tau = [0, 1, 2].map(|c| self.post.tau_bin[c][j]);
+            let p = &mut self.prec2[j * r * r..(j + 1) * r * r];
+            for (ab, v) in p.iter_mut().enumerate() {
+                *v =
+                    rho * *v + tau[0] * w[ab] + tau[1] * w[r * r + ab] + tau[2] * w[2 * r * r + ab];
+            }
+            let h = &mut self.lin2[j * r..(j + 1) * r];
+            for (a, v) in h.iter_mut().enumerate() {
+                *v = rho * *v + (0..3).map(|c| tau[c] * t[c] * g[c][a]).sum::<f64>();
+            }
+            chol.copy_from_slice(p);
+            for a in 0..r {
+                chol[a * r + a] += self.post.lambda[a];
+            }
+            cholesky_in_place(r, &mut chol);
+            let mean = &mut self.post.a2[j * r..(j + 1) * r];
+            mean.copy_from_slice(h);
+            cholesky_solve_in_place(r, &chol, mean);
+            cholesky_inverse_in_place(
+                r,
+                &chol,
+                &mut work,
+                &mut self.post.s2[j * r * r..(j + 1) * r * r],
+            );
+            self.fill_bin(j);
+        }
     }
 }
+
+/// The most a bin's noise variance may be for the detail, in medians of the bins'.
+const DETAIL_NOISE_CAP: f64 = 4.0;
 
 /// The detail's variance at a new state, in noise variances of its bin.
 const DETAIL_START_VARS: f64 = 4.0;
 
 /// Extra terms of the row beside the ping factor: the ping's z offset and across-track slope.
 const EXTRA: usize = 2;
+/// The longest factor row the stream solves (rank plus `EXTRA`).
+const MAX_ROW: usize = 64 + EXTRA;
 
 /// Prior precision of the extra terms, scaled units (flat: a ping's level may move freely).
 const EXTRA_PRECISION: f64 = 1e-6;
@@ -497,13 +776,30 @@ pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> Cl
     }
 
     // The posterior of the row and the profile.
-    let sigma = cholesky_inverse(d, &chol);
-    let mut psi1 = sigma;
+    let mut psi1 = vec![0.0; d * d];
+    cholesky_inverse_in_place(d, &chol, &mut vec![0.0; d * d], &mut psi1);
     for a in 0..d {
         for b in 0..d {
             psi1[a * d + b] += mu[a] * mu[b];
         }
     }
+    let evidence = RowEvidence {
+        ping: (params.replay_pings > 0).then(|| ping.clone()),
+        forgetting: params.forgetting,
+        replay_pings: params.replay_pings,
+        psi1: (0..r * r).map(|ab| psi1[(ab / r) * d + ab % r]).collect(),
+        bins: obs
+            .iter()
+            .enumerate()
+            .map(|(q, &(j, _))| {
+                let ex: f64 = extra(j, n).iter().zip(&mu[r..]).map(|(e, m)| e * m).sum();
+                (
+                    j,
+                    [y[q][0] - s[q][0], y[q][1] - s[q][1], y[q][2] - s[q][2] - ex],
+                )
+            })
+            .collect(),
+    };
     let of_bin: Vec<Option<usize>> = {
         let mut v = vec![None; n];
         for (q, &(j, _)) in obs.iter().enumerate() {
@@ -619,12 +915,14 @@ pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> Cl
     CleanPing {
         bootstrap: state.bootstrap,
         cells,
+        bin_labels: state.labels.clone(),
         soundings,
         unjudged,
         sweeps,
         factor: mu,
         detail,
         detail_var,
+        evidence,
     }
 }
 
@@ -697,13 +995,121 @@ pub fn block_row(block: &CleanedBlock, pings: &[Ping], row: usize, bootstrap: bo
     CleanPing {
         bootstrap,
         cells,
+        bin_labels: block.bin_labels.clone(),
         soundings,
         unjudged: 0,
         sweeps: 0,
         factor: Vec::new(),
         detail: Vec::new(),
         detail_var: Vec::new(),
+        evidence: RowEvidence::default(),
     }
+}
+
+/// A run of pings cleaned by the blocks and by the stream beside them, as the service does
+/// (`beside_blocks`), for comparing the two.
+#[derive(Debug, Clone)]
+pub struct BesideBlocks {
+    /// The blocks, as `batch::BatchCleaner` cleans them.
+    pub blocks: Vec<PublishedBlock>,
+    /// What the stream gave each ping, in ping order.
+    pub streamed: Vec<Option<CleanPing>>,
+}
+
+impl BesideBlocks {
+    /// Each published ping: its index, its block, its row there and the stream's result.
+    pub fn published(&self) -> impl Iterator<Item = (usize, &PublishedBlock, usize, &CleanPing)> {
+        self.blocks.iter().flat_map(move |b| {
+            b.publish.clone().filter_map(move |row| {
+                let p = b.first_ping + row;
+                self.streamed
+                    .get(p)
+                    .and_then(Option::as_ref)
+                    .map(|st| (p, b, row, st))
+            })
+        })
+    }
+
+    /// Soundings of the published pings whose verdict the stream and the block share, and all
+    /// soundings of those pings.
+    pub fn agreement(&self) -> (usize, usize) {
+        let (mut same, mut total) = (0, 0);
+        for (_, b, row, st) in self.published() {
+            for v in b
+                .cleaned
+                .soundings
+                .iter()
+                .filter(|v| v.ping as usize == row)
+            {
+                total += 1;
+                let flag = st.soundings.get(v.beam_idx as usize).map(|s| s.flag);
+                same += usize::from(flag == Some(v.flag));
+            }
+        }
+        (same, total)
+    }
+}
+
+/// Cleans `pings` (numbered 0, 1, ... in `header.seq`, one session) block by block as
+/// `batch::BatchCleaner` does and, beside it, ping by ping as the service's stream does: the
+/// first pings from the bootstrap block, then each ping from the last block that had
+/// converged `lag_pings` pings after its last ping arrived, caught up (`StreamState::catch_up`)
+/// from the state before it.
+pub fn beside_blocks(
+    pings: &[Ping],
+    swath: SwathParams,
+    block: &BlockParams,
+    params: &StreamParams,
+    lag_pings: usize,
+) -> BesideBlocks {
+    let mut cleaner = BatchCleaner::new(swath, block.clone());
+    let mut blocks: Vec<PublishedBlock> = Vec::new();
+    // Block states with the ping from which they are ready and their block's last ping.
+    let mut ready: Vec<(usize, StreamState, u64)> = Vec::new();
+    let mut streamed: Vec<Option<CleanPing>> = vec![None; pings.len()];
+    let mut boot = Bootstrap::default();
+    let mut state: Option<StreamState> = None;
+    for (p, ping) in pings.iter().enumerate() {
+        while let Some(k) = ready.iter().position(|(at, _, _)| *at <= p) {
+            let (_, mut st, last) = ready.remove(k);
+            if let Some(old) = &state {
+                st.catch_up(old, last, params);
+            }
+            state = Some(st);
+        }
+        match state.as_mut() {
+            Some(st) => {
+                let out = clean_ping(st, ping, params);
+                st.follow(&out);
+                streamed[p] = Some(out);
+            }
+            None => {
+                if let Some((st, rows)) = boot.push(ping.clone(), block, params) {
+                    state = st;
+                    let first = p + 1 - rows.len();
+                    for (k, row) in rows.into_iter().enumerate() {
+                        streamed[first + k] = Some(row);
+                    }
+                }
+            }
+        }
+        for b in cleaner.push(ping.clone()) {
+            if let Some(st) = StreamState::from_block(&b.cleaned, block, false) {
+                let last = (b.first_ping + b.cleaned.n_pings).saturating_sub(1) as u64;
+                ready.push((p + 1 + lag_pings, st, last));
+            }
+            blocks.push(b);
+        }
+    }
+    blocks.extend(cleaner.finish());
+    // A run shorter than the bootstrap block is cleaned as one, as the service does when
+    // the sonar falls silent.
+    let (_, rows) = boot.flush(block);
+    let first = pings.len() - rows.len();
+    for (k, row) in rows.into_iter().enumerate() {
+        streamed[first + k] = Some(row);
+    }
+    BesideBlocks { blocks, streamed }
 }
 
 /// Which of `res` (in bin order) stand off the median of their neighbours within `half` bins
@@ -739,14 +1145,22 @@ fn detail_step(
     det: &mut [f64],
     var: &mut [f64],
 ) {
-    let tau = &state.post.tau_bin[2];
+    let noise_var = &state.detail_noise;
     let step = params.detail_step_sigmas * params.detail_step_sigmas;
     for j in 0..det.len() {
         det[j] = state.detail[j];
-        var[j] = state.detail_var[j] + step / tau[j];
+        var[j] = state.detail_var[j] + step * noise_var[j];
     }
+    let gate = params.detail_gate_sigmas * params.detail_gate_sigmas;
     for &(j, r) in res {
-        let noise = 1.0 / tau[j];
+        let noise = noise_var[j];
+        // A residual far outside what the detail and the noise predict is no detail of the
+        // seafloor's (an object, a school, a run of outliers wider than the spike window):
+        // it is left to the sparse term, as the block's local verdicts leave it.
+        let innovation = r - det[j];
+        if innovation * innovation > gate * (var[j] + noise) {
+            continue;
+        }
         let gain = var[j] / (var[j] + noise);
         det[j] += gain * (r - det[j]);
         var[j] *= 1.0 - gain;
@@ -767,26 +1181,9 @@ fn above_or_below(residual_m: f64) -> Flag {
     }
 }
 
-/// `(L Lᵀ)⁻¹`, row-major, column by column.
-fn cholesky_inverse(r: usize, l: &[f64]) -> Vec<f64> {
-    let mut inv = vec![0.0; r * r];
-    let mut e = vec![0.0; r];
-    for col in 0..r {
-        e.fill(0.0);
-        e[col] = 1.0;
-        cholesky_solve_in_place(r, l, &mut e);
-        for row in 0..r {
-            inv[row * r + col] = e[row];
-        }
-    }
-    inv
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::batch::{BatchCleaner, PublishedBlock};
-    use crate::swath::SwathParams;
     use crate::testing::{ReferenceScene, scene};
 
     /// What the stream and the blocks gave on a scene, compared.
@@ -798,74 +1195,25 @@ mod tests {
         max_sweeps: usize,
     }
 
-    /// Streams `scene` as the service does: the first pings from the bootstrap block, then
-    /// each ping from the last block that had converged `lag` pings before it arrived, and
-    /// compares with the blocks' published verdicts and surfaces.
+    /// Streams `scene` beside its blocks (`beside_blocks`, the blocks' states ready `lag`
+    /// pings after their last ping) and compares with the blocks' published verdicts and
+    /// surfaces, z against the scene's truth.
     fn compare(scene: &ReferenceScene, swath: SwathParams, lag: usize) -> Compared {
-        let params = BlockParams::default();
         let sp = StreamParams::default();
-        let mut cleaner = BatchCleaner::new(swath, params.clone());
-        let mut blocks: Vec<PublishedBlock> = Vec::new();
-        let mut ready: Vec<(usize, StreamState)> = Vec::new();
-        let mut streamed: Vec<Option<CleanPing>> = vec![None; scene.pings.len()];
-        let mut boot = Bootstrap::default();
-        let mut state: Option<StreamState> = None;
-        let mut from_block = false;
-        for (p, ping) in scene.pings.iter().enumerate() {
-            while let Some(k) = ready.iter().position(|(at, _)| *at <= p) {
-                state = Some(ready.remove(k).1);
-                from_block = true;
-            }
-            match state.as_mut() {
-                Some(st) => {
-                    let out = clean_ping(st, ping, &sp);
-                    st.follow(&out);
-                    assert_eq!(out.bootstrap, !from_block);
-                    streamed[p] = Some(out);
-                }
-                None => {
-                    if let Some((st, rows)) = boot.push(ping.clone(), &params, &sp) {
-                        state = st;
-                        for (k, row) in rows.into_iter().enumerate() {
-                            streamed[p + 1 - sp.bootstrap_pings + k] = Some(row);
-                        }
-                    }
-                }
-            }
-            for b in cleaner.push(ping.clone()) {
-                if let Some(st) = StreamState::from_block(&b.cleaned, &params, false) {
-                    ready.push((p + 1 + lag, st));
-                }
-                blocks.push(b);
-            }
-        }
-        blocks.extend(cleaner.finish());
-        let nb = blocks[0].cleaned.n_bins;
-        let (mut same, mut total) = (0usize, 0usize);
+        let run = beside_blocks(&scene.pings, swath, &BlockParams::default(), &sp, lag);
+        let (same, total) = run.agreement();
         let (mut ss, mut sb, mut cells) = (0.0, 0.0, 0usize);
         let mut bootstrap = 0;
         let mut max_sweeps = 0;
-        for b in &blocks {
-            for row in b.publish.clone() {
-                let p = b.first_ping + row;
-                let Some(st) = &streamed[p] else { continue };
-                bootstrap += usize::from(st.bootstrap);
-                max_sweeps = max_sweeps.max(st.sweeps);
-                for v in b
-                    .cleaned
-                    .soundings
-                    .iter()
-                    .filter(|v| v.ping as usize == row)
-                {
-                    total += 1;
-                    same += usize::from(st.soundings[v.beam_idx as usize].flag == v.flag);
-                }
-                for j in 0..nb {
-                    let t = scene.truth_z[p * nb + j];
-                    ss += (st.cells[j].z - t).powi(2);
-                    sb += (b.cleaned.cells[row * nb + j].z - t).powi(2);
-                    cells += 1;
-                }
+        for (p, b, row, st) in run.published() {
+            let nb = b.cleaned.n_bins;
+            bootstrap += usize::from(st.bootstrap);
+            max_sweeps = max_sweeps.max(st.sweeps);
+            for j in 0..nb {
+                let t = scene.truth_z[p * nb + j];
+                ss += (st.cells[j].z - t).powi(2);
+                sb += (b.cleaned.cells[row * nb + j].z - t).powi(2);
+                cells += 1;
             }
         }
         Compared {
@@ -895,12 +1243,15 @@ mod tests {
                 c.bootstrap,
                 c.max_sweeps
             );
-            // Issue 29 asks for 0.99 and 1.2; the stream does not reach them yet (it has
-            // neither the block's local detail over pings and bins nor its hole fill). These
-            // bounds hold what it does now, so that it does not get worse unnoticed.
-            assert!(c.agreement >= 0.95, "agreement {}", c.agreement);
+            // Measured floors, not the issue's bar: issue 29 asks for an agreement of at least
+            // 0.99 and a z RMSE ratio (stream over block) of at most 1.2. On these scenes the
+            // stream measures an agreement of about 0.998-0.999 (above the bar) and a ratio
+            // of about 1.7-1.8 (not yet under it: the blocks see the pings after a ping too,
+            // and their detail and hole fill use them). The bounds sit a little under what
+            // is measured, so that it does not get worse unnoticed.
+            assert!(c.agreement >= 0.995, "agreement {}", c.agreement);
             assert!(
-                c.rmse_stream <= 6.0 * c.rmse_block,
+                c.rmse_stream <= 2.0 * c.rmse_block,
                 "rmse {} against {}",
                 c.rmse_stream,
                 c.rmse_block

@@ -346,12 +346,13 @@ fn overload_drops_whole_blocks_counted_and_recovers() {
     let mut events = TileSubscriber::create(&ipc, "test-events").unwrap();
     let mut status = StatusSubscriber::create(&ipc, "test-status").unwrap();
     // One worker and a queue of two: at most three blocks in the workers' hands. No overlap
-    // and no silence flush, so that every block is whole.
+    // and no silence flush, so that every block is whole. No stream: fake-sonar's `--rate
+    // max` would pace itself to it, and the burst must outrun the worker.
     let config = p.service_config_with(
         BLOCK as usize,
         0,
         3_600_000,
-        "[workers]\ncount = 1\nqueue-depth = 2\n",
+        "[workers]\ncount = 1\nqueue-depth = 2\n[stream]\nenabled = false\n",
     );
     let mut service = service_with(&p, &config);
     wait_status(&mut status, "the service's first status", |_| true);

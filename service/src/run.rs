@@ -521,6 +521,7 @@ impl Pipeline<'_> {
                 session_id: block.session_id,
                 block_seq: block.block_seq,
                 state,
+                last_seq: block.pings.last().map(|p| p.header.seq),
             });
         }
         found

@@ -65,6 +65,9 @@ pub struct NextState {
     pub block_seq: u64,
     /// The state of the pings after the block.
     pub state: StreamState,
+    /// The `header.seq` of the block's last ping: the stream's pings after it are followed
+    /// again through the new state (`StreamState::catch_up`) before it is used.
+    pub last_seq: Option<u64>,
 }
 
 /// The newest block state, handed from the I/O thread to the stream's thread (the lock is
@@ -127,12 +130,20 @@ impl StreamCleaner {
             return;
         }
         self.flush_into(out);
+        let mut state = next.state;
+        // The block converged some pings after its last one: it learns those first, so it is
+        // not that many pings behind the state it replaces.
+        let caught_up = match (&self.state, next.last_seq) {
+            (Some(previous), Some(last)) => state.catch_up(previous, last, &self.params),
+            _ => 0,
+        };
         tracing::debug!(
             block_seq = next.block_seq,
-            rank = next.state.rank(),
+            rank = state.rank(),
+            caught_up,
             "stream follows a new block"
         );
-        self.state = Some(next.state);
+        self.state = Some(state);
     }
 
     /// Cleans `ping` (received at `received_ns`), or holds it for the bootstrap block; what is
@@ -466,6 +477,7 @@ mod tests {
             session_id: 99,
             block_seq: 0,
             state: state.clone(),
+            last_seq: Some(39),
         };
         stream.adopt(stale, &mut out);
         assert!(
@@ -477,6 +489,7 @@ mod tests {
                 session_id: 4,
                 block_seq: 0,
                 state,
+                last_seq: Some(39),
             },
             &mut out,
         );

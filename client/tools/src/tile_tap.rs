@@ -202,9 +202,17 @@ fn run(args: Args) -> anyhow::Result<()> {
             // (a late subscriber never sees the earlier ones).
             let next_tile = tiles.last().map_or(0, |r| r.tile.header.tile_seq + 1);
             let have_tiles = next_tile >= status.tiles_published;
+            // A service that streams accounts for each accepted ping in the stream too
+            // (streamed or dropped from it); its bootstrap pings come last, so wait for those.
+            let streamed = status.pings_streamed + status.stream_pings_dropped;
+            let accepted = status
+                .pings_received
+                .saturating_sub(status.rejected_malformed + status.rejected_out_of_order);
+            let stream_done = stream.is_none() || streamed == 0 || streamed >= accepted;
             if let Some(expect) = args.expect_pings
                 && accounted(&status) >= expect
                 && have_tiles
+                && stream_done
             {
                 reason = "all expected pings accounted for";
                 break;

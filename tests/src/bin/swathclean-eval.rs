@@ -38,9 +38,9 @@ struct Args {
     /// DIR/eval-real.md and DIR/eval-real.json. With `--quick`, the first 256 pings of each.
     #[arg(long)]
     real: Option<PathBuf>,
-    /// Print the streaming solve beside the blocks instead (`tests::stream_eval`): verdict
+    /// Evaluate the streaming solve beside the blocks instead (`tests::stream_eval`): verdict
     /// agreement and z RMSE on the simulator, and on the real files of `--real DIR` if given,
-    /// and the cost per ping; `--out` is then not written.
+    /// and the cost per ping; printed and written to DIR/stream.md.
     #[arg(long)]
     stream: bool,
     /// Worker threads (the tables do not depend on it).
@@ -96,7 +96,15 @@ fn run_real(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
 
 fn run(args: &Args) -> anyhow::Result<()> {
     if args.stream {
-        print!("{}", tests::stream_eval::report(args.real.as_deref())?);
+        let gflops_start = tests::bench::gemm_gflops(384, 5);
+        let report = tests::stream_eval::report(args.real.as_deref())?;
+        let md = with_opening(&report, (gflops_start, tests::bench::gemm_gflops(384, 5)));
+        print!("{md}");
+        std::fs::create_dir_all(&args.out)
+            .with_context(|| format!("creating {}", args.out.display()))?;
+        let path = args.out.join("stream.md");
+        std::fs::write(&path, md).with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
         return Ok(());
     }
     if let Some(dir) = &args.real {

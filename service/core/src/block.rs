@@ -367,7 +367,7 @@ pub fn clean_block(
                         } else if feature {
                             Flag::Feature
                         } else if z_outlier(k) {
-                            above_or_below(residual_m)
+                            Flag::noise_by_side(residual_m)
                         } else {
                             Flag::Accepted
                         }
@@ -386,7 +386,7 @@ pub fn clean_block(
                     {
                         // Another sounding of the same cell: judged by its residual to the fit
                         // (the non-robust model rejects nothing).
-                        above_or_below(residual_m)
+                        Flag::noise_by_side(residual_m)
                     } else {
                         Flag::Accepted
                     };
@@ -446,14 +446,6 @@ pub fn clean_block(
             noise_var_z_bin: f.noise_var_z_bin,
             ..f.posterior
         },
-    }
-}
-
-fn above_or_below(residual_m: f64) -> Flag {
-    if residual_m > 0.0 {
-        Flag::NoiseAbove
-    } else {
-        Flag::NoiseBelow
     }
 }
 

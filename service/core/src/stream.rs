@@ -895,7 +895,7 @@ pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> Cl
                         if outlier(q, 0, j) || outlier(q, 1, j) {
                             Flag::Outlier
                         } else if z_outlier(q, j) {
-                            above_or_below(residual_m)
+                            Flag::noise_by_side(residual_m)
                         } else {
                             Flag::Accepted
                         }
@@ -903,7 +903,7 @@ pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> Cl
                         && residual_sigma.abs() > state.outlier_sigmas
                         && state.verdicts.meaningful(w[2], residual_m)
                     {
-                        above_or_below(residual_m)
+                        Flag::noise_by_side(residual_m)
                     } else {
                         Flag::Accepted
                     };
@@ -1173,14 +1173,6 @@ fn cholesky(r: usize, mut a: Vec<f64>) -> Vec<f64> {
     a
 }
 
-fn above_or_below(residual_m: f64) -> Flag {
-    if residual_m > 0.0 {
-        Flag::NoiseAbove
-    } else {
-        Flag::NoiseBelow
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1243,12 +1235,11 @@ mod tests {
                 c.bootstrap,
                 c.max_sweeps
             );
-            // Measured floors, not the issue's bar: issue 29 asks for an agreement of at least
-            // 0.99 and a z RMSE ratio (stream over block) of at most 1.2. On these scenes the
-            // stream measures an agreement of about 0.998-0.999 (above the bar) and a ratio
-            // of about 1.7-1.8 (not yet under it: the blocks see the pings after a ping too,
-            // and their detail and hole fill use them). The bounds sit a little under what
-            // is measured, so that it does not get worse unnoticed.
+            // Floors a little under what the stream gives on these scenes (printed above), so
+            // that it cannot get worse unnoticed; not the issue's bar, an agreement of at least
+            // 0.99 and a z RMSE ratio (stream over block) of at most 1.2, which the ratio does
+            // not reach: the blocks see the pings after a ping too, and their detail and hole
+            // fill use them.
             assert!(c.agreement >= 0.995, "agreement {}", c.agreement);
             assert!(
                 c.rmse_stream <= 2.0 * c.rmse_block,

@@ -108,6 +108,16 @@ impl Flag {
         }
     }
 
+    /// The noise flag of a rejected sounding `residual_m` metres off the surface: above it
+    /// (water column, fish) when positive, else below it (multipath).
+    pub fn noise_by_side(residual_m: f64) -> Self {
+        if residual_m > 0.0 {
+            Self::NoiseAbove
+        } else {
+            Self::NoiseBelow
+        }
+    }
+
     /// Whether the sounding is rejected from the seafloor surface (anything but `Accepted`;
     /// a `Feature` is a true return, but not from the seafloor).
     pub fn is_rejected(self) -> bool {

@@ -217,20 +217,49 @@ fn edge_precision(z: &[f64], known: &[bool], grid: Grid) -> f64 {
     n as f64 / (2.0 * ss)
 }
 
-/// The share of the known soundings whose one-cell prediction `calibrate_noise` makes its
-/// 95 % interval (1.96 standard deviations) hold.
-const CALIBRATION_SHARE: f64 = 0.95;
+/// How `calibrate_noise` calibrates the noise on the block's own soundings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CalibrationParams {
+    /// The share of the known soundings whose one-cell prediction the 95 % interval (1.96
+    /// standard deviations) should hold.
+    pub share: f64,
+    /// Known soundings pooled for one bin's quantile: the bin's own and its neighbours' across
+    /// track, the window widened until it holds as many (or every bin). A bin of a 35-ping
+    /// block has fewer than 35 soundings, whose 95 % quantile is one of its two largest.
+    pub pool_cells: usize,
+    /// Fewer known soundings in the whole block than this, and the noise is left as it is.
+    pub min_cells: usize,
+}
+
+impl Default for CalibrationParams {
+    fn default() -> Self {
+        Self {
+            share: 0.95,
+            pool_cells: 200,
+            min_cells: 20,
+        }
+    }
+}
+
 /// The standard normal's two-sided 95 % quantile.
 const Z95: f64 = 1.96;
-/// Known soundings a bin needs to be calibrated on its own; one with fewer takes the block's.
-const CALIBRATION_MIN_CELLS: usize = 20;
+
+/// The conformal `share` quantile of `v` (sorted here): the `⌈share (n + 1)⌉`-th smallest, the
+/// largest where that passes `n`, so that one more value from the same distribution falls at
+/// or below it with probability at least `share`.
+fn conformal_quantile(v: &mut [f64], share: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let at = ((share * (v.len() + 1) as f64).ceil() as usize).clamp(1, v.len());
+    v[at - 1]
+}
 
 /// The noise variance per bin with which a held-out sounding falls inside its cell's 95 %
-/// interval 95 % of the time: each known sounding `y_k` is predicted as a one-cell hole is
+/// interval `share` of the time: each known sounding `y_k` is predicted as a one-cell hole is
 /// filled, from the surface `z` on its known neighbours (the field's mean
 /// `Σ w_e z_q / Σ w_e` and variance `1 / (κ Σ w_e) + Σ w_e var_q / Σ w_e`), and a bin's noise
-/// is raised from `noise` to the least value that puts [`CALIBRATION_SHARE`] of its
-/// soundings within [`Z95`] standard deviations of their prediction.
+/// is raised from `noise` to the least value that puts `share` of the soundings of its window
+/// across track (`CalibrationParams::pool_cells`) within [`Z95`] standard deviations of their
+/// prediction.
 ///
 /// The noise the variogram or the low rank measures is the scatter about a fit that may
 /// interpolate the soundings (a detail that follows the noise leaves a residual near zero),
@@ -238,6 +267,7 @@ const CALIBRATION_MIN_CELLS: usize = 20;
 /// too narrow. The one-cell prediction is what the fill does in a hole, so its errors measure
 /// what a held-out sounding's interval must hold; a quantile, not a mean square, so the few
 /// gross errors the verdicts missed do not widen every interval.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn calibrate_noise(
     z: &[f64],
     y: &[f64],
@@ -245,6 +275,7 @@ pub(crate) fn calibrate_noise(
     known: &[bool],
     grid: Grid,
     per_bin: bool,
+    params: &CalibrationParams,
     noise: &mut [f64],
 ) {
     let (m, i) = (grid.m, grid.i);
@@ -271,23 +302,33 @@ pub(crate) fn calibrate_noise(
             need[k % i].push(n);
         }
     }
-    let quantile = |v: &mut Vec<f64>| {
-        v.sort_by(f64::total_cmp);
-        let at = ((CALIBRATION_SHARE * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
-        v[at]
-    };
-    let mut all: Vec<f64> = need.iter().flatten().copied().collect();
-    if all.len() < CALIBRATION_MIN_CELLS {
+    let total: usize = need.iter().map(Vec::len).sum();
+    if total < params.min_cells.max(1) {
         return;
     }
-    let pooled = quantile(&mut all);
-    for (b, v) in need.iter_mut().enumerate() {
-        // Pooled noise (`CleanParams::noise_per_bin` off) stays one value for every bin.
-        let q = if per_bin && v.len() >= CALIBRATION_MIN_CELLS {
-            quantile(v)
-        } else {
-            pooled
-        };
+    // Pooled noise (`CleanParams::noise_per_bin` off) stays one value for every bin.
+    let want = if per_bin {
+        params.pool_cells.clamp(1, total)
+    } else {
+        total
+    };
+    let mut pool = Vec::new();
+    for b in 0..i {
+        // The narrowest window of bins around `b` holding `want` soundings.
+        let (mut lo, mut hi, mut count) = (b, b + 1, need[b].len());
+        while count < want {
+            if lo > 0 {
+                lo -= 1;
+                count += need[lo].len();
+            }
+            if hi < i && count < want {
+                count += need[hi].len();
+                hi += 1;
+            }
+        }
+        pool.clear();
+        pool.extend(need[lo..hi].iter().flatten().copied());
+        let q = conformal_quantile(&mut pool, params.share);
         if q.is_finite() && q > noise[b] {
             noise[b] = q;
         }
@@ -592,6 +633,7 @@ mod tests {
                 w: [1.0, 1.0],
             },
             true,
+            &CalibrationParams::default(),
             &mut noise,
         );
         assert_eq!(noise[0], 1.0, "never lowered");
@@ -637,9 +679,79 @@ mod tests {
                 w: [1.0, 1.0],
             },
             true,
+            &CalibrationParams::default(),
             &mut noise,
         );
         assert!(noise[6] > 10.0 * noise[2], "{noise:?}");
+    }
+
+    /// A short block (24 pings: each bin has too few soundings for a 95 % quantile of its own)
+    /// of even noise: with every bin's noise from a window of about `pool_cells` soundings the
+    /// block's one-cell predictions are inside their interval 95-97 % of the time; with each
+    /// bin's quantile from its own 24, its largest need sets it and nearly all are inside.
+    #[test]
+    fn a_short_block_pools_its_bins_across_track() {
+        let (m, i) = (24, 60);
+        let mut state = 11u64;
+        let mut u = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let y: Vec<f64> = (0..m * i)
+            .map(|_| {
+                let (a, b) = (u(), u());
+                0.05 * (-2.0 * a.ln()).sqrt() * (std::f64::consts::TAU * b).cos()
+            })
+            .collect();
+        let known = vec![true; m * i];
+        let var = vec![0.0; m * i];
+        let grid = Grid {
+            m,
+            i,
+            w: [1.0, 1.0],
+        };
+        let kappa = edge_precision(&y, &known, grid);
+        let share_inside = |pool_cells: usize| {
+            let mut noise = vec![1e-8; i];
+            let params = CalibrationParams {
+                pool_cells,
+                ..CalibrationParams::default()
+            };
+            calibrate_noise(&y, &y, &var, &known, grid, true, &params, &mut noise);
+            let inside = (0..m * i)
+                .filter(|&k| {
+                    let nbrs: Vec<usize> = grid.neighbours(k).map(|(q, _)| q).collect();
+                    let mean = nbrs.iter().map(|&q| y[q]).sum::<f64>() / nbrs.len() as f64;
+                    let sd = (1.0 / (kappa * nbrs.len() as f64) + noise[k % i]).sqrt();
+                    (y[k] - mean).abs() <= Z95 * sd
+                })
+                .count();
+            inside as f64 / (m * i) as f64
+        };
+        let (pooled, alone) = (
+            share_inside(CalibrationParams::default().pool_cells),
+            share_inside(1),
+        );
+        assert!(
+            (0.95..0.97).contains(&pooled),
+            "pooled across track: {pooled}"
+        );
+        assert!(
+            alone > 0.99,
+            "each bin alone, from its largest need: {alone}"
+        );
+    }
+
+    #[test]
+    fn the_conformal_quantile_holds_one_more_value() {
+        let mut v: Vec<f64> = (1..=19).map(f64::from).collect();
+        // ⌈0.95 x 20⌉ = 19: the largest of 19.
+        assert_eq!(conformal_quantile(&mut v, 0.95), 19.0);
+        let mut v: Vec<f64> = (1..=99).rev().map(f64::from).collect();
+        assert_eq!(conformal_quantile(&mut v, 0.95), 95.0);
+        assert_eq!(conformal_quantile(&mut [3.0], 0.95), 3.0);
     }
 
     #[test]

@@ -45,7 +45,7 @@
 
 pub use detail::DetailPrior;
 pub use features::{FeatureCandidate, FeatureParams, Features};
-pub use fill::HoleFill;
+pub use fill::{CalibrationParams, HoleFill};
 pub use local::LocalDetail;
 
 mod detail;
@@ -163,6 +163,8 @@ pub struct CleanParams {
     /// (`fill::calibrate_noise`), so that `sigma_z` holds a held-out sounding as often as it
     /// says. In the hole fill's step, so off with `fill_holes: false`.
     pub calibrate_noise: bool,
+    /// The share and the pool of soundings of that calibration.
+    pub calibration: CalibrationParams,
 }
 
 impl Default for CleanParams {
@@ -188,6 +190,7 @@ impl Default for CleanParams {
             local_verdicts: true,
             features: FeatureParams::default(),
             calibrate_noise: true,
+            calibration: CalibrationParams::default(),
         }
     }
 }
@@ -474,6 +477,7 @@ fn fill_surface(tensor: &Tensor<'_>, h: [f64; 2], params: &CleanParams, f: &mut 
             &known,
             fill::Grid { m, i, w },
             params.noise_per_bin,
+            &params.calibration,
             &mut f.noise_var_z_bin,
         );
     }

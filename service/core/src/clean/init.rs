@@ -4,14 +4,16 @@
 //! values, run one least-squares (ALS) sweep, and balance the column norms across the modes.
 //!
 //! Gross outliers are kept out of the start: a first pass marks cells that stand out from
-//! their 5 x 5 median ([`init_mask`]), a first start is fitted without them, the suspects are
-//! re-judged against that fit ([`refine_mask`]) and the final start is fitted to what is left.
-//! Without this the rank-R0 least-squares start fits the spikes and the variational iteration
-//! inherits them (measured on the planted property test: z RMSE up to 2 m instead of 0.02 m).
-//! Blobs wider than the 5 x 5 window (a dense fish school) pass the local median; a coarse
-//! pass ([`coarse_suspects`]) marks them against a median of 16 x 16 tiles, and the caller
-//! makes a start with and one without them and takes the second where it fits the data
-//! clearly better ([`second_fits_better`]): otherwise a school in the start stays in the fit.
+//! the median of their neighbourhood ([`init_mask`], 5 x 5 cells by default), a first start is
+//! fitted without them, the suspects are re-judged against that fit ([`refine_mask`]) and the
+//! final start is fitted to what is left. Without this the rank-R0 least-squares start fits
+//! the spikes and the variational iteration inherits them (measured on the planted property
+//! test: z RMSE up to 2 m instead of 0.02 m). Blobs wider than the window (a dense fish school)
+//! pass the local median; a coarse pass ([`coarse_suspects`]) marks them against a median of
+//! tiles (16 x 16 cells by default), and the caller makes a start with and one without them and
+//! takes the second where it fits the data clearly better ([`second_fits_better`]): otherwise a
+//! school in the start stays in the fit. The windows and bars are [`InitParams`], which the
+//! caller passes as `CleanParams::init`; every window is sized at run time.
 //!
 //! A random start and the reference code's sqrt(s)-scaled vectors with N(0, 1) padding both fail
 //! in the measured prototype, where R0 = 32 from this start was the most stable (with the
@@ -24,51 +26,43 @@ use faer::{Accum, Mat, Par, Side};
 use rand::{SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, StandardNormal};
 
-/// The tuning of the start. Its windows count cells: the start is made on the grid before
-/// any cell spacing is measured (in the factorisation's scaled units), and its windows are
-/// neighbourhoods of the grid (a spike is one sounding whatever the spacing; a coarse tile is
-/// a share of a block of so many pings and bins), not lengths on the seafloor.
+/// The tuning of the start (`CleanParams::init`). Its windows count cells: the start is made on
+/// the grid before any cell spacing is measured (in the factorisation's scaled units), and its
+/// windows are neighbourhoods of the grid (a spike is one sounding whatever the spacing; a
+/// coarse tile is a share of a block of so many pings and bins), not lengths on the seafloor.
 #[derive(Debug, Clone, PartialEq)]
-pub(crate) struct InitParams {
+pub struct InitParams {
     /// A start cell is a suspect when its residual exceeds this many robust standard deviations.
-    pub(crate) suspect_sigmas: f64,
+    pub suspect_sigmas: f64,
     /// Half the side of the fine pass's median window, cells (2: the 5 x 5 window).
-    pub(crate) window_half_cells: usize,
-    /// Side of the square tiles of the coarse suspect pass, cells.
-    pub(crate) coarse_tile_cells: usize,
+    pub window_half_cells: usize,
+    /// Side of the square tiles of the coarse suspect pass, cells (at least 1).
+    pub coarse_tile_cells: usize,
     /// Half the side of the coarse pass's median window of tile medians, in tiles (2: 5 x 5
     /// tiles, 80 x 80 cells at 16-cell tiles).
-    pub(crate) coarse_window_half_tiles: usize,
+    pub coarse_window_half_tiles: usize,
     /// The start without the coarse pass's blobs is taken only when its capped loss is below
-    /// this share of the other's ([`second_fits_better`]). A real blob (a fish school) makes
+    /// this share of the other's (`second_fits_better`). A real blob (a fish school) makes
     /// the difference large; where the coarse pass has only flagged relief both starts fit
     /// alike, and the one made from fewer guesses is kept; without the margin a start that
     /// fits alike by chance is taken on any gain.
-    pub(crate) blob_start_margin: f64,
+    pub blob_start_margin: f64,
     /// Scale of the random padding of the initial factors, relative to unit-norm columns.
-    pub(crate) pad: f64,
-}
-
-impl InitParams {
-    /// The defaults, as a constant: the VB iteration calls this module without params.
-    pub(crate) const DEFAULT: Self = Self {
-        suspect_sigmas: 5.0,
-        window_half_cells: 2,
-        coarse_tile_cells: 16,
-        coarse_window_half_tiles: 2,
-        blob_start_margin: 0.9,
-        pad: 1e-2,
-    };
+    pub pad: f64,
 }
 
 impl Default for InitParams {
     fn default() -> Self {
-        Self::DEFAULT
+        Self {
+            suspect_sigmas: 5.0,
+            window_half_cells: 2,
+            coarse_tile_cells: 16,
+            coarse_window_half_tiles: 2,
+            blob_start_margin: 0.9,
+            pad: 1e-2,
+        }
     }
 }
-
-/// The params this module runs with (the defaults, until the iteration passes its own).
-const P: InitParams = InitParams::DEFAULT;
 
 /// One standard normal draw.
 fn sample_normal(rng: &mut StdRng) -> f64 {
@@ -144,54 +138,30 @@ pub(crate) fn fill_holes(y: &Mat<f64>, mask: &[bool]) -> Mat<f64> {
     f
 }
 
-/// Marks observed cells whose value in any coordinate stands out from its 5 x 5 neighbourhood
-/// median by more than `InitParams::suspect_sigmas` robust standard deviations of such residuals (never
-/// less than `floor`, the model's own noise floor per coordinate in scaled units: a window cut
-/// by the block's edge sees a ramp's slope, which is no spike): likely
-/// outliers, kept out of the data the initial factors are fitted to (and only of that data; the
-/// model itself decides on every entry). Without this, the rank-R0 least-squares start fits the
-/// spikes and the variational iteration inherits them.
-pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool], floor: [f64; 3]) -> Suspects {
-    const HALF: usize = P.window_half_cells;
+/// Marks observed cells whose value in any coordinate stands out from the median of its
+/// neighbourhood (`InitParams::window_half_cells`; 5 x 5 cells by default) by more than
+/// `InitParams::suspect_sigmas` robust standard deviations of such residuals (never less than
+/// `floor`, the model's own noise floor per coordinate in scaled units: a window cut by the
+/// block's edge sees a ramp's slope, which is no spike): likely outliers, kept out of the data
+/// the initial factors are fitted to (and only of that data; the model itself decides on every
+/// entry). Without this, the rank-R0 least-squares start fits the spikes and the variational
+/// iteration inherits them.
+pub(crate) fn init_mask(
+    y: &[Mat<f64>; 3],
+    mask: &[bool],
+    floor: [f64; 3],
+    p: &InitParams,
+) -> Suspects {
     let (m_len, i_len) = (y[0].nrows(), y[0].ncols());
     let mut keep = mask.to_vec();
     let mut blobs = mask.to_vec();
-    let mut window = SortedWindow::new((2 * HALF + 1) * (2 * HALF + 1));
+    let side = 2 * p.window_half_cells + 1;
+    let mut window = SortedWindow::new(side * side);
     let mut resid = vec![0.0; m_len * i_len];
     let mut abs: Vec<f64> = Vec::with_capacity(m_len * i_len);
     for (c, yc) in y.iter().enumerate() {
+        local_median_residuals(yc, mask, p.window_half_cells, &mut window, &mut resid);
         abs.clear();
-        // Down each bin column, the 5 x 5 window slides one ping at a time: the ping leaving
-        // it is removed from a sorted buffer and the one entering inserted, so every median
-        // costs a few short moves instead of a selection over 25 values.
-        for i in 0..i_len {
-            let cols = i.saturating_sub(HALF)..(i + HALF + 1).min(i_len);
-            let slices: Vec<&[f64]> = cols.clone().map(|ii| yc.col_as_slice(ii)).collect();
-            let row_values = |mm: usize| {
-                let row_mask = &mask[mm * i_len + cols.start..mm * i_len + cols.end];
-                slices
-                    .iter()
-                    .zip(row_mask)
-                    .filter(|&(_, &o)| o)
-                    .map(move |(col, _)| col[mm])
-            };
-            window.clear();
-            for mm in 0..HALF.min(m_len) {
-                row_values(mm).for_each(|v| window.insert(v));
-            }
-            for m in 0..m_len {
-                if m > HALF {
-                    row_values(m - HALF - 1).for_each(|v| window.remove(v));
-                }
-                if m + HALF < m_len {
-                    row_values(m + HALF).for_each(|v| window.insert(v));
-                }
-                let k = m * i_len + i;
-                if mask[k] {
-                    resid[k] = yc[(m, i)] - window.median();
-                }
-            }
-        }
         abs.extend(
             (0..m_len * i_len)
                 .filter(|&k| mask[k])
@@ -199,7 +169,7 @@ pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool], floor: [f64; 3]) -> Su
         );
         let sigma = (MAD_TO_SIGMA * median_in_place(&mut abs)).max(floor[c]);
         for k in 0..m_len * i_len {
-            if mask[k] && resid[k].abs() > P.suspect_sigmas * sigma {
+            if mask[k] && resid[k].abs() > p.suspect_sigmas * sigma {
                 keep[k] = false;
                 blobs[k] = false;
             }
@@ -207,7 +177,7 @@ pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool], floor: [f64; 3]) -> Su
         // Blobs stand above or below the seafloor: z only. The horizontal coordinates are
         // ramps across the swath, which a tile median follows only inside the block.
         if c == 2 {
-            coarse_suspects(yc, mask, floor[c], &mut resid, &mut abs, &mut blobs);
+            coarse_suspects(yc, mask, floor[c], p, &mut resid, &mut abs, &mut blobs);
         }
     }
     // Nothing left to start from: the data as they are (and no second start: a coarse pass
@@ -224,111 +194,210 @@ pub(crate) fn init_mask(y: &[Mat<f64>; 3], mask: &[bool], floor: [f64; 3]) -> Su
     }
 }
 
+/// Each observed cell's value less the median of the observed cells within `half` cells of it
+/// (a square window cut by the block's edges) into `resid`; `window` is scratch of at least
+/// `(2 half + 1)²` values.
+///
+/// Down each bin column the window slides one ping at a time: the ping leaving it is removed
+/// from a sorted buffer and the one entering inserted, so every median costs a few short moves
+/// instead of a selection over the window.
+fn local_median_residuals(
+    yc: &Mat<f64>,
+    mask: &[bool],
+    half: usize,
+    window: &mut SortedWindow,
+    resid: &mut [f64],
+) {
+    let (m_len, i_len) = (yc.nrows(), yc.ncols());
+    for i in 0..i_len {
+        let cols = i.saturating_sub(half)..(i + half + 1).min(i_len);
+        let slices: Vec<&[f64]> = cols.clone().map(|ii| yc.col_as_slice(ii)).collect();
+        let row_values = |mm: usize| {
+            let row_mask = &mask[mm * i_len + cols.start..mm * i_len + cols.end];
+            slices
+                .iter()
+                .zip(row_mask)
+                .filter(|&(_, &o)| o)
+                .map(move |(col, _)| col[mm])
+        };
+        window.clear();
+        for mm in 0..half.min(m_len) {
+            row_values(mm).for_each(|v| window.insert(v));
+        }
+        for m in 0..m_len {
+            if m > half {
+                row_values(m - half - 1).for_each(|v| window.remove(v));
+            }
+            if m + half < m_len {
+                row_values(m + half).for_each(|v| window.insert(v));
+            }
+            let k = m * i_len + i;
+            if mask[k] {
+                resid[k] = yc[(m, i)] - window.median();
+            }
+        }
+    }
+}
+
 /// What [`init_mask`] found.
 pub(crate) struct Suspects {
-    /// Observed cells that are no spike against their 5 x 5 neighbourhood (all observed cells
-    /// when every one of them is).
+    /// Observed cells that are no spike against their neighbourhood (all observed cells when
+    /// every one of them is).
     pub(crate) keep: Vec<bool>,
     /// `keep` without the cells that also stand out from the coarse seafloor
     /// ([`coarse_suspects`]); `None` when that removes nothing.
     pub(crate) blobs: Option<Vec<bool>>,
 }
 
-/// [`InitParams::coarse_tile_cells`] of the params this module runs with.
-const COARSE_TILE: usize = P.coarse_tile_cells;
-
-/// The coarse pass of [`init_mask`]: a 5 x 5 median cannot see a blob wider than its window
+/// The coarse pass of [`init_mask`]: a local median cannot see a blob wider than its window
 /// (a dense fish school covers tens of pings and bins, and inside it the local median is a
-/// fish). Each `InitParams::coarse_tile_cells`-square tile's observed values give their median, a 5 x 5 median
-/// of those tile medians is the coarse seafloor (a window of 80 x 80 cells, twice the widest
+/// fish). Each square tile's observed values (`InitParams::coarse_tile_cells`) give their
+/// median, a median of those tile medians over `InitParams::coarse_window_half_tiles` tiles
+/// around is the coarse seafloor (by default a window of 80 x 80 cells, twice the widest
 /// school), bilinear between tile centres; cells that stand out from it by more than
-/// `InitParams::suspect_sigmas` robust standard deviations of such residuals are suspects too. Where the
-/// relief varies within the window the spread of the residuals grows with it, so the bar
-/// rises with the terrain. A ping or bin with most of its cells against the coarse seafloor
-/// keeps them all (see the body). `resid` and `abs` are scratch.
+/// `InitParams::suspect_sigmas` robust standard deviations of such residuals are suspects too.
+/// Where the relief varies within the window the spread of the residuals grows with it, so the
+/// bar rises with the terrain. A ping or bin with most of its cells against the coarse seafloor
+/// keeps them all ([`keep_minority_flags`]). `resid` and `abs` are scratch.
 fn coarse_suspects(
     yc: &Mat<f64>,
     mask: &[bool],
     floor: f64,
+    p: &InitParams,
     resid: &mut [f64],
     abs: &mut Vec<f64>,
     keep: &mut [bool],
 ) {
-    const HALF: usize = P.coarse_window_half_tiles;
     let (m_len, i_len) = (yc.nrows(), yc.ncols());
-    let (tm, ti) = (m_len.div_ceil(COARSE_TILE), i_len.div_ceil(COARSE_TILE));
-    if tm.max(ti) < 3 {
+    let tile = p.coarse_tile_cells.max(1);
+    let tiles = Tiles {
+        side: tile,
+        rows: m_len.div_ceil(tile),
+        cols: i_len.div_ceil(tile),
+    };
+    if tiles.rows.max(tiles.cols) < 3 {
         // The block is no larger than a few tiles: the fine pass has seen it all.
         return;
     }
-    let mut values: Vec<f64> = Vec::with_capacity(COARSE_TILE * COARSE_TILE);
-    let tile_median: Vec<Option<f64>> = (0..tm * ti)
-        .map(|t| {
-            let (a, b) = (t / ti, t % ti);
-            values.clear();
-            for m in a * COARSE_TILE..((a + 1) * COARSE_TILE).min(m_len) {
-                for i in b * COARSE_TILE..((b + 1) * COARSE_TILE).min(i_len) {
-                    if mask[m * i_len + i] {
-                        values.push(yc[(m, i)]);
-                    }
-                }
-            }
-            (!values.is_empty()).then(|| median_in_place(&mut values))
-        })
-        .collect();
-    let smooth: Vec<Option<f64>> = (0..tm * ti)
-        .map(|t| {
-            let (a, b) = (t / ti, t % ti);
-            values.clear();
-            for aa in a.saturating_sub(HALF)..(a + HALF + 1).min(tm) {
-                for bb in b.saturating_sub(HALF)..(b + HALF + 1).min(ti) {
-                    values.extend(tile_median[aa * ti + bb]);
-                }
-            }
-            (!values.is_empty()).then(|| median_in_place(&mut values))
-        })
-        .collect();
-    // Bilinear between tile centres, over the corners that have a value.
-    let centre = |k: usize, n: usize| -> (usize, usize, f64) {
-        let u = ((k as f64 + 0.5) / COARSE_TILE as f64 - 0.5).max(0.0);
-        let lo = (u.floor() as usize).min(n - 1);
-        let hi = (lo + 1).min(n - 1);
-        (lo, hi, u - lo as f64)
-    };
-    abs.clear();
-    for m in 0..m_len {
-        let (a0, a1, fa) = centre(m, tm);
-        for i in 0..i_len {
-            let k = m * i_len + i;
-            resid[k] = f64::NAN;
-            if !mask[k] {
-                continue;
-            }
-            let (b0, b1, fb) = centre(i, ti);
-            let (mut sum, mut weight) = (0.0, 0.0);
-            for (aa, wa) in [(a0, 1.0 - fa), (a1, fa)] {
-                for (bb, wb) in [(b0, 1.0 - fb), (b1, fb)] {
-                    if let Some(v) = smooth[aa * ti + bb] {
-                        sum += wa * wb * v;
-                        weight += wa * wb;
-                    }
-                }
-            }
-            if weight > 0.0 {
-                resid[k] = yc[(m, i)] - sum / weight;
-                abs.push(resid[k].abs());
-            }
-        }
-    }
+    let medians = tiles.medians(yc, mask);
+    let smooth = tiles.smooth(&medians, p.coarse_window_half_tiles);
+    tiles.residuals(yc, mask, &smooth, resid, abs);
     if abs.is_empty() {
         return;
     }
     let sigma = (MAD_TO_SIGMA * median_in_place(abs)).max(floor);
     // NaN (no coarse value) compares false: not a suspect.
-    let flagged = |k: usize| resid[k].abs() > P.suspect_sigmas * sigma;
-    // Outliers are a minority of every ping and of every bin. Where the coarse seafloor has
-    // most of a ping or bin against it, the coarse seafloor is wrong there (a median lags a
-    // slope at the block's edge), not the data: such pings and bins keep their cells.
+    let flagged = |k: usize| resid[k].abs() > p.suspect_sigmas * sigma;
+    keep_minority_flags(mask, m_len, i_len, &flagged, keep);
+}
+
+/// The square tiles of the coarse pass over an `M x I` slice: `rows x cols` tiles of `side`
+/// cells (the last of each row and column cut by the block's edge).
+struct Tiles {
+    side: usize,
+    rows: usize,
+    cols: usize,
+}
+
+impl Tiles {
+    /// The median of each tile's observed values (`None` for a tile without one), row-major.
+    fn medians(&self, yc: &Mat<f64>, mask: &[bool]) -> Vec<Option<f64>> {
+        let (m_len, i_len, side) = (yc.nrows(), yc.ncols(), self.side);
+        let mut values: Vec<f64> = Vec::with_capacity(side * side);
+        (0..self.rows * self.cols)
+            .map(|t| {
+                let (a, b) = (t / self.cols, t % self.cols);
+                values.clear();
+                for m in a * side..((a + 1) * side).min(m_len) {
+                    for i in b * side..((b + 1) * side).min(i_len) {
+                        if mask[m * i_len + i] {
+                            values.push(yc[(m, i)]);
+                        }
+                    }
+                }
+                (!values.is_empty()).then(|| median_in_place(&mut values))
+            })
+            .collect()
+    }
+
+    /// The median of the tile medians within `half` tiles of each tile.
+    fn smooth(&self, medians: &[Option<f64>], half: usize) -> Vec<Option<f64>> {
+        let (tm, ti) = (self.rows, self.cols);
+        let mut values: Vec<f64> = Vec::new();
+        (0..tm * ti)
+            .map(|t| {
+                let (a, b) = (t / ti, t % ti);
+                values.clear();
+                for aa in a.saturating_sub(half)..(a + half + 1).min(tm) {
+                    for bb in b.saturating_sub(half)..(b + half + 1).min(ti) {
+                        values.extend(medians[aa * ti + bb]);
+                    }
+                }
+                (!values.is_empty()).then(|| median_in_place(&mut values))
+            })
+            .collect()
+    }
+
+    /// The tiles around cell index `k` of an axis of `n` tiles, and the weight of the second:
+    /// `(lo, hi, t)` for bilinear interpolation between tile centres.
+    fn centre(&self, k: usize, n: usize) -> (usize, usize, f64) {
+        let u = ((k as f64 + 0.5) / self.side as f64 - 0.5).max(0.0);
+        let lo = (u.floor() as usize).min(n - 1);
+        let hi = (lo + 1).min(n - 1);
+        (lo, hi, u - lo as f64)
+    }
+
+    /// Each observed cell's value less the coarse seafloor `smooth` (bilinear between tile
+    /// centres, over the corners that have a value) into `resid`, NaN where there is none;
+    /// their magnitudes into `abs`.
+    fn residuals(
+        &self,
+        yc: &Mat<f64>,
+        mask: &[bool],
+        smooth: &[Option<f64>],
+        resid: &mut [f64],
+        abs: &mut Vec<f64>,
+    ) {
+        let (m_len, i_len, ti) = (yc.nrows(), yc.ncols(), self.cols);
+        abs.clear();
+        for m in 0..m_len {
+            let (a0, a1, fa) = self.centre(m, self.rows);
+            for i in 0..i_len {
+                let k = m * i_len + i;
+                resid[k] = f64::NAN;
+                if !mask[k] {
+                    continue;
+                }
+                let (b0, b1, fb) = self.centre(i, ti);
+                let (mut sum, mut weight) = (0.0, 0.0);
+                for (aa, wa) in [(a0, 1.0 - fa), (a1, fa)] {
+                    for (bb, wb) in [(b0, 1.0 - fb), (b1, fb)] {
+                        if let Some(v) = smooth[aa * ti + bb] {
+                            sum += wa * wb * v;
+                            weight += wa * wb;
+                        }
+                    }
+                }
+                if weight > 0.0 {
+                    resid[k] = yc[(m, i)] - sum / weight;
+                    abs.push(resid[k].abs());
+                }
+            }
+        }
+    }
+}
+
+/// Takes the `flagged` cells out of `keep`, except in the pings and bins where they are not a
+/// minority. Outliers are a minority of every ping and of every bin. Where the coarse seafloor
+/// has most of a ping or bin against it, the coarse seafloor is wrong there (a median lags a
+/// slope at the block's edge), not the data: such pings and bins keep their cells.
+fn keep_minority_flags(
+    mask: &[bool],
+    m_len: usize,
+    i_len: usize,
+    flagged: &dyn Fn(usize) -> bool,
+    keep: &mut [bool],
+) {
     let (mut row_flags, mut row_obs) = (vec![0usize; m_len], vec![0usize; m_len]);
     let (mut col_flags, mut col_obs) = (vec![0usize; i_len], vec![0usize; i_len]);
     for k in (0..m_len * i_len).filter(|&k| mask[k]) {
@@ -508,11 +577,12 @@ fn hadamard_gram(a: &Mat<f64>, b: &Mat<f64>) -> Mat<f64> {
     Mat::from_fn(r, r, |p, q| ga[(p, q)] * gb[(p, q)])
 }
 
-/// The initial factors of rank `r` for the filled slices `f` (see the module docs).
-pub(crate) fn initial_factors(f: &[Mat<f64>; 3], r: usize, seed: u64) -> InitFactors {
+/// The initial factors of rank `r` for the filled slices `f` (see the module docs), padded by
+/// `pad` (`InitParams::pad`).
+pub(crate) fn initial_factors(f: &[Mat<f64>; 3], r: usize, seed: u64, pad: f64) -> InitFactors {
     let mut rng = StdRng::seed_from_u64(seed);
-    let a2 = across_track_start(f, r, &mut rng);
-    let a3 = coordinate_start(f, r, &mut rng);
+    let a2 = across_track_start(f, r, pad, &mut rng);
+    let a3 = coordinate_start(f, r, pad, &mut rng);
     fit_start(f, a2, a3)
 }
 
@@ -526,7 +596,7 @@ fn fit_start(f: &[Mat<f64>; 3], mut a2: Mat<f64>, mut a3: Mat<f64>) -> InitFacto
 
 /// `A2` of rank `r`: the leading eigenvectors of `Σ_c F_cᵀ F_c` (applied without forming it),
 /// padded with small random columns where the data have fewer directions.
-fn across_track_start(f: &[Mat<f64>; 3], r: usize, rng: &mut StdRng) -> Mat<f64> {
+fn across_track_start(f: &[Mat<f64>; 3], r: usize, pad: f64, rng: &mut StdRng) -> Mat<f64> {
     let (m_len, i_len) = (f[0].nrows(), f[0].ncols());
     let apply = |q: &Mat<f64>| -> Mat<f64> {
         let mut out = Mat::<f64>::zeros(i_len, q.ncols());
@@ -553,7 +623,7 @@ fn across_track_start(f: &[Mat<f64>; 3], r: usize, rng: &mut StdRng) -> Mat<f64>
     };
     let lead = leading_eigvecs(i_len, r, &apply, rng);
     let mut a2 = Mat::<f64>::from_fn(i_len, r, |_, _| {
-        P.pad * sample_normal(rng) / (i_len as f64).sqrt()
+        pad * sample_normal(rng) / (i_len as f64).sqrt()
     });
     for j in 0..lead.ncols() {
         for i in 0..i_len {
@@ -565,7 +635,7 @@ fn across_track_start(f: &[Mat<f64>; 3], r: usize, rng: &mut StdRng) -> Mat<f64>
 
 /// `A3` of rank `r`: the eigenvectors of the 3 x 3 coordinate Gram, padded with small random
 /// columns.
-fn coordinate_start(f: &[Mat<f64>; 3], r: usize, rng: &mut StdRng) -> Mat<f64> {
+fn coordinate_start(f: &[Mat<f64>; 3], r: usize, pad: f64, rng: &mut StdRng) -> Mat<f64> {
     let i_len = f[0].ncols();
     let mut c3 = Mat::<f64>::zeros(3, 3);
     for c in 0..3 {
@@ -579,7 +649,7 @@ fn coordinate_start(f: &[Mat<f64>; 3], r: usize, rng: &mut StdRng) -> Mat<f64> {
             c3[(d, c)] = s;
         }
     }
-    let mut a3 = Mat::<f64>::from_fn(3, r, |_, _| P.pad * sample_normal(rng));
+    let mut a3 = Mat::<f64>::from_fn(3, r, |_, _| pad * sample_normal(rng));
     if let Ok(evd) = c3.self_adjoint_eigen(Side::Lower) {
         for j in 0..r.min(3) {
             for c in 0..3 {
@@ -658,9 +728,15 @@ fn als_sweep(f: &[Mat<f64>; 3], a1: &mut Mat<f64>, a2: &mut Mat<f64>, a3: &mut M
 
 /// The start of rank `r` from the cells of `start`: the others (holes and suspects) filled
 /// from their neighbours, then [`initial_factors`].
-pub(crate) fn start_from(y: &[Mat<f64>; 3], start: &[bool], r: usize, seed: u64) -> InitFactors {
+pub(crate) fn start_from(
+    y: &[Mat<f64>; 3],
+    start: &[bool],
+    r: usize,
+    seed: u64,
+    p: &InitParams,
+) -> InitFactors {
     let filled: [Mat<f64>; 3] = std::array::from_fn(|c| fill_holes(&y[c], start));
-    initial_factors(&filled, r, seed)
+    initial_factors(&filled, r, seed, p.pad)
 }
 
 /// Second pass of the suspect detector: observed cells whose residual against the initial
@@ -672,6 +748,7 @@ pub(crate) fn refine_mask(
     mask: &[bool],
     init: &InitFactors,
     floor: [f64; 3],
+    p: &InitParams,
 ) -> Vec<bool> {
     let (m_len, i_len) = (y[0].nrows(), y[0].ncols());
     let mut keep = mask.to_vec();
@@ -691,7 +768,7 @@ pub(crate) fn refine_mask(
         for m in 0..m_len {
             for i in 0..i_len {
                 let k = m * i_len + i;
-                if mask[k] && (yc[(m, i)] - recon[(m, i)]).abs() > P.suspect_sigmas * sigma {
+                if mask[k] && (yc[(m, i)] - recon[(m, i)]).abs() > p.suspect_sigmas * sigma {
                     keep[k] = false;
                 }
             }
@@ -766,8 +843,13 @@ pub(crate) fn start_residuals(
 /// residuals (at least `floor`). A start that bends towards a blob of outliers pays the cap
 /// on the many cells around it that it no longer fits; one that ignores the blob pays it only
 /// on the blob.
-pub(crate) fn second_fits_better(a: &[Vec<f64>; 3], b: &[Vec<f64>; 3], floor: [f64; 3]) -> bool {
-    let cap = P.suspect_sigmas * P.suspect_sigmas;
+pub(crate) fn second_fits_better(
+    a: &[Vec<f64>; 3],
+    b: &[Vec<f64>; 3],
+    floor: [f64; 3],
+    p: &InitParams,
+) -> bool {
+    let cap = p.suspect_sigmas * p.suspect_sigmas;
     let mut scratch = Vec::with_capacity(a[0].len());
     let mut spread = |r: &[f64]| {
         scratch.clear();
@@ -785,7 +867,7 @@ pub(crate) fn second_fits_better(a: &[Vec<f64>; 3], b: &[Vec<f64>; 3], floor: [f
         loss_a += loss(&a[c]);
         loss_b += loss(&b[c]);
     }
-    loss_b < P.blob_start_margin * loss_a
+    loss_b < p.blob_start_margin * loss_a
 }
 
 /// Scales each component so that its three factor columns have equal norms (the product is
@@ -845,7 +927,7 @@ mod tests {
             }
         });
         let (y, mask) = swath(z);
-        let found = init_mask(&y, &mask, [1e-3; 3]);
+        let found = init_mask(&y, &mask, [1e-3; 3], &InitParams::default());
         let taken = |keep: &[bool]| (0..m_len * i_len).filter(|&k| fish[k] && !keep[k]).count();
         let n_fish = fish.iter().filter(|&&f| f).count();
         let by_median = taken(&found.keep);
@@ -870,7 +952,7 @@ mod tests {
             0.2 * u.sin() * v.cos() + (m as f64 / 25.0).exp() + 0.05 * sample_normal(&mut rng)
         });
         let (y, mask) = swath(z);
-        let found = init_mask(&y, &mask, [1e-3; 3]);
+        let found = init_mask(&y, &mask, [1e-3; 3], &InitParams::default());
         let Some(blobs) = found.blobs else {
             return; // nothing taken at all: nothing to check
         };
@@ -905,8 +987,44 @@ mod tests {
         let a = [exact(n), exact(n), bent];
         let b = [exact(n), exact(n), left];
         let floor = [1e-3; 3];
-        assert!(second_fits_better(&a, &b, floor));
-        assert!(!second_fits_better(&b, &a, floor));
+        assert!(second_fits_better(&a, &b, floor, &InitParams::default()));
+        assert!(!second_fits_better(&b, &a, floor, &InitParams::default()));
+    }
+
+    /// The fine pass's window is sized at run time: for every half-width its residuals are the
+    /// value less the direct median of the observed cells within that many cells.
+    #[test]
+    fn local_median_residuals_follow_the_window_size() {
+        let mut rng = StdRng::seed_from_u64(4);
+        let (m_len, i_len) = (23, 17);
+        let y = Mat::<f64>::from_fn(m_len, i_len, |_, _| (sample_normal(&mut rng) * 8.0).round());
+        let mask: Vec<bool> = (0..m_len * i_len)
+            .map(|_| sample_normal(&mut rng) > -0.8)
+            .collect();
+        for half in 0..=4 {
+            let side = 2 * half + 1;
+            let mut window = SortedWindow::new(side * side);
+            let mut resid = vec![0.0; m_len * i_len];
+            local_median_residuals(&y, &mask, half, &mut window, &mut resid);
+            for m in 0..m_len {
+                for i in (0..i_len).filter(|&i| mask[m * i_len + i]) {
+                    let mut direct = Vec::new();
+                    for mm in m.saturating_sub(half)..(m + half + 1).min(m_len) {
+                        for ii in i.saturating_sub(half)..(i + half + 1).min(i_len) {
+                            if mask[mm * i_len + ii] {
+                                direct.push(y[(mm, ii)]);
+                            }
+                        }
+                    }
+                    let want = y[(m, i)] - super::median_in_place(&mut direct);
+                    assert_eq!(
+                        resid[m * i_len + i].to_bits(),
+                        want.to_bits(),
+                        "half {half}"
+                    );
+                }
+            }
+        }
     }
 
     /// The sliding window gives exactly the median of the gathered 5 x 5 neighbourhood, with
@@ -940,7 +1058,7 @@ mod tests {
             }
             // And through `init_mask`'s sliding order: removing what was inserted empties it.
             let y3 = [y.clone(), y.clone(), y];
-            let keep = init_mask(&y3, &mask, [0.0; 3]).keep;
+            let keep = init_mask(&y3, &mask, [0.0; 3], &InitParams::default()).keep;
             assert!(keep.iter().zip(&mask).all(|(&k, &o)| !k || o));
         }
     }

@@ -39,13 +39,14 @@
 //! | hole fill | `fill` | [`CleanParams::fill_holes`] | `fill_holes: false` |
 //!
 //! The features stage runs inside the hole fill's step (a feature is flagged only where the
-//! surface is also filled under it), so it needs the fill. The start's constants are
-//! `init::InitParams` (used at their defaults: the VB iteration does not yet pass them).
+//! surface is also filled under it), so it needs the fill. The start's windows and bars are
+//! [`InitParams`] (`CleanParams::init`).
 #![allow(non_snake_case)]
 
 pub use detail::DetailPrior;
 pub use features::{FeatureCandidate, FeatureParams, Features};
 pub use fill::HoleFill;
+pub use init::InitParams;
 pub use local::LocalDetail;
 
 mod detail;
@@ -163,6 +164,9 @@ pub struct CleanParams {
     /// (`fill::calibrate_noise`), so that `sigma_z` holds a held-out sounding as often as it
     /// says. In the hole fill's step, so off with `fill_holes: false`.
     pub calibrate_noise: bool,
+    /// The start of the factorisation (`init.rs`): the suspect passes' windows (cells) and
+    /// bars, the choice between the two starts and the random padding.
+    pub init: InitParams,
 }
 
 impl Default for CleanParams {
@@ -188,6 +192,7 @@ impl Default for CleanParams {
             local_verdicts: true,
             features: FeatureParams::default(),
             calibrate_noise: true,
+            init: InitParams::default(),
         }
     }
 }

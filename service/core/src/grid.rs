@@ -130,66 +130,143 @@ pub fn tensorize(pings: &[Ping], params: &GridParams) -> Gridded {
     let n_bins = bins.n_bins.max(1);
     let mut bin_labels = bins.labels.clone();
     bin_labels.resize(n_bins, 0);
+    let cells = CellMembers::new(pings, &bins, n_bins);
+    let soundings = Soundings::new(pings, origin);
     let n_cells = n_pings * n_bins;
-
-    // Group the soundings of each cell: counting sort by cell index.
-    let n_soundings: usize = pings.iter().map(|p| p.beams.len()).sum();
-    let mut cell_of = Vec::with_capacity(n_soundings);
-    let mut counts = vec![0u32; n_cells];
-    let mut k = 0;
-    for (m, ping) in pings.iter().enumerate() {
-        for _ in &ping.beams {
-            let cell = bins.of[k].map(|i| (m * n_bins + i as usize) as u32);
-            if let Some(c) = cell {
-                counts[c as usize] += 1;
-            }
-            cell_of.push(cell);
-            k += 1;
-        }
-    }
-    let mut start = vec![0usize; n_cells + 1];
-    for c in 0..n_cells {
-        start[c + 1] = start[c] + counts[c] as usize;
-    }
-    let mut fill = start.clone();
-    let mut members = vec![0u32; start[n_cells]];
-    for (s, cell) in cell_of.iter().enumerate() {
-        if let Some(c) = cell {
-            members[fill[*c as usize]] = s as u32;
-            fill[*c as usize] += 1;
-        }
-    }
-
-    // Flat views of every sounding's world offsets and across-track distance.
-    let mut offs = Vec::with_capacity(n_soundings);
-    let mut across = Vec::with_capacity(n_soundings);
-    for ping in pings {
-        for b in &ping.beams {
-            let w = ping.world(b);
-            offs.push([w[0] - origin[0], w[1] - origin[1], w[2] - origin[2]]);
-            across.push(f64::from(b.across_m));
-        }
-    }
-
     let mut values = vec![0.0; 3 * n_cells];
     let mut mask = vec![false; n_cells];
     let mut representative = vec![u32::MAX; n_cells];
     let mut scratch: Vec<u32> = Vec::new();
     for cell in 0..n_cells {
-        let list = &members[start[cell]..start[cell + 1]];
-        if list.is_empty() {
+        let list = cells.of(cell);
+        let centre = || bins.centre(cell % n_bins);
+        let Some((xy_from, z_from)) = soundings.pick(list, params.pick, centre, &mut scratch)
+        else {
             continue;
+        };
+        let (m, i) = (cell / n_bins, cell % n_bins);
+        let offs = &soundings.offs;
+        values[m * n_bins + i] = offs[xy_from as usize][0];
+        values[(n_pings + m) * n_bins + i] = offs[xy_from as usize][1];
+        values[(2 * n_pings + m) * n_bins + i] = offs[z_from as usize][2];
+        mask[cell] = true;
+        representative[cell] = z_from;
+    }
+    Gridded {
+        n_pings,
+        n_bins,
+        origin,
+        values,
+        mask,
+        counts: cells.counts,
+        cell_of: cells.cell_of,
+        representative,
+        bin_width_m,
+        bin_labels,
+    }
+}
+
+/// The soundings of each cell, grouped by a counting sort on the cell index.
+struct CellMembers {
+    /// Per sounding (input order), its cell or `None` if invalid.
+    cell_of: Vec<Option<u32>>,
+    /// Soundings per cell.
+    counts: Vec<u32>,
+    /// Cell `c`'s soundings are `members[start[c]..start[c + 1]]`, in input order.
+    start: Vec<usize>,
+    members: Vec<u32>,
+}
+
+impl CellMembers {
+    fn new(pings: &[Ping], bins: &Bins, n_bins: usize) -> Self {
+        let n_cells = pings.len() * n_bins;
+        let n_soundings: usize = pings.iter().map(|p| p.beams.len()).sum();
+        let mut cell_of = Vec::with_capacity(n_soundings);
+        let mut counts = vec![0u32; n_cells];
+        let mut k = 0;
+        for (m, ping) in pings.iter().enumerate() {
+            for _ in &ping.beams {
+                let cell = bins.of[k].map(|i| (m * n_bins + i as usize) as u32);
+                if let Some(c) = cell {
+                    counts[c as usize] += 1;
+                }
+                cell_of.push(cell);
+                k += 1;
+            }
         }
-        let (xy_from, z_from) = match params.pick {
+        let mut start = vec![0usize; n_cells + 1];
+        for c in 0..n_cells {
+            start[c + 1] = start[c] + counts[c] as usize;
+        }
+        let mut fill = start.clone();
+        let mut members = vec![0u32; start[n_cells]];
+        for (s, cell) in cell_of.iter().enumerate() {
+            if let Some(c) = cell {
+                members[fill[*c as usize]] = s as u32;
+                fill[*c as usize] += 1;
+            }
+        }
+        Self {
+            cell_of,
+            counts,
+            start,
+            members,
+        }
+    }
+
+    /// The soundings of `cell`.
+    fn of(&self, cell: usize) -> &[u32] {
+        &self.members[self.start[cell]..self.start[cell + 1]]
+    }
+}
+
+/// Flat views of every sounding (input order): its world offsets from the grid's origin and
+/// its across-track distance.
+struct Soundings {
+    offs: Vec<[f64; 3]>,
+    across: Vec<f64>,
+}
+
+impl Soundings {
+    fn new(pings: &[Ping], origin: [f64; 3]) -> Self {
+        let n_soundings: usize = pings.iter().map(|p| p.beams.len()).sum();
+        let mut offs = Vec::with_capacity(n_soundings);
+        let mut across = Vec::with_capacity(n_soundings);
+        for ping in pings {
+            for b in &ping.beams {
+                let w = ping.world(b);
+                offs.push([w[0] - origin[0], w[1] - origin[1], w[2] - origin[2]]);
+                across.push(f64::from(b.across_m));
+            }
+        }
+        Self { offs, across }
+    }
+
+    /// The soundings a cell's `(x, y)` and `z` come from, by `rule`, among the cell's `list`
+    /// (`None` when it has none); `centre` is the bin's across-track centre, if it has one, and
+    /// `scratch` a buffer.
+    fn pick(
+        &self,
+        list: &[u32],
+        rule: PickRule,
+        centre: impl Fn() -> Option<f64>,
+        scratch: &mut Vec<u32>,
+    ) -> Option<(u32, u32)> {
+        if list.is_empty() {
+            return None;
+        }
+        let offs = &self.offs;
+        match rule {
             PickRule::Median => {
                 scratch.clear();
                 scratch.extend_from_slice(list);
                 scratch.sort_by(|&a, &b| offs[a as usize][2].total_cmp(&offs[b as usize][2]));
                 let med = scratch[(scratch.len() - 1) / 2];
-                (med, med)
+                Some((med, med))
             }
             PickRule::Paper => {
-                let centre = bins.centre(cell % n_bins);
+                let centre = centre();
+                let across = &self.across;
                 let nearest = list.iter().copied().min_by(|&a, &b| {
                     let da = centre.map_or(0.0, |c| (across[a as usize] - c).abs());
                     let db = centre.map_or(0.0, |c| (across[b as usize] - c).abs());
@@ -199,31 +276,9 @@ pub fn tensorize(pings: &[Ping], params: &GridParams) -> Gridded {
                     .iter()
                     .copied()
                     .min_by(|&a, &b| offs[a as usize][2].total_cmp(&offs[b as usize][2]));
-                match (nearest, lowest) {
-                    (Some(n), Some(l)) => (n, l),
-                    _ => continue,
-                }
+                nearest.zip(lowest)
             }
-        };
-        let (m, i) = (cell / n_bins, cell % n_bins);
-        values[m * n_bins + i] = offs[xy_from as usize][0];
-        values[(n_pings + m) * n_bins + i] = offs[xy_from as usize][1];
-        values[(2 * n_pings + m) * n_bins + i] = offs[z_from as usize][2];
-        mask[cell] = true;
-        representative[cell] = z_from;
-    }
-
-    Gridded {
-        n_pings,
-        n_bins,
-        origin,
-        values,
-        mask,
-        counts,
-        cell_of,
-        representative,
-        bin_width_m,
-        bin_labels,
+        }
     }
 }
 

@@ -4,7 +4,7 @@
 //! On the observed cells `y_z = x_z + d + s_z + e_z`: `d` is an `M x I` field with a Gaussian
 //! Markov random field prior of precision `K = κ (D_aᵀD_a + D_cᵀD_c) + ε I`, where `D_a` and
 //! `D_c` are difference operators along track (between pings) and across track (between bins)
-//! and `ε` a tiny ridge that makes the prior proper. Each VB iteration (`vb.rs`) calls
+//! and `ε` a tiny ridge that makes the prior proper. Each VB iteration (`vb/mod.rs`) calls
 //! [`DetailState::update`] after the factor modes, with the target `t = y_z − ⟨x_z⟩ − ⟨s_z⟩`,
 //! and then fits X, S and the noise to `y_z − d̄`:
 //!
@@ -13,7 +13,7 @@
 //! | `q(d)` | precision `A = τ_z O + K`; mean solves `A d̄ = τ_z O t` (Jacobi-preconditioned CG on the stencil, warm-started) |
 //! | traces | `tr(O Σ_d)` (for `τ_z`) and `tr((D_aᵀD_a + D_cᵀD_c) Σ_d)` (for `κ`) by Hutchinson: `Σ_d z = A⁻¹ z` for 4 fixed Rademacher probes `z` (seeded, warm-started) |
 //! | `κ` | `(a₀ + ½ rank) / (b₀ + ½(‖D_a d̄‖² + ‖D_c d̄‖² + tr((D_aᵀD_a + D_cᵀD_c) Σ_d)))`, one κ for both directions |
-//! | `τ_z` | the usual update plus `½ tr(O Σ_d)` in its denominator (`vb::detail_noise`) |
+//! | `τ_z` | the usual update plus `½ tr(O Σ_d)` in its denominator (`Noise::add_detail_trace`) |
 //!
 //! The difference order is the prior's family: first differences (`DetailPrior::Gradient`, the
 //! 5-point Laplacian) penalise slopes, second differences (`DetailPrior::Curvature`) penalise
@@ -241,6 +241,14 @@ impl CgWork {
             inv_diag: vec![0.0; n],
         }
     }
+
+    /// The Jacobi preconditioner: `z = r / diag(A)`.
+    #[inline(always)]
+    fn precondition(&mut self) {
+        for ((z, &r), &m) in self.z.iter_mut().zip(&self.r).zip(&self.inv_diag) {
+            *z = r * m;
+        }
+    }
 }
 
 /// Solves `A x = b` by Jacobi-preconditioned conjugate gradients from the `x` given; stops at a
@@ -256,9 +264,7 @@ fn pcg(op: &Operator, b: &[f64], x: &mut [f64], tol: f64, w: &mut CgWork) -> usi
         x.fill(0.0);
         return 0;
     }
-    for ((z, &r), &m) in w.z.iter_mut().zip(&w.r).zip(&w.inv_diag) {
-        *z = r * m;
-    }
+    w.precondition();
     w.p.copy_from_slice(&w.z);
     let mut rz = dot(&w.r, &w.z);
     for it in 0..CG_MAX_ITERS {
@@ -276,9 +282,7 @@ fn pcg(op: &Operator, b: &[f64], x: &mut [f64], tol: f64, w: &mut CgWork) -> usi
             *xv += alpha * p;
             *r -= alpha * ap;
         }
-        for ((z, &r), &m) in w.z.iter_mut().zip(&w.r).zip(&w.inv_diag) {
-            *z = r * m;
-        }
+        w.precondition();
         let rz_new = dot(&w.r, &w.z);
         let beta = rz_new / rz;
         rz = rz_new;

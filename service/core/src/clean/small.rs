@@ -2,10 +2,10 @@
 //! few dozen): packed symmetric storage, Cholesky factorisation, inverse and solve.
 //!
 //! At these sizes a plain loop beats a general blocked routine and never allocates; the large
-//! products of an iteration go through faer's GEMM instead (see `vb.rs`). The factor rows of
-//! modes 1 and 2 (hundreds per iteration) are solved `BATCH` at a time, one system per vector
-//! lane (`RowBatch`, `batch_cholesky_solve`): one system alone is a chain of short dependent
-//! dot products, so most of its time went in latency.
+//! products of an iteration go through faer's GEMM instead (see `vb/factors.rs`). The factor
+//! rows of modes 1 and 2 (hundreds per iteration) are solved `BATCH` at a time, one system per
+//! vector lane (`RowBatch`, `batch_cholesky_solve`): one system alone is a chain of short
+//! dependent dot products, so most of its time went in latency.
 
 use super::lanes::dot;
 
@@ -154,6 +154,18 @@ pub(crate) fn batch_cholesky_solve(
         &mut work[..r * r],
         &mut inv[..r * r],
     );
+    // The reciprocal pivots, for the substitutions and the inverse.
+    let mut recip = [[0.0; BATCH]; 64];
+    let recip = &mut recip[..r];
+    batch_cholesky(r, a, recip);
+    batch_substitute(r, a, recip, b);
+    batch_inverse(r, a, recip, work, inv);
+}
+
+/// The right-looking Cholesky factorisation of the lane-interleaved `a` (`r x r`) in place,
+/// with `cholesky_in_place`'s pivot repair; the reciprocal pivots go to `recip`.
+#[inline(always)]
+fn batch_cholesky(r: usize, a: &mut [Lanes], recip: &mut [Lanes]) {
     let mut tiny = [0.0; BATCH];
     for k in 0..r {
         for l in 0..BATCH {
@@ -163,10 +175,6 @@ pub(crate) fn batch_cholesky_solve(
     for t in &mut tiny {
         *t = t.max(1e-300) * 1e-13;
     }
-    // Right-looking Cholesky; the reciprocal pivots go to `recip` for the substitutions and
-    // the inverse.
-    let mut recip = [[0.0; BATCH]; 64];
-    let recip = &mut recip[..r];
     for j in 0..r {
         let mut d = a[j * r + j];
         for l in 0..BATCH {
@@ -188,29 +196,39 @@ pub(crate) fn batch_cholesky_solve(
             }
         }
     }
-    // Forward and backward substitution, column by column.
+}
+
+/// Solves `L Lᵀ x = b` in place for the factor `l` of `batch_cholesky` and its reciprocal
+/// pivots: forward and backward substitution, column by column.
+#[inline(always)]
+fn batch_substitute(r: usize, l: &[Lanes], recip: &[Lanes], b: &mut [Lanes]) {
     for k in 0..r {
         mul_by(&mut b[k], &recip[k]);
         let bk = b[k];
         for i in k + 1..r {
-            sub_mul(&mut b[i], &a[i * r + k], &bk);
+            sub_mul(&mut b[i], &l[i * r + k], &bk);
         }
     }
     for i in (0..r).rev() {
         mul_by(&mut b[i], &recip[i]);
         let bi = b[i];
         for k in 0..i {
-            sub_mul(&mut b[k], &a[i * r + k], &bi);
+            sub_mul(&mut b[k], &l[i * r + k], &bi);
         }
     }
-    // W = L^-1 row by row, (e_i - Σ_{k<i} L_ik W_k) / L_ii, then inv = Wᵀ W.
+}
+
+/// `(L Lᵀ)⁻¹` into `inv` (full, symmetric) for the factor `l` of `batch_cholesky`: `W = L⁻¹`
+/// row by row into `work`, `(e_i − Σ_{k<i} L_ik W_k) / L_ii`, then `inv = Wᵀ W`.
+#[inline(always)]
+fn batch_inverse(r: usize, l: &[Lanes], recip: &[Lanes], work: &mut [Lanes], inv: &mut [Lanes]) {
     for i in 0..r {
         let (done, rest) = work.split_at_mut(i * r);
         let row = &mut rest[..r];
         row[..=i].fill([0.0; BATCH]);
         row[i] = [1.0; BATCH];
         for k in 0..i {
-            let lik = a[i * r + k];
+            let lik = l[i * r + k];
             for (x, w) in row[..=k].iter_mut().zip(&done[k * r..=k * r + k]) {
                 sub_mul(x, &lik, w);
             }

@@ -39,13 +39,14 @@
 //! | hole fill | `fill` | [`CleanParams::fill_holes`] | `fill_holes: false` |
 //!
 //! The features stage runs inside the hole fill's step (a feature is flagged only where the
-//! surface is also filled under it), so it needs the fill. The start's constants are
-//! `init::InitParams` (used at their defaults: the VB iteration does not yet pass them).
+//! surface is also filled under it), so it needs the fill. The start's windows and bars are
+//! [`InitParams`] (`CleanParams::init`).
 #![allow(non_snake_case)]
 
 pub use detail::DetailPrior;
 pub use features::{FeatureCandidate, FeatureParams, Features};
 pub use fill::{CalibrationParams, HoleFill};
+pub use init::InitParams;
 pub use local::LocalDetail;
 
 mod detail;
@@ -165,6 +166,9 @@ pub struct CleanParams {
     pub calibrate_noise: bool,
     /// The share and the pool of soundings of that calibration.
     pub calibration: CalibrationParams,
+    /// The start of the factorisation (`init.rs`): the suspect passes' windows (cells) and
+    /// bars, the choice between the two starts and the random padding.
+    pub init: InitParams,
 }
 
 impl Default for CleanParams {
@@ -191,6 +195,7 @@ impl Default for CleanParams {
             features: FeatureParams::default(),
             calibrate_noise: true,
             calibration: CalibrationParams::default(),
+            init: InitParams::default(),
         }
     }
 }

@@ -47,6 +47,18 @@ pub enum PortOpenError {
         /// What is wrong with it.
         reason: String,
     },
+    /// A file of the prefix belongs to another user (`check_prefix_files`).
+    #[error(
+        "{path} belongs to {owner} and this process runs as {me}, but iceoryx2 cannot share a prefix between users: remove the prefix's files as {owner} (or as root) once none of its processes runs, or give this pipeline another ipc.prefix"
+    )]
+    ForeignFile {
+        /// The file (or directory) of the prefix.
+        path: String,
+        /// Its owner, by name where `/etc/passwd` has one.
+        owner: String,
+        /// This process's user, the same way.
+        me: String,
+    },
     /// A port (publisher, subscriber, notifier, listener) could not be created.
     #[error("creating a {port} on {service}: {reason}")]
     Port {
@@ -96,7 +108,9 @@ pub type CleanPings = PortFactory<ipc::Service, [CleanSounding], CleanPingHeader
 
 /// A node with the pipeline's iceoryx2 config (never read from the working directory).
 ///
-/// Then restricts the pipeline's shared-memory files to their owner (`restrict_shm_files`).
+/// Refuses first a root path or a file of the prefix that another user owns (`check_root_path`,
+/// `check_prefix_files`), then restricts the pipeline's shared-memory files to their owner
+/// (`restrict_shm_files`).
 /// iceoryx2's own signal handling is disabled; SIGTERM and SIGINT are latched by
 /// `crate::process::watch_termination`, installed here (see `crate::process`).
 pub fn node(ipc: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, PortOpenError> {
@@ -112,6 +126,7 @@ pub fn node(ipc: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, PortOpenE
     if root.exists() {
         check_root_path(&root)?;
     }
+    check_prefix_files(&ipc.file_prefix(), &root)?;
     let node = builder
         .create::<ipc::Service>()
         .map_err(PortOpenError::Node)?;
@@ -136,14 +151,11 @@ pub fn check_root_path(root: &std::path::Path) -> Result<(), PortOpenError> {
     if !m.is_dir() {
         return Err(refuse("is not a directory".to_string()));
     }
-    // The owner of /proc/self is this process's effective user.
-    let me = std::fs::metadata("/proc/self")
-        .map_err(|e| {
-            refuse(format!(
-                "cannot be checked: /proc/self cannot be read ({e})"
-            ))
-        })?
-        .uid();
+    let me = process_uid().map_err(|e| {
+        refuse(format!(
+            "cannot be checked: /proc/self cannot be read ({e})"
+        ))
+    })?;
     if m.uid() != me {
         return Err(refuse(format!(
             "is owned by user {}, not by this process's user {me}",
@@ -162,6 +174,82 @@ pub fn check_root_path(root: &std::path::Path) -> Result<(), PortOpenError> {
         )));
     }
     Ok(())
+}
+
+/// This process's effective user id: the owner of `/proc/self`.
+fn process_uid() -> std::io::Result<u32> {
+    use std::os::unix::fs::MetadataExt as _;
+    Ok(std::fs::metadata("/proc/self")?.uid())
+}
+
+/// `user NAME (UID)` where `/etc/passwd` names the user, else `user UID`.
+fn user_name(uid: u32) -> String {
+    let name = std::fs::read_to_string("/etc/passwd")
+        .ok()
+        .and_then(|passwd| {
+            passwd.lines().find_map(|line| {
+                let mut fields = line.split(':');
+                let name = fields.next()?;
+                (fields.nth(1)?.parse() == Ok(uid)).then(|| name.to_string())
+            })
+        });
+    match name {
+        Some(name) => format!("user {name} ({uid})"),
+        None => format!("user {uid}"),
+    }
+}
+
+/// The prefix's existing files, each with its owner's user id: `/dev/shm/<file_prefix>*` and
+/// every entry named `<file_prefix>*` under the iceoryx2 root path (its `nodes/` and `services/`
+/// directories included). Entries that vanish or cannot be read while this runs are left out.
+pub fn prefix_files(file_prefix: &str, root: &std::path::Path) -> Vec<(std::path::PathBuf, u32)> {
+    use std::os::unix::fs::MetadataExt as _;
+    let mut out: Vec<_> = shm_prefix_entries(file_prefix)
+        .map(|(path, metadata)| (path, metadata.uid()))
+        .collect();
+    let mut dirs = vec![root.to_path_buf()];
+    while let Some(dir) = dirs.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for entry in entries.flatten() {
+            let Ok(metadata) = std::fs::symlink_metadata(entry.path()) else {
+                continue;
+            };
+            if entry.file_name().to_string_lossy().starts_with(file_prefix) {
+                out.push((entry.path(), metadata.uid()));
+            } else if metadata.is_dir() {
+                dirs.push(entry.path());
+            }
+        }
+    }
+    out
+}
+
+/// The first of `files` (path, owner) that user `me` does not own.
+pub fn foreign_file(
+    me: u32,
+    files: &[(std::path::PathBuf, u32)],
+) -> Option<&(std::path::PathBuf, u32)> {
+    files.iter().find(|(_, owner)| *owner != me)
+}
+
+/// Refuses a prefix one of whose existing files (`prefix_files`) another user owns: a tool run
+/// as another user on the same prefix left it, and iceoryx2 would stop at it with an error that
+/// names neither the file nor its owner (`UnableToGenerateUniqueNodeId`, `InsufficientPermissions`).
+pub fn check_prefix_files(file_prefix: &str, root: &std::path::Path) -> Result<(), PortOpenError> {
+    // Without /proc/self the root path check has already refused.
+    let Ok(me) = process_uid() else {
+        return Ok(());
+    };
+    match foreign_file(me, &prefix_files(file_prefix, root)) {
+        None => Ok(()),
+        Some((path, owner)) => Err(PortOpenError::ForeignFile {
+            path: path.display().to_string(),
+            owner: user_name(*owner),
+            me: user_name(me),
+        }),
+    }
 }
 
 /// A waitset with iceoryx2's signal handling disabled: a signal ends its wait with
@@ -188,21 +276,11 @@ const SHM_DIR: &str = "/dev/shm";
 /// another owner cannot be changed and is reported.
 pub fn restrict_shm_files(file_prefix: &str) {
     use std::os::unix::fs::PermissionsExt as _;
-    let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
-        return;
-    };
-    for entry in entries.flatten() {
-        if !entry.file_name().to_string_lossy().starts_with(file_prefix) {
-            continue;
-        }
-        let Ok(metadata) = entry.metadata() else {
-            continue;
-        };
+    for (path, metadata) in shm_prefix_entries(file_prefix) {
         let mode = metadata.permissions().mode() & 0o777;
         if !metadata.is_file() || mode & 0o077 == 0 {
             continue;
         }
-        let path = entry.path();
         match std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode & 0o700)) {
             Ok(()) => {
                 tracing::debug!(path = %path.display(), from = format!("{mode:o}"), "shared memory restricted to its owner")
@@ -212,6 +290,21 @@ pub fn restrict_shm_files(file_prefix: &str) {
             }
         }
     }
+}
+
+/// The entries `/dev/shm/<file_prefix>*` with their metadata (not following links).
+fn shm_prefix_entries(
+    file_prefix: &str,
+) -> impl Iterator<Item = (std::path::PathBuf, std::fs::Metadata)> + '_ {
+    std::fs::read_dir(SHM_DIR)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(move |entry| entry.file_name().to_string_lossy().starts_with(file_prefix))
+        .filter_map(|entry| {
+            let metadata = std::fs::symlink_metadata(entry.path()).ok()?;
+            Some((entry.path(), metadata))
+        })
 }
 
 fn service_name(ipc: &IpcConfig, topic: &str) -> Result<(String, ServiceName), PortOpenError> {
@@ -469,5 +562,59 @@ mod tests {
         std::fs::remove_dir_all(&root).unwrap();
         std::fs::remove_file(&ice).unwrap();
         remove_iceoryx2_files(&ipc.prefix);
+    }
+
+    #[test]
+    fn a_file_of_the_prefix_another_user_owns_is_refused_naming_it_and_its_owner() {
+        // The seam: which of a list of (path, owner) entries a user does not own.
+        let files = [
+            (std::path::PathBuf::from("/dev/shm/p_a"), 1000),
+            (std::path::PathBuf::from("/run/x/nodes/p_b"), 0),
+        ];
+        assert_eq!(foreign_file(1000, &files), Some(&files[1]));
+        assert_eq!(foreign_file(1000, &files[..1]), None);
+        assert_eq!(user_name(4_000_000_000), "user 4000000000");
+
+        // Real files, all ours: listed (with the prefix only) and taken.
+        let id = std::process::id();
+        let prefix = format!("ownercheck{id}_");
+        let root = std::env::temp_dir().join(format!("swathclean-owner-{id}"));
+        let node_dir = root.join("nodes").join("1234");
+        std::fs::create_dir_all(&node_dir).unwrap();
+        let in_root = node_dir.join(format!("{prefix}node.details"));
+        let in_shm = std::path::Path::new(SHM_DIR).join(format!("{prefix}x.dynamic"));
+        std::fs::write(&in_root, b"").unwrap();
+        std::fs::write(&in_shm, b"").unwrap();
+        std::fs::write(root.join("nodes").join("other_node.details"), b"").unwrap();
+        let me = process_uid().unwrap();
+        let mut listed = prefix_files(&prefix, &root);
+        listed.sort();
+        assert_eq!(listed, [(in_shm.clone(), me), (in_root.clone(), me)]);
+        check_prefix_files(&prefix, &root).unwrap();
+
+        // One given to another user (only root can): refused by the check and by `node`.
+        if std::os::unix::fs::chown(&in_shm, Some(65534), None).is_ok() {
+            let err = check_prefix_files(&prefix, &root).unwrap_err().to_string();
+            assert!(
+                err.starts_with(&format!("{} belongs to user ", in_shm.display())),
+                "{err}"
+            );
+            assert!(
+                err.contains("(65534) and this process runs as user "),
+                "{err}"
+            );
+            assert!(
+                err.contains("or give this pipeline another ipc.prefix"),
+                "{err}"
+            );
+            let ipc = IpcConfig::with_prefix(prefix.trim_end_matches('_'));
+            let err = node(&ipc, "ownercheck").err().map(|e| e.to_string());
+            assert!(
+                err.as_deref().is_some_and(|e| e.contains("(65534)")),
+                "{err:?}"
+            );
+        }
+        std::fs::remove_file(&in_shm).unwrap();
+        std::fs::remove_dir_all(&root).unwrap();
     }
 }

@@ -18,6 +18,7 @@ use swathclean_formats::las;
 use swathclean_formats::sonar::{SNIFF_BYTES, sniff};
 use swathclean_formats::{Soundings, to_pings};
 
+mod memory;
 mod sonar;
 
 /// Arguments of `swathclean clean`.
@@ -378,7 +379,8 @@ fn clean(args: &CleanArgs) -> Result<()> {
             "LAS beams are positions within the ping: if pings have dropped points, `--bins across` bins them more faithfully"
         );
     }
-    let file = to_pings(&soundings);
+    let file =
+        to_pings(&soundings).with_context(|| format!("cannot clean {}", args.input.display()))?;
     check_sizes(args, &soundings, &file)?;
     let terminal = std::io::stderr().is_terminal();
     let mut progress = |done: usize, total: usize| {
@@ -468,8 +470,9 @@ const SPARSE_GRID_FACTOR: usize = 8;
 const SPARSE_GRID_MIN_CELLS: usize = 65_536;
 
 /// Refuses an input that is no use or would make the cleaner's blocks unbounded: no sounding
-/// with finite x, y and z, a ping of more than `MAX_BEAMS` beams, or with `--bins beam` a grid
-/// mostly empty (a `beam` column that counts soundings rather than beams within a ping).
+/// with finite x, y and z, a ping of more than `MAX_BEAMS` beams, with `--bins beam` a grid
+/// mostly empty (a `beam` column that counts soundings rather than beams within a ping), or a
+/// block whose cleaning needs more memory than is left (`memory::check_block`).
 fn check_sizes(
     args: &CleanArgs,
     soundings: &Soundings,
@@ -494,23 +497,20 @@ fn check_sizes(
             );
         }
     }
-    if matches!(args.bins, Binning::Beam) {
-        let mut ids: Vec<u32> = Vec::new();
-        for chunk in file.pings.chunks(args.block_pings) {
-            ids.clear();
-            ids.extend(chunk.iter().flat_map(|p| p.beams.iter().map(|b| b.beam)));
-            let n = ids.len();
-            ids.sort_unstable();
-            ids.dedup();
-            let cells = chunk.len().saturating_mul(ids.len());
+    let available = memory::available_bytes();
+    for chunk in file.pings.chunks(args.block_pings) {
+        let bins = memory::grid_bins(chunk, args.bins);
+        if matches!(args.bins, Binning::Beam) {
+            let n: usize = chunk.iter().map(|p| p.beams.len()).sum();
+            let cells = chunk.len().saturating_mul(bins);
             if cells > SPARSE_GRID_MIN_CELLS && cells > n.saturating_mul(SPARSE_GRID_FACTOR) {
                 bail!(
-                    "{input}: with --bins beam a block of {} pings has {} beam numbers, a grid of {cells} cells for {n} soundings: is the beam column a running index? use --bins across",
+                    "{input}: with --bins beam a block of {} pings has {bins} beam numbers, a grid of {cells} cells for {n} soundings: is the beam column a running index? use --bins across",
                     chunk.len(),
-                    ids.len()
                 );
             }
         }
+        memory::check_block(&input.to_string(), chunk.len(), bins, available)?;
     }
     Ok(())
 }
@@ -576,7 +576,10 @@ fn write_cells(path: &Path, s: &Soundings, out: &Written<'_>) -> Result<()> {
 fn write_soundings(path: &Path, input: &Path, s: &Soundings, out: &Written<'_>) -> Result<()> {
     let (file, blocks, las_source) = (out.file, out.blocks, out.las_source);
     // Verdicts by input row, so the output keeps the input's order.
-    let mut by_row: Vec<Option<(swathclean_core::verdict::Flag, f64, f64)>> = vec![None; s.len()];
+    let mut by_row: Vec<Option<(swathclean_core::verdict::Flag, f64, f64)>> =
+        swathclean_formats::try_with_capacity(s.len())
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    by_row.resize(s.len(), None);
     // Index of each ping's first beam in `file.row_of`.
     let mut first_beam = Vec::with_capacity(file.pings.len() + 1);
     let mut acc = 0;
@@ -980,6 +983,27 @@ mod tests {
             ..args_in(&dir)
         };
         run(&across).unwrap();
+        // Blocks of 65,536 pings of two soundings 4 km apart in 1 mm bins: 8192 bins (the
+        // core's most), 256 GiB to clean a block, refused before the core allocates it.
+        let far: String = std::iter::once("ping,beam,x,y,z,across\n".to_string())
+            .chain((0..131_072).map(|k| {
+                let a = if k % 2 == 0 { -2000 } else { 2000 };
+                format!("{},{},{a},{},-30,{a}\n", k / 2, k % 2, k / 2)
+            }))
+            .collect();
+        let fine = CleanArgs {
+            bins: Binning::Across { width_m: 0.001 },
+            block_pings: 65_536,
+            ..args_in(&dir)
+        };
+        let err = err_of(&far, &fine);
+        let mib = (65_536 * 8192 * shared::config::SOLVE_BYTES_PER_CELL) >> 20;
+        assert!(
+            err.contains(&format!(
+                "a block of 65536 pings x 8192 bins needs about {mib} MiB to clean"
+            )) && err.contains("use a smaller --block-pings"),
+            "{err}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -156,7 +156,7 @@ pub fn read_csv(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFil
     );
     Ok(RealFile {
         name,
-        pings: to_pings(&s).pings,
+        pings: to_pings(&s)?.pings,
         n_rows,
         n_invalid,
     })

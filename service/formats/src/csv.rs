@@ -72,6 +72,15 @@ pub enum CsvReadError {
     /// The header is there but no sounding follows.
     #[error("the file has a header but no soundings")]
     NoRows,
+    /// The soundings read so far and the next ones do not fit in memory.
+    #[error("line {line}: the soundings read so far do not fit in memory")]
+    Memory {
+        /// 1-based line number.
+        line: usize,
+        /// What could not be allocated.
+        #[source]
+        source: crate::SoundingsAllocError,
+    },
     /// Reading failed.
     #[error("reading failed at line {line}")]
     Io {
@@ -176,6 +185,10 @@ pub fn read(input: impl BufRead) -> Result<Soundings, CsvReadError> {
                 max,
             })
         };
+        out.try_grow().map_err(|source| CsvReadError::Memory {
+            line: line_no,
+            source,
+        })?;
         out.ping.push(id(c_ping, "ping", u64::MAX)?);
         out.beam
             .push(id(c_beam, "beam", u64::from(u32::MAX))? as u32);

@@ -237,6 +237,15 @@ pub enum LasReadError {
     /// The header declares no points.
     #[error("the LAS file holds no points")]
     NoPoints,
+    /// The points do not fit in memory.
+    #[error("its {points} points do not fit in memory")]
+    Memory {
+        /// The declared point count.
+        points: u64,
+        /// What could not be allocated.
+        #[source]
+        source: crate::SoundingsAllocError,
+    },
     /// Reading failed.
     #[error("reading the LAS file failed: {0}")]
     Io(#[from] io::Error),
@@ -599,22 +608,27 @@ pub fn read(mut r: impl Read + Seek) -> Result<LasInput, LasReadError> {
     header.raw = raw;
 
     // `parse_header` checked count * record length against the file size, so these
-    // allocations are bounded by the file.
-    let n = header.point_count as usize;
+    // allocations are bounded by the file; a large file may still not fit in memory, so they
+    // are fallible.
+    let points = header.point_count;
+    let n = usize::try_from(points).unwrap_or(usize::MAX);
     let fmt = header.point_format;
     let gps = has_gps_time(fmt);
+    let memory = |source| LasReadError::Memory { points, source };
+    let mut across = crate::try_with_capacity(n).map_err(memory)?;
+    across.resize(n, None);
     let mut s = Soundings {
         vertical: Vertical::Elevation,
         ping: Vec::new(),
         beam: Vec::new(),
-        xyz: Vec::with_capacity(n),
-        across: vec![None; n],
-        intensity: Vec::with_capacity(n),
+        xyz: crate::try_with_capacity(n).map_err(memory)?,
+        across,
+        intensity: crate::try_with_capacity(n).map_err(memory)?,
     };
     let mut keys = PingKeys {
-        gps_time: Vec::with_capacity(if gps { n } else { 0 }),
-        scan: Vec::with_capacity(n),
-        source: Vec::with_capacity(n),
+        gps_time: crate::try_with_capacity(if gps { n } else { 0 }).map_err(memory)?,
+        scan: crate::try_with_capacity(n).map_err(memory)?,
+        source: crate::try_with_capacity(n).map_err(memory)?,
     };
     let mut rec = vec![0u8; usize::from(header.record_length)];
     let mut input = BufReader::with_capacity(1 << 16, r);
@@ -1202,6 +1216,67 @@ mod tests {
             }
         }
         (input, out)
+    }
+
+    /// A LAS file as large as it says: `head` and then zeros, up to `len` bytes, held in no
+    /// memory.
+    struct Huge {
+        head: Vec<u8>,
+        len: u64,
+        pos: u64,
+    }
+
+    impl Read for Huge {
+        fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+            let left = self.len.saturating_sub(self.pos);
+            let n = buf.len().min(usize::try_from(left).unwrap_or(usize::MAX));
+            for (k, b) in buf[..n].iter_mut().enumerate() {
+                let at = self.pos + k as u64;
+                *b = usize::try_from(at)
+                    .ok()
+                    .and_then(|a| self.head.get(a))
+                    .copied()
+                    .unwrap_or(0);
+            }
+            self.pos += n as u64;
+            Ok(n)
+        }
+    }
+
+    impl Seek for Huge {
+        fn seek(&mut self, to: SeekFrom) -> io::Result<u64> {
+            self.pos = match to {
+                SeekFrom::Start(p) => p,
+                SeekFrom::End(d) => self.len.saturating_add_signed(d),
+                SeekFrom::Current(d) => self.pos.saturating_add_signed(d),
+            };
+            Ok(self.pos)
+        }
+    }
+
+    #[test]
+    fn points_that_cannot_fit_in_memory_are_an_error_not_an_abort() {
+        // LAS 1.4 format 6 declaring 2^58 points of 30 B, in a file that long: the header
+        // checks pass, and the columns (2^58 x 24 B of coordinates) cannot be allocated.
+        let mut head = synth(4, 6, 0, &[]);
+        let points: u64 = 1 << 58;
+        put(&mut head, H_COUNT64, &points.to_le_bytes());
+        let len = head.len() as u64 + points * 30;
+        let err = read(Huge { head, len, pos: 0 }).unwrap_err();
+        assert!(
+            matches!(err, LasReadError::Memory { points: p, .. } if p == points),
+            "{err:?}"
+        );
+        assert_eq!(
+            err.to_string(),
+            "its 288230376151711744 points do not fit in memory"
+        );
+        let cause = std::error::Error::source(&err).map(ToString::to_string);
+        assert!(
+            cause.as_deref().is_some_and(|c| c.starts_with("holding 288230376151711744 soundings needs ")
+                && c.ends_with("cannot be allocated here: clean the file in parts (split it by ping or by time)")),
+            "{cause:?}"
+        );
     }
 
     #[test]

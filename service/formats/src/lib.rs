@@ -51,6 +51,57 @@ impl Soundings {
     }
 }
 
+/// Holding a file's soundings needs more memory than can be allocated.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "holding {soundings} soundings needs {} MiB more memory, which cannot be allocated here: clean the file in parts (split it by ping or by time)",
+    .bytes.div_ceil(1 << 20)
+)]
+pub struct SoundingsAllocError {
+    /// How many soundings the buffer was for.
+    pub soundings: usize,
+    /// The bytes that could not be allocated (saturated), bytes.
+    pub bytes: u64,
+}
+
+/// Makes room for `additional` more elements in `v` without aborting the process when the
+/// memory is not there (`Vec::try_reserve_exact`); `soundings` is what the error names.
+pub fn try_reserve<T>(
+    v: &mut Vec<T>,
+    additional: usize,
+    soundings: usize,
+) -> Result<(), SoundingsAllocError> {
+    v.try_reserve_exact(additional)
+        .map_err(|_| SoundingsAllocError {
+            soundings,
+            bytes: (additional as u64).saturating_mul(std::mem::size_of::<T>() as u64),
+        })
+}
+
+/// An empty vector with room for `n` elements, or the error naming `n` soundings.
+pub fn try_with_capacity<T>(n: usize) -> Result<Vec<T>, SoundingsAllocError> {
+    let mut v = Vec::new();
+    try_reserve(&mut v, n, n)?;
+    Ok(v)
+}
+
+impl Soundings {
+    /// Makes room for one more sounding in every column, growing them by doubling (at least
+    /// 4096 soundings), without aborting when the memory is not there.
+    pub fn try_grow(&mut self) -> Result<(), SoundingsAllocError> {
+        if self.ping.len() < self.ping.capacity() {
+            return Ok(());
+        }
+        let more = self.len().max(4096);
+        let total = self.len().saturating_add(more);
+        try_reserve(&mut self.ping, more, total)?;
+        try_reserve(&mut self.beam, more, total)?;
+        try_reserve(&mut self.xyz, more, total)?;
+        try_reserve(&mut self.across, more, total)?;
+        try_reserve(&mut self.intensity, more, total)
+    }
+}
+
 /// Pings built from a file's soundings.
 #[derive(Debug, Clone)]
 pub struct FilePings {
@@ -124,12 +175,15 @@ fn derived_across(s: &Soundings, rows: &[usize], origin: [f64; 3]) -> Vec<f64> {
 /// Groups soundings into pings by ping identifier (any order and sparsity in the file; memory
 /// is proportional to the soundings, not to the identifiers' range). Each ping's origin is the
 /// median of its soundings, so one absurd sounding cannot spoil its neighbours' offsets.
-pub fn to_pings(s: &Soundings) -> FilePings {
-    let mut order: Vec<usize> = (0..s.len()).collect();
+/// The buffers that grow with the file (the sort order, the rows, each ping's beams) are
+/// allocated fallibly.
+pub fn to_pings(s: &Soundings) -> Result<FilePings, SoundingsAllocError> {
+    let mut order: Vec<usize> = try_with_capacity(s.len())?;
+    order.extend(0..s.len());
     order.sort_by_key(|&r| s.ping[r]);
     let mut pings = Vec::new();
     let mut ping_ids = Vec::new();
-    let mut row_of = Vec::with_capacity(s.len());
+    let mut row_of = try_with_capacity(s.len())?;
     let mut start = 0;
     while start < order.len() {
         let id = s.ping[order[start]];
@@ -141,33 +195,30 @@ pub fn to_pings(s: &Soundings) -> FilePings {
         } else {
             derived_across(s, rows, origin)
         };
-        let beams = rows
-            .iter()
-            .zip(&across)
-            .map(|(&r, &a)| {
-                let p = s.xyz[r];
-                let mut b = make_beam(
-                    s.beam[r],
-                    a as f32,
-                    [
-                        (p[0] - origin[0]) as f32,
-                        (p[1] - origin[1]) as f32,
-                        (p[2] - origin[2]) as f32,
-                    ],
-                );
-                b.intensity = s.intensity[r] as f32;
-                b
-            })
-            .collect();
+        let mut beams = try_with_capacity(rows.len())?;
+        beams.extend(rows.iter().zip(&across).map(|(&r, &a)| {
+            let p = s.xyz[r];
+            let mut b = make_beam(
+                s.beam[r],
+                a as f32,
+                [
+                    (p[0] - origin[0]) as f32,
+                    (p[1] - origin[1]) as f32,
+                    (p[2] - origin[2]) as f32,
+                ],
+            );
+            b.intensity = s.intensity[r] as f32;
+            b
+        }));
         let seq = pings.len() as u64;
         pings.push(Ping::new(header(1, seq, seq, origin), beams));
         ping_ids.push(id);
         row_of.extend_from_slice(rows);
         start = end;
     }
-    FilePings {
+    Ok(FilePings {
         pings,
         ping_ids,
         row_of,
-    }
+    })
 }

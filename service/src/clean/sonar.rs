@@ -229,6 +229,8 @@ pub(super) fn run(
         csv::write_sounding_header(&mut w, Vertical::Depth, true)?;
         out.soundings = Some(w);
     }
+    let binning = params.grid.binning;
+    let mut widest_bins = 0;
     let mut cleaner = BatchCleaner::new(swath, params);
     let mut frame = LocalFrame::default();
     let mut notes: VecDeque<PingNotes> = VecDeque::new();
@@ -263,6 +265,18 @@ pub(super) fn run(
             continue;
         }
         let ping = frame.ping(&raw, seq);
+        // A block is at most `block-pings` of the widest ping seen so far (the pings of one
+        // sonar span about the same bins); checked before the core allocates it.
+        let bins = super::memory::grid_bins(std::slice::from_ref(&ping), binning);
+        if bins > widest_bins {
+            widest_bins = bins;
+            super::memory::check_block(
+                &input.display().to_string(),
+                swath.block_pings,
+                bins,
+                super::memory::available_bytes(),
+            )?;
+        }
         seq += 1;
         invalid += raw.beams.iter().filter(|b| !b.valid).count();
         notes.push_back(PingNotes {

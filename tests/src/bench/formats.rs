@@ -81,7 +81,7 @@ pub fn measure(min_s: f64) -> Result<Vec<FormatRow>> {
         };
         let read_csv = || -> Result<usize> {
             let s = csv::read(&text[..])?;
-            Ok(to_pings(&s).row_of.len())
+            Ok(to_pings(&s)?.row_of.len())
         };
         let soundings = read_raw()?;
         anyhow::ensure!(

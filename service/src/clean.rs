@@ -752,7 +752,7 @@ mod tests {
     }
 
     /// The arguments of a clean of `dir/in.csv` into every output, with the defaults.
-    fn args_in(dir: &std::path::Path) -> CleanArgs {
+    pub(super) fn args_in(dir: &std::path::Path) -> CleanArgs {
         let path = |name: &str| dir.join(name);
         CleanArgs {
             input: path("in.csv"),

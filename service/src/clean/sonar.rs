@@ -234,7 +234,7 @@ pub(super) fn run(
     let mut cleaner = BatchCleaner::new(swath, params);
     let mut frame = LocalFrame::default();
     let mut notes: VecDeque<PingNotes> = VecDeque::new();
-    let (mut seq, mut errors, mut invalid) = (0u64, 0usize, 0usize);
+    let (mut seq, mut errors, mut invalid, mut too_wide) = (0u64, 0usize, 0usize, 0usize);
     let mut first_error = None;
     let terminal = std::io::stderr().is_terminal();
     let write = |e: std::io::Error| anyhow::Error::from(e);
@@ -253,6 +253,7 @@ pub(super) fn run(
         if raw.beams.len() > MAX_BEAMS {
             // More beams than any sonar forms: a damaged count, not a ping to grid.
             errors += 1;
+            too_wide += 1;
             let e = format!(
                 "ping {} has {} beams, more than the {MAX_BEAMS} a ping may have",
                 raw.ping_counter,
@@ -381,6 +382,7 @@ pub(super) fn run(
     summary["sonar_invalid"] = invalid.into();
     summary["read"] = serde_json::json!({
         "errors": errors,
+        "pings_over_max_beams": too_wide,
         "records": stats.records,
         "skipped_unknown": stats.skipped_unknown,
         "skipped_damaged": stats.skipped_damaged,
@@ -409,4 +411,101 @@ pub(super) fn run(
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A Kongsberg `.all` datagram of `body` (type byte first): length, STX, body, ETX, checksum.
+    fn datagram(body: &[u8]) -> Vec<u8> {
+        let mut d = Vec::new();
+        d.extend_from_slice(&((body.len() + 4) as u32).to_le_bytes());
+        d.push(0x02);
+        d.extend_from_slice(body);
+        d.push(0x03);
+        let sum = body.iter().fold(0u16, |s, &b| s.wrapping_add(u16::from(b)));
+        d.extend_from_slice(&sum.to_le_bytes());
+        d
+    }
+
+    /// The common head of a datagram of `kind`: EM2040, a date, `ms` after midnight, a counter.
+    fn head(kind: u8, ms: u32, counter: u16) -> Vec<u8> {
+        let mut b = vec![kind];
+        b.extend_from_slice(&2040u16.to_le_bytes());
+        b.extend_from_slice(&20200107u32.to_le_bytes());
+        b.extend_from_slice(&ms.to_le_bytes());
+        b.extend_from_slice(&counter.to_le_bytes());
+        b.extend_from_slice(&99u16.to_le_bytes());
+        b
+    }
+
+    /// A position fix ('P') at 10° N, 10° E.
+    fn position(ms: u32) -> Vec<u8> {
+        let mut b = head(b'P', ms, 0);
+        b.extend_from_slice(&200_000_000i32.to_le_bytes());
+        b.extend_from_slice(&100_000_000i32.to_le_bytes());
+        b.extend_from_slice(&[0; 8]);
+        b.extend_from_slice(&[0x81, 0, 0]);
+        datagram(&b)
+    }
+
+    /// An XYZ88 ('X') ping of `n` valid beams 1 m apart across track over a flat 30 m seafloor.
+    fn xyz88(ms: u32, counter: u16, n: usize) -> Vec<u8> {
+        let mut b = head(b'X', ms, counter);
+        b.extend_from_slice(&0u16.to_le_bytes()); // heading
+        b.extend_from_slice(&15000u16.to_le_bytes()); // sound speed
+        b.extend_from_slice(&0f32.to_le_bytes()); // transducer depth
+        b.extend_from_slice(&(n as u16).to_le_bytes());
+        b.extend_from_slice(&(n as u16).to_le_bytes()); // valid detections
+        b.extend_from_slice(&[0; 8]); // sampling frequency, scanning info, spare
+        for k in 0..n {
+            let across = k as f32 - n as f32 / 2.0;
+            b.extend_from_slice(&30f32.to_le_bytes());
+            b.extend_from_slice(&across.to_le_bytes());
+            b.extend_from_slice(&0f32.to_le_bytes());
+            b.extend_from_slice(&[0; 4]); // window, quality, incidence
+            b.extend_from_slice(&[0; 4]); // detection info (valid), cleaning, reflectivity
+        }
+        b.push(0); // spare
+        datagram(&b)
+    }
+
+    #[test]
+    fn a_ping_of_more_than_max_beams_is_skipped_and_counted() {
+        let dir = std::env::temp_dir().join(format!("swathclean-wide-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // 40 pings of 64 beams, the 21st of MAX_BEAMS + 1, fixes before and after.
+        let mut file = position(0);
+        for k in 0..41u16 {
+            let n = if k == 20 { MAX_BEAMS + 1 } else { 64 };
+            file.extend_from_slice(&xyz88(100 + 100 * u32::from(k), k, n));
+        }
+        file.extend_from_slice(&position(10_000));
+        let input = dir.join("wide.all");
+        std::fs::write(&input, &file).unwrap();
+        let args = CleanArgs {
+            input,
+            ..crate::clean::tests::args_in(&dir)
+        };
+        crate::clean::run(&args).unwrap();
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(summary["format"], "all");
+        assert_eq!(summary["read"]["errors"], 1, "{summary}");
+        assert_eq!(summary["read"]["pings_over_max_beams"], 1, "{summary}");
+        assert_eq!(summary["pings"], 40, "{summary}");
+        assert_eq!(summary["soundings"], 40 * 64, "{summary}");
+        // The soundings output has the 40 pings' beams only: its header and 2560 rows.
+        let rows = std::fs::read_to_string(dir.join("soundings.csv")).unwrap();
+        assert_eq!(rows.lines().count(), 1 + 40 * 64);
+        let depths: Vec<f64> = rows
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').nth(4).unwrap().parse().unwrap())
+            .collect();
+        assert!(depths.iter().all(|d| (d - 30.0).abs() < 1e-3), "{depths:?}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

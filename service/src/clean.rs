@@ -997,7 +997,7 @@ mod tests {
             ..args_in(&dir)
         };
         let err = err_of(&far, &fine);
-        let mib = (65_536 * 8192 * shared::config::SOLVE_BYTES_PER_CELL) >> 20;
+        let mib = shared::config::solve_bytes(65_536, 8192).div_ceil(1 << 20);
         assert!(
             err.contains(&format!(
                 "a block of 65536 pings x 8192 bins needs about {mib} MiB to clean"

@@ -269,13 +269,32 @@ pub struct WorkerConfig {
     pub memory_budget_mib: u64,
 }
 
-/// Bytes a block being cleaned holds per grid cell, bytes: the core's per-cell allocations
-/// (`clean::vb`: the latent x, s and outlier flags of three coordinates, their variance, and
-/// some ten m x i matrices and vectors of f64 in the fit and its final pass, about 240 B;
-/// `clean::init` two m x i f64, 16 B; `clean::detail`'s conjugate-gradient vectors and probe
-/// solutions, about 15 f64, 120 B; `clean::features` masks and ground, about 25 B;
-/// `block::clean_block`'s output cell and verdict, about 72 B; the pings, 28 B), rounded up.
-pub const SOLVE_BYTES_PER_CELL: u64 = 512;
+/// Bytes a block being cleaned holds per grid cell, bytes, beside `SOLVE_BYTES_PER_ROW`:
+/// measured, not estimated. `swathclean-bench --memory` (`docs/bench/memory.md`, and the same
+/// table in `docs/bench/bench.md`) takes the peak resident memory of one solve (`clean_block`,
+/// default knobs, R0 = 16, one sounding per cell, its output included) of blocks from 64 x 512
+/// to 256 x 4096: the rows follow about 240 B per cell and 11 KiB per ping and per bin, and
+/// these two constants round them up, so that the estimate is 9 to 11 % above every row. One
+/// figure per cell cannot fit both a 32 x 4096 block (579 B per cell measured) and a 256 x 4096
+/// one (281 B).
+pub const SOLVE_BYTES_PER_CELL: u64 = 256;
+
+/// Bytes a block being cleaned holds per ping and per bin, bytes (see `SOLVE_BYTES_PER_CELL`):
+/// the factor rows and their R x R posterior covariances at the core's initial rank of 16.
+pub const SOLVE_BYTES_PER_ROW: u64 = 12 * 1024;
+
+/// The peak memory of cleaning one block of `pings` x `bins` cells, bytes (saturating):
+/// `pings x bins x SOLVE_BYTES_PER_CELL + (pings + bins) x SOLVE_BYTES_PER_ROW`.
+pub fn solve_bytes(pings: u64, bins: u64) -> u64 {
+    pings
+        .saturating_mul(bins)
+        .saturating_mul(SOLVE_BYTES_PER_CELL)
+        .saturating_add(
+            pings
+                .saturating_add(bins)
+                .saturating_mul(SOLVE_BYTES_PER_ROW),
+        )
+}
 
 /// Bytes a queued or filling block holds per beam, bytes: a `ping::Beam` (28 B) and its share
 /// of the ping's header and vector, rounded up.
@@ -346,20 +365,19 @@ impl ServiceConfig {
 
     /// The most memory the configured blocks can take, bytes: with every ping of `wire::MAX_BEAMS`
     /// beams (the most a frame may carry), `workers.count` blocks being cleaned at
-    /// `SOLVE_BYTES_PER_CELL` each, and `workers.queue-depth` queued blocks plus the one filling
-    /// at `QUEUED_BYTES_PER_BEAM`:
-    /// `block-pings x MAX_BEAMS x (count x SOLVE_BYTES_PER_CELL + (queue-depth + 1) x
-    /// QUEUED_BYTES_PER_BEAM)`. Saturates rather than overflows.
+    /// `solve_bytes(block-pings, MAX_BEAMS)` each (measured, see `SOLVE_BYTES_PER_CELL`), and
+    /// `workers.queue-depth` queued blocks plus the one filling at `QUEUED_BYTES_PER_BEAM`:
+    /// `count x solve_bytes(block-pings, MAX_BEAMS) + (queue-depth + 1) x block-pings x
+    /// MAX_BEAMS x QUEUED_BYTES_PER_BEAM`. Saturates rather than overflows.
     pub fn worst_case_memory_bytes(&self) -> u64 {
-        let cells = (self.swath.block_pings as u64).saturating_mul(crate::wire::MAX_BEAMS as u64);
-        let per_cell = (self.workers.count as u64)
-            .saturating_mul(SOLVE_BYTES_PER_CELL)
-            .saturating_add(
-                (self.workers.queue_depth as u64)
-                    .saturating_add(1)
-                    .saturating_mul(QUEUED_BYTES_PER_BEAM),
-            );
-        cells.saturating_mul(per_cell)
+        let pings = self.swath.block_pings as u64;
+        let beams = crate::wire::MAX_BEAMS as u64;
+        let solving = (self.workers.count as u64).saturating_mul(solve_bytes(pings, beams));
+        let queued = (self.workers.queue_depth as u64)
+            .saturating_add(1)
+            .saturating_mul(pings.saturating_mul(beams))
+            .saturating_mul(QUEUED_BYTES_PER_BEAM);
+        solving.saturating_add(queued)
     }
 
     /// Checks every value against its allowed range.

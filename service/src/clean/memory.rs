@@ -4,18 +4,17 @@
 //! there ends under the OOM killer.
 
 use anyhow::{Result, bail};
-use shared::config::SOLVE_BYTES_PER_CELL;
+use shared::config::{SOLVE_BYTES_PER_CELL, SOLVE_BYTES_PER_ROW, solve_bytes};
 use swathclean_core::grid::{self, Binning, MAX_BINS};
 use swathclean_core::ping::Ping;
 
 /// Bytes in a mebibyte.
 const MIB: u64 = 1 << 20;
 
-/// The bytes cleaning one block of `pings` x `bins` cells holds, bytes (saturating).
+/// The bytes cleaning one block of `pings` x `bins` cells holds at its peak, bytes
+/// (saturating; the service's measured model, `shared::config::solve_bytes`).
 pub(super) fn block_bytes(pings: usize, bins: usize) -> u64 {
-    (pings as u64)
-        .saturating_mul(bins as u64)
-        .saturating_mul(SOLVE_BYTES_PER_CELL)
+    solve_bytes(pings as u64, bins as u64)
 }
 
 /// The most bins the core's grid gives `pings` under `binning`: the distinct beam numbers for
@@ -108,8 +107,9 @@ pub(super) fn check_block(
     let need = block_bytes(pings, bins);
     match available {
         Some(available) if need > available => bail!(
-            "{input}: a block of {pings} pings x {bins} bins needs about {} MiB to clean ({SOLVE_BYTES_PER_CELL} B per cell), more than the {} MiB of memory left here: use a smaller --block-pings, or with --bins across a wider bin (--bins across:WIDTH_M)",
+            "{input}: a block of {pings} pings x {bins} bins needs about {} MiB to clean ({SOLVE_BYTES_PER_CELL} B per cell and {} KiB per ping and per bin), more than the {} MiB of memory left here: use a smaller --block-pings, or with --bins across a wider bin (--bins across:WIDTH_M)",
             need.div_ceil(MIB),
+            SOLVE_BYTES_PER_ROW / 1024,
             available / MIB
         ),
         _ => Ok(()),
@@ -144,7 +144,10 @@ mod tests {
         assert_eq!(grid_bins(&pings, Binning::AcrossAuto), 4);
 
         let need = block_bytes(256, 4096);
-        assert_eq!(need, 256 * 4096 * SOLVE_BYTES_PER_CELL);
+        assert_eq!(
+            need,
+            256 * 4096 * SOLVE_BYTES_PER_CELL + (256 + 4096) * SOLVE_BYTES_PER_ROW
+        );
         check_block("f.csv", 256, 4096, Some(need)).unwrap();
         check_block("f.csv", 256, 4096, None).unwrap();
         let err = check_block("f.csv", 256, 4096, Some(need - 1))
@@ -152,7 +155,7 @@ mod tests {
             .to_string();
         let start = format!(
             "f.csv: a block of 256 pings x 4096 bins needs about {} MiB",
-            need / MIB
+            need.div_ceil(MIB)
         );
         assert!(err.starts_with(&start), "{err}");
         assert!(err.contains("use a smaller --block-pings"), "{err}");

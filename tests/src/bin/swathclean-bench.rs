@@ -1,6 +1,7 @@
 //! `swathclean-bench [--quick] --out DIR`: the performance figures of swathclean, each beside a
 //! baseline measured in the same run (STYLE.md section 10, DESIGN.md section 6), written to
-//! `DIR/bench.md` (tables) and `DIR/bench.json`.
+//! `DIR/bench.md` (tables) and `DIR/bench.json`. `--memory` measures only the peak memory of
+//! block solves (the model of `shared::config::solve_bytes`), into `DIR/memory.md`.
 //!
 //! Every solve runs in a child process of this binary (hidden subcommand `__solve JSON`), so
 //! that the peak resident memory it reports is that solve's own and one solve cannot warm or
@@ -33,6 +34,19 @@ const MAX_ITERS: usize = 200;
 const R0_ROUNDS: usize = 5;
 /// Iteration cap of the scaling rows larger than the block in `--quick`.
 const QUICK_CAP: usize = 30;
+/// Blocks (pings x bins) whose peak memory per cell is measured, up to the service's worst
+/// case of a default block of `MAX_BEAMS` bins (`ServiceConfig::worst_case_memory_bytes`).
+const MEMORY_SIZES: [(usize, usize); 6] = [
+    (64, 512),
+    (256, 512),
+    (256, 1024),
+    (32, 4096),
+    (64, 4096),
+    (256, 4096),
+];
+/// Iteration cap of the memory rows: every buffer of the solve is allocated before the first
+/// iteration, and the steps after the iteration run whatever the cap.
+const MEMORY_ITERS: usize = 5;
 /// Ping rate of the IPC and end-to-end runs, Hz (a shallow-water multibeam).
 const RATE_HZ: f64 = 20.0;
 /// Beams per ping of the IPC and end-to-end runs.
@@ -90,18 +104,22 @@ fn run() -> Result<()> {
         _ => {}
     }
     let mut quick = false;
+    let mut memory_only = false;
     let mut out: Option<PathBuf> = None;
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
             "--quick" => quick = true,
+            "--memory" => memory_only = true,
             "--out" => out = Some(it.next().context("--out needs a directory")?.into()),
             "-h" | "--help" => {
-                eprintln!("usage: swathclean-bench [--quick] --out DIR");
+                eprintln!("usage: swathclean-bench [--quick | --memory] --out DIR");
                 return Ok(());
             }
             other => {
-                bail!("unknown argument {other:?} (usage: swathclean-bench [--quick] --out DIR)")
+                bail!(
+                    "unknown argument {other:?} (usage: swathclean-bench [--quick | --memory] --out DIR)"
+                )
             }
         }
     }
@@ -111,7 +129,11 @@ fn run() -> Result<()> {
     let exe = std::env::temp_dir().join(format!("swathclean-bench-{}", std::process::id()));
     std::fs::copy(std::env::current_exe()?, &exe).context("copying the benchmark binary")?;
     let _ = CHILD_EXE.set(exe.clone());
-    let result = run_measured(quick, &out);
+    let result = if memory_only {
+        run_memory(&out)
+    } else {
+        run_measured(quick, &out)
+    };
     let _ = std::fs::remove_file(&exe);
     result
 }
@@ -142,12 +164,88 @@ fn run_measured(quick: bool, out: &std::path::Path) -> Result<()> {
     Ok(())
 }
 
+/// `--memory`: only the memory rows and the headline block's full run, to `DIR/memory.md` and
+/// `DIR/memory.json` (peak memory does not depend on how busy the machine is, as times do).
+fn run_memory(out: &std::path::Path) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let started = Instant::now();
+    eprintln!("swathclean-bench --memory:");
+    let fast = solve_in_child(&job(Solver::Fast, BLOCK, R0, MAX_ITERS))?;
+    let memory = MEMORY_SIZES
+        .iter()
+        .map(|&size| solve_in_child(&job(Solver::Fast, size, R0, MEMORY_ITERS)))
+        .collect::<Result<Vec<_>>>()?;
+    let mut md = format!(
+        "# swathclean benchmark: memory\n\nCommand: `cargo run --release -p tests --bin swathclean-bench -- --memory --out DIR` ({:.0} s wall); the same table is part of `bench.md`.\n\n",
+        started.elapsed().as_secs_f64()
+    );
+    let rows = render_memory_per_cell(&mut md, &fast, &memory);
+    let js = json!({
+        "command": "cargo run --release -p tests --bin swathclean-bench -- --memory --out DIR",
+        "memory_per_cell": rows,
+    });
+    std::fs::write(out.join("memory.md"), md)?;
+    std::fs::write(out.join("memory.json"), serde_json::to_string_pretty(&js)?)?;
+    eprintln!("wrote {}", out.join("memory.md").display());
+    Ok(())
+}
+
 /// The 1-minute load average (0 where unavailable).
 fn load1() -> f64 {
     std::fs::read_to_string("/proc/loadavg")
         .ok()
         .and_then(|t| t.split_whitespace().next().and_then(|v| v.parse().ok()))
         .unwrap_or(0.0)
+}
+
+/// The table of peak memory per cell beside the estimate the service's memory check and
+/// `swathclean clean`'s block check use (`memory`: one solve of each of `MEMORY_SIZES`; `fast`:
+/// the headline block's full run), and its JSON (`bench.json`'s `memory_per_cell`).
+fn render_memory_per_cell(md: &mut String, fast: &SolveResult, memory: &[SolveResult]) -> Value {
+    use shared::config::{SOLVE_BYTES_PER_CELL, SOLVE_BYTES_PER_ROW, solve_bytes};
+    let mib = |bytes: u64| bytes as f64 / f64::from(1 << 20);
+    let _ = writeln!(md, "## Memory per cell of a block solve\n");
+    let _ = writeln!(
+        md,
+        "Each row: one solve (`clean_block`, default knobs, R0 = {R0}, capped at {MEMORY_ITERS} iterations: its buffers are all allocated before the first, and the steps after the iteration run either way) of a simulated block with one sounding per cell, in its own child process; peak = the child's VmHWM after the solve minus before it (the scene excluded), so it counts the pages the solve touched, its output included. The estimate is `shared::config::solve_bytes`, cells x {SOLVE_BYTES_PER_CELL} B + (pings + bins) x {} KiB, which `ServiceConfig::worst_case_memory_bytes` (`serve --check`) and `swathclean clean`'s block check use. The headline block's full run ({} iterations) peaked at {:.1} MB ({:.0} B per cell).\n",
+        SOLVE_BYTES_PER_ROW / 1024,
+        fast.iterations,
+        fast.solve_peak_mb(),
+        per_cell(fast)
+    );
+    let _ = writeln!(
+        md,
+        "| M x I | cells | rank | iterations | peak MB (solve) | B per cell | estimate MB | estimate / peak |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|");
+    let mut rows = Vec::new();
+    for r in memory {
+        let estimate = mib(solve_bytes(r.job.m as u64, r.job.i as u64));
+        let _ = writeln!(
+            md,
+            "| {}x{} | {} | {} | {} | {:.1} | {:.0} | {estimate:.1} | {:.2} |",
+            r.job.m,
+            r.job.i,
+            r.job.m * r.job.i,
+            r.rank,
+            r.iterations,
+            r.solve_peak_mb(),
+            per_cell(r),
+            estimate / r.solve_peak_mb().max(f64::MIN_POSITIVE)
+        );
+        rows.push(json!({
+            "m": r.job.m, "i": r.job.i, "cells": r.job.m * r.job.i, "rank": r.rank,
+            "iterations": r.iterations, "solve_peak_mb": r.solve_peak_mb(),
+            "bytes_per_cell": per_cell(r), "estimate_mb": estimate,
+        }));
+    }
+    let _ = writeln!(md);
+    json!(rows)
+}
+
+/// The solve's peak memory per cell of its block, bytes.
+fn per_cell(r: &SolveResult) -> f64 {
+    r.hwm_after_kb.saturating_sub(r.hwm_before_kb) as f64 * 1024.0 / (r.job.m * r.job.i) as f64
 }
 
 /// Runs `job` in a child process of this binary and parses its result.
@@ -238,6 +336,8 @@ struct Report {
     check_fast: SolveResult,
     check_dense: SolveResult,
     scaling: Vec<ScaleRow>,
+    /// One solve of each of `MEMORY_SIZES`, capped at `MEMORY_ITERS` iterations.
+    memory: Vec<SolveResult>,
     ipc: ipc::IpcResult,
     /// The mapping profile first, then the navigation profile.
     e2e: Vec<E2eResult>,
@@ -369,6 +469,13 @@ impl Report {
             });
         }
 
+        load.push(("memory", load1()));
+        eprintln!("memory per cell:");
+        let memory = MEMORY_SIZES
+            .iter()
+            .map(|&size| solve_in_child(&job(Solver::Fast, size, R0, MEMORY_ITERS)))
+            .collect::<Result<Vec<_>>>()?;
+
         load.push(("formats", load1()));
         eprintln!("formats: reading each raw file and its CSV from memory into pings:");
         let formats = formats::measure(if quick { 0.3 } else { 1.5 })?;
@@ -459,6 +566,7 @@ impl Report {
             check_fast,
             check_dense,
             scaling,
+            memory,
             ipc,
             e2e,
             formats,
@@ -700,6 +808,7 @@ impl Report {
             }));
         }
         let _ = writeln!(md);
+        let memory_per_cell_js = render_memory_per_cell(&mut md, &self.fast, &self.memory);
         let ipc_js = self.render_ipc(&mut md);
         let (e2e_js, memory_js) = self.render_e2e(&mut md);
         let stream_js = self.render_stream(&mut md);
@@ -761,6 +870,7 @@ impl Report {
                 },
             },
             "scaling": rows_js,
+            "memory_per_cell": memory_per_cell_js,
             "ipc": ipc_js,
             "e2e": e2e_js,
             "stream": stream_js,

@@ -9,6 +9,7 @@
 # nothing else changes. It fails if a unit still names /usr/local/bin after the rewrite, if a
 # binary is missing, if systemd-analyze exits non-zero, or if it prints anything at all: an
 # unknown key or a value it cannot parse is only a warning (exit 0) to systemd-analyze.
+# Then the same with the drop-ins of deploy/systemd/ (*.conf) applied to every unit.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -57,4 +58,19 @@ if [[ $status -ne 0 || -s $out ]]; then
     echo "verify-units: systemd-analyze verify failed (exit $status) or warned" >&2
     exit 1
 fi
-echo "verify-units: ${#units[@]} units verified against $bin_dir: ${units[*]##*/}"
+# Again with every drop-in of deploy/systemd/ (the optional private-ipc.conf) applied to every
+# unit, as deploy/README.md installs it: systemd-analyze reads `<unit>.d/*.conf` beside a unit.
+dropins=(deploy/systemd/*.conf)
+if [[ -e ${dropins[0]} ]]; then
+    for unit in "${units[@]}"; do
+        mkdir -p "$work/$(basename "$unit").d"
+        cp "${dropins[@]}" "$work/$(basename "$unit").d/"
+    done
+    (cd "$work" && systemd-analyze verify ./*.service) >"$out" 2>&1 || status=$?
+    if [[ $status -ne 0 || -s $out ]]; then
+        cat "$out" >&2
+        echo "verify-units: systemd-analyze verify with the drop-ins failed (exit $status) or warned" >&2
+        exit 1
+    fi
+fi
+echo "verify-units: ${#units[@]} units verified against $bin_dir: ${units[*]##*/}; again with the drop-ins ${dropins[*]##*/}"

@@ -317,9 +317,18 @@ fn service_name(ipc: &IpcConfig, topic: &str) -> Result<(String, ServiceName), P
 }
 
 fn open_failed(service: &str, e: impl core::fmt::Debug) -> PortOpenError {
+    let mut reason = format!("{e:?}");
+    if reason.contains("HangsInCreation") {
+        reason = format!(
+            "its record is under the iceoryx2 root path but its shared memory is not in this \
+             process's /dev/shm ({reason}): when the pipeline's units run with the drop-in \
+             private-ipc.conf, run this process as a unit with it too (deploy/README.md); \
+             otherwise a process died while creating it, and restarting the pipeline cleans it up"
+        );
+    }
     PortOpenError::Service {
         service: service.to_string(),
-        reason: format!("{e:?}"),
+        reason,
     }
 }
 

@@ -6,9 +6,9 @@
 //! benchmarks all call. Pure: pings in, `CleanedBlock` out; the caller owns the clock through
 //! the `keep_going` callback.
 
-use crate::clean::{self, CleanParams, StopReason, Tensor};
+use crate::clean::{self, CleanParams, Factorization, StopReason, Tensor};
 use crate::continuity::{self, ContinuityParams};
-use crate::grid::{self, GridParams};
+use crate::grid::{self, GridParams, Gridded};
 use crate::iho::VerdictParams;
 use crate::ping::Ping;
 use crate::verdict::{CellClass, Flag};
@@ -243,185 +243,10 @@ pub fn clean_block(
         mask: &g.mask,
     };
     let f = clean::factorize(&tensor, &params.clean, keep_going);
-    let n_cells = g.n_pings * g.n_bins;
-    let no_data = f.stop == StopReason::NoData;
-
-    // A z outlier of the fit stands only if its sounding is off the surface by a meaningful
-    // part of the order's TVU (`iho`); nearer, it is kept, whatever its improbability.
-    let feature = |k: usize| f.features.cells.get(k) == Some(&true);
-    let mut z_outliers: Vec<bool> = (0..n_cells)
-        .map(|k| {
-            let (y, x) = (g.values[2 * n_cells + k], f.x[2 * n_cells + k]);
-            g.mask[k]
-                && !f.outlier[k]
-                && !f.outlier[n_cells + k]
-                && !feature(k)
-                && f.outlier[2 * n_cells + k]
-                && params.verdicts.meaningful(g.origin[2] + y, y - x)
-        })
-        .collect();
-    // A z outlier continuous with the accepted seafloor is terrain (`continuity`): its cell
-    // keeps its sounding's z.
-    let restored = {
-        let mut accepted: Vec<bool> = (0..n_cells)
-            .map(|k| {
-                g.mask[k]
-                    && !f.outlier[k]
-                    && !f.outlier[n_cells + k]
-                    && !z_outliers[k]
-                    && !feature(k)
-            })
-            .collect();
-        let before = z_outliers.clone();
-        let z_obs = &g.values[2 * n_cells..3 * n_cells];
-        let residual: Vec<f64> = z_obs
-            .iter()
-            .zip(&f.x[2 * n_cells..3 * n_cells])
-            .map(|(y, x)| y - x)
-            .collect();
-        let step = |k: usize| {
-            params.continuity.step_offsets * params.verdicts.min_offset_m(g.origin[2] + z_obs[k])
-        };
-        continuity::restore(
-            (g.n_pings, g.n_bins),
-            &residual,
-            &g.mask,
-            &mut z_outliers,
-            &mut accepted,
-            &step,
-            &params.continuity,
-        );
-        before
-            .iter()
-            .zip(&z_outliers)
-            .map(|(&b, &a)| b && !a)
-            .collect::<Vec<bool>>()
-    };
-    let z_outlier = |k: usize| z_outliers[k];
-    let mut cells = Vec::with_capacity(n_cells);
-    for (k, &restored) in restored.iter().enumerate() {
-        let sigma_z = (f.var_x_z[k] + f.noise_var_z_bin[k % g.n_bins]).sqrt();
-        let class = if no_data {
-            CellClass::Empty
-        } else if !g.mask[k] {
-            CellClass::Completed
-        } else if f.outlier[k] || f.outlier[n_cells + k] || z_outlier(k) {
-            CellClass::Replaced
-        } else {
-            CellClass::Kept
-        };
-        // Horizontal positions come from navigation and beam geometry, which the model does
-        // not improve on: an observed x or y that is not an outlier is kept as it was, and
-        // the model's z is the surface there. Holes and horizontal outliers take the model's
-        // position. (Measured on the evaluation's scenes: scoring the model's z at the input's
-        // x, y instead of its own moves z RMSE from 0.0213 to 0.0178 m on the reference.)
-        let horizontal = |c: usize| {
-            if g.mask[k] && !f.outlier[c * n_cells + k] {
-                g.values[c * n_cells + k]
-            } else {
-                f.x[c * n_cells + k]
-            }
-        };
-        let z = if restored {
-            g.values[2 * n_cells + k]
-        } else {
-            f.x[2 * n_cells + k]
-        };
-        cells.push(CleanedCell {
-            x: g.origin[0] + horizontal(0),
-            y: g.origin[1] + horizontal(1),
-            z: g.origin[2] + z,
-            sigma_z,
-            class,
-            n_soundings: g.counts[k],
-        });
-    }
-
-    let noise_sigma_z = |k: usize| f.noise_var_z_bin[k % g.n_bins].max(0.0).sqrt();
-    let mut soundings = Vec::with_capacity(g.n_soundings());
-    let mut s = 0usize;
-    for (p, ping) in pings.iter().enumerate() {
-        for (b, beam) in ping.beams.iter().enumerate() {
-            let cell = g.cell_of[s];
-            let verdict = match cell {
-                None => SoundingVerdict {
-                    ping: p as u32,
-                    beam_idx: b as u32,
-                    flag: Flag::Invalid,
-                    residual_m: 0.0,
-                    residual_sigma: 0.0,
-                    cell: None,
-                },
-                Some(c) => {
-                    let k = c as usize;
-                    let z = ping.world(beam)[2];
-                    let residual_m = z - cells[k].z;
-                    let sigma = cells[k].sigma_z;
-                    let residual_sigma = if sigma > 0.0 { residual_m / sigma } else { 0.0 };
-                    let feature = f.features.cells.get(k) == Some(&true);
-                    let flag = if g.representative[k] as usize == s {
-                        // The cell's own sounding: judged by its sparse outlier part (DESIGN.md
-                        // section 4, "Verdicts"), horizontally first, then as a feature's.
-                        if f.outlier[k] || f.outlier[n_cells + k] {
-                            Flag::Outlier
-                        } else if feature {
-                            Flag::Feature
-                        } else if z_outlier(k) {
-                            Flag::noise_by_side(residual_m)
-                        } else {
-                            Flag::Accepted
-                        }
-                    } else if feature
-                        && residual_sigma > params.clean.outlier_sigmas
-                        && z - g.origin[2] - f.features.surface[k]
-                            <= params.clean.outlier_sigmas * noise_sigma_z(k)
-                    {
-                        // Another sounding of a feature's cell that stands above the seafloor
-                        // filled under it, but no higher than the noise above the feature's
-                        // surface: the feature's too (a fish over a wreck is noise).
-                        Flag::Feature
-                    } else if params.clean.robust
-                        && residual_sigma.abs() > params.clean.outlier_sigmas
-                        && params.verdicts.meaningful(z, residual_m)
-                    {
-                        // Another sounding of the same cell: judged by its residual to the fit
-                        // (the non-robust model rejects nothing).
-                        Flag::noise_by_side(residual_m)
-                    } else {
-                        Flag::Accepted
-                    };
-                    SoundingVerdict {
-                        ping: p as u32,
-                        beam_idx: b as u32,
-                        flag,
-                        residual_m,
-                        residual_sigma,
-                        cell: Some(c),
-                    }
-                }
-            };
-            soundings.push(verdict);
-            s += 1;
-        }
-    }
-
-    let features = f
-        .features
-        .candidates
-        .iter()
-        .map(|c| {
-            let k = c.ping * g.n_bins + c.bin;
-            FeatureReport {
-                x: cells[k].x,
-                y: cells[k].y,
-                top_z: g.origin[2] + f.features.ground[k] + c.height_m,
-                height_m: c.height_m,
-                width_m: c.width_m,
-                ping: c.ping,
-                cells: c.cells,
-            }
-        })
-        .collect();
+    let z = ZVerdicts::new(&g, &f, params);
+    let cells = cleaned_cells(&g, &f, &z);
+    let soundings = sounding_verdicts(pings, &g, &f, &cells, &z.outlier, params);
+    let features = feature_reports(&g, &f, &cells);
     CleanedBlock {
         n_pings: g.n_pings,
         n_bins: g.n_bins,
@@ -447,6 +272,240 @@ pub fn clean_block(
             ..f.posterior
         },
     }
+}
+
+/// The z outliers that stand, per cell: the fit's, gated by the order's TVU and less those
+/// continuity restores as terrain.
+struct ZVerdicts {
+    /// The cell's sounding is a z outlier.
+    outlier: Vec<bool>,
+    /// The fit found it a z outlier and continuity restored it: the cell keeps its z.
+    restored: Vec<bool>,
+}
+
+impl ZVerdicts {
+    fn new(g: &Gridded, f: &Factorization, params: &BlockParams) -> Self {
+        let n_cells = g.n_pings * g.n_bins;
+        // A z outlier of the fit stands only if its sounding is off the surface by a
+        // meaningful part of the order's TVU (`iho`); nearer, it is kept, whatever its
+        // improbability.
+        let feature = |k: usize| f.features.cells.get(k) == Some(&true);
+        let horizontal = |k: usize| f.outlier[k] || f.outlier[n_cells + k];
+        let mut outlier: Vec<bool> = (0..n_cells)
+            .map(|k| {
+                let (y, x) = (g.values[2 * n_cells + k], f.x[2 * n_cells + k]);
+                g.mask[k]
+                    && !horizontal(k)
+                    && !feature(k)
+                    && f.outlier[2 * n_cells + k]
+                    && params.verdicts.meaningful(g.origin[2] + y, y - x)
+            })
+            .collect();
+        // A z outlier continuous with the accepted seafloor is terrain (`continuity`): its
+        // cell keeps its sounding's z.
+        let mut accepted: Vec<bool> = (0..n_cells)
+            .map(|k| g.mask[k] && !horizontal(k) && !outlier[k] && !feature(k))
+            .collect();
+        let before = outlier.clone();
+        let z_obs = &g.values[2 * n_cells..3 * n_cells];
+        let residual: Vec<f64> = z_obs
+            .iter()
+            .zip(&f.x[2 * n_cells..3 * n_cells])
+            .map(|(y, x)| y - x)
+            .collect();
+        let step = |k: usize| {
+            params.continuity.step_offsets * params.verdicts.min_offset_m(g.origin[2] + z_obs[k])
+        };
+        continuity::restore(
+            (g.n_pings, g.n_bins),
+            &residual,
+            &g.mask,
+            &mut outlier,
+            &mut accepted,
+            &step,
+            &params.continuity,
+        );
+        let restored = before
+            .iter()
+            .zip(&outlier)
+            .map(|(&b, &a)| b && !a)
+            .collect();
+        Self { outlier, restored }
+    }
+}
+
+/// The cleaned cells in world coordinates, with their class.
+fn cleaned_cells(g: &Gridded, f: &Factorization, z_verdicts: &ZVerdicts) -> Vec<CleanedCell> {
+    let n_cells = g.n_pings * g.n_bins;
+    let no_data = f.stop == StopReason::NoData;
+    let mut cells = Vec::with_capacity(n_cells);
+    for (k, &restored) in z_verdicts.restored.iter().enumerate() {
+        let sigma_z = (f.var_x_z[k] + f.noise_var_z_bin[k % g.n_bins]).sqrt();
+        let class = if no_data {
+            CellClass::Empty
+        } else if !g.mask[k] {
+            CellClass::Completed
+        } else if f.outlier[k] || f.outlier[n_cells + k] || z_verdicts.outlier[k] {
+            CellClass::Replaced
+        } else {
+            CellClass::Kept
+        };
+        // Horizontal positions come from navigation and beam geometry, which the model does
+        // not improve on: an observed x or y that is not an outlier is kept as it was, and
+        // the model's z is the surface there. Holes and horizontal outliers take the model's
+        // position (on the evaluation's reference scene, scoring the model's z at the input's
+        // x, y instead of its own lowers z RMSE by about a sixth).
+        let horizontal = |c: usize| {
+            if g.mask[k] && !f.outlier[c * n_cells + k] {
+                g.values[c * n_cells + k]
+            } else {
+                f.x[c * n_cells + k]
+            }
+        };
+        let z = if restored {
+            g.values[2 * n_cells + k]
+        } else {
+            f.x[2 * n_cells + k]
+        };
+        cells.push(CleanedCell {
+            x: g.origin[0] + horizontal(0),
+            y: g.origin[1] + horizontal(1),
+            z: g.origin[2] + z,
+            sigma_z,
+            class,
+            n_soundings: g.counts[k],
+        });
+    }
+    cells
+}
+
+/// The verdict on every input sounding, in input order.
+fn sounding_verdicts(
+    pings: &[Ping],
+    g: &Gridded,
+    f: &Factorization,
+    cells: &[CleanedCell],
+    z_outlier: &[bool],
+    params: &BlockParams,
+) -> Vec<SoundingVerdict> {
+    let mut soundings = Vec::with_capacity(g.n_soundings());
+    let mut s = 0usize;
+    for (p, ping) in pings.iter().enumerate() {
+        for (b, beam) in ping.beams.iter().enumerate() {
+            let (ping_idx, beam_idx) = (p as u32, b as u32);
+            let verdict = match g.cell_of[s] {
+                None => SoundingVerdict {
+                    ping: ping_idx,
+                    beam_idx,
+                    flag: Flag::Invalid,
+                    residual_m: 0.0,
+                    residual_sigma: 0.0,
+                    cell: None,
+                },
+                Some(c) => {
+                    let z = ping.world(beam)[2];
+                    let residual_m = z - cells[c as usize].z;
+                    let sigma = cells[c as usize].sigma_z;
+                    let residual_sigma = if sigma > 0.0 { residual_m / sigma } else { 0.0 };
+                    let sounding = Sounding {
+                        index: s,
+                        cell: c as usize,
+                        z,
+                        residual_m,
+                        residual_sigma,
+                    };
+                    SoundingVerdict {
+                        ping: ping_idx,
+                        beam_idx,
+                        flag: sounding_flag(&sounding, g, f, z_outlier, params),
+                        residual_m,
+                        residual_sigma,
+                        cell: Some(c),
+                    }
+                }
+            };
+            soundings.push(verdict);
+            s += 1;
+        }
+    }
+    soundings
+}
+
+/// One valid sounding, as `sounding_flag` judges it.
+struct Sounding {
+    /// Its index in the block's input order.
+    index: usize,
+    /// Its cell.
+    cell: usize,
+    /// Its elevation, metres, world frame.
+    z: f64,
+    /// Its residual to the cleaned surface, metres, and in the cell's sigmas.
+    residual_m: f64,
+    residual_sigma: f64,
+}
+
+/// The flag of one valid sounding: a cell's own sounding by the fit's outlier parts, another
+/// sounding of the cell by its residual to the surface.
+fn sounding_flag(
+    s: &Sounding,
+    g: &Gridded,
+    f: &Factorization,
+    z_outlier: &[bool],
+    params: &BlockParams,
+) -> Flag {
+    let (k, n_cells) = (s.cell, g.n_pings * g.n_bins);
+    let feature = f.features.cells.get(k) == Some(&true);
+    let noise_sigma_z = f.noise_var_z_bin[k % g.n_bins].max(0.0).sqrt();
+    if g.representative[k] as usize == s.index {
+        // The cell's own sounding: judged by its sparse outlier part (DESIGN.md section 4,
+        // "Verdicts"), horizontally first, then as a feature's.
+        if f.outlier[k] || f.outlier[n_cells + k] {
+            Flag::Outlier
+        } else if feature {
+            Flag::Feature
+        } else if z_outlier[k] {
+            Flag::noise_by_side(s.residual_m)
+        } else {
+            Flag::Accepted
+        }
+    } else if feature
+        && s.residual_sigma > params.clean.outlier_sigmas
+        && s.z - g.origin[2] - f.features.surface[k] <= params.clean.outlier_sigmas * noise_sigma_z
+    {
+        // Another sounding of a feature's cell that stands above the seafloor filled under
+        // it, but no higher than the noise above the feature's surface: the feature's too (a
+        // fish over a wreck is noise).
+        Flag::Feature
+    } else if params.clean.robust
+        && s.residual_sigma.abs() > params.clean.outlier_sigmas
+        && params.verdicts.meaningful(s.z, s.residual_m)
+    {
+        // Another sounding of the same cell: judged by its residual to the fit (the
+        // non-robust model rejects nothing).
+        Flag::noise_by_side(s.residual_m)
+    } else {
+        Flag::Accepted
+    }
+}
+
+/// The feature candidates in world coordinates.
+fn feature_reports(g: &Gridded, f: &Factorization, cells: &[CleanedCell]) -> Vec<FeatureReport> {
+    f.features
+        .candidates
+        .iter()
+        .map(|c| {
+            let k = c.ping * g.n_bins + c.bin;
+            FeatureReport {
+                x: cells[k].x,
+                y: cells[k].y,
+                top_z: g.origin[2] + f.features.ground[k] + c.height_m,
+                height_m: c.height_m,
+                width_m: c.width_m,
+                ping: c.ping,
+                cells: c.cells,
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

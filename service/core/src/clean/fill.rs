@@ -335,6 +335,24 @@ pub(crate) fn calibrate_noise(
     }
 }
 
+/// The storage of a symmetric band matrix of half-bandwidth `b`: row `r` holds its entries
+/// from column `r - b` to `r`, `b + 1` of them.
+#[derive(Debug, Clone, Copy)]
+struct Band {
+    b: usize,
+}
+
+impl Band {
+    fn width(self) -> usize {
+        self.b + 1
+    }
+
+    /// The index of entry `(r, c)`, `c <= r <= c + b`.
+    fn at(self, r: usize, c: usize) -> usize {
+        r * self.width() + c + self.b - r
+    }
+}
+
 /// Buffers of one hole's solve, reused from hole to hole.
 #[derive(Default)]
 struct Work {
@@ -360,11 +378,32 @@ impl Work {
         grid: Grid,
         kappa: f64,
     ) -> bool {
-        let (n, i) = (cells.len(), grid.i);
         if self.pos.len() != z.len() {
             self.pos = vec![usize::MAX; z.len()];
         }
-        // Ping-major (the grid's own order) or bin-major, whichever has the smaller band.
+        let (order, b) = self.order(cells, grid);
+        let n = order.len();
+        if n.saturating_mul(b.saturating_mul(b).max(1)) > MAX_HOLE_WORK {
+            return false;
+        }
+        let band = Band { b };
+        self.assemble(&order, band, z, var, known, grid);
+        self.factor(n, band);
+        self.substitute(n, band);
+        self.takahashi(n, band);
+        for (r, &k) in order.iter().enumerate() {
+            let zh = self.rhs[r];
+            let vh = self.inv[band.at(r, r)].max(0.0) / kappa + self.rhs_var[r].max(0.0);
+            (z[k], var[k]) = weigh((z[k], var[k]), (zh, vh));
+            self.pos[k] = usize::MAX;
+        }
+        true
+    }
+
+    /// The hole's cells ping-major (the grid's own order) or bin-major, whichever has the
+    /// smaller band, and that bandwidth.
+    fn order(&mut self, cells: &[usize], grid: Grid) -> (Vec<usize>, usize) {
+        let i = grid.i;
         let mut ping_major = cells.to_vec();
         ping_major.sort_unstable();
         let mut bin_major = cells.to_vec();
@@ -373,107 +412,121 @@ impl Work {
             self.bandwidth(&ping_major, grid),
             self.bandwidth(&bin_major, grid),
         );
-        let (order, b) = if bw_p <= bw_b {
+        if bw_p <= bw_b {
             (ping_major, bw_p)
         } else {
             (bin_major, bw_b)
-        };
-        if n.saturating_mul(b.saturating_mul(b).max(1)) > MAX_HOLE_WORK {
-            return false;
         }
+    }
+
+    /// `L_hh` in band storage and the right-hand sides (the known neighbours' values and
+    /// variances); leaves each hole cell's position in `pos`.
+    fn assemble(
+        &mut self,
+        order: &[usize],
+        band: Band,
+        z: &[f64],
+        var: &[f64],
+        known: &[bool],
+        grid: Grid,
+    ) {
+        let n = order.len();
         for (r, &k) in order.iter().enumerate() {
             self.pos[k] = r;
         }
-        let width = b + 1;
-        let at = |r: usize, c: usize| r * width + c + b - r;
         self.l.clear();
-        self.l.resize(n * width, 0.0);
+        self.l.resize(n * band.width(), 0.0);
         self.rhs.clear();
         self.rhs.resize(n, 0.0);
         self.rhs_var.clear();
         self.rhs_var.resize(n, 0.0);
-        // L_hh and the right-hand sides (known neighbours' values and variances).
         for (r, &k) in order.iter().enumerate() {
             for (q, we) in grid.neighbours(k) {
-                self.l[at(r, r)] += we;
+                self.l[band.at(r, r)] += we;
                 if known[q] {
                     self.rhs[r] += we * z[q];
                     self.rhs_var[r] += we * var[q];
                 } else {
                     let c = self.pos[q];
                     if c < r {
-                        self.l[at(r, c)] = -we;
+                        self.l[band.at(r, c)] = -we;
                     }
                 }
             }
         }
-        // Band Cholesky, row by row.
+    }
+
+    /// Band Cholesky of `L_hh` in place, row by row.
+    fn factor(&mut self, n: usize, band: Band) {
+        let b = band.b;
         for r in 0..n {
             for c in r.saturating_sub(b)..=r {
                 let lo = r.saturating_sub(b).max(c.saturating_sub(b));
-                let mut s = self.l[at(r, c)];
+                let mut s = self.l[band.at(r, c)];
                 for k in lo..c {
-                    s -= self.l[at(r, k)] * self.l[at(c, k)];
+                    s -= self.l[band.at(r, k)] * self.l[band.at(c, k)];
                 }
-                self.l[at(r, c)] = if c == r {
+                self.l[band.at(r, c)] = if c == r {
                     // Positive: L_hh is diagonally dominant, strictly on the hole's border.
                     s.max(f64::MIN_POSITIVE).sqrt()
                 } else {
-                    s / self.l[at(c, c)]
+                    s / self.l[band.at(c, c)]
                 };
             }
         }
-        // Mean and carried-in variance: two solves with the factor.
+    }
+
+    /// The mean and the carried-in variance: two solves with the factor, in place.
+    fn substitute(&mut self, n: usize, band: Band) {
+        let b = band.b;
         for v in [&mut self.rhs, &mut self.rhs_var] {
             for r in 0..n {
                 let lo = r.saturating_sub(b);
                 let s: f64 = (lo..r)
                     .zip(&v[lo..r])
-                    .map(|(c, vc)| self.l[at(r, c)] * vc)
+                    .map(|(c, vc)| self.l[band.at(r, c)] * vc)
                     .sum();
-                v[r] = (v[r] - s) / self.l[at(r, r)];
+                v[r] = (v[r] - s) / self.l[band.at(r, r)];
             }
             for r in (0..n).rev() {
                 let hi = (r + b + 1).min(n);
                 let s: f64 = (r + 1..hi)
                     .zip(&v[r + 1..hi])
-                    .map(|(q, vq)| self.l[at(q, r)] * vq)
+                    .map(|(q, vq)| self.l[band.at(q, r)] * vq)
                     .sum();
-                v[r] = (v[r] - s) / self.l[at(r, r)];
+                v[r] = (v[r] - s) / self.l[band.at(r, r)];
             }
         }
-        // Diagonal of L_hh⁻¹ by Takahashi: for j from the last, Σ_ij (i in the band below j)
-        // then Σ_jj, from the factor's column j and the entries of Σ below and right of j.
+    }
+
+    /// The band of `L_hh⁻¹` by Takahashi's recursion: for j from the last, Σ_ij (i in the
+    /// band below j) then Σ_jj, from the factor's column j and the entries of Σ below and
+    /// right of j.
+    fn takahashi(&mut self, n: usize, band: Band) {
+        let b = band.b;
         self.inv.clear();
-        self.inv.resize(n * width, 0.0);
+        self.inv.resize(n * band.width(), 0.0);
         for j in (0..n).rev() {
             let hi = (j + b + 1).min(n);
-            let ljj = self.l[at(j, j)];
+            let ljj = self.l[band.at(j, j)];
             for r in (j + 1..hi).rev() {
                 let mut s = 0.0;
                 for k in j + 1..hi {
                     let sik = if r >= k {
-                        self.inv[at(r, k)]
+                        self.inv[band.at(r, k)]
                     } else {
-                        self.inv[at(k, r)]
+                        self.inv[band.at(k, r)]
                     };
-                    s += self.l[at(k, j)] * sik;
+                    s += self.l[band.at(k, j)] * sik;
                 }
-                self.inv[at(r, j)] = -s / ljj;
+                self.inv[band.at(r, j)] = -s / ljj;
             }
             let mut s = 0.0;
             for k in j + 1..hi {
-                s += self.l[at(k, j)] * self.inv[at(k, j)];
+                s += self.l[band.at(k, j)] * self.inv[band.at(k, j)];
             }
-            self.inv[at(j, j)] = (1.0 / ljj - s) / ljj;
+            self.inv[band.at(j, j)] = (1.0 / ljj - s) / ljj;
         }
-        for (r, &k) in order.iter().enumerate() {
-            let zh = self.rhs[r];
-            let vh = self.inv[at(r, r)].max(0.0) / kappa + self.rhs_var[r].max(0.0);
-            (z[k], var[k]) = weigh((z[k], var[k]), (zh, vh));
-            self.pos[k] = usize::MAX;
-        }
-        true
     }
 
     /// The bandwidth of `order`: the largest distance in it between two neighbouring cells.

@@ -81,76 +81,20 @@ struct Fit {
 fn fit(r: &[f64], used: &[bool], m: usize, i: usize) -> Result<Fit, LocalDetail> {
     let n = m * i;
     let mut report = LocalDetail::default();
-    // Variogram at lags 1 and 2 along (step i) and across (step 1) track.
-    // Pairs of used cells in two aligned runs: the sum of squared differences and the count.
-    let pairs = |(x, ux): (&[f64], &[bool]), (y, uy): (&[f64], &[bool]), acc: &mut (f64, usize)| {
-        for ((a, &p), (b, &q)) in x.iter().zip(ux).zip(y.iter().zip(uy)) {
-            if p && q {
-                acc.0 += (a - b).powi(2);
-                acc.1 += 1;
-            }
-        }
-    };
-    let gamma = |dir: usize, lag: usize| -> Option<f64> {
-        let mut acc = (0.0, 0usize);
-        if dir == 0 {
-            let off = lag * i;
-            if off < n {
-                pairs(
-                    (&r[..n - off], &used[..n - off]),
-                    (&r[off..], &used[off..]),
-                    &mut acc,
-                );
-            }
-        } else if lag < i {
-            for (rr, uu) in r.chunks_exact(i).zip(used.chunks_exact(i)) {
-                pairs(
-                    (&rr[..i - lag], &uu[..i - lag]),
-                    (&rr[lag..], &uu[lag..]),
-                    &mut acc,
-                );
-            }
-        }
-        (acc.1 >= 16).then(|| 0.5 * acc.0 / acc.1 as f64)
-    };
-    let var_r = {
-        let (mut ss, mut cnt) = (0.0, 0usize);
-        for k in (0..n).filter(|&k| used[k]) {
-            ss += r[k] * r[k];
-            cnt += 1;
-        }
-        if cnt < 16 {
-            return Err(report);
-        }
-        ss / cnt as f64
+    let Some(var_r) = used_variance(r, used) else {
+        return Err(report);
     };
     // Along track (between pings), then across (between bins).
-    let g: Vec<Option<(f64, f64)>> = [0, 1]
-        .iter()
-        .map(|&dir| Some((gamma(dir, 1)?, gamma(dir, 2)?)))
-        .collect();
+    let g: [Option<(f64, f64)>; 2] = [0, 1].map(|dir| {
+        Some((
+            semivariance(r, used, (m, i), dir, 1)?,
+            semivariance(r, used, (m, i), dir, 2)?,
+        ))
+    });
     if !var_r.is_finite() || var_r <= 0.0 {
         return Err(report);
     }
-    // Each direction's estimate, if it is one: an extrapolation at or below 0 (a detail so
-    // smooth against the noise that the variogram bends up between lags 1 and 2) measures
-    // no noise there. With no estimate left the noise is taken as nil but for a floor, so
-    // the detail is the residual.
-    let nugget = g
-        .iter()
-        .flatten()
-        .map(|&(g1, g2)| (2.0 * g1 - g2).min(g1))
-        .filter(|e| e.is_finite() && *e > 0.0)
-        .fold(f64::INFINITY, f64::min);
-    let nugget = if nugget.is_finite() {
-        nugget
-    } else if g
-        .iter()
-        .flatten()
-        .all(|&(g1, g2)| g1.is_finite() && g2.is_finite())
-    {
-        NUGGET_FLOOR * var_r
-    } else {
+    let Some(nugget) = nugget(&g, var_r) else {
         return Err(report);
     };
     let share = (1.0 - nugget / var_r).clamp(0.0, 1.0);
@@ -161,10 +105,7 @@ fn fit(r: &[f64], used: &[bool], m: usize, i: usize) -> Result<Fit, LocalDetail>
     }
     // κ per direction from the detail's own neighbour differences; a direction without a
     // measurable one is tied as tightly as the other.
-    let delta: Vec<Option<f64>> = g
-        .iter()
-        .map(|v| v.map(|(g1, _)| 2.0 * (g1 - nugget)).filter(|&d| d > 0.0))
-        .collect();
+    let delta = g.map(|v| v.map(|(g1, _)| 2.0 * (g1 - nugget)).filter(|&d| d > 0.0));
     let fallback = delta
         .iter()
         .flatten()
@@ -174,19 +115,7 @@ fn fit(r: &[f64], used: &[bool], m: usize, i: usize) -> Result<Fit, LocalDetail>
         return Err(report);
     }
     let kappa = [0, 1].map(|d| 1.0 / (2.0 * delta[d].unwrap_or(fallback)));
-    // Noise precision per bin: the bin's residual variance times the noise fraction.
-    let mut bin_var = vec![(0.0, 0usize); i];
-    for k in (0..n).filter(|&k| used[k]) {
-        bin_var[k % i].0 += r[k] * r[k];
-        bin_var[k % i].1 += 1;
-    }
-    let tau_bin: Vec<f64> = bin_var
-        .iter()
-        .map(|&(ss, c)| {
-            let v = if c >= 8 { ss / c as f64 } else { var_r };
-            1.0 / ((1.0 - share) * v).max(nugget * 1e-3)
-        })
-        .collect();
+    let tau_bin = noise_precision_per_bin(r, used, i, (var_r, nugget, share));
     let t: Vec<f64> = (0..n)
         .map(|k| if used[k] { tau_bin[k % i] } else { 0.0 })
         .collect();
@@ -201,6 +130,104 @@ fn fit(r: &[f64], used: &[bool], m: usize, i: usize) -> Result<Fit, LocalDetail>
         tau_bin,
         report,
     })
+}
+
+/// The mean square of the residual on the used cells; `None` with fewer than 16.
+fn used_variance(r: &[f64], used: &[bool]) -> Option<f64> {
+    let (mut ss, mut cnt) = (0.0, 0usize);
+    for (v, _) in r.iter().zip(used).filter(|&(_, &u)| u) {
+        ss += v * v;
+        cnt += 1;
+    }
+    (cnt >= 16).then(|| ss / cnt as f64)
+}
+
+/// The semivariance of the residual at `lag` cells along track (`dir` 0, between pings) or
+/// across (`dir` 1, between bins), over pairs of used cells; `None` with fewer than 16 pairs.
+fn semivariance(
+    r: &[f64],
+    used: &[bool],
+    (m, i): (usize, usize),
+    dir: usize,
+    lag: usize,
+) -> Option<f64> {
+    let n = m * i;
+    // Pairs of used cells in two aligned runs: the sum of squared differences and the count.
+    let pairs = |(x, ux): (&[f64], &[bool]), (y, uy): (&[f64], &[bool]), acc: &mut (f64, usize)| {
+        for ((a, &p), (b, &q)) in x.iter().zip(ux).zip(y.iter().zip(uy)) {
+            if p && q {
+                acc.0 += (a - b).powi(2);
+                acc.1 += 1;
+            }
+        }
+    };
+    let mut acc = (0.0, 0usize);
+    if dir == 0 {
+        let off = lag * i;
+        if off < n {
+            pairs(
+                (&r[..n - off], &used[..n - off]),
+                (&r[off..], &used[off..]),
+                &mut acc,
+            );
+        }
+    } else if lag < i {
+        for (rr, uu) in r.chunks_exact(i).zip(used.chunks_exact(i)) {
+            pairs(
+                (&rr[..i - lag], &uu[..i - lag]),
+                (&rr[lag..], &uu[lag..]),
+                &mut acc,
+            );
+        }
+    }
+    (acc.1 >= 16).then(|| 0.5 * acc.0 / acc.1 as f64)
+}
+
+/// The noise variance (the nugget) from the semivariances at lags 1 and 2 of each direction
+/// `g`: each direction's extrapolation to lag 0, if it is one (at or below 0, a detail so
+/// smooth against the noise that the variogram bends up between lags 1 and 2, it measures no
+/// noise there), the least of them. With no estimate left the noise is taken as nil but for a
+/// floor, so the detail is the residual; `None` where a direction has no variogram.
+fn nugget(g: &[Option<(f64, f64)>; 2], var_r: f64) -> Option<f64> {
+    let nugget = g
+        .iter()
+        .flatten()
+        .map(|&(g1, g2)| (2.0 * g1 - g2).min(g1))
+        .filter(|e| e.is_finite() && *e > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    if nugget.is_finite() {
+        Some(nugget)
+    } else if g
+        .iter()
+        .flatten()
+        .all(|&(g1, g2)| g1.is_finite() && g2.is_finite())
+    {
+        Some(NUGGET_FLOOR * var_r)
+    } else {
+        None
+    }
+}
+
+/// The noise precision per bin: the bin's residual variance (the block's with fewer than 8
+/// used cells) times the noise fraction `1 - share`, floored at a thousandth of the nugget.
+fn noise_precision_per_bin(
+    r: &[f64],
+    used: &[bool],
+    i: usize,
+    (var_r, nugget, share): (f64, f64, f64),
+) -> Vec<f64> {
+    let mut bin_var = vec![(0.0, 0usize); i];
+    for k in (0..r.len()).filter(|&k| used[k]) {
+        bin_var[k % i].0 += r[k] * r[k];
+        bin_var[k % i].1 += 1;
+    }
+    bin_var
+        .iter()
+        .map(|&(ss, c)| {
+            let v = if c >= 8 { ss / c as f64 } else { var_r };
+            1.0 / ((1.0 - share) * v).max(nugget * 1e-3)
+        })
+        .collect()
 }
 
 /// What `add_detail` found besides the detail it added.

@@ -1,0 +1,630 @@
+//! The streaming solve of one ping (`clean_ping`), in stages: the ping's cells in the state's
+//! bins (`Seen`), the row's precisions and the start (`Row::new`), the sweeps (`Row::iterate`),
+//! then the row's posterior, the profile and the verdicts.
+//!
+//! The detail of z is marginalised out of the row solve: given the detail's prediction
+//! `d⁻ᵢ` with variance `P⁻ᵢ` and the bin's noise `σ²ᵢ`, the row's z target at bin `i` is
+//! `yᵢ − sᵢ − d⁻ᵢ` with the weight `τᵢ σ²ᵢ / (P⁻ᵢ + σ²ᵢ)`, which is where the alternation of
+//! the row and the detail's Kalman step ends; the sweeps then only carry the spike and slab's
+//! responsibilities, which settle in a few. The row's precision is the same in every sweep
+//! (factorised once, and once without the start's suspects).
+
+use super::detail::{DetailPosterior, DetailPrior};
+use super::state::{
+    EXTRA, MAX_ROW, PrecisionSums, Predictor, Slab, StreamState, extra, rhs, second_moment,
+    slab_terms,
+};
+use super::{CleanPing, RowEvidence, StreamParams, StreamSounding};
+use crate::block::CleanedCell;
+use crate::clean::small::{
+    cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place, packed_len,
+};
+use crate::grid::{self, Gridded};
+use crate::ping::Ping;
+use crate::verdict::{CellClass, Flag};
+use std::borrow::Cow;
+
+/// Cleans one ping from `state` (see the module docs of `stream`). About `I R²` work.
+pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> CleanPing {
+    let seen = Seen::new(state, ping);
+    let mut row = Row::new(state, &seen, params);
+    let sweeps = row.iterate(params);
+    let psi1 = row.second_moment();
+    let evidence = row.evidence(ping, params, &psi1);
+    let cells = row.profile(&psi1);
+    let (soundings, unjudged) = row.verdicts(ping, &cells);
+    CleanPing {
+        bootstrap: state.bootstrap,
+        cells,
+        bin_labels: state.labels.clone(),
+        soundings,
+        unjudged,
+        sweeps,
+        detail_fast: row.detail.modes.mean_fast(),
+        factor: row.mu,
+        detail: row.detail.mean,
+        detail_var: row.detail.var,
+        evidence,
+    }
+}
+
+/// A ping's cells in the state's bins.
+struct Seen {
+    g: Gridded,
+    /// The state bin and the ping's bin of each observed cell, in state bin order.
+    obs: Vec<(usize, usize)>,
+    /// Their values, scaled units.
+    y: Vec<[f64; 3]>,
+    /// The vehicle's motion since the block's last ping, taken out of x and y.
+    shift: [f64; 3],
+    /// Per state bin, its index in `obs`.
+    of_bin: Vec<Option<usize>>,
+}
+
+impl Seen {
+    fn new(state: &StreamState, ping: &Ping) -> Self {
+        let post = &state.post;
+        let g = grid::tensorize(std::slice::from_ref(ping), &state.grid);
+        let nb = g.n_bins;
+        let mut obs: Vec<(usize, usize)> = Vec::with_capacity(nb);
+        for b in 0..nb {
+            if g.mask[b]
+                && let Ok(j) = state.labels.binary_search(&g.bin_labels[b])
+            {
+                obs.push((j, b));
+            }
+        }
+        obs.sort_unstable();
+        // A new ping's x and y are moved by the vehicle's motion since the block's last ping
+        // (and moved back after): the ping factor then follows the seafloor and the beam
+        // geometry, and needs no extrapolation of the along-track translation, whose component
+        // would otherwise move the other coordinates' too.
+        let h = &ping.header;
+        let shift = [
+            post.last_origin[0] - h.origin_x_m,
+            post.last_origin[1] - h.origin_y_m,
+            0.0,
+        ];
+        let scaled = |c: usize, b: usize| {
+            (g.values[c * nb + b] + g.origin[c] + shift[c] - post.origin[c] - post.centre[c])
+                / post.scale[c]
+        };
+        let y = obs
+            .iter()
+            .map(|&(_, b)| [scaled(0, b), scaled(1, b), scaled(2, b)])
+            .collect();
+        let mut of_bin = vec![None; post.n_bins];
+        for (q, &(j, _)) in obs.iter().enumerate() {
+            of_bin[j] = Some(q);
+        }
+        Self {
+            g,
+            obs,
+            y,
+            shift,
+            of_bin,
+        }
+    }
+}
+
+/// The row solve of one ping and what it works on.
+struct Row<'a> {
+    state: &'a StreamState,
+    seen: &'a Seen,
+    slab: Cow<'a, [[Slab; 3]]>,
+    half: usize,
+    /// The detail's prediction for this ping.
+    prior: DetailPrior,
+    /// The z weight of each observed cell in the row solve.
+    wz: Vec<f64>,
+    suspect: Vec<bool>,
+    /// Cholesky factors of the row's precision without the suspects and with them.
+    chol0: Vec<f64>,
+    chol: Vec<f64>,
+    s: Vec<[f64; 3]>,
+    x: Vec<[f64; 3]>,
+    detail: DetailPosterior,
+    mu: Vec<f64>,
+    /// The residuals to the low rank that are no spike, by state bin (the last sweep's).
+    kept: Vec<(usize, f64)>,
+}
+
+impl<'a> Row<'a> {
+    fn new(state: &'a StreamState, seen: &'a Seen, params: &StreamParams) -> Self {
+        let post = &state.post;
+        let (r, n) = (post.rank, post.n_bins);
+        let d = r + EXTRA;
+        let slab = if post.spike {
+            Cow::Borrowed(&state.slab[..])
+        } else {
+            let t = |c: usize| post.tau_bin[c].iter().sum::<f64>() / n.max(1) as f64;
+            let gamma = [0, 1, 2].map(|c| params.fallback_slab_ratio * t(c));
+            Cow::Owned(slab_terms(post, [params.fallback_pi; 3], gamma))
+        };
+        let prior = state.detail.predict(&state.detail_noise, params);
+        let wz: Vec<f64> = seen
+            .obs
+            .iter()
+            .map(|&(j, _)| {
+                let noise = state.detail_noise[j];
+                post.tau_bin[2][j] * noise / (prior.mixed_var[j] + noise)
+            })
+            .collect();
+        let half = params.suspect_window_bins.max(1) / 2;
+        let suspect = suspects(state, seen, half, params.suspect_sigmas);
+        let weights = |q: usize, j: usize| [post.tau_bin[0][j], post.tau_bin[1][j], wz[q]];
+        let mut sums = PrecisionSums::new(r);
+        for (q, &(j, _)) in seen.obs.iter().enumerate() {
+            if !suspect[q] {
+                sums.add(state, j, weights(q, j));
+            }
+        }
+        let mut chol0 = sums.matrix(state);
+        let mut chol = chol0.clone();
+        if suspect.iter().any(|&s| s) {
+            for (q, &(j, _)) in seen.obs.iter().enumerate() {
+                if suspect[q] {
+                    sums.add(state, j, weights(q, j));
+                }
+            }
+            chol = sums.matrix(state);
+            cholesky_in_place(d, &mut chol0);
+        }
+        cholesky_in_place(d, &mut chol);
+        if !suspect.iter().any(|&s| s) {
+            chol0.clone_from(&chol);
+        }
+        let m = seen.obs.len();
+        Self {
+            state,
+            seen,
+            slab,
+            half,
+            prior,
+            wz,
+            suspect,
+            chol0,
+            chol,
+            s: vec![[0.0; 3]; m],
+            x: vec![[0.0; 3]; m],
+            detail: DetailPosterior::default(),
+            mu: vec![0.0; d],
+            kept: Vec::new(),
+        }
+    }
+
+    /// The first solve (without the suspects), then sweeps of the row, the detail and the
+    /// responsibilities until the row's z changes by less than `params.tol_sigmas` noise
+    /// standard deviations (RMS) or `params.sweeps` have run; returns the sweeps run.
+    fn iterate(&mut self, params: &StreamParams) -> usize {
+        self.solve(true);
+        self.reconstruct();
+        self.smooth(params);
+        self.outliers();
+        let mut sweeps = 0;
+        while sweeps < params.sweeps {
+            self.solve(false);
+            let change = self.reconstruct();
+            self.smooth(params);
+            self.outliers();
+            sweeps += 1;
+            if change < params.tol_sigmas {
+                break;
+            }
+        }
+        sweeps
+    }
+
+    /// The row's mean given the responsibilities and the detail's prediction (the first:
+    /// without the suspects).
+    fn solve(&mut self, first: bool) {
+        let (st, seen) = (self.state, self.seen);
+        let post = &st.post;
+        let (s, wz, suspect) = (&self.s, &self.wz, &self.suspect);
+        let prior = &self.prior.mixed_mean;
+        let items = seen
+            .obs
+            .iter()
+            .enumerate()
+            .filter(|&(q, _)| !(first && suspect[q]))
+            .map(|(q, &(j, _))| {
+                let (y, s) = (seen.y[q], s[q]);
+                let w = [
+                    post.tau_bin[0][j] * (y[0] - s[0]),
+                    post.tau_bin[1][j] * (y[1] - s[1]),
+                    wz[q] * (y[2] - s[2] - prior[j]),
+                ];
+                (j, w)
+            });
+        rhs(st, items, &mut self.mu);
+        let l = if first { &self.chol0 } else { &self.chol };
+        cholesky_solve_in_place(post.rank + EXTRA, l, &mut self.mu);
+    }
+
+    /// The low rank's values at the observed cells from the row's mean; returns the RMS
+    /// change of z in noise standard deviations.
+    fn reconstruct(&mut self) -> f64 {
+        let st = self.state;
+        let pred = Predictor::new(st, &self.mu);
+        let mut change = 0.0;
+        for (q, &(j, _)) in self.seen.obs.iter().enumerate() {
+            let v = pred.at(st, j);
+            change += (v[2] - self.x[q][2]).powi(2) * st.post.tau_bin[2][j];
+            self.x[q] = v;
+        }
+        (change / self.seen.obs.len().max(1) as f64).sqrt()
+    }
+
+    /// The detail's update (`detail`) from the residuals that are no spike against their
+    /// neighbours', so that the low rank's misfit goes to the detail, not to the sparse term.
+    fn smooth(&mut self, params: &StreamParams) {
+        let (st, seen) = (self.state, self.seen);
+        let res: Vec<f64> = (0..seen.obs.len())
+            .map(|q| seen.y[q][2] - self.x[q][2])
+            .collect();
+        let spike = if st.post.robust {
+            let sd: Vec<f64> = seen
+                .obs
+                .iter()
+                .map(|&(j, _)| st.post.bin_sd[2][j])
+                .collect();
+            spikes(&res, &sd, self.half, params.suspect_sigmas)
+        } else {
+            vec![false; res.len()]
+        };
+        self.kept.clear();
+        self.kept.extend(
+            seen.obs
+                .iter()
+                .zip(&res)
+                .zip(&spike)
+                .filter(|&(_, &sp)| !sp)
+                .map(|((&(j, _), &r), _)| (j, r)),
+        );
+        self.detail = self.prior.update(&self.kept, params);
+    }
+
+    /// The spike and slab's responsibilities given the low rank and the detail.
+    fn outliers(&mut self) {
+        let (st, seen) = (self.state, self.seen);
+        if !st.post.robust {
+            return;
+        }
+        for (q, &(j, _)) in seen.obs.iter().enumerate() {
+            for c in 0..3 {
+                let sl = self.slab[j][c];
+                let dz = if c == 2 { self.detail.mean[j] } else { 0.0 };
+                let m = sl.share * (seen.y[q][c] - self.x[q][c] - dz);
+                let lo = sl.log_odds + 0.5 * m * m / sl.var;
+                let rho = 1.0 / (1.0 + (-lo).exp());
+                self.s[q][c] = if rho.is_finite() { rho * m } else { 0.0 };
+            }
+        }
+    }
+
+    /// `Ψ¹ = μμᵀ + Σ` of the row, `d x d`.
+    fn second_moment(&self) -> Vec<f64> {
+        let d = self.mu.len();
+        let mut sigma = vec![0.0; d * d];
+        cholesky_inverse_in_place(d, &self.chol, &mut vec![0.0; d * d], &mut sigma);
+        second_moment(d, d, &self.mu, &sigma)
+    }
+
+    /// What `StreamState::follow` learns the across-track factor from.
+    fn evidence(&self, ping: &Ping, params: &StreamParams, psi1: &[f64]) -> RowEvidence {
+        let (st, seen) = (self.state, self.seen);
+        let (r, n) = (st.post.rank, st.post.n_bins);
+        let d = r + EXTRA;
+        let mu = &self.mu;
+        RowEvidence {
+            ping: (params.replay_pings > 0).then(|| ping.clone()),
+            forgetting: params.forgetting,
+            replay_pings: params.replay_pings,
+            psi1: (0..r * r).map(|ab| psi1[(ab / r) * d + ab % r]).collect(),
+            detail: self.detail.modes.clone(),
+            bins: seen
+                .obs
+                .iter()
+                .enumerate()
+                .map(|(q, &(j, _))| {
+                    let ex: f64 = extra(j, n).iter().zip(&mu[r..]).map(|(e, m)| e * m).sum();
+                    let (y, s) = (seen.y[q], self.s[q]);
+                    (j, [y[0] - s[0], y[1] - s[1], y[2] - s[2] - ex])
+                })
+                .collect(),
+        }
+    }
+
+    /// Coordinate `c` of `v` (scaled units) in world metres.
+    fn world(&self, c: usize, v: f64) -> f64 {
+        let post = &self.state.post;
+        post.origin[c] + post.centre[c] + post.scale[c] * v - self.seen.shift[c]
+    }
+
+    /// Whether observed cell `q` (state bin `j`) is an outlier in coordinate `c`.
+    fn outlier(&self, q: usize, c: usize, j: usize) -> bool {
+        let st = self.state;
+        st.post.robust && self.s[q][c].abs() > st.outlier_sigmas * st.post.bin_sd[c][j]
+    }
+
+    /// Whether observed cell `q` (state bin `j`) is an outlier in z by a meaningful offset.
+    fn z_outlier(&self, q: usize, j: usize) -> bool {
+        let yz = self.world(2, self.seen.y[q][2]);
+        let xz = self.world(2, self.x[q][2] + self.detail.mean[j]);
+        self.outlier(q, 2, j) && self.state.verdicts.meaningful(yz, yz - xz)
+    }
+
+    /// The profile: one cell per state bin, the low rank plus the detail, its predictive
+    /// `sigma_z` (from `psi1`, the row's second moment), holes filled.
+    fn profile(&self, psi1: &[f64]) -> Vec<CleanedCell> {
+        let (st, seen) = (self.state, self.seen);
+        let post = &st.post;
+        let n = post.n_bins;
+        let pred = Predictor::new(st, &self.mu);
+        let second = SecondMoment::new(st, psi1);
+        let mut cells = Vec::with_capacity(n);
+        for j in 0..n {
+            let xj = pred.at(st, j);
+            let ex2 = second.at(st, j);
+            let var_z = ((ex2 - xj[2] * xj[2]).max(0.0) + self.detail.var[j])
+                * post.scale[2]
+                * post.scale[2];
+            let sigma_z = (var_z + post.noise_var_z_bin[j]).max(0.0).sqrt();
+            let (class, count) = match seen.of_bin[j] {
+                None => (CellClass::Completed, 0),
+                Some(q) => {
+                    let replaced =
+                        self.outlier(q, 0, j) || self.outlier(q, 1, j) || self.z_outlier(q, j);
+                    let class = if replaced {
+                        CellClass::Replaced
+                    } else {
+                        CellClass::Kept
+                    };
+                    (class, seen.g.counts[seen.obs[q].1])
+                }
+            };
+            let horizontal = |c: usize| match seen.of_bin[j] {
+                Some(q) if !self.outlier(q, c, j) => self.world(c, seen.y[q][c]),
+                _ => self.world(c, xj[c]),
+            };
+            cells.push(CleanedCell {
+                x: horizontal(0),
+                y: horizontal(1),
+                z: self.world(2, xj[2] + self.detail.mean[j]),
+                sigma_z,
+                class,
+                n_soundings: count,
+            });
+        }
+        cells
+    }
+
+    /// One verdict per sounding of `ping`, by the block's rules (`block::clean_block`), and
+    /// the valid soundings in bins the state does not know.
+    fn verdicts(&self, ping: &Ping, cells: &[CleanedCell]) -> (Vec<StreamSounding>, usize) {
+        let seen = self.seen;
+        let g = &seen.g;
+        let mut bin_of_cell = vec![None; g.n_bins];
+        for &(j, b) in &seen.obs {
+            bin_of_cell[b] = Some(j);
+        }
+        let mut unjudged = 0;
+        let mut soundings = Vec::with_capacity(ping.beams.len());
+        for (bi, beam) in ping.beams.iter().enumerate() {
+            let w = ping.world(beam);
+            let mut out = StreamSounding {
+                beam_idx: bi as u32,
+                x: w[0],
+                y: w[1],
+                z: w[2],
+                z_clean: w[2],
+                sigma_z: 0.0,
+                flag: Flag::Invalid,
+            };
+            if let Some(b) = g.cell_of[bi] {
+                let b = b as usize;
+                match bin_of_cell[b] {
+                    None => {
+                        unjudged += 1;
+                        out.flag = Flag::Accepted;
+                    }
+                    Some(j) => {
+                        let q = seen.of_bin[j].unwrap_or_default();
+                        let cell = &cells[j];
+                        out.z_clean = cell.z;
+                        out.sigma_z = cell.sigma_z;
+                        out.flag = self.flag(q, j, cell, w[2], g.representative[b] as usize == bi);
+                    }
+                }
+            }
+            soundings.push(out);
+        }
+        (soundings, unjudged)
+    }
+
+    /// The verdict of a sounding at elevation `z` in observed cell `q` (state bin `j`, cleaned
+    /// `cell`); `representative` if it is the cell's own sounding.
+    fn flag(&self, q: usize, j: usize, cell: &CleanedCell, z: f64, representative: bool) -> Flag {
+        let st = self.state;
+        let residual_m = z - cell.z;
+        if representative {
+            if self.outlier(q, 0, j) || self.outlier(q, 1, j) {
+                Flag::Outlier
+            } else if self.z_outlier(q, j) {
+                Flag::noise_by_side(residual_m)
+            } else {
+                Flag::Accepted
+            }
+        } else {
+            let residual_sigma = if cell.sigma_z > 0.0 {
+                residual_m / cell.sigma_z
+            } else {
+                0.0
+            };
+            if st.post.robust
+                && residual_sigma.abs() > st.outlier_sigmas
+                && st.verdicts.meaningful(z, residual_m)
+            {
+                Flag::noise_by_side(residual_m)
+            } else {
+                Flag::Accepted
+            }
+        }
+    }
+}
+
+/// Which observed cells stand off their neighbours' residual to the predicted ping (the start's
+/// factor row) by more than `sigmas` noise standard deviations in any coordinate (none if all
+/// do, or without the sparse term).
+fn suspects(state: &StreamState, seen: &Seen, half: usize, sigmas: f64) -> Vec<bool> {
+    let post = &state.post;
+    let mut suspect = vec![false; seen.obs.len()];
+    if !post.robust || seen.obs.is_empty() {
+        return suspect;
+    }
+    let pred = Predictor::new(state, &state.start);
+    let x: Vec<[f64; 3]> = seen.obs.iter().map(|&(j, _)| pred.at(state, j)).collect();
+    for c in 0..3 {
+        let res: Vec<f64> = seen.y.iter().zip(&x).map(|(y, x)| y[c] - x[c]).collect();
+        let sd: Vec<f64> = seen.obs.iter().map(|&(j, _)| post.bin_sd[c][j]).collect();
+        for (q, sp) in spikes(&res, &sd, half, sigmas).into_iter().enumerate() {
+            suspect[q] |= sp;
+        }
+    }
+    if suspect.iter().all(|&s| s) {
+        suspect.fill(false);
+    }
+    suspect
+}
+
+/// `E[x_z²]` at any bin from the row's second moment `Ψ¹`: `Σ_ab Ψ¹_ab Ψ²_ab Ψ³_z,ab` over the
+/// ping factor, the cross terms with the extra terms (through the means of `A²` and `A³`) and
+/// the extra terms'.
+struct SecondMoment {
+    /// `Ψ¹ ⊙ Ψ³_z`, packed, off-diagonal entries doubled.
+    g: Vec<f64>,
+    /// `2 Ψ¹_{a, R+e} μ³_z,a` per extra term `e`.
+    h: [[f64; MAX_ROW]; EXTRA],
+    /// `Ψ¹` of the extra terms.
+    e: [[f64; EXTRA]; EXTRA],
+}
+
+impl SecondMoment {
+    fn new(state: &StreamState, psi1: &[f64]) -> Self {
+        let r = state.post.rank;
+        let d = r + EXTRA;
+        let psi3z = &state.psi3[2];
+        let mut g = Vec::with_capacity(packed_len(r));
+        for a in 0..r {
+            for b in a..r {
+                let twice = if a == b { 1.0 } else { 2.0 };
+                g.push(twice * psi1[a * d + b] * psi3z[g.len()]);
+            }
+        }
+        let mut h = [[0.0; MAX_ROW]; EXTRA];
+        let mut e = [[0.0; EXTRA]; EXTRA];
+        for (k, hk) in h.iter_mut().enumerate() {
+            for a in 0..r {
+                hk[a] = 2.0 * psi1[a * d + r + k] * state.post.a3[2 * r + a];
+            }
+            for (f, ef) in e[k].iter_mut().enumerate() {
+                *ef = psi1[(r + k) * d + r + f];
+            }
+        }
+        Self { g, h, e }
+    }
+
+    fn at(&self, state: &StreamState, j: usize) -> f64 {
+        let (r, n) = (state.post.rank, state.post.n_bins);
+        let p = packed_len(r);
+        let psi2 = &state.psi2[j * p..(j + 1) * p];
+        let mut v: f64 = self.g.iter().zip(psi2).map(|(a, b)| a * b).sum();
+        let a2 = &state.post.a2[j * r..(j + 1) * r];
+        let ex = extra(j, n);
+        for k in 0..EXTRA {
+            let cross: f64 = self.h[k].iter().zip(a2).map(|(a, b)| a * b).sum();
+            v += ex[k] * cross;
+            for f in 0..EXTRA {
+                v += self.e[k][f] * ex[k] * ex[f];
+            }
+        }
+        v
+    }
+}
+
+/// Which of `res` (in bin order) stand off the median of their neighbours within `half` bins
+/// by more than `sigmas` times their `sd`.
+fn spikes(res: &[f64], sd: &[f64], half: usize, sigmas: f64) -> Vec<bool> {
+    let mut out = vec![false; res.len()];
+    let mut heap = Vec::new();
+    let mut stack = [0.0; 2 * SMALL_WINDOW];
+    for q in 0..res.len() {
+        let lo = q.saturating_sub(half);
+        let hi = (q + half + 1).min(res.len());
+        let len = hi - lo - 1;
+        if len == 0 {
+            continue;
+        }
+        let window: &mut [f64] = if len <= stack.len() {
+            let w = &mut stack[..len];
+            w[..q - lo].copy_from_slice(&res[lo..q]);
+            w[q - lo..].copy_from_slice(&res[q + 1..hi]);
+            w
+        } else {
+            heap.clear();
+            heap.extend_from_slice(&res[lo..q]);
+            heap.extend_from_slice(&res[q + 1..hi]);
+            &mut heap
+        };
+        let med = upper_median(window);
+        out[q] = (res[q] - med).abs() > sigmas * sd[q];
+    }
+    out
+}
+
+/// Half the longest window `spikes` sorts in place on the stack.
+const SMALL_WINDOW: usize = 8;
+
+/// Element `len / 2` of `v` in order (the upper median), reordering `v`.
+fn upper_median(v: &mut [f64]) -> f64 {
+    let k = v.len() / 2;
+    match *v {
+        [a] => return a,
+        [a, b] => return a.max(b),
+        [a, b, c] => return a.min(b).max(a.max(b).min(c)),
+        // The second largest: the larger of the smaller maximum and the larger minimum.
+        [a, b, c, d] => return a.max(b).min(c.max(d)).max(a.min(b).max(c.min(d))),
+        _ => {}
+    }
+    if v.len() > 2 * SMALL_WINDOW {
+        return *v.select_nth_unstable_by(k, f64::total_cmp).1;
+    }
+    for i in 1..v.len() {
+        let mut j = i;
+        while j > 0 && v[j - 1].total_cmp(&v[j]).is_gt() {
+            v.swap(j - 1, j);
+            j -= 1;
+        }
+    }
+    v[k]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_upper_median_is_the_sorted_middle_or_the_one_above() {
+        let values = [3.0, -1.0, 7.5, 0.0, 2.0, -4.0, 9.0];
+        for len in 1..=values.len() {
+            for start in 0..values.len() {
+                let mut v: Vec<f64> = (0..len)
+                    .map(|i| values[(start + i) % values.len()])
+                    .collect();
+                let mut sorted = v.clone();
+                sorted.sort_by(f64::total_cmp);
+                assert_eq!(upper_median(&mut v), sorted[len / 2], "{sorted:?}");
+            }
+        }
+    }
+}

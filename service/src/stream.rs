@@ -285,6 +285,13 @@ impl StreamCleaner {
         }
     }
 
+    /// What waits until a ping is published: its state follows it (`follow_up`), and the
+    /// next helper job, if one is due.
+    pub fn after_publish(&mut self) -> Vec<HelperJob> {
+        self.follow_up();
+        self.schedule()
+    }
+
     /// Takes up `next` if it is of the current driver session (else it is stale): now if the
     /// stream has cleaned nothing since its block, else once the helper has caught it up.
     pub fn adopt(&mut self, next: NextState, out: &mut Vec<StreamDone>) -> Vec<HelperJob> {
@@ -310,7 +317,8 @@ impl StreamCleaner {
     }
 
     /// Cleans `ping` (received at `received_ns`), or holds it for the bootstrap block; what is
-    /// ready goes into `out`. The state follows the ping at the next `follow_up` (or call).
+    /// ready goes into `out`. The state follows the ping at `after_publish` (or the next call),
+    /// which also makes the helper jobs that came due.
     pub fn push(
         &mut self,
         ping: Ping,
@@ -341,7 +349,6 @@ impl StreamCleaner {
                 solve_us,
                 rank: u32::try_from(state.rank()).unwrap_or(u32::MAX),
             });
-            jobs.extend(self.schedule());
             return jobs;
         }
         self.held.push((ping, received_ns));
@@ -530,10 +537,10 @@ fn micros_since(start: Instant) -> u32 {
 }
 
 /// The stream's thread: cleans every job's ping from the newest state, sends each result back
-/// on `results` and wakes the I/O thread, then has the state follow the ping. Bootstrap blocks
-/// and catch-ups run on a helper thread of its own; a ping waiting is always served before a
-/// helper's result is taken in. Takes a block's state from `slot` before each ping. Ends when
-/// `jobs` is closed, after cleaning what the bootstrap holds.
+/// on `results` and wakes the I/O thread, then has the state follow the ping and takes a
+/// block's state from `slot`. Bootstrap blocks and catch-ups run on a helper thread of its
+/// own; a ping waiting is always served before a helper's result is taken in. Ends when `jobs`
+/// is closed, after cleaning what the bootstrap holds.
 pub fn worker(
     config: Arc<ServiceConfig>,
     block: Arc<BlockParams>,
@@ -606,9 +613,6 @@ pub fn worker(
         let Some(event) = event else { break };
         match event {
             Ok(StreamJob::Ping { ping, received_ns }) => {
-                if let Some(next) = slot.take() {
-                    submit(stream.adopt(*next, &mut out));
-                }
                 submit(stream.push(ping, received_ns, &mut out));
             }
             Ok(StreamJob::Flush) => submit(stream.flush_into(&mut out)),
@@ -617,7 +621,15 @@ pub fn worker(
         if !send(&mut out) {
             return;
         }
-        stream.follow_up();
+        // Only once the ping is out: the state follows it, takes up a block's state (caught
+        // up on the helper first, or here if it is at most a ping or two behind).
+        submit(stream.after_publish());
+        if let Some(next) = slot.take() {
+            submit(stream.adopt(*next, &mut out));
+            if !send(&mut out) {
+                return;
+            }
+        }
     }
     stream.close();
     submit(stream.flush_into(&mut out));
@@ -827,7 +839,8 @@ mod tests {
         let mut out = Vec::new();
         for ping in pings {
             let received = ping.header.seq;
-            let jobs = stream.push(ping, received, &mut out);
+            let mut jobs = stream.push(ping, received, &mut out);
+            jobs.extend(stream.after_publish());
             drive(stream, jobs, &mut out);
         }
         let jobs = stream.flush_into(&mut out);

@@ -3,14 +3,14 @@
 //! end-to-end runs of `pipeline::measure`, so that blocks are solved on the workers at the same
 //! time and the tile path of the same run stands beside them.
 //!
-//! Per ping cleaned from a block's state (not marked bootstrap: the bootstrap's pings wait for
-//! its block, solved on the stream's thread, by design, and are timed apart): the service's own
-//! time from receiving the ping to publishing it cleaned (the stamps of the clean ping's
-//! header), the driver's stamp to the subscriber's receipt (both hops and the solve), and the
-//! solve alone. Against the scene's truth, the stream's z at each valid sounding's cell beside
-//! the tile's z at the same cell, over every cleaned ping (as the agreement counts them) and
-//! over those after the bootstrap; and from the service's status the share of soundings whose
-//! stream verdict was the block's.
+//! Per ping cleaned from a block's state (not marked bootstrap: the bootstrap's pings wait for its
+//! block, solved on the stream's helper thread, by design, and are timed apart): the service's own
+//! time from receiving the ping to publishing it cleaned (the stamps of the clean ping's header),
+//! the driver's stamp to the subscriber's receipt (both hops and the solve), and the solve alone.
+//! Against the scene's truth, the stream's z at each valid sounding's cell beside the tile's z at
+//! the same cell, over every cleaned ping (as the agreement counts them) and over those after the
+//! bootstrap; and from the service's status the share of soundings whose stream verdict was the
+//! block's.
 
 use serde::Serialize;
 use shared::wire::ServiceStatus;

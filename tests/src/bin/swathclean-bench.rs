@@ -785,14 +785,16 @@ impl Report {
              blocks solved on the workers at the same time, the cleaned pings received in the \
              benchmark process on a thread of their own. Latencies and the solve are of the \
              pings cleaned from a block's state; the pings marked bootstrap (the bootstrap \
-             block's own, which wait for it, and those queued behind its solve on the stream's \
-             thread or cleaned from its state) are timed apart (last column but one). \
+             block's own, which wait for it, those held while the stream's helper thread \
+             solves it, and those cleaned from the state of a bootstrap block before a block \
+             of the workers' has converged) are timed apart (last column but one). \
              Received to published = the service's \
              receipt of a ping to its publication cleaned (the clean ping header's stamps); \
              stamp to subscriber = the driver's stamp to the subscriber's receipt (two \
              iceoryx2 hops and the solve), beside the raw iceoryx2 one-way hop of the IPC \
              table and the tiles' ping to tile of the same run. Solve = the streaming solve \
-             alone (`swathclean_core::stream::clean_ping`). \
+             alone (`swathclean_core::stream::clean_ping`; the state follows the ping after it \
+             is published). \
              Verdicts = the service's own count of soundings whose stream verdict was the \
              block's, over every published tile; z RMSE = against the scene's truth at the \
              cells of every valid sounding of every cleaned ping (and after the bootstrap \

@@ -557,21 +557,7 @@ pub fn worker(
         }
     };
     let mut stream = StreamCleaner::new((*block).clone(), StreamParams::default());
-    let (helper_jobs, helper_rx) = crossbeam_channel::unbounded::<HelperJob>();
-    let (helper_tx, helper_done) = crossbeam_channel::unbounded::<HelperDone>();
-    let (hb, hp) = (stream.params().0.clone(), *stream.params().1);
-    let helper = std::thread::Builder::new()
-        .name("swathclean-stream-helper".to_string())
-        .spawn(move || {
-            for job in helper_rx {
-                if helper_tx.send(run_helper(job, &hb, &hp)).is_err() {
-                    return;
-                }
-            }
-        });
-    if let Err(e) = &helper {
-        tracing::error!(error = %e, "no stream helper thread, the stream cleans nothing");
-    }
+    let (helper, helper_jobs, helper_done) = spawn_helper(&stream);
     let mut out = Vec::new();
     let send = |out: &mut Vec<StreamDone>| -> bool {
         let any = !out.is_empty();
@@ -593,24 +579,7 @@ pub fn worker(
             }
         }
     };
-    loop {
-        // A ping waiting goes first; a helper's result is taken when none is.
-        let event = match jobs.try_recv() {
-            Ok(job) => Some(Ok(job)),
-            Err(crossbeam_channel::TryRecvError::Disconnected) => None,
-            Err(crossbeam_channel::TryRecvError::Empty) => match helper_done.try_recv() {
-                Ok(done) => Some(Err(done)),
-                Err(_) => crossbeam_channel::select! {
-                    recv(jobs) -> job => job.ok().map(Ok),
-                    recv(helper_done) -> done => match done {
-                        Ok(done) => Some(Err(done)),
-                        // The helper is gone (it panicked): pings go on being cleaned.
-                        Err(_) => jobs.recv().ok().map(Ok),
-                    },
-                },
-            },
-        };
-        let Some(event) = event else { break };
+    while let Some(event) = next_event(&jobs, &helper_done) {
         match event {
             Ok(StreamJob::Ping { ping, received_ns }) => {
                 submit(stream.push(ping, received_ns, &mut out));
@@ -642,10 +611,63 @@ pub fn worker(
     }
     send(&mut out);
     drop(helper_jobs);
-    if let Ok(handle) = helper
+    if let Some(handle) = helper
         && handle.join().is_err()
     {
         tracing::error!("the stream's helper thread panicked");
+    }
+}
+
+/// The stream's helper thread for `stream`'s jobs, its job queue and its results.
+fn spawn_helper(
+    stream: &StreamCleaner,
+) -> (
+    Option<std::thread::JoinHandle<()>>,
+    Sender<HelperJob>,
+    Receiver<HelperDone>,
+) {
+    let (jobs, jobs_rx) = crossbeam_channel::unbounded::<HelperJob>();
+    let (done_tx, done) = crossbeam_channel::unbounded::<HelperDone>();
+    let (block, params) = (stream.params().0.clone(), *stream.params().1);
+    let handle = std::thread::Builder::new()
+        .name("swathclean-stream-helper".to_string())
+        .spawn(move || {
+            for job in jobs_rx {
+                if done_tx.send(run_helper(job, &block, &params)).is_err() {
+                    return;
+                }
+            }
+        });
+    let handle = match handle {
+        Ok(handle) => Some(handle),
+        Err(e) => {
+            tracing::error!(error = %e, "no stream helper thread: no bootstrap block is cleaned");
+            None
+        }
+    };
+    (handle, jobs, done)
+}
+
+/// The stream thread's next event: a ping job waiting goes first, a helper's result is taken
+/// when none is; `None` once `jobs` is closed.
+fn next_event(
+    jobs: &Receiver<StreamJob>,
+    helper: &Receiver<HelperDone>,
+) -> Option<Result<StreamJob, HelperDone>> {
+    match jobs.try_recv() {
+        Ok(job) => Some(Ok(job)),
+        Err(crossbeam_channel::TryRecvError::Disconnected) => None,
+        Err(crossbeam_channel::TryRecvError::Empty) => match helper.try_recv() {
+            Ok(done) => Some(Err(done)),
+            Err(_) => crossbeam_channel::select! {
+                recv(jobs) -> job => job.ok().map(Ok),
+                recv(helper) -> done => match done {
+                    Ok(done) => Some(Err(done)),
+                    // The helper is gone (it panicked): pings go on being cleaned.
+                    Err(_) => jobs.recv().ok().map(Ok),
+                },
+            },
+        },
     }
 }
 

@@ -561,6 +561,27 @@ mod tests {
     }
 
     #[test]
+    fn bootstrap_blocks_double_up_to_their_cap_and_then_renew() {
+        let p = StreamParams::default();
+        let (first, cap) = (p.bootstrap_pings, p.bootstrap_max_pings);
+        assert_eq!(bootstrap_due(2 * first - 1, (first, first), &p), None);
+        assert_eq!(
+            bootstrap_due(2 * first, (first, first), &p),
+            Some(2 * first)
+        );
+        let next = (2 * (2 * first)).min(cap);
+        let due = (2 * first + next / 2).max(next);
+        assert_eq!(bootstrap_due(due - 1, (2 * first, 2 * first), &p), None);
+        assert_eq!(bootstrap_due(due, (2 * first, 2 * first), &p), Some(next));
+        assert_eq!(bootstrap_due(due + cap / 2, (cap, due), &p), Some(cap));
+        let none = StreamParams {
+            bootstrap_max_pings: first,
+            ..p
+        };
+        assert_eq!(bootstrap_due(10 * first, (first, first), &none), None);
+    }
+
+    #[test]
     fn the_stream_agrees_with_the_blocks() {
         let swath = SwathParams {
             block_pings: 32,

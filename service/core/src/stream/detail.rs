@@ -197,3 +197,59 @@ impl DetailPrior {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{SeedableRng, rngs::StdRng};
+    use rand_distr::{Distribution, Normal};
+
+    /// Feeds `pings` pings of `truth(ping, bin)` plus unit noise to the walks of `n` bins.
+    fn run(
+        modes: &mut DetailModes,
+        n: usize,
+        pings: std::ops::Range<usize>,
+        truth: impl Fn(usize, usize) -> f64,
+        rng: &mut StdRng,
+    ) -> DetailPosterior {
+        let params = StreamParams::default();
+        let noise = vec![1.0; n];
+        let unit = Normal::new(0.0, 1.0).unwrap();
+        let mut last = DetailPosterior::default();
+        for p in pings {
+            let res: Vec<(usize, f64)> = (0..n)
+                .map(|j| (j, truth(p, j) + unit.sample(rng)))
+                .collect();
+            last = modes.predict(&noise, &params).update(&res, &params);
+            modes.clone_from(&last.modes);
+        }
+        last
+    }
+
+    #[test]
+    fn a_still_detail_settles_in_the_slow_walk_and_a_moving_one_in_the_fast() {
+        let n = 64;
+        let mut rng = StdRng::seed_from_u64(29);
+        let mut modes = DetailModes::start(&vec![1.0; n], 4.0);
+        // A detail of 0.5 everywhere that does not move: the slow walk, and far less than the
+        // noise left in the detail.
+        let still = run(&mut modes, n, 0..60, |_, _| 0.5, &mut rng);
+        assert!(modes.mean_fast() < 0.1, "{}", modes.mean_fast());
+        let rms = (still.mean.iter().map(|m| (m - 0.5).powi(2)).sum::<f64>() / n as f64).sqrt();
+        assert!(rms < 0.3, "{rms}");
+        // Then bins 20 to 39 rise by half the noise each ping: the fast walk there, following.
+        let rising = |p: usize, j: usize| {
+            if (20..40).contains(&j) {
+                0.5 + 0.5 * (p - 59) as f64
+            } else {
+                0.5
+            }
+        };
+        let moved = run(&mut modes, n, 60..75, rising, &mut rng);
+        let fast: Vec<f64> = modes.bins.iter().map(|w| w.fast).collect();
+        assert!(fast[24..36].iter().all(|&f| f > 0.9), "{fast:?}");
+        assert!(fast[..8].iter().all(|&f| f < 0.2), "{fast:?}");
+        let lag: f64 = (24..36).map(|j| rising(74, j) - moved.mean[j]).sum::<f64>() / 12.0;
+        assert!(lag.abs() < 1.5, "the detail lags by {lag}");
+    }
+}

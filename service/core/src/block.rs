@@ -242,8 +242,9 @@ pub fn clean_block(
         values: &g.values,
         mask: &g.mask,
     };
-    let f = clean::factorize(&tensor, &params.clean, keep_going);
+    let mut f = clean::factorize(&tensor, &params.clean, keep_going);
     let z = ZVerdicts::new(&g, &f, params);
+    let _ = clean::calibrate_holes(&tensor, &mut f, &z.accepted, &params.clean);
     let cells = cleaned_cells(&g, &f, &z);
     let soundings = sounding_verdicts(pings, &g, &f, &cells, &z.outlier, params);
     let features = feature_reports(&g, &f, &cells);
@@ -281,6 +282,8 @@ struct ZVerdicts {
     outlier: Vec<bool>,
     /// The fit found it a z outlier and continuity restored it: the cell keeps its z.
     restored: Vec<bool>,
+    /// The cell's sounding is accepted: no outlier in any coordinate, not a feature's.
+    accepted: Vec<bool>,
 }
 
 impl ZVerdicts {
@@ -330,7 +333,11 @@ impl ZVerdicts {
             .zip(&outlier)
             .map(|(&b, &a)| b && !a)
             .collect();
-        Self { outlier, restored }
+        Self {
+            outlier,
+            restored,
+            accepted,
+        }
     }
 }
 

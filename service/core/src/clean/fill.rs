@@ -227,8 +227,13 @@ pub struct CalibrationParams {
     /// track, the window widened until it holds as many (or every bin). A bin of a 35-ping
     /// block has fewer than 35 soundings, whose 95 % quantile is one of its two largest.
     pub pool_cells: usize,
-    /// Fewer known soundings in the whole block than this, and the noise is left as it is.
+    /// Fewer known soundings in the whole block than this, and the noise is left as it is;
+    /// fewer pseudo-hole soundings than this, and the fill's variance is.
     pub min_cells: usize,
+    /// Scale the fill's variance in the holes by what puts `share` of the soundings of pseudo
+    /// holes (the block's own holes moved half a block along track onto known cells, filled
+    /// from the rest) inside their interval (`calibrate_fill`).
+    pub pseudo_holes: bool,
 }
 
 impl Default for CalibrationParams {
@@ -237,6 +242,7 @@ impl Default for CalibrationParams {
             share: 0.95,
             pool_cells: 200,
             min_cells: 20,
+            pseudo_holes: true,
         }
     }
 }
@@ -333,6 +339,73 @@ pub(crate) fn calibrate_noise(
             noise[b] = q;
         }
     }
+}
+
+/// Scales the fill's variance `var` of every cell not `known` (the holes `fill` filled, from the
+/// surface `z` and the per-bin `noise`) by the least factor that puts `share` of pseudo-hole
+/// soundings inside their cell's 95 % interval `Z95 sqrt(c var + noise)`, and returns it (`None`,
+/// and nothing changed, with fewer than `min_cells` of them).
+///
+/// A pseudo hole is the block's own set of unknown cells moved half a block along track
+/// (cyclically), where it lands on `targets` (the soundings the verdicts accept): those are
+/// filled as holes from the known cells left (the field alone, as the low rank saw their
+/// soundings) and their soundings `y` are what the fill's interval must hold there. The
+/// field's variance `diag(L⁻¹) / κ` has the right shape across one hole but not the right
+/// scale: `κ` comes from neighbour differences only, which a slope raises (too wide an
+/// interval) and which real terrain's roughness at the holes' own scale exceeds (too narrow).
+/// The pseudo holes have the real holes' shapes and sizes on the block's own terrain, so their
+/// errors measure that scale, in either direction. A pseudo hole that runs into a real one is
+/// larger than the hole it copies, so the factor errs high: leaving those out errs low, as the
+/// pseudo holes kept are then the smaller ones. The targets are the accepted soundings, not
+/// the fit's inliers: a sounding the fit found improbable but the verdicts keep (off the
+/// surface by less than the order's tolerance) is one a held-out sounding can be.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn calibrate_fill(
+    z: &[f64],
+    y: &[f64],
+    var: &mut [f64],
+    known: &[bool],
+    targets: &[bool],
+    grid: Grid,
+    noise: &[f64],
+    params: &CalibrationParams,
+) -> Option<f64> {
+    let (m, i) = (grid.m, grid.i);
+    assert!(z.len() == m * i && y.len() == m * i && var.len() == m * i && known.len() == m * i);
+    assert!(noise.len() == i);
+    if m < 2 {
+        return None;
+    }
+    let shift = m / 2;
+    let moved = |k: usize| ((k / i + shift) % m) * i + k % i;
+    let mut pseudo = vec![false; m * i];
+    for k in (0..m * i).filter(|&k| !known[k]) {
+        let t = moved(k);
+        pseudo[t] = targets[t];
+    }
+    let left: Vec<bool> = known.iter().zip(&pseudo).map(|(&k, &p)| k && !p).collect();
+    let mut zp = z.to_vec();
+    let mut vp: Vec<f64> = (0..m * i)
+        .map(|k| if pseudo[k] { f64::INFINITY } else { var[k] })
+        .collect();
+    fill(&mut zp, &mut vp, &left, m, i, grid.w);
+    let mut need: Vec<f64> = (0..m * i)
+        .filter(|&k| pseudo[k] && vp[k].is_finite() && vp[k] > 0.0)
+        .map(|k| (((y[k] - zp[k]) / Z95).powi(2) - noise[k % i]) / vp[k])
+        .filter(|c| c.is_finite())
+        .collect();
+    if need.len() < params.min_cells.max(1) {
+        return None;
+    }
+    let c = conformal_quantile(&mut need, params.share).max(0.0);
+    for (v, _) in var
+        .iter_mut()
+        .zip(known)
+        .filter(|&(ref v, &k)| !k && v.is_finite())
+    {
+        *v *= c;
+    }
+    Some(c)
 }
 
 /// The storage of a symmetric band matrix of half-bandwidth `b`: row `r` holds its entries
@@ -1022,5 +1095,119 @@ mod tests {
             "{w:?}"
         );
         assert_eq!(edge_weights(&x, &y, &vec![false; m * i], m, i), [1.0, 1.0]);
+    }
+
+    /// A block of `m x i` cells with seeded block holes (3 pings x 6 bins, 15 % of the cells),
+    /// each filled from the `surface` around it, with the noise `noise_var`: the holes' share
+    /// of their soundings `y` inside the 95 % interval before and after `calibrate_fill`, and
+    /// its factor.
+    fn pseudo_hole_case(
+        surface: &[f64],
+        y: &[f64],
+        (m, i): (usize, usize),
+        noise_var: f64,
+    ) -> (f64, f64, f64) {
+        use rand::{RngExt, SeedableRng, rngs::StdRng};
+        let mut rng = StdRng::seed_from_u64(5);
+        let mut known = vec![true; m * i];
+        while known.iter().filter(|&&k| !k).count() < m * i * 15 / 100 {
+            let (p0, b0) = (rng.random_range(0..m - 3), rng.random_range(0..i - 6));
+            for k in (p0..p0 + 3).flat_map(|p| (b0..b0 + 6).map(move |b| p * i + b)) {
+                known[k] = false;
+            }
+        }
+        let grid = Grid {
+            m,
+            i,
+            w: [1.0, 1.0],
+        };
+        let mut z: Vec<f64> = (0..m * i)
+            .map(|k| if known[k] { surface[k] } else { 0.0 })
+            .collect();
+        let mut var: Vec<f64> = known
+            .iter()
+            .map(|&k| if k { 0.0 } else { f64::INFINITY })
+            .collect();
+        fill(&mut z, &mut var, &known, m, i, grid.w);
+        let noise = vec![noise_var; i];
+        let inside = |var: &[f64]| {
+            let holes: Vec<usize> = (0..m * i).filter(|&k| !known[k]).collect();
+            let hit = holes
+                .iter()
+                .filter(|&&k| (y[k] - z[k]).abs() <= Z95 * (var[k] + noise_var).sqrt())
+                .count();
+            hit as f64 / holes.len() as f64
+        };
+        let before = inside(&var);
+        let c = calibrate_fill(
+            &z,
+            y,
+            &mut var,
+            &known,
+            &known,
+            grid,
+            &noise,
+            &CalibrationParams::default(),
+        )
+        .expect("enough pseudo-hole soundings");
+        (before, inside(&var), c)
+    }
+
+    /// Two blocks whose holes the field's variance misjudges in opposite directions: a steep
+    /// plane (its neighbour differences are the slope, so `κ` is low and the interval far too
+    /// wide) and a surface that leaves out the soundings' texture (a seafloor correlated over a
+    /// few cells that the fit smoothed away: the surface's neighbour differences say the holes
+    /// are surer than they are). On pseudo holes the variance is scaled down in the first and
+    /// up in the second, and both blocks' holes are then inside their interval 93-98.5 % of the
+    /// time (the factor errs high, see `calibrate_fill`).
+    #[test]
+    fn pseudo_holes_scale_the_fill_variance_either_way() {
+        use rand::{SeedableRng, rngs::StdRng};
+        use rand_distr::{Distribution, Normal};
+        let (m, i) = (160, 60);
+        let mut rng = StdRng::seed_from_u64(3);
+        let normal = Normal::new(0.0, 1.0).unwrap();
+        let sd = 0.02;
+        let slope: Vec<f64> = (0..m * i)
+            .map(|k| 0.5 * (k / i) as f64 + 0.3 * (k % i) as f64 + sd * normal.sample(&mut rng))
+            .collect();
+        let (before, after, c) = pseudo_hole_case(&slope, &slope, (m, i), sd * sd);
+        assert!(c < 0.1, "slope: factor {c}");
+        assert!(
+            before > after,
+            "slope: {before} inside before, {after} after"
+        );
+        assert!(
+            (0.93..=0.985).contains(&after),
+            "slope: {after} inside after"
+        );
+        // A gentle surface and, in the soundings only, a texture: white noise of 0.1 m
+        // averaged over 3 x 3 cells (0.033 m), plus the noise.
+        let surface: Vec<f64> = (0..m * i)
+            .map(|k| 0.002 * (k / i) as f64 + 0.05 * (0.2 * (k % i) as f64).sin())
+            .collect();
+        let white: Vec<f64> = (0..m * i).map(|_| 0.1 * normal.sample(&mut rng)).collect();
+        let texture = |k: usize| {
+            let (p, b) = ((k / i) as isize, (k % i) as isize);
+            let mut sum = 0.0;
+            for (dp, db) in (-1..=1).flat_map(|dp| (-1..=1).map(move |db| (dp, db))) {
+                let (q, c) = (
+                    (p + dp).clamp(0, m as isize - 1),
+                    (b + db).clamp(0, i as isize - 1),
+                );
+                sum += white[q as usize * i + c as usize];
+            }
+            sum / 9.0
+        };
+        let y: Vec<f64> = (0..m * i)
+            .map(|k| surface[k] + texture(k) + sd * normal.sample(&mut rng))
+            .collect();
+        let (before, after, c) = pseudo_hole_case(&surface, &y, (m, i), sd * sd);
+        assert!(c > 1.0, "texture: factor {c}");
+        assert!(before < 0.9, "texture: {before} inside before");
+        assert!(
+            (0.93..=0.985).contains(&after),
+            "texture: {after} inside after"
+        );
     }
 }

@@ -351,6 +351,43 @@ pub fn factorize(
     f
 }
 
+/// Scales the hole fill's variance on pseudo holes (`fill::calibrate_fill`,
+/// `CalibrationParams::pseudo_holes`): `accepted` are the soundings the verdicts accept, per
+/// cell. Does nothing where the fill did not run or filled nothing; returns the factor.
+pub fn calibrate_holes(
+    tensor: &Tensor<'_>,
+    f: &mut Factorization,
+    accepted: &[bool],
+    params: &CleanParams,
+) -> Option<f64> {
+    let (m, i) = (tensor.m, tensor.i);
+    let n = m * i;
+    if !params.calibration.pseudo_holes || f.holes.cells == 0 || accepted.len() != n {
+        return None;
+    }
+    // The fill's known cells (`fill_surface`): sounded, not a z outlier, not under a feature.
+    let known: Vec<bool> = (0..n)
+        .map(|k| tensor.mask[k] && !f.outlier[2 * n + k] && f.features.under.get(k) != Some(&true))
+        .collect();
+    let (x, rest) = tensor.values.split_at(n);
+    let h = fill::cell_spacing(x, &rest[..n], tensor.mask, m, i);
+    let grid = fill::Grid {
+        m,
+        i,
+        w: fill::spacing_weights(h),
+    };
+    fill::calibrate_fill(
+        &f.x[2 * n..],
+        &tensor.values[2 * n..],
+        &mut f.var_x_z,
+        &known,
+        accepted,
+        grid,
+        &f.noise_var_z_bin,
+        &params.calibration,
+    )
+}
+
 /// The local detail stage of [`factorize`]: adds to z the detail the low rank leaves in the
 /// residual, judges each z against it (`CleanParams::local_verdicts`) and takes the noise the
 /// variogram measured (`local.rs`).

@@ -6,8 +6,10 @@
 //! record length, the legacy and the 1.4 64-bit point counts, scale and offset); variable-length
 //! records are skipped, except that the coordinate reference system records (`LASF_Projection`)
 //! are kept to be copied into the LAS files this module creates. z is elevation, positive up, as
-//! in LAS. Every count is checked against the file's size before anything is allocated, and a
-//! bad file gets one clear sentence ([`LasReadError`]), never a panic.
+//! in LAS. Every count is checked against the file's size before anything is allocated, every
+//! buffer whose size comes from the file is either bounded (the header, at most 64 KiB, and the
+//! VLRs scanned, at most `MAX_VLR_SCAN`) or allocated fallibly, and a bad file gets one clear
+//! sentence ([`LasReadError`]), never a panic or an abort.
 //!
 //! LAS has no ping or beam number, so they are derived, by the first rule of these that
 //! separates the points into pings ([`PingRule`]; the command prints the one used):
@@ -238,10 +240,12 @@ pub enum LasReadError {
     #[error("the LAS file holds no points")]
     NoPoints,
     /// The points do not fit in memory.
-    #[error("its {points} points do not fit in memory")]
+    #[error("its {points} points (the header's point count) do not fit in memory for {what}")]
     Memory {
         /// The declared point count.
         points: u64,
+        /// The buffer that could not be allocated, as the user reads it ("the ping numbers").
+        what: &'static str,
         /// What could not be allocated.
         #[source]
         source: crate::SoundingsAllocError,
@@ -505,16 +509,39 @@ struct PingKeys {
     source: Vec<u16>,
 }
 
-/// Ping numbers (ordinals from 0) by first appearance of `key`, and their number.
-fn ordinals<K: std::hash::Hash + Eq>(keys: impl Iterator<Item = K>) -> (Vec<u64>, usize) {
+/// An empty buffer with room for `n` elements, one per point of a file of `n` points (or fewer:
+/// one per ping), allocated fallibly; `what` names it in the error.
+fn column<T>(n: usize, what: &'static str) -> Result<Vec<T>, LasReadError> {
+    crate::try_with_capacity(n).map_err(|source| LasReadError::Memory {
+        points: n as u64,
+        what,
+        source,
+    })
+}
+
+/// Ping numbers (ordinals from 0) by first appearance of `key`, and their number; `n` keys.
+fn ordinals<K: std::hash::Hash + Eq>(
+    keys: impl Iterator<Item = K>,
+    n: usize,
+) -> Result<(Vec<u64>, usize), LasReadError> {
     let mut seen: HashMap<K, u64> = HashMap::new();
-    let ping = keys
-        .map(|k| {
-            let next = seen.len() as u64;
-            *seen.entry(k).or_insert(next)
-        })
-        .collect();
-    (ping, seen.len())
+    let mut ping = column(n, "the ping numbers")?;
+    for k in keys {
+        let next = seen.len() as u64;
+        if !seen.contains_key(&k) {
+            // As many distinct keys as points, at worst: grown fallibly too.
+            seen.try_reserve(1).map_err(|_| LasReadError::Memory {
+                points: n as u64,
+                what: "the distinct GPS times",
+                source: crate::SoundingsAllocError {
+                    soundings: n,
+                    bytes: (next + 1).saturating_mul(2 * std::mem::size_of::<(K, u64)>() as u64),
+                },
+            })?;
+        }
+        ping.push(*seen.entry(k).or_insert(next));
+    }
+    Ok((ping, seen.len()))
 }
 
 /// Whether `n_pings` pings separate `n` points (see the module documentation).
@@ -522,20 +549,21 @@ fn separates(n_pings: usize, n: usize) -> bool {
     n <= 1 || (n_pings >= 2 && 2 * n_pings <= n)
 }
 
-/// Derives ping numbers by the first rule that separates the points.
-fn assign_pings(keys: &PingKeys, n: usize) -> (PingRule, Vec<u64>, Vec<f64>) {
+/// Derives ping numbers by the first rule that separates the `n` points.
+fn assign_pings(keys: &PingKeys, n: usize) -> Result<(PingRule, Vec<u64>, Vec<f64>), LasReadError> {
     if keys.gps_time.len() == n {
         // -0.0 and 0.0 are one time.
-        let (ping, n_pings) = ordinals(keys.gps_time.iter().map(|t| (t + 0.0).to_bits()));
+        let (ping, n_pings) = ordinals(keys.gps_time.iter().map(|t| (t + 0.0).to_bits()), n)?;
         if separates(n_pings, n) {
-            let mut times = vec![0.0; n_pings];
+            let mut times = column(n_pings, "the GPS time of each ping")?;
+            times.resize(n_pings, 0.0);
             for (&p, &t) in ping.iter().zip(&keys.gps_time) {
                 times[p as usize] = t;
             }
-            return (PingRule::GpsTime, ping, times);
+            return Ok((PingRule::GpsTime, ping, times));
         }
     }
-    let mut ping = Vec::with_capacity(n);
+    let mut ping = column(n, "the ping numbers")?;
     let mut current = 0u64;
     for (k, &s) in keys.scan.iter().enumerate() {
         if k > 0 {
@@ -547,7 +575,7 @@ fn assign_pings(keys: &PingKeys, n: usize) -> (PingRule, Vec<u64>, Vec<f64>) {
         ping.push(current);
     }
     if separates(current as usize + 1, n) {
-        return (PingRule::ScanFlags, ping, Vec::new());
+        return Ok((PingRule::ScanFlags, ping, Vec::new()));
     }
     ping.clear();
     current = 0;
@@ -558,22 +586,28 @@ fn assign_pings(keys: &PingKeys, n: usize) -> (PingRule, Vec<u64>, Vec<f64>) {
         ping.push(current);
     }
     if separates(current as usize + 1, n) {
-        return (PingRule::PointSourceId, ping, Vec::new());
+        return Ok((PingRule::PointSourceId, ping, Vec::new()));
     }
-    (PingRule::Single, vec![0; n], Vec::new())
+    // The buffer holds `n` already: filled with zeros in place.
+    ping.clear();
+    ping.resize(n, 0);
+    Ok((PingRule::Single, ping, Vec::new()))
 }
 
 /// Beam numbers: the index of each point within its ping, in file order.
-fn beams(ping: &[u64]) -> Vec<u32> {
-    let n_pings = ping.iter().max().map_or(0, |&m| m as usize + 1);
-    let mut next = vec![0u32; n_pings];
-    ping.iter()
-        .map(|&p| {
-            let b = next[p as usize];
-            next[p as usize] = b.saturating_add(1);
-            b
-        })
-        .collect()
+fn beams(ping: &[u64]) -> Result<Vec<u32>, LasReadError> {
+    let n_pings = ping.iter().max().map_or(0, |&m| {
+        usize::try_from(m).unwrap_or(usize::MAX).saturating_add(1)
+    });
+    let mut next = column(n_pings, "the beam count of each ping")?;
+    next.resize(n_pings, 0u32);
+    let mut beam = column(ping.len(), "the beam numbers")?;
+    beam.extend(ping.iter().map(|&p| {
+        let b = next[p as usize];
+        next[p as usize] = b.saturating_add(1);
+        b
+    }));
+    Ok(beam)
 }
 
 /// The world coordinate of a stored integer: `raw * scale + offset`, computed as `raw / n`
@@ -614,21 +648,28 @@ pub fn read(mut r: impl Read + Seek) -> Result<LasInput, LasReadError> {
     let n = usize::try_from(points).unwrap_or(usize::MAX);
     let fmt = header.point_format;
     let gps = has_gps_time(fmt);
-    let memory = |source| LasReadError::Memory { points, source };
-    let mut across = crate::try_with_capacity(n).map_err(memory)?;
+    let memory = |what| {
+        move |source| LasReadError::Memory {
+            points,
+            what,
+            source,
+        }
+    };
+    let mut across = crate::try_with_capacity(n).map_err(memory("the across-track distances"))?;
     across.resize(n, None);
     let mut s = Soundings {
         vertical: Vertical::Elevation,
         ping: Vec::new(),
         beam: Vec::new(),
-        xyz: crate::try_with_capacity(n).map_err(memory)?,
+        xyz: crate::try_with_capacity(n).map_err(memory("the coordinates"))?,
         across,
-        intensity: crate::try_with_capacity(n).map_err(memory)?,
+        intensity: crate::try_with_capacity(n).map_err(memory("the intensities"))?,
     };
     let mut keys = PingKeys {
-        gps_time: crate::try_with_capacity(if gps { n } else { 0 }).map_err(memory)?,
-        scan: crate::try_with_capacity(n).map_err(memory)?,
-        source: crate::try_with_capacity(n).map_err(memory)?,
+        gps_time: crate::try_with_capacity(if gps { n } else { 0 })
+            .map_err(memory("the GPS times"))?,
+        scan: crate::try_with_capacity(n).map_err(memory("the scan flags"))?,
+        source: crate::try_with_capacity(n).map_err(memory("the point source ids"))?,
     };
     let mut rec = vec![0u8; usize::from(header.record_length)];
     let mut input = BufReader::with_capacity(1 << 16, r);
@@ -653,8 +694,8 @@ pub fn read(mut r: impl Read + Seek) -> Result<LasInput, LasReadError> {
             keys.gps_time.push(f64_at(&rec, time_at));
         }
     }
-    let (ping_rule, ping, ping_gps_time) = assign_pings(&keys, n);
-    s.beam = beams(&ping);
+    let (ping_rule, ping, ping_gps_time) = assign_pings(&keys, n)?;
+    s.beam = beams(&ping)?;
     s.ping = ping;
     Ok(LasInput {
         soundings: s,
@@ -1269,7 +1310,7 @@ mod tests {
         );
         assert_eq!(
             err.to_string(),
-            "its 288230376151711744 points do not fit in memory"
+            "its 288230376151711744 points (the header's point count) do not fit in memory for the across-track distances"
         );
         let cause = std::error::Error::source(&err).map(ToString::to_string);
         assert!(
@@ -1277,6 +1318,46 @@ mod tests {
                 && c.ends_with("cannot be allocated here: clean the file in parts (split it by ping or by time)")),
             "{cause:?}"
         );
+    }
+
+    #[test]
+    fn the_ping_and_beam_buffers_sized_by_a_lying_count_are_errors_naming_them() {
+        // The buffers after the columns are sized by the same count, or by the largest ping
+        // number: a count the file cannot back is an error naming the buffer, not an abort.
+        let keys = PingKeys {
+            gps_time: Vec::new(),
+            scan: Vec::new(),
+            source: Vec::new(),
+        };
+        let lying = usize::MAX / 4;
+        let err = assign_pings(&keys, lying).unwrap_err();
+        assert!(
+            matches!(err, LasReadError::Memory { what: "the ping numbers", points, .. } if points == lying as u64),
+            "{err:?}"
+        );
+        let err = beams(&[0, 1 << 61]).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                LasReadError::Memory {
+                    what: "the beam count of each ping",
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
+        assert!(err.to_string().ends_with("for the beam count of each ping"));
+        // What the file backs is taken: three pings by GPS time, beams counted within each.
+        let keys = PingKeys {
+            gps_time: vec![5.0, 5.0, -0.0, 0.0, 7.0, 7.0],
+            scan: vec![0; 6],
+            source: vec![0; 6],
+        };
+        let (rule, ping, times) = assign_pings(&keys, 6).unwrap();
+        assert_eq!(rule, PingRule::GpsTime);
+        assert_eq!(ping, [0, 0, 1, 1, 2, 2]);
+        assert_eq!(times, [5.0, 0.0, 7.0]);
+        assert_eq!(beams(&ping).unwrap(), [0, 1, 0, 1, 0, 1]);
     }
 
     #[test]
@@ -1570,6 +1651,33 @@ mod tests {
             let mut with_sig = b"LASF".to_vec();
             with_sig.extend_from_slice(&bytes);
             let _ = read_bytes(&with_sig);
+        }
+
+        #[test]
+        fn a_lying_point_count_is_read_or_refused_never_an_abort(
+            small in 1u64..40,
+            huge_log2 in 52u32..59,
+            huge in any::<bool>(),
+        ) {
+            // A header whose point count the file's length backs (a reader as long as it says,
+            // zeros after the header): a small count is read whole; a count beyond any memory
+            // is the error naming the count, not an abort.
+            let mut head = synth(4, 6, 0, &[]);
+            let points = if huge { 1u64 << huge_log2 } else { small };
+            put(&mut head, H_COUNT64, &points.to_le_bytes());
+            let len = head.len() as u64 + points * 30;
+            match read(Huge { head, len, pos: 0 }) {
+                Ok(input) => {
+                    prop_assert!(!huge);
+                    prop_assert_eq!(input.soundings.len() as u64, points);
+                    prop_assert_eq!(input.soundings.beam.len() as u64, points);
+                }
+                Err(LasReadError::Memory { points: p, .. }) => {
+                    prop_assert!(huge);
+                    prop_assert_eq!(p, points);
+                }
+                Err(e) => prop_assert!(false, "{e}"),
+            }
         }
 
         #[test]

@@ -298,13 +298,18 @@ pub(crate) mod alloc {
     // allocation, and `try_with` tolerates thread teardown).
     unsafe impl GlobalAlloc for Counting {
         unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            let _ = LIVE.try_with(|l| {
-                let now = l.get() + layout.size();
-                l.set(now);
-                let _ = PEAK.try_with(|p| p.set(p.get().max(now)));
-            });
             // SAFETY: same layout contract as the caller's.
-            unsafe { System.alloc(layout) }
+            let ptr = unsafe { System.alloc(layout) };
+            // A refused allocation holds nothing and is never freed: only what was granted
+            // is counted (a test asking for more than any memory must not overflow the count).
+            if !ptr.is_null() {
+                let _ = LIVE.try_with(|l| {
+                    let now = l.get().saturating_add(layout.size());
+                    l.set(now);
+                    let _ = PEAK.try_with(|p| p.set(p.get().max(now)));
+                });
+            }
+            ptr
         }
         unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
             let _ = LIVE.try_with(|l| l.set(l.get().saturating_sub(layout.size())));

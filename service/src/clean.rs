@@ -510,7 +510,8 @@ fn check_sizes(
                 );
             }
         }
-        memory::check_block(&input.to_string(), chunk.len(), bins, available)?;
+        let soundings = chunk.iter().map(|p| p.beams.len()).sum();
+        memory::check_block(&input.to_string(), chunk.len(), bins, soundings, available)?;
     }
     Ok(())
 }
@@ -1000,7 +1001,7 @@ mod tests {
         let mib = shared::config::solve_bytes(65_536, 8192).div_ceil(1 << 20);
         assert!(
             err.contains(&format!(
-                "a block of 65536 pings x 8192 bins needs about {mib} MiB to clean"
+                "a block of 65536 pings x 8192 bins with 131072 soundings needs about {mib} MiB to clean"
             )) && err.contains("use a smaller --block-pings"),
             "{err}"
         );

@@ -296,6 +296,16 @@ pub fn solve_bytes(pings: u64, bins: u64) -> u64 {
         )
 }
 
+/// Bytes a block being cleaned holds per sounding beyond one per cell, bytes: with `--bins
+/// across` a cell gathers many soundings, and `solve_bytes`, measured with one sounding per
+/// cell, does not see them. Counted from the code that sizes buffers by the soundings: the
+/// gridding's per-sounding bin, cell, member index and offsets (52 B, `grid::tensorize`), the
+/// verdict of each (40 B, `block::SoundingVerdict`) and the block's copy of its beams (28 B),
+/// rounded up. Measured with `swathclean clean --bins across:10` on 256 pings of 256 and of 4096
+/// soundings in 12 bins (`/usr/bin/time`): 193 B more peak per sounding in one block, of which
+/// about 145 B are the file's own columns and results, held before and after the block.
+pub const SOLVE_BYTES_PER_EXTRA_SOUNDING: u64 = 128;
+
 /// Bytes a queued or filling block holds per beam, bytes: a `ping::Beam` (28 B) and its share
 /// of the ping's header and vector, rounded up.
 pub const QUEUED_BYTES_PER_BEAM: u64 = 32;

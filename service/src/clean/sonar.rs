@@ -230,7 +230,7 @@ pub(super) fn run(
         out.soundings = Some(w);
     }
     let binning = params.grid.binning;
-    let mut widest_bins = 0;
+    let (mut widest_bins, mut most_beams) = (0, 0);
     let mut cleaner = BatchCleaner::new(swath, params);
     let mut frame = LocalFrame::default();
     let mut notes: VecDeque<PingNotes> = VecDeque::new();
@@ -266,15 +266,18 @@ pub(super) fn run(
             continue;
         }
         let ping = frame.ping(&raw, seq);
-        // A block is at most `block-pings` of the widest ping seen so far (the pings of one
-        // sonar span about the same bins); checked before the core allocates it.
+        // A block is at most `block-pings` of the widest ping seen so far and of the most
+        // soundings (the pings of one sonar span about the same bins); checked before the core
+        // allocates it.
         let bins = super::memory::grid_bins(std::slice::from_ref(&ping), binning);
-        if bins > widest_bins {
-            widest_bins = bins;
+        if bins > widest_bins || ping.beams.len() > most_beams {
+            widest_bins = widest_bins.max(bins);
+            most_beams = most_beams.max(ping.beams.len());
             super::memory::check_block(
                 &input.display().to_string(),
                 swath.block_pings,
-                bins,
+                widest_bins,
+                swath.block_pings.saturating_mul(most_beams),
                 super::memory::available_bytes(),
             )?;
         }

@@ -1,7 +1,8 @@
 //! The statistics every stage shares: medians, the MAD's normal-consistency factor, and the
-//! special functions of the empirical-Bayes update of the outlier hyper-prior (digamma,
-//! trigamma, and the 1-D Newton solve of `ln a - psi(a) = rhs`, the Gamma maximum-likelihood
-//! shape equation). Written once here, used by the core, the baselines and the benchmark.
+//! empirical-Bayes update of the outlier hyper-prior with its special functions (digamma,
+//! trigamma, the 1-D Newton solve of `ln a - psi(a) = rhs`, the Gamma maximum-likelihood shape
+//! equation, and the update itself). Written once here, used by the core, the baselines and the
+//! benchmark.
 
 /// Multiplies a median absolute deviation into a standard deviation for normal data
 /// (1 / Phi^-1(3/4)).
@@ -96,9 +97,59 @@ pub fn gamma_shape_mle(rhs: f64) -> Option<f64> {
     (a.is_finite() && a > 0.0).then_some(a)
 }
 
+/// The empirical-Bayes update of a Gamma prior `Ga(a, b)` on `n` precisions from their
+/// posteriors `Ga(a_n, b_k)`, all of shape `a_n`: the `(a, b)` that maximise the expected
+/// log-likelihood, `b = a / mean(γ)` and `ln a - ψ(a) = ln(mean γ) - mean(E ln γ)`, where
+/// `γ_k = a_n / b_k` is a posterior mean, `E ln γ_k = ψ(a_n) - ln b_k`; `sum_gamma` is the sum
+/// of the `γ_k`, `sum_ln_rate` that of the `ln b_k`. `None` (keep the prior) for no precision,
+/// for a shape equation whose right-hand side is not positive and finite (`gamma_shape_mle`),
+/// or for a pair not finite and positive.
+pub fn gamma_prior_update(
+    a_n: f64,
+    n: usize,
+    sum_gamma: f64,
+    sum_ln_rate: f64,
+) -> Option<(f64, f64)> {
+    if n == 0 {
+        return None;
+    }
+    let mean_g = sum_gamma / n as f64;
+    let mean_ln_g = digamma(a_n) - sum_ln_rate / n as f64;
+    let a = gamma_shape_mle(mean_g.ln() - mean_ln_g)?;
+    let b = a / mean_g;
+    (a.is_finite() && b.is_finite() && b > 0.0).then_some((a, b))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{SeedableRng, rngs::StdRng};
+    use rand_distr::{Distribution, Gamma};
+
+    #[test]
+    fn the_gamma_prior_update_recovers_the_shape_and_rate_of_its_precisions() {
+        // Precisions drawn from Ga(3, rate 2) and known almost exactly (a posterior shape so
+        // large that E ln γ = ln γ to 1e-9): the update finds the prior they came from.
+        let (shape, rate, a_n) = (3.0, 2.0, 1e9);
+        let draws = Gamma::new(shape, 1.0 / rate).unwrap();
+        let mut rng = StdRng::seed_from_u64(26);
+        let gammas: Vec<f64> = (0..20_000).map(|_| draws.sample(&mut rng)).collect();
+        let sum_gamma: f64 = gammas.iter().sum();
+        let sum_ln_rate: f64 = gammas.iter().map(|g| f64::ln(a_n) - g.ln()).sum();
+        let (a, b) = gamma_prior_update(a_n, gammas.len(), sum_gamma, sum_ln_rate).unwrap();
+        assert!((a - shape).abs() < 0.1, "shape {a}");
+        assert!((b - rate).abs() < 0.1, "rate {b}");
+        // The rate makes the prior's mean that of the precisions.
+        assert!((a / b - sum_gamma / gammas.len() as f64).abs() < 1e-12);
+        // No precision, precisions all zero or not finite: the prior is kept.
+        let ln_rates = 4.0 * (f64::ln(a_n) - f64::ln(2.0));
+        assert_eq!(gamma_prior_update(a_n, 0, 0.0, 0.0), None);
+        assert_eq!(gamma_prior_update(a_n, 4, 0.0, ln_rates), None);
+        assert_eq!(gamma_prior_update(a_n, 4, f64::NAN, ln_rates), None);
+        // Four equal precisions of 2 leave only the posteriors' own spread: a shape near a_n.
+        let (a, b) = gamma_prior_update(a_n, 4, 8.0, ln_rates).unwrap();
+        assert!(a > 1e8 && (a / b - 2.0).abs() < 1e-9, "{a} {b}");
+    }
 
     #[test]
     fn medians_of_odd_even_and_empty() {

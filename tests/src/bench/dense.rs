@@ -23,7 +23,7 @@ use rand::{SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, StandardNormal};
 use std::time::Instant;
 use swathclean_core::clean::{CleanParams, Tensor};
-use swathclean_core::stats::{MAD_TO_SIGMA, digamma, gamma_shape_mle, upper_median_in_place};
+use swathclean_core::stats::{MAD_TO_SIGMA, gamma_prior_update, upper_median_in_place};
 
 /// Initial value of every Gamma hyper-parameter (as in the core).
 const HYPER0: f64 = 1e-6;
@@ -670,17 +670,9 @@ impl Dense {
                 }
             }
         }
-        if n == 0 {
-            return;
-        }
-        let mean_g = sum_g / n as f64;
-        let mean_ln_g = digamma(a_n) - sum_ln_b / n as f64;
-        if let Some(a) = gamma_shape_mle(mean_g.ln() - mean_ln_g) {
-            let b = a / mean_g;
-            if a.is_finite() && b.is_finite() && b > 0.0 {
-                self.a_gamma = a;
-                self.b_gamma = b;
-            }
+        if let Some((a, b)) = gamma_prior_update(a_n, n, sum_g, sum_ln_b) {
+            self.a_gamma = a;
+            self.b_gamma = b;
         }
     }
 

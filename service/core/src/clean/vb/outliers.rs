@@ -10,7 +10,7 @@
 use super::{HYPER0, Observed};
 use crate::clean::lanes::{dot, dot3, exp, vectorized};
 use crate::clean::{CleanParams, OutlierPrior};
-use crate::stats::{digamma, gamma_shape_mle};
+use crate::stats::gamma_prior_update;
 use faer::Mat;
 
 /// Range of an outlier precision γ. Far beyond any value that changes `⟨S⟩` (γ = 1e60 pins S
@@ -247,8 +247,8 @@ impl GammaPosterior {
         }
     }
 
-    /// Empirical Bayes on `(a_γ, b_γ)`, jointly over the three coordinates:
-    /// `b = a / mean γ`, and `ln a − ψ(a) = ln(mean γ) − mean(ψ(a_N) − ln b_N)`.
+    /// Empirical Bayes on `(a_γ, b_γ)`, jointly over the three coordinates
+    /// (`stats::gamma_prior_update`).
     fn update(&mut self, n_obs: usize) {
         let a_n = self.a_gamma + 0.5;
         let n = 3 * n_obs;
@@ -260,14 +260,9 @@ impl GammaPosterior {
         let sum_ln_g: f64 = self.sums.iter().map(|s| s.ln_gamma).sum();
         // γ = a_N / b_N  =>  ln b_N = ln a_N − ln γ.
         let sum_ln_b = n as f64 * a_n.ln() - sum_ln_g;
-        let mean_g = sum_g / n as f64;
-        let mean_ln_g = digamma(a_n) - sum_ln_b / n as f64;
-        if let Some(a) = gamma_shape_mle(mean_g.ln() - mean_ln_g) {
-            let b = a / mean_g;
-            if a.is_finite() && b.is_finite() && b > 0.0 {
-                self.a_gamma = a;
-                self.b_gamma = b;
-            }
+        if let Some((a, b)) = gamma_prior_update(a_n, n, sum_g, sum_ln_b) {
+            self.a_gamma = a;
+            self.b_gamma = b;
         }
     }
 }

@@ -303,7 +303,8 @@ pub fn solve_bytes(pings: u64, bins: u64) -> u64 {
 /// verdict of each (40 B, `block::SoundingVerdict`) and the block's copy of its beams (28 B),
 /// rounded up. Measured with `swathclean clean --bins across:10` on 256 pings of 256 and of 4096
 /// soundings in 12 bins (`/usr/bin/time`): 193 B more peak per sounding in one block, of which
-/// about 145 B are the file's own columns and results, held before and after the block.
+/// about 145 B, by the code, are the file's own (its columns and pings, held before the block,
+/// and the verdicts kept after it).
 pub const SOLVE_BYTES_PER_EXTRA_SOUNDING: u64 = 128;
 
 /// Bytes a queued or filling block holds per beam, bytes: a `ping::Beam` (28 B) and its share

@@ -180,12 +180,19 @@ case_2() {
     local tap_rc=$RC
     kill -TERM "$SERVICE" 2>/dev/null
     finish "$SERVICE" 60
-    if [ "$tap_rc" -ne 0 ] && logged tap "pings are missing"; then
-        NOTE="tile-tap exit $tap_rc: $(grep -o '[0-9]* pings are missing' "$D/tap.log" | head -1)"
-    else
-        NOTE="tile-tap exit $tap_rc: $(grep -o '[0-9]* tiles missed' "$D/tap.log" | head -1), no missing pings reported"
-        return 1
+    # Tile numbers seen twice: the restarted service numbered its tiles from 0 again.
+    local repeated
+    repeated=$(awk '/^tile / {print $2}' "$D/tap.log" | sort -n | uniq -d | wc -l)
+    if [ "$tap_rc" -ne 0 ] && logged tap "pings are missing" && [ "$repeated" -eq 0 ]; then
+        NOTE="tile-tap exit $tap_rc: $(grep -o '[0-9]* pings are missing' "$D/tap.log" | head -1), no tile number repeated"
+        return 0
     fi
+    if [ "$tap_rc" -ne 0 ] && logged tap "pings are missing"; then
+        NOTE="tile-tap exit $tap_rc: pings missing reported, but $repeated tile numbers repeated"
+    else
+        NOTE="tile-tap exit $tap_rc: $(grep -o '[0-9]* tiles missed' "$D/tap.log" | head -1), no missing pings reported, $repeated tile numbers repeated"
+    fi
+    return 1
 }
 
 case_3() {

@@ -8,6 +8,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use swathclean_core::grid::{Binning, PickRule};
 use swathclean_core::swath::SwathParams;
+use swathclean_formats::las;
 use swathclean_formats::sonar::gsf::GsfReader;
 use swathclean_formats::sonar::gsf_write::REJECT_FLAG_BITS;
 
@@ -130,7 +131,64 @@ fn clean_and_check(e: &Expect) {
     assert_eq!(summary["sonar_invalid"], e.invalid);
     assert_eq!(summary["read"]["errors"], 0);
     assert_eq!(summary["read"]["skipped_damaged"], 0);
+    check_las_outputs(e, &out, &rows);
     std::fs::remove_dir_all(&out).unwrap();
+}
+
+/// Cleans the file of `e` again with LAS outputs (streamed point by point, the header written
+/// last): every sounding of the CSV output `rows` is a point, at its position and elevation to
+/// half a millimetre, the header's count and bounds are the points', and every cell is a point.
+fn check_las_outputs(e: &Expect, out: &Path, rows: &[BTreeMap<String, String>]) {
+    let input = file_with_ext(&realdata(e.dir), e.ext);
+    let las_args = CleanArgs {
+        cells: out.join("cells.las"),
+        ..args(&input, out, "soundings.las")
+    };
+    run(&las_args).unwrap();
+    let read = |name: &str| las::read(std::fs::File::open(out.join(name)).unwrap()).unwrap();
+    let points = read("soundings.las");
+    assert_eq!(points.header.point_count as usize, e.soundings, "{}", e.dir);
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for (r, xyz) in rows.iter().zip(&points.soundings.xyz) {
+        let expect = [num(r, "x"), num(r, "y"), -num(r, "depth")];
+        for k in 0..3 {
+            // A coordinate the file could not give (no position) is written as the offset, 0.
+            let want = if expect[k].is_finite() {
+                expect[k]
+            } else {
+                0.0
+            };
+            assert!(
+                (xyz[k] - want).abs() <= 0.0005 + 1e-9,
+                "{}: LAS {xyz:?} against {r:?}",
+                e.dir
+            );
+            lo[k] = lo[k].min(xyz[k]);
+            hi[k] = hi[k].max(xyz[k]);
+        }
+    }
+    let bytes = std::fs::read(out.join("soundings.las")).unwrap();
+    let f64_at = |at: usize| f64::from_le_bytes(bytes[at..at + 8].try_into().unwrap());
+    for k in 0..3 {
+        // LAS 1.4 header: max x at byte 179, min x at 187, then y and z.
+        assert!(
+            (f64_at(179 + 16 * k) - hi[k]).abs() < 1e-9,
+            "{}: max {k}",
+            e.dir
+        );
+        assert!(
+            (f64_at(187 + 16 * k) - lo[k]).abs() < 1e-9,
+            "{}: min {k}",
+            e.dir
+        );
+    }
+    let cells = table(&out.join("cells.csv")).len();
+    assert_eq!(
+        read("cells.las").header.point_count as usize,
+        cells,
+        "{}",
+        e.dir
+    );
 }
 
 #[test]

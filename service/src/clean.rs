@@ -248,6 +248,18 @@ fn create(path: &Path) -> Result<BufWriter<std::fs::File>> {
     Ok(BufWriter::new(file))
 }
 
+/// Opens the output `path`'s temporary file (`temp_path`) for reading and writing, unbuffered:
+/// for an output that is written as a stream and then patched by seeking back (a LAS header).
+fn create_read_write(path: &Path) -> Result<std::fs::File> {
+    std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .open(temp_path(path))
+        .with_context(|| format!("cannot create {}", path.display()))
+}
+
 /// Refuses outputs that are the input or one another (by `FileId`), and creates each one's
 /// temporary file, so that a missing or read-only directory fails before the cleaning starts.
 /// Returns the outputs' paths.

@@ -829,17 +829,148 @@ fn transform(values: impl Iterator<Item = f64>) -> (f64, f64) {
     (scale, offset)
 }
 
+/// Coordinates quantised to more than this many steps of the scale from the offset do not fit:
+/// the scale is coarsened (a margin below `i32::MAX`, 2 147 483 647).
+const MAX_STEPS: f64 = 2.0e9;
+
+/// The fixed part of a new LAS 1.4 format 6 file: its VLRs (the CRS ones of a LAS input and
+/// the extra-bytes one), record length, offset to the points and global encoding.
+struct NewLayout {
+    vlrs: Vec<u8>,
+    n_vlrs: u32,
+    record_length: usize,
+    point_offset: u32,
+    encoding: u16,
+    extra: bool,
+}
+
+impl NewLayout {
+    fn new(extra: Option<(&str, &str)>, like: Option<&LasHeader>) -> io::Result<Self> {
+        let (crs, n_crs) = like.map_or((&[][..], 0), |h| (&h.crs_vlrs.0[..], h.crs_vlrs.1));
+        // WKT CRS (bit 4), as format 6 asks, unless the CRS copied from the input is GeoTIFF
+        // keys.
+        let geotiff = n_crs > 0 && like.is_some_and(|h| h.global_encoding & 0x10 == 0);
+        let mut vlrs = crs.to_vec();
+        if let Some((name, description)) = extra {
+            let mut v = vec![0u8; VLR_HEADER + 192];
+            put(&mut v, 2, b"LASF_Spec");
+            put(&mut v, 18, &4u16.to_le_bytes());
+            put(&mut v, 20, &192u16.to_le_bytes());
+            put(&mut v, 22, b"Extra bytes");
+            let d = VLR_HEADER;
+            v[d + 2] = 9; // f32
+            let name = &name.as_bytes()[..name.len().min(31)];
+            put(&mut v, d + 4, name);
+            let description = &description.as_bytes()[..description.len().min(31)];
+            put(&mut v, d + 160, description);
+            vlrs.extend_from_slice(&v);
+        }
+        let point_offset = u32::try_from(HEADER_14 + vlrs.len())
+            .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "VLRs too long"))?;
+        // Global encoding: the input's GPS time type (bit 0), and the CRS kind.
+        let time_type = like.map_or(0, |h| h.global_encoding & 1);
+        Ok(NewLayout {
+            vlrs,
+            n_vlrs: n_crs + u32::from(extra.is_some()),
+            record_length: 30 + if extra.is_some() { 4 } else { 0 },
+            point_offset,
+            encoding: time_type | if geotiff { 0 } else { 0x10 },
+            extra: extra.is_some(),
+        })
+    }
+
+    /// The public header of a file of `count` points quantised by `tf` (scale, offset per
+    /// axis), whose quantised coordinates span `bounds` (lowest, highest; `None` without
+    /// points).
+    fn header(
+        &self,
+        tf: &[(f64, f64); 3],
+        count: u64,
+        bounds: Option<([i32; 3], [i32; 3])>,
+    ) -> Vec<u8> {
+        let mut h = vec![0u8; HEADER_14];
+        put(&mut h, 0, SIGNATURE);
+        put(&mut h, 6, &self.encoding.to_le_bytes());
+        h[H_VERSION_MAJOR] = 1;
+        h[H_VERSION_MINOR] = 4;
+        put(&mut h, 26, b"swathclean");
+        put(
+            &mut h,
+            58,
+            format!("swathclean {}", env!("CARGO_PKG_VERSION")).as_bytes(),
+        );
+        let (day, year) = today();
+        put(&mut h, 90, &day.to_le_bytes());
+        put(&mut h, 92, &year.to_le_bytes());
+        put(&mut h, H_HEADER_SIZE, &(HEADER_14 as u16).to_le_bytes());
+        put(&mut h, H_POINT_OFFSET, &self.point_offset.to_le_bytes());
+        put(&mut h, H_NUM_VLRS, &self.n_vlrs.to_le_bytes());
+        h[H_POINT_FORMAT] = 6;
+        put(
+            &mut h,
+            H_RECORD_LENGTH,
+            &(self.record_length as u16).to_le_bytes(),
+        );
+        for k in 0..3 {
+            put(&mut h, H_SCALE + 8 * k, &tf[k].0.to_le_bytes());
+            put(&mut h, H_OFFSET + 8 * k, &tf[k].1.to_le_bytes());
+            let (lo, hi) = bounds.map_or((0.0, 0.0), |(lo, hi)| {
+                let world = |q: i32| f64::from(q) * tf[k].0 + tf[k].1;
+                (world(lo[k]), world(hi[k]))
+            });
+            put(&mut h, H_BOUNDS + 16 * k, &hi.to_le_bytes());
+            put(&mut h, H_BOUNDS + 16 * k + 8, &lo.to_le_bytes());
+        }
+        let mut returns = [0u64; 15];
+        returns[0] = count;
+        patch_counts(&mut h, 4, 6, count, &returns);
+        h
+    }
+
+    /// Fills the record `rec` with the point `p` at the quantised coordinates `q`.
+    fn record(&self, rec: &mut [u8], p: &NewPoint, q: [i32; 3]) {
+        for (k, q) in q.iter().enumerate() {
+            put(rec, 4 * k, &q.to_le_bytes());
+        }
+        put(rec, 12, &p.intensity.to_le_bytes());
+        rec[14] = 0x11; // return 1 of 1
+        rec[15] = u8::from(p.synthetic) | if p.withheld { 0x04 } else { 0 };
+        rec[16] = p.class;
+        rec[17] = p.user_data;
+        put(rec, 22, &p.gps_time.to_le_bytes());
+        if self.extra {
+            put(rec, 30, &p.extra.to_le_bytes());
+        }
+    }
+}
+
+/// `v` quantised by `scale` and `offset`, unrounded (NaN for a non-finite `v`).
+fn steps(v: f64, scale: f64, offset: f64) -> f64 {
+    ((v - offset) / scale).round()
+}
+
+/// A quantised value as stored: NaN as 0 (the offset), out-of-range ones clamped.
+fn stored(q: f64) -> i32 {
+    if q.is_nan() {
+        0
+    } else {
+        q.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+    }
+}
+
 /// Writes `points` as a new LAS 1.4 file of point data format 6 (with one `f32` extra-bytes
 /// attribute named `extra.0`, described by `extra.1`, if `extra` is given). The CRS VLRs of
 /// `like` (a LAS input) are copied. Scale and offset are chosen from the points that are not
 /// withheld (all points if every one is), at 1 mm where the extent allows; non-finite
-/// coordinates are written as the offset and out-of-range ones clamped.
+/// coordinates are written as the offset and out-of-range ones clamped. [`NewLasStream`]
+/// writes the same file point by point, without holding the points.
 pub fn write_new(
     mut out: impl Write,
     points: &[NewPoint],
     extra: Option<(&str, &str)>,
     like: Option<&LasHeader>,
 ) -> io::Result<()> {
+    let layout = NewLayout::new(extra, like)?;
     let kept = || points.iter().filter(|p| !p.withheld);
     let any_kept = kept().next().is_some();
     let tf: [(f64, f64); 3] = std::array::from_fn(|k| {
@@ -849,110 +980,191 @@ pub fn write_new(
             transform(points.iter().map(|p| p.xyz[k]))
         }
     });
-    let quantise = |v: f64, k: usize| -> i32 {
-        let q = ((v - tf[k].1) / tf[k].0).round();
-        if q.is_nan() {
-            0
-        } else {
-            q.clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
-        }
+    let quantise = |p: &NewPoint| -> [i32; 3] {
+        std::array::from_fn(|k| stored(steps(p.xyz[k], tf[k].0, tf[k].1)))
     };
-    let (crs, n_crs) = like.map_or((&[][..], 0), |h| (&h.crs_vlrs.0[..], h.crs_vlrs.1));
-    // WKT CRS (bit 4), as format 6 asks, unless the CRS copied from the input is GeoTIFF keys.
-    let geotiff = n_crs > 0 && like.is_some_and(|h| h.global_encoding & 0x10 == 0);
-    let extra_vlr = extra.map(|(name, description)| {
-        let mut v = vec![0u8; VLR_HEADER + 192];
-        put(&mut v, 2, b"LASF_Spec");
-        put(&mut v, 18, &4u16.to_le_bytes());
-        put(&mut v, 20, &192u16.to_le_bytes());
-        put(&mut v, 22, b"Extra bytes");
-        let d = VLR_HEADER;
-        v[d + 2] = 9; // f32
-        let name = &name.as_bytes()[..name.len().min(31)];
-        put(&mut v, d + 4, name);
-        let description = &description.as_bytes()[..description.len().min(31)];
-        put(&mut v, d + 160, description);
-        v
-    });
-    let record_length = 30 + if extra.is_some() { 4 } else { 0 };
-    let vlr_len = crs.len() + extra_vlr.as_ref().map_or(0, Vec::len);
-    let point_offset = u32::try_from(HEADER_14 + vlr_len)
-        .map_err(|_| io::Error::new(io::ErrorKind::InvalidInput, "VLRs too long"))?;
-
     let mut lo = [i32::MAX; 3];
     let mut hi = [i32::MIN; 3];
     for p in points {
+        let q = quantise(p);
         for k in 0..3 {
-            let q = quantise(p.xyz[k], k);
-            lo[k] = lo[k].min(q);
-            hi[k] = hi[k].max(q);
+            lo[k] = lo[k].min(q[k]);
+            hi[k] = hi[k].max(q[k]);
         }
     }
-    let mut h = vec![0u8; HEADER_14];
-    put(&mut h, 0, SIGNATURE);
-    // Global encoding: the input's GPS time type (bit 0), and the CRS kind.
-    let time_type = like.map_or(0, |h| h.global_encoding & 1);
-    let encoding = time_type | if geotiff { 0 } else { 0x10 };
-    put(&mut h, 6, &encoding.to_le_bytes());
-    h[H_VERSION_MAJOR] = 1;
-    h[H_VERSION_MINOR] = 4;
-    put(&mut h, 26, b"swathclean");
-    put(
-        &mut h,
-        58,
-        format!("swathclean {}", env!("CARGO_PKG_VERSION")).as_bytes(),
-    );
-    let (day, year) = today();
-    put(&mut h, 90, &day.to_le_bytes());
-    put(&mut h, 92, &year.to_le_bytes());
-    put(&mut h, H_HEADER_SIZE, &(HEADER_14 as u16).to_le_bytes());
-    put(&mut h, H_POINT_OFFSET, &point_offset.to_le_bytes());
-    let n_vlrs = n_crs + u32::from(extra.is_some());
-    put(&mut h, H_NUM_VLRS, &n_vlrs.to_le_bytes());
-    h[H_POINT_FORMAT] = 6;
-    put(
-        &mut h,
-        H_RECORD_LENGTH,
-        &(record_length as u16).to_le_bytes(),
-    );
-    for k in 0..3 {
-        put(&mut h, H_SCALE + 8 * k, &tf[k].0.to_le_bytes());
-        put(&mut h, H_OFFSET + 8 * k, &tf[k].1.to_le_bytes());
-        let world = |q: i32| {
-            if points.is_empty() {
-                0.0
-            } else {
-                f64::from(q) * tf[k].0 + tf[k].1
-            }
-        };
-        put(&mut h, H_BOUNDS + 16 * k, &world(hi[k]).to_le_bytes());
-        put(&mut h, H_BOUNDS + 16 * k + 8, &world(lo[k]).to_le_bytes());
-    }
-    let mut returns = [0u64; 15];
-    returns[0] = points.len() as u64;
-    patch_counts(&mut h, 4, 6, points.len() as u64, &returns);
-    out.write_all(&h)?;
-    out.write_all(crs)?;
-    if let Some(v) = &extra_vlr {
-        out.write_all(v)?;
-    }
-    let mut rec = vec![0u8; record_length];
+    let bounds = (!points.is_empty()).then_some((lo, hi));
+    out.write_all(&layout.header(&tf, points.len() as u64, bounds))?;
+    out.write_all(&layout.vlrs)?;
+    let mut rec = vec![0u8; layout.record_length];
     for p in points {
-        for k in 0..3 {
-            put(&mut rec, 4 * k, &quantise(p.xyz[k], k).to_le_bytes());
-        }
-        put(&mut rec, 12, &p.intensity.to_le_bytes());
-        rec[14] = 0x11; // return 1 of 1
-        rec[15] = u8::from(p.synthetic) | if p.withheld { 0x04 } else { 0 };
-        rec[16] = p.class;
-        rec[17] = p.user_data;
-        put(&mut rec, 22, &p.gps_time.to_le_bytes());
-        if extra.is_some() {
-            put(&mut rec, 30, &p.extra.to_le_bytes());
-        }
+        layout.record(&mut rec, p, quantise(p));
         out.write_all(&rec)?;
     }
     Ok(())
+}
+
+/// The finest scale [`NewLasStream`] starts from, metres (1 mm, as [`write_new`]'s finest).
+pub const STREAM_SCALE: f64 = 0.001;
+
+/// Bytes of point records re-read at a time when [`NewLasStream`] coarsens its scale.
+const RESCALE_CHUNK: usize = 64 * 1024;
+
+/// A new LAS 1.4 format 6 file written point by point, as [`write_new`] writes it from a
+/// slice, holding no point: each record is quantised and written as it comes, and the header's
+/// point count and bounds are written at [`finish`](Self::finish) by seeking back to the start.
+/// A survey of any size is written with the memory of one buffer.
+///
+/// The offset is the caller's, given before the first point (a sonar file's local frame is
+/// around its first ping, so 0); the scale starts at [`STREAM_SCALE`] and, when a point that is
+/// not withheld is more than 2e9 steps from the offset, becomes ten times coarser on that axis
+/// (as many times as it takes), the records already written re-read and re-quantised in place,
+/// a chunk at a time (their coordinates then rounded twice: at most 0.55 of the new scale off,
+/// not 0.5). A withheld point, or one beyond 1e15, never coarsens the scale: it is clamped, as
+/// [`write_new`] clamps what its scale does not cover; a non-finite coordinate is written as the
+/// offset.
+pub struct NewLasStream<F: Read + Write + Seek> {
+    out: io::BufWriter<F>,
+    layout: NewLayout,
+    tf: [(f64, f64); 3],
+    lo: [i32; 3],
+    hi: [i32; 3],
+    count: u64,
+    rescales: u32,
+    rec: Vec<u8>,
+}
+
+impl<F: Read + Write + Seek> NewLasStream<F> {
+    /// Starts the file in `out` (written from its current position, which must be its start):
+    /// the header, with no point yet, and the VLRs (the extra-bytes attribute `extra`, the CRS
+    /// ones of `like`), quantised around `offset` (x, y, z).
+    pub fn new(
+        out: F,
+        extra: Option<(&str, &str)>,
+        like: Option<&LasHeader>,
+        offset: [f64; 3],
+    ) -> io::Result<Self> {
+        let layout = NewLayout::new(extra, like)?;
+        let tf = offset.map(|o| (STREAM_SCALE, if o.is_finite() { o } else { 0.0 }));
+        let mut out = io::BufWriter::with_capacity(1 << 16, out);
+        out.write_all(&layout.header(&tf, 0, None))?;
+        out.write_all(&layout.vlrs)?;
+        let rec = vec![0u8; layout.record_length];
+        Ok(NewLasStream {
+            out,
+            layout,
+            tf,
+            lo: [i32::MAX; 3],
+            hi: [i32::MIN; 3],
+            count: 0,
+            rescales: 0,
+            rec,
+        })
+    }
+
+    /// Points written so far.
+    pub fn len(&self) -> u64 {
+        self.count
+    }
+
+    /// Whether no point was written yet.
+    pub fn is_empty(&self) -> bool {
+        self.count == 0
+    }
+
+    /// The scale of each axis now, metres.
+    pub fn scale(&self) -> [f64; 3] {
+        self.tf.map(|(s, _)| s)
+    }
+
+    /// How many times the records written were re-quantised to a coarser scale.
+    pub fn rescales(&self) -> u32 {
+        self.rescales
+    }
+
+    /// Writes one point.
+    pub fn push(&mut self, p: &NewPoint) -> io::Result<()> {
+        if !p.withheld {
+            let mut factor = [1i32; 3];
+            for ((f, &v), &(scale, offset)) in factor.iter_mut().zip(&p.xyz).zip(&self.tf) {
+                if !v.is_finite() || v.abs() >= 1e15 {
+                    continue;
+                }
+                let mut scale = scale;
+                while ((v - offset) / scale).abs() > MAX_STEPS && *f < 1_000_000_000 {
+                    scale *= 10.0;
+                    *f *= 10;
+                }
+            }
+            if factor != [1; 3] {
+                self.rescale(factor)?;
+            }
+        }
+        let q: [i32; 3] =
+            std::array::from_fn(|k| stored(steps(p.xyz[k], self.tf[k].0, self.tf[k].1)));
+        for ((lo, hi), q) in self.lo.iter_mut().zip(&mut self.hi).zip(q) {
+            *lo = (*lo).min(q);
+            *hi = (*hi).max(q);
+        }
+        self.layout.record(&mut self.rec, p, q);
+        self.out.write_all(&self.rec)?;
+        self.count += 1;
+        Ok(())
+    }
+
+    /// Makes each axis's scale `factor` times coarser: every record written is re-read and its
+    /// coordinates divided (rounded), a chunk at a time.
+    fn rescale(&mut self, factor: [i32; 3]) -> io::Result<()> {
+        let divide = |q: i32, k: usize| (f64::from(q) / f64::from(factor[k])).round() as i32;
+        self.out.flush()?;
+        let f = self.out.get_mut();
+        let end = f.stream_position()?;
+        let rl = self.layout.record_length;
+        let mut buf = vec![0u8; (RESCALE_CHUNK / rl).max(1) * rl];
+        let mut at = u64::from(self.layout.point_offset);
+        while at < end {
+            let n = usize::try_from(end - at).map_or(buf.len(), |left| left.min(buf.len()));
+            let chunk = &mut buf[..n];
+            f.seek(SeekFrom::Start(at))?;
+            f.read_exact(chunk)?;
+            for rec in chunk.chunks_exact_mut(rl) {
+                for k in 0..3 {
+                    let q = divide(i32_at(rec, 4 * k), k);
+                    put(rec, 4 * k, &q.to_le_bytes());
+                }
+            }
+            f.seek(SeekFrom::Start(at))?;
+            f.write_all(chunk)?;
+            at += n as u64;
+        }
+        f.seek(SeekFrom::Start(end))?;
+        for (k, tf) in self.tf.iter_mut().enumerate() {
+            tf.0 *= f64::from(factor[k]);
+            if self.count > 0 {
+                self.lo[k] = divide(self.lo[k], k);
+                self.hi[k] = divide(self.hi[k], k);
+            }
+        }
+        self.rescales += 1;
+        Ok(())
+    }
+
+    /// Writes the header's point count, bounds and scale over the one written first, and
+    /// returns the file, flushed, positioned at its end.
+    pub fn finish(mut self) -> io::Result<F> {
+        let bounds = (self.count > 0).then_some((self.lo, self.hi));
+        let header = self.layout.header(&self.tf, self.count, bounds);
+        self.out.flush()?;
+        let mut f = self
+            .out
+            .into_inner()
+            .map_err(io::IntoInnerError::into_error)?;
+        let end = f.stream_position()?;
+        f.seek(SeekFrom::Start(0))?;
+        f.write_all(&header)?;
+        f.seek(SeekFrom::Start(end))?;
+        f.flush()?;
+        Ok(f)
+    }
 }
 
 /// One cleaned cell for [`write_cells`].
@@ -987,47 +1199,51 @@ pub fn cell_point(c: &LasCell) -> NewPoint {
     }
 }
 
+/// The extra-bytes attribute of [`write_cells`]' files: name and description.
+pub const CELLS_EXTRA: (&str, &str) = ("sigma_z", "predictive sigma of z, m");
+
+/// The extra-bytes attribute of [`write_new_soundings`]' files: name and description.
+pub const SOUNDINGS_EXTRA: (&str, &str) = ("residual_m", "signed residual, m (+ above)");
+
 /// Writes cleaned cells as a new LAS 1.4 format 6 file, one point per cell, with `sigma_z` as an
-/// extra-bytes attribute; `like` is the LAS input, if any, whose CRS is copied.
+/// extra-bytes attribute; `like` is the LAS input, if any, whose CRS is copied. A stream of
+/// cells is written with [`NewLasStream`], [`CELLS_EXTRA`] and [`cell_point`].
 pub fn write_cells(
     out: impl Write,
     cells: impl Iterator<Item = LasCell>,
     like: Option<&LasHeader>,
 ) -> io::Result<()> {
     let points: Vec<NewPoint> = cells.map(|c| cell_point(&c)).collect();
-    write_new(
-        out,
-        &points,
-        Some(("sigma_z", "predictive sigma of z, m")),
-        like,
-    )
+    write_new(out, &points, Some(CELLS_EXTRA), like)
+}
+
+/// The LAS point of a sounding that did not come from a LAS file: its ping number (as GPS
+/// time), position (elevation positive up) and verdict (flag and signed residual in metres).
+pub fn new_sounding_point(ping: u64, xyz: [f64; 3], flag: Flag, residual_m: f64) -> NewPoint {
+    NewPoint {
+        xyz,
+        class: sounding_class(flag, residual_m, 6),
+        synthetic: false,
+        withheld: flag.is_withheld(),
+        gps_time: ping as f64,
+        intensity: 0,
+        user_data: flag as u8,
+        extra: residual_m as f32,
+    }
 }
 
 /// Writes soundings that did not come from a LAS file (each with its ping number, position and
 /// verdict: flag and signed residual in metres) as a new LAS 1.4 format 6 file, with the residual
-/// as a `residual_m` extra-bytes attribute and GPS time = ping number.
+/// as a `residual_m` extra-bytes attribute and GPS time = ping number. A stream of soundings is
+/// written with [`NewLasStream`], [`SOUNDINGS_EXTRA`] and [`new_sounding_point`].
 pub fn write_new_soundings(
     out: impl Write,
     soundings: impl Iterator<Item = (u64, [f64; 3], Flag, f64)>,
 ) -> io::Result<()> {
     let points: Vec<NewPoint> = soundings
-        .map(|(ping, xyz, flag, residual_m)| NewPoint {
-            xyz,
-            class: sounding_class(flag, residual_m, 6),
-            synthetic: false,
-            withheld: flag.is_withheld(),
-            gps_time: ping as f64,
-            intensity: 0,
-            user_data: flag as u8,
-            extra: residual_m as f32,
-        })
+        .map(|(ping, xyz, flag, residual_m)| new_sounding_point(ping, xyz, flag, residual_m))
         .collect();
-    write_new(
-        out,
-        &points,
-        Some(("residual_m", "signed residual, m (+ above)")),
-        None,
-    )
+    write_new(out, &points, Some(SOUNDINGS_EXTRA), None)
 }
 
 #[cfg(test)]
@@ -1544,6 +1760,143 @@ mod tests {
         assert_eq!(out[off + 68 + 16], CLASS_HIGH_NOISE);
     }
 
+    /// A sounding point of `new_sounding_point` at `xyz`, withheld if `rejected`.
+    fn sounding(ping: u64, xyz: [f64; 3], rejected: bool) -> NewPoint {
+        let flag = if rejected {
+            Flag::Outlier
+        } else {
+            Flag::Accepted
+        };
+        new_sounding_point(ping, xyz, flag, if rejected { 2.5 } else { 0.01 })
+    }
+
+    /// Streams `points` into an in-memory file around `offset`.
+    fn stream(points: &[NewPoint], offset: [f64; 3]) -> (Vec<u8>, [f64; 3], u32) {
+        let mut w = NewLasStream::new(Cursor::new(Vec::new()), Some(SOUNDINGS_EXTRA), None, offset)
+            .unwrap();
+        for p in points {
+            w.push(p).unwrap();
+        }
+        assert_eq!(w.len(), points.len() as u64);
+        let (scale, rescales) = (w.scale(), w.rescales());
+        (w.finish().unwrap().into_inner(), scale, rescales)
+    }
+
+    /// The header bounds of a LAS file: min and max of x, y, z.
+    fn bounds(out: &[u8]) -> ([f64; 3], [f64; 3]) {
+        (
+            std::array::from_fn(|k| f64_at(out, H_BOUNDS + 16 * k + 8)),
+            std::array::from_fn(|k| f64_at(out, H_BOUNDS + 16 * k)),
+        )
+    }
+
+    #[test]
+    fn a_stream_is_the_file_write_new_writes() {
+        // With write_new's offset (the rounded centre) and its 1 mm scale, the streamed file is
+        // byte for byte the one written from the slice, withheld and non-finite points included.
+        let mut points: Vec<NewPoint> = (0..500u32)
+            .map(|i| {
+                let f = f64::from(i);
+                sounding(
+                    u64::from(i / 10),
+                    [-40.0 + 0.173 * f, 12.5 - 0.031 * f, -20.0 - 0.002 * f],
+                    i % 17 == 3,
+                )
+            })
+            .collect();
+        points[7].xyz = [f64::NAN, 1e300, f64::NEG_INFINITY];
+        points[7].withheld = true;
+        let mut whole = Vec::new();
+        write_new(&mut whole, &points, Some(SOUNDINGS_EXTRA), None).unwrap();
+        let offset = [
+            f64_at(&whole, H_OFFSET),
+            f64_at(&whole, H_OFFSET + 8),
+            f64_at(&whole, H_OFFSET + 16),
+        ];
+        let (streamed, scale, rescales) = stream(&points, offset);
+        assert_eq!((scale, rescales), ([0.001; 3], 0));
+        assert_eq!(streamed, whole);
+    }
+
+    #[test]
+    fn a_stream_coarsens_its_scale_for_a_far_point_and_keeps_the_earlier_ones() {
+        // A transit of 5000 km east of the first ping: beyond 2e9 mm, so x goes to 1 cm after
+        // 300 points are written; a withheld point 1e12 m away is clamped, not rescaled for.
+        let mut points: Vec<NewPoint> = (0..600u32)
+            .map(|i| {
+                let x = if i < 300 {
+                    0.0137 * f64::from(i)
+                } else {
+                    5.0e6 + 0.0291 * f64::from(i)
+                };
+                sounding(u64::from(i), [x, -3.3 * f64::from(i), -50.0], false)
+            })
+            .collect();
+        points.push(sounding(600, [1.0e12, 0.0, -50.0], true));
+        let (out, scale, rescales) = stream(&points, [0.0; 3]);
+        assert_eq!((scale, rescales), ([0.01, 0.001, 0.001], 1));
+        let back = read_bytes(&out).unwrap();
+        assert_eq!(back.header.point_count, 601);
+        assert_eq!(back.header.scale, [0.01, 0.001, 0.001]);
+        for (p, xyz) in points.iter().zip(&back.soundings.xyz).take(600) {
+            assert!(
+                (p.xyz[0] - xyz[0]).abs() <= 0.0055 + 1e-9,
+                "{:?} {xyz:?}",
+                p.xyz
+            );
+            assert!((p.xyz[1] - xyz[1]).abs() <= 0.0005 + 1e-9);
+        }
+        // The clamped withheld point is at the edge of the i32 range, inside the bounds.
+        assert!((back.soundings.xyz[600][0] - f64::from(i32::MAX) * 0.01).abs() < 1.0);
+        let (lo, hi) = bounds(&out);
+        assert!(lo[0].abs() < 1e-9 && (hi[0] - f64::from(i32::MAX) * 0.01).abs() < 1.0);
+        assert!((lo[1] + 3.3 * 599.0).abs() < 1e-6 && hi[1].abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_stream_holds_no_point() {
+        // Heap growth of writing 10 000 and 400 000 points to a file: the buffer and the header,
+        // the same for both (66 207 bytes here: the 64 KiB write buffer, the header, a record),
+        // nothing that grows with the points.
+        let path =
+            std::env::temp_dir().join(format!("swathclean-las-stream-{}.las", std::process::id()));
+        let mut grown = Vec::new();
+        for n in [10_000u32, 400_000] {
+            let file = std::fs::OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(true)
+                .open(&path)
+                .unwrap();
+            let before = crate::sonar::testdata::alloc::reset();
+            let mut w = NewLasStream::new(file, Some(SOUNDINGS_EXTRA), None, [0.0; 3]).unwrap();
+            for i in 0..n {
+                let f = f64::from(i);
+                w.push(&sounding(
+                    u64::from(i / 400),
+                    [0.01 * f, (f * 0.1).sin(), -30.0],
+                    i % 50 == 0,
+                ))
+                .unwrap();
+            }
+            let file = w.finish().unwrap();
+            grown.push(crate::sonar::testdata::alloc::peak().saturating_sub(before));
+            drop(file);
+            let back = read(std::fs::File::open(&path).unwrap()).unwrap();
+            assert_eq!(back.header.point_count, u64::from(n));
+            assert_eq!(
+                std::fs::metadata(&path).unwrap().len(),
+                375 + 246 + 34 * u64::from(n)
+            );
+        }
+        std::fs::remove_file(&path).unwrap();
+        assert!(
+            grown[1] <= grown[0] && grown[0] < 80 * 1024,
+            "heap grew {grown:?} bytes"
+        );
+    }
+
     #[test]
     fn classes_follow_the_verdicts() {
         assert_eq!(sounding_class(Flag::Accepted, 0.0, 6), 40);
@@ -1592,6 +1945,47 @@ mod tests {
             }
             f.truncate(cut);
             let _ = read_bytes(&f);
+        }
+
+        #[test]
+        fn a_stream_reads_back_as_written(
+            pts in proptest::collection::vec(
+                (-1.0e7f64..1.0e7, -1.0e4f64..1.0e4, -1.2e4f64..10.0, any::<bool>(), 0u8..20),
+                1..300,
+            ),
+        ) {
+            // Random soundings, some far enough to coarsen the scale, some withheld (clamped, not
+            // rescaled for), some NaN: the count, each kept coordinate to half a step (0.55
+            // after a rescale) and the header bounds of what is read back.
+            let points: Vec<NewPoint> = pts
+                .iter()
+                .enumerate()
+                .map(|(i, &(x, y, z, rejected, nan))| {
+                    let x = if nan == 0 { f64::NAN } else { x };
+                    sounding(i as u64, [x, y, z], rejected || nan == 0)
+                })
+                .collect();
+            let (out, scale, rescales) = stream(&points, [0.0; 3]);
+            let back = read_bytes(&out).unwrap();
+            prop_assert_eq!(back.header.point_count, points.len() as u64);
+            prop_assert_eq!(back.header.scale, scale);
+            let tolerance = |k: usize| scale[k] * if rescales > 0 { 0.55 } else { 0.5 } + 1e-9;
+            let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+            for (p, xyz) in points.iter().zip(&back.soundings.xyz) {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(xyz[k]);
+                    hi[k] = hi[k].max(xyz[k]);
+                    if !p.xyz[k].is_finite() {
+                        prop_assert_eq!(xyz[k], 0.0);
+                    } else if !p.withheld {
+                        prop_assert!((p.xyz[k] - xyz[k]).abs() <= tolerance(k), "{:?} {:?} {:?}", p.xyz, xyz, scale);
+                    }
+                }
+            }
+            let (blo, bhi) = bounds(&out);
+            for k in 0..3 {
+                prop_assert!((blo[k] - lo[k]).abs() < 1e-6 && (bhi[k] - hi[k]).abs() < 1e-6);
+            }
         }
     }
 }

@@ -1,7 +1,10 @@
 //! `swathclean clean` of a raw sonar file (Kongsberg `.all`, `.kmall`, GSF), streamed: pings
 //! are read one by one, fed to the batch cleaner, and each cleaned block's published rows are
-//! written at once, so a survey file of any size is cleaned with memory for a block (the LAS
-//! outputs, whose header needs the extent first, and the GSF edits are held until the end).
+//! written at once, so a survey file of any size is cleaned with memory for a block. The LAS
+//! outputs are streamed too (`las::NewLasStream`: each point written as its block is cleaned,
+//! the header's count and bounds written at the end by seeking back); only the GSF edits, one
+//! (ping, beam) per automatic reject, are held until the end, when the input is copied with
+//! them.
 //!
 //! The soundings output has one row per beam of the file, the sonar's own invalid detections
 //! included (flagged `invalid`, with their original flag bits in `sonar_flags`); positions are
@@ -65,8 +68,8 @@ struct BeamNote {
 struct Outputs {
     cells: Option<BufWriter<std::fs::File>>,
     soundings: Option<BufWriter<std::fs::File>>,
-    las_cells: Vec<las::LasCell>,
-    las_soundings: Vec<(u64, [f64; 3], Flag, f64)>,
+    las_cells: Option<las::NewLasStream<std::fs::File>>,
+    las_soundings: Option<las::NewLasStream<std::fs::File>>,
     rejects: Option<RejectSet>,
     features: Vec<(u64, FeatureReport)>,
     ledger: FeatureLedger,
@@ -132,12 +135,16 @@ impl Outputs {
                         };
                         csv::write_cell_row(w, Vertical::Depth, &cell)?;
                     }
-                    None => self.las_cells.push(las::LasCell {
-                        gps_time: ping as f64,
-                        xyz,
-                        sigma_z: c.sigma_z,
-                        class: c.class,
-                    }),
+                    None => {
+                        if let Some(w) = &mut self.las_cells {
+                            w.push(&las::cell_point(&las::LasCell {
+                                gps_time: ping as f64,
+                                xyz,
+                                sigma_z: c.sigma_z,
+                                class: c.class,
+                            }))?;
+                        }
+                    }
                 }
             }
             let verdicts = &b.cleaned.soundings[first[row]..first[row + 1]];
@@ -168,15 +175,24 @@ impl Outputs {
                         };
                         csv::write_sounding_row(w, Vertical::Depth, &row)?;
                     }
-                    None if self.rejects.is_none() => {
-                        self.las_soundings.push((ping, n.xyz, v.flag, v.residual_m));
+                    None => {
+                        if let Some(w) = &mut self.las_soundings {
+                            w.push(&las::new_sounding_point(ping, n.xyz, v.flag, v.residual_m))?;
+                        }
                     }
-                    None => {}
                 }
             }
         }
         Ok(())
     }
+}
+
+/// A LAS output of `path` streamed into its temporary file (read back only if its scale must
+/// coarsen), with the extra-bytes attribute `extra`, quantised around 0.
+fn las_stream(path: &Path, extra: (&str, &str)) -> Result<las::NewLasStream<std::fs::File>> {
+    let file = super::create_read_write(path)?;
+    las::NewLasStream::new(file, Some(extra), None, [0.0; 3])
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Whether `path` is a GSF output.
@@ -215,8 +231,9 @@ pub(super) fn run(
         verdicts: params.verdicts,
         ..Outputs::default()
     };
+    // x and y are metres around the first ping, z elevation: the LAS outputs' offset is 0.
     if las_output(&args.cells)? {
-        out.las_cells = Vec::new();
+        out.las_cells = Some(las_stream(&args.cells, las::CELLS_EXTRA)?);
     } else {
         let mut w = create(&args.cells)?;
         csv::write_cell_header(&mut w, Vertical::Depth)?;
@@ -224,7 +241,9 @@ pub(super) fn run(
     }
     if gsf_output(&args.soundings) {
         out.rejects = Some(RejectSet::new());
-    } else if !las_output(&args.soundings)? {
+    } else if las_output(&args.soundings)? {
+        out.las_soundings = Some(las_stream(&args.soundings, las::SOUNDINGS_EXTRA)?);
+    } else {
         let mut w = create(&args.soundings)?;
         csv::write_sounding_header(&mut w, Vertical::Depth, true)?;
         out.soundings = Some(w);
@@ -330,17 +349,24 @@ pub(super) fn run(
             .sync_all()
             .map_err(write)?;
     }
-    if las_output(&args.cells)? {
-        let mut w = create(&args.cells)?;
-        las::write_cells(&mut w, out.las_cells.drain(..), None)
-            .and_then(|()| w.flush())
-            .with_context(|| format!("cannot write {}", args.cells.display()))?;
-    }
-    if las_output(&args.soundings)? {
-        let mut w = create(&args.soundings)?;
-        las::write_new_soundings(&mut w, out.las_soundings.drain(..))
-            .and_then(|()| w.flush())
-            .with_context(|| format!("cannot write {}", args.soundings.display()))?;
+    for (w, path) in [
+        (out.las_cells.take(), &args.cells),
+        (out.las_soundings.take(), &args.soundings),
+    ] {
+        if let Some(w) = w {
+            let (n, rescales, scale) = (w.len(), w.rescales(), w.scale());
+            w.finish()
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            if rescales > 0 {
+                eprintln!(
+                    "{}: {n} points; the extent needed a coarser scale than 1 mm: x, y, z {} {} {} m",
+                    path.display(),
+                    scale[0],
+                    scale[1],
+                    scale[2]
+                );
+            }
+        }
     }
     if let Some(rejects) = &out.rejects {
         let src = std::fs::File::open(input)
@@ -469,6 +495,117 @@ mod tests {
         }
         b.push(0); // spare
         datagram(&b)
+    }
+
+    /// A position fix ('P') at `lat_deg` N, 10° E.
+    fn position_at(ms: u32, lat_deg: f64) -> Vec<u8> {
+        let mut b = head(b'P', ms, 0);
+        b.extend_from_slice(&((lat_deg * 2.0e7).round() as i32).to_le_bytes());
+        b.extend_from_slice(&100_000_000i32.to_le_bytes());
+        b.extend_from_slice(&[0; 8]);
+        b.extend_from_slice(&[0x81, 0, 0]);
+        datagram(&b)
+    }
+
+    #[test]
+    fn las_outputs_are_streamed_and_hold_every_sounding() {
+        let dir = std::env::temp_dir().join(format!("swathclean-laswide-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        // 300 pings of 64 beams, 10 a second, the ship going north at about 5 m/s (a fix a
+        // second), every 37th beam a spike: cleaned in several blocks of 64 pings.
+        let mut file = Vec::new();
+        for k in 0..300u32 {
+            if k % 10 == 0 {
+                file.extend_from_slice(&position_at(100 * k, 10.0 + 4.5e-5 * f64::from(k / 10)));
+            }
+            let mut ping = xyz88(100 * k + 50, k as u16, 64);
+            if k % 37 == 5 {
+                // Beam 20's depth, 30 m, made 36 m (checksum recomputed).
+                let body = &ping[5..ping.len() - 3];
+                let mut body = body.to_vec();
+                let at = 40 - 5 + 20 * 20;
+                body[at..at + 4].copy_from_slice(&36f32.to_le_bytes());
+                ping = datagram(&body);
+            }
+            file.extend_from_slice(&ping);
+        }
+        file.extend_from_slice(&position_at(30_000, 10.0 + 4.5e-5 * 30.0));
+        let input = dir.join("line.all");
+        std::fs::write(&input, &file).unwrap();
+        let base = CleanArgs {
+            input,
+            block_pings: 64,
+            overlap_pings: 16,
+            ..crate::clean::tests::args_in(&dir)
+        };
+        crate::clean::run(&base).unwrap();
+        let csv_rows: Vec<Vec<String>> = std::fs::read_to_string(dir.join("soundings.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(str::to_owned).collect())
+            .collect();
+        let csv_cells = std::fs::read_to_string(dir.join("cells.csv"))
+            .unwrap()
+            .lines()
+            .count()
+            - 1;
+        let args = CleanArgs {
+            cells: dir.join("cells.las"),
+            soundings: dir.join("soundings.las"),
+            ..base
+        };
+        crate::clean::run(&args).unwrap();
+        let summary: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap())
+                .unwrap();
+        assert!(summary["blocks"].as_u64().unwrap() > 3, "{summary}");
+        let back = las::read(std::fs::File::open(dir.join("soundings.las")).unwrap()).unwrap();
+        assert_eq!(back.header.point_count, 300 * 64);
+        assert_eq!(csv_rows.len(), 300 * 64);
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for (row, xyz) in csv_rows.iter().zip(&back.soundings.xyz) {
+            let x: f64 = row[2].parse().unwrap();
+            let y: f64 = row[3].parse().unwrap();
+            let depth: f64 = row[4].parse().unwrap();
+            for (k, v) in [x, y, -depth].into_iter().enumerate() {
+                assert!((xyz[k] - v).abs() <= 0.0005 + 1e-9, "{row:?} {xyz:?}");
+                lo[k] = lo[k].min(xyz[k]);
+                hi[k] = hi[k].max(xyz[k]);
+            }
+        }
+        // The header's bounds, written at the end, are those of the points.
+        let bytes = std::fs::read(dir.join("soundings.las")).unwrap();
+        let f64_at = |at: usize| f64::from_le_bytes(bytes[at..at + 8].try_into().unwrap());
+        for k in 0..3 {
+            assert!((f64_at(179 + 16 * k) - hi[k]).abs() < 1e-9, "max {k}");
+            assert!((f64_at(187 + 16 * k) - lo[k]).abs() < 1e-9, "min {k}");
+        }
+        // The ship went north: about 5 m/s for 30 s.
+        assert!(hi[1] - lo[1] > 140.0, "{lo:?} {hi:?}");
+        // The spikes are withheld, classified noise, as the CSV's flags say.
+        let off = back.header.point_offset as usize;
+        let mut withheld = 0;
+        for (i, row) in csv_rows.iter().enumerate() {
+            let r = &bytes[off + 34 * i..][..34];
+            assert_eq!(
+                r[15] & 4 != 0,
+                row[5] != "accepted" && row[5] != "feature",
+                "{row:?}"
+            );
+            withheld += usize::from(r[15] & 4 != 0);
+        }
+        assert!(withheld >= 8, "the 8 spikes at least: {withheld}");
+        let cells = las::read(std::fs::File::open(dir.join("cells.las")).unwrap()).unwrap();
+        assert_eq!(cells.header.point_count as usize, csv_cells);
+        // Every output in place and no temporary file left.
+        let left: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".part"))
+            .collect();
+        assert!(left.is_empty(), "{left:?}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -17,7 +17,7 @@ pub mod kongsberg;
 pub mod raw;
 
 #[cfg(test)]
-mod testdata;
+pub(crate) mod testdata;
 
 use std::io::Read;
 use swathclean_core::ping::{Beam, INVALID_QUALITY, Ping, PingHeader};

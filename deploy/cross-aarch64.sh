@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# Cross-builds swathclean, fake-sonar and tile-tap for aarch64-unknown-linux-gnu and runs the
-# demo pipeline on them under qemu-user (deploy/README.md, "aarch64").
+# Cross-builds swathclean, fake-sonar, tile-tap and the Kongsberg driver swathclean-kongsberg for
+# aarch64-unknown-linux-gnu and runs the demo pipeline on the first three under qemu-user
+# (deploy/README.md, "aarch64"); the driver is only checked to start (`--check` of its shipped
+# config under qemu), since the pipeline's sonar here is fake-sonar.
 #
 #   deploy/cross-aarch64.sh [--pings N] [--iteration-cap N] [--profile release|vehicle]
 #                           [--build-only]
@@ -68,24 +70,28 @@ echo "== cross build ($profile) into $bin_dir"
 t0=$SECONDS
 cargo build --profile "$profile" --target "$target" --target-dir "$target_dir" \
     --config "target.$target.linker=\"aarch64-linux-gnu-gcc\"" \
-    -p service -p swathclean-tools --bin swathclean --bin fake-sonar --bin tile-tap
+    -p service -p swathclean-tools -p swathclean-kongsberg \
+    --bin swathclean --bin fake-sonar --bin tile-tap --bin swathclean-kongsberg
 build_s=$((SECONDS - t0))
 
 # An ELF for the wrong machine would run natively and prove nothing: check e_machine (0xB7).
-for bin in swathclean fake-sonar tile-tap; do
+for bin in swathclean fake-sonar tile-tap swathclean-kongsberg; do
     machine=$(od -An -t x2 -j 18 -N 2 "$bin_dir/$bin" | tr -d ' ')
     if [[ $machine != 00b7 ]]; then
         echo "cross-aarch64: $bin_dir/$bin is not an aarch64 ELF (e_machine 0x$machine)" >&2
         exit 1
     fi
 done
-echo "cross build: ${build_s} s; swathclean, fake-sonar, tile-tap are aarch64 ELF files"
+echo "cross build: ${build_s} s; swathclean, fake-sonar, tile-tap, swathclean-kongsberg are aarch64 ELF files"
 if [[ $build_only -eq 1 ]]; then
     exit 0
 fi
 
 qemu=(qemu-aarch64 -L /usr/aarch64-linux-gnu)
 echo "== qemu-user run: $("${qemu[@]}" "$bin_dir/swathclean" --version) under $("${qemu[@]}" --version | head -n 1)"
+# The driver starts and reads its shipped config (it needs a processing unit to do more).
+"${qemu[@]}" "$bin_dir/swathclean-kongsberg" --config deploy/config/kongsberg.toml --check >/dev/null
+echo "swathclean-kongsberg --check of deploy/config/kongsberg.toml: ok under qemu"
 
 out=target/aarch64/demo
 rm -rf "$out"

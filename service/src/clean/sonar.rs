@@ -30,6 +30,7 @@ use swathclean_formats::Vertical;
 use swathclean_formats::csv::{self, CellRow, SoundingRow};
 use swathclean_formats::las;
 use swathclean_formats::sonar::gsf_write::{RejectSet, write_rejects};
+use swathclean_formats::sonar::kongsberg::MAX_POSITION_HOLD_S;
 use swathclean_formats::sonar::{Format, LocalFrame, PingReader, RawPing};
 
 /// Reader errors printed one by one before only counting them.
@@ -414,6 +415,10 @@ pub(super) fn run(
         "skipped_damaged": stats.skipped_damaged,
         "resync_bytes": stats.resync_bytes,
         "positions": stats.positions,
+        "pings_interpolated": stats.pings_interpolated,
+        "pings_held": stats.pings_held,
+        "pings_held_beyond_limit": stats.pings_held_beyond_limit,
+        "pings_without_position": stats.pings_without_position,
         "partial_pings_dropped": stats.partial_pings_dropped,
     });
     if let Some(path) = &args.summary {
@@ -430,6 +435,12 @@ pub(super) fn run(
         out.flags[Flag::Feature as usize],
         out.features.len()
     );
+    if stats.pings_held_beyond_limit + stats.pings_without_position > 0 {
+        eprintln!(
+            "positions: {} pings more than {MAX_POSITION_HOLD_S} s outside the position fixes (given the nearest fix's position), {} without any position",
+            stats.pings_held_beyond_limit, stats.pings_without_position
+        );
+    }
     if errors + stats.skipped_damaged as usize + stats.skipped_unknown as usize > 0 {
         eprintln!(
             "read: {errors} errors, {} damaged and {} unknown datagrams or records skipped, {} bytes passed over",

@@ -1,7 +1,11 @@
 //! Streaming reader for Kongsberg EM series `.all` files: XYZ88 ('X') and
 //! the older 'D' depth datagrams become [`RawPing`]s, positioned from the
-//! 'P' datagrams; attitude ('A') and installation parameters ('I'/'i') are
-//! decoded and kept for the caller.
+//! 'P' datagrams interpolated linearly to the ping's time (held at the
+//! nearest fix outside their span); attitude ('A') and installation
+//! parameters ('I'/'i') are decoded and kept for the caller, not used for
+//! georeferencing: the depth datagrams' beams are already in the vessel frame
+//! re the reference point (roll, pitch and heave applied by the sonar) and
+//! carry the heading at transmit, which turns them to east and north.
 //!
 //! Layout (Kongsberg "EM Series Datagram Formats"; offsets from the length
 //! field): u32 length of the rest, STX 0x02, type, u16 EM model, u32 date
@@ -622,6 +626,40 @@ mod tests {
         assert_eq!(active.stats().positions, 7);
     }
 
+    /// How the real files' pings are positioned: the EM710's between its fixes but for 5
+    /// (before the first), the EM2040C's all at its one fix, and the EM122's first two pings,
+    /// transmitted 7.6 s before the first fix (the file starts after they were sent, in 3.5 km
+    /// of water), held there and counted beyond `MAX_POSITION_HOLD_S`.
+    #[test]
+    fn real_files_position_counts() {
+        use crate::sonar::kongsberg::MAX_POSITION_HOLD_S;
+        for (name, interpolated, held, beyond) in [
+            ("em710-fremantle", 153, 5, 0),
+            ("em122-ga4430", 9, 2, 2),
+            ("em2040c-short", 0, 35, 0),
+        ] {
+            let Some(dir) = testdata::realdata(name) else {
+                continue;
+            };
+            let bytes = std::fs::read(testdata::file_with_ext(&dir, "all")).expect("readable");
+            let mut r = AllReader::new(&bytes[..]);
+            let pings: Vec<RawPing> = r.by_ref().filter_map(Result::ok).collect();
+            let s = r.stats();
+            assert_eq!(
+                (
+                    s.pings_interpolated,
+                    s.pings_held,
+                    s.pings_held_beyond_limit
+                ),
+                (interpolated, held, beyond),
+                "{name}"
+            );
+            assert_eq!(s.pings_without_position, 0);
+            assert!(pings.iter().all(|p| p.lat_deg.is_finite()));
+        }
+        assert_eq!(MAX_POSITION_HOLD_S, 1.0);
+    }
+
     /// A synthetic 'D' datagram with two beams, checked field by field.
     #[test]
     fn depth_datagram_decodes() {
@@ -675,6 +713,105 @@ mod tests {
         let (pings, errors, stats) = read_all(&stream);
         assert_eq!((pings.len(), errors, stats.positions), (1, 0, 2));
         assert!((pings[0].lat_deg - 10.5).abs() < 1e-9 && (pings[0].lon_deg - 10.0).abs() < 1e-9);
+    }
+
+    /// The body of a datagram of `kind` (EM2040, date 20200107, `ms` after midnight).
+    fn head(kind: u8, ms: u32, counter: u16) -> Vec<u8> {
+        let mut b = vec![kind];
+        b.extend_from_slice(&2040u16.to_le_bytes());
+        b.extend_from_slice(&20200107u32.to_le_bytes());
+        b.extend_from_slice(&ms.to_le_bytes());
+        b.extend_from_slice(&counter.to_le_bytes());
+        b.extend_from_slice(&99u16.to_le_bytes());
+        b
+    }
+
+    /// A 'P' fix at `lat`, `lon` degrees.
+    fn fix(ms: u32, lat: f64, lon: f64) -> Vec<u8> {
+        let mut b = head(b'P', ms, 0);
+        b.extend_from_slice(&((lat * 2.0e7).round() as i32).to_le_bytes());
+        b.extend_from_slice(&((lon * 1.0e7).round() as i32).to_le_bytes());
+        b.extend_from_slice(&[0; 8]);
+        b.extend_from_slice(&[0x81, 0, 0]);
+        frame(&b)
+    }
+
+    /// An XYZ88 ping of two beams, 5 m forward and 10 m to starboard, at `heading` degrees.
+    fn xyz88(ms: u32, counter: u16, heading: f64) -> Vec<u8> {
+        let mut b = head(b'X', ms, counter);
+        b.extend_from_slice(&((heading * 100.0).round() as u16).to_le_bytes());
+        b.extend_from_slice(&15000u16.to_le_bytes());
+        b.extend_from_slice(&0f32.to_le_bytes());
+        b.extend_from_slice(&2u16.to_le_bytes());
+        b.extend_from_slice(&2u16.to_le_bytes());
+        b.extend_from_slice(&[0; 8]);
+        for (along, across) in [(5f32, 0f32), (0.0, 10.0)] {
+            b.extend_from_slice(&30f32.to_le_bytes());
+            b.extend_from_slice(&across.to_le_bytes());
+            b.extend_from_slice(&along.to_le_bytes());
+            b.extend_from_slice(&[0; 8]);
+        }
+        b.push(0);
+        frame(&b)
+    }
+
+    /// A ping between two fixes is at the point interpolated in time between them, in the local
+    /// frame as in latitude and longitude; its beams turned by the ping's own heading; pings
+    /// outside the fixes' span at the nearest, counted beyond `MAX_POSITION_HOLD_S`.
+    #[test]
+    fn a_ping_between_two_fixes_is_at_the_interpolated_point() {
+        use crate::sonar::LocalFrame;
+        let (a, b) = ((10.0, 20.0), (10.0009, 20.0012));
+        let mut stream = fix(1000, a.0, a.1);
+        stream.extend_from_slice(&xyz88(1000, 0, 0.0)); // at fix a: the frame's origin
+        stream.extend_from_slice(&xyz88(1250, 1, 0.0)); // a quarter of the way
+        stream.extend_from_slice(&xyz88(1900, 2, 90.0)); // nine tenths, heading east
+        stream.extend_from_slice(&fix(2000, b.0, b.1));
+        stream.extend_from_slice(&xyz88(2600, 3, 0.0)); // 0.6 s after b: held at b
+        stream.extend_from_slice(&xyz88(3500, 4, 0.0)); // 1.5 s after: held, counted
+        let mut r = AllReader::new(&stream[..]);
+        let pings: Vec<RawPing> = r.by_ref().map(|p| p.expect("valid")).collect();
+        let st = r.stats().clone();
+        assert_eq!(pings.len(), 5);
+        assert_eq!(
+            (st.positions, st.pings_interpolated, st.pings_held),
+            (2, 3, 2)
+        );
+        assert_eq!(
+            (st.pings_held_beyond_limit, st.pings_without_position),
+            (1, 0)
+        );
+        let mut frame = LocalFrame::default();
+        let cooked: Vec<_> = pings
+            .iter()
+            .enumerate()
+            .map(|(k, p)| frame.ping(p, k as u64))
+            .collect();
+        let (bx, by) = crate::sonar::raw::local_xy(b.0, b.1, a.0, a.1);
+        assert!(bx > 100.0 && by > 90.0, "{bx} {by}");
+        for (k, f) in [(0, 0.0), (1, 0.25), (2, 0.9), (3, 1.0), (4, 1.0)] {
+            let h = &cooked[k].header;
+            assert!(
+                (h.origin_x_m - f * bx).abs() < 1e-6 && (h.origin_y_m - f * by).abs() < 1e-6,
+                "ping {k}: {} {} against {} {}",
+                h.origin_x_m,
+                h.origin_y_m,
+                f * bx,
+                f * by
+            );
+        }
+        // Heading north: 5 m forward is north, 10 m to starboard east; heading east (ping 2):
+        // forward is east, starboard south.
+        let world = |k: usize, beam: usize| cooked[k].world(&cooked[k].beams[beam]);
+        let (o1, o2) = (&cooked[1].header, &cooked[2].header);
+        let w = world(1, 0);
+        assert!((w[0] - o1.origin_x_m).abs() < 1e-5 && (w[1] - o1.origin_y_m - 5.0).abs() < 1e-5);
+        let w = world(1, 1);
+        assert!((w[0] - o1.origin_x_m - 10.0).abs() < 1e-5 && (w[1] - o1.origin_y_m).abs() < 1e-5);
+        let w = world(2, 0);
+        assert!((w[0] - o2.origin_x_m - 5.0).abs() < 1e-5 && (w[1] - o2.origin_y_m).abs() < 1e-5);
+        let w = world(2, 1);
+        assert!((w[0] - o2.origin_x_m).abs() < 1e-5 && (w[1] - o2.origin_y_m + 10.0).abs() < 1e-5);
     }
 
     #[test]

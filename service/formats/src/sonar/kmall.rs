@@ -824,6 +824,150 @@ mod tests {
         }
     }
 
+    /// A datagram of `kind` at `t_ns`: the 20-byte header, `body`, the trailing length.
+    fn kmall_datagram(kind: &[u8; 4], t_ns: u64, body: &[u8]) -> Vec<u8> {
+        let n = (HEADER + body.len() + 4) as u32;
+        let mut d = n.to_le_bytes().to_vec();
+        d.extend_from_slice(kind);
+        d.extend_from_slice(&[1, 0]); // version, system id
+        d.extend_from_slice(&2040u16.to_le_bytes());
+        d.extend_from_slice(&((t_ns / 1_000_000_000) as u32).to_le_bytes());
+        d.extend_from_slice(&((t_ns % 1_000_000_000) as u32).to_le_bytes());
+        d.extend_from_slice(body);
+        d.extend_from_slice(&n.to_le_bytes());
+        d
+    }
+
+    /// A synthetic `#SPO` fix at `lat`, `lon` (corrected to the reference point).
+    fn spo(t_ns: u64, lat: f64, lon: f64) -> Vec<u8> {
+        let mut b = vec![0u8; 8 + 40];
+        b[..2].copy_from_slice(&8u16.to_le_bytes()); // common part
+        b[8..12].copy_from_slice(&((t_ns / 1_000_000_000) as u32).to_le_bytes());
+        b[20..28].copy_from_slice(&lat.to_le_bytes());
+        b[28..36].copy_from_slice(&lon.to_le_bytes());
+        kmall_datagram(b"#SPO", t_ns, &b)
+    }
+
+    /// A synthetic single-fan `#MRZ` of two soundings (5 m forward; 10 m to starboard) at
+    /// `heading` degrees, at `lat`, `lon` (Kongsberg's 200 for unavailable).
+    fn mrz(t_ns: u64, counter: u16, heading: f32, lat: f64, lon: f64) -> Vec<u8> {
+        let mut b = Vec::new();
+        b.extend_from_slice(&1u16.to_le_bytes()); // numOfDgms
+        b.extend_from_slice(&1u16.to_le_bytes()); // dgmNum
+        let mut cmn = vec![0u8; 12];
+        cmn[..2].copy_from_slice(&12u16.to_le_bytes());
+        cmn[2..4].copy_from_slice(&counter.to_le_bytes());
+        cmn[4] = 1; // rxFansPerPing
+        b.extend_from_slice(&cmn);
+        let mut info = vec![0u8; 144];
+        info[..2].copy_from_slice(&144u16.to_le_bytes());
+        info[96..100].copy_from_slice(&heading.to_le_bytes());
+        info[124..132].copy_from_slice(&lat.to_le_bytes());
+        info[132..140].copy_from_slice(&lon.to_le_bytes());
+        b.extend_from_slice(&info);
+        let mut rx = vec![0u8; 32];
+        rx[..2].copy_from_slice(&32u16.to_le_bytes());
+        rx[2..4].copy_from_slice(&2u16.to_le_bytes()); // main soundings
+        rx[6..8].copy_from_slice(&120u16.to_le_bytes()); // bytes per sounding
+        b.extend_from_slice(&rx);
+        for (x, y) in [(5f32, 0f32), (0.0, 10.0)] {
+            let mut snd = vec![0u8; 120];
+            snd[96..100].copy_from_slice(&20f32.to_le_bytes());
+            snd[100..104].copy_from_slice(&y.to_le_bytes());
+            snd[104..108].copy_from_slice(&x.to_le_bytes());
+            b.extend_from_slice(&snd);
+        }
+        kmall_datagram(b"#MRZ", t_ns, &b)
+    }
+
+    /// An `#MRZ` without a position of its own, between two `#SPO` fixes, is at the point
+    /// interpolated to its header time; one with its own position keeps it; one after the last
+    /// fix is held there (counted beyond `MAX_POSITION_HOLD_S`).
+    #[test]
+    fn an_mrz_without_position_is_interpolated_between_spo_fixes() {
+        use crate::sonar::LocalFrame;
+        let s = 1_700_000_000_000_000_000u64;
+        let (a, b) = ((27.5, -82.75), (27.5006, -82.7491));
+        let mut file = spo(s, a.0, a.1);
+        file.extend_from_slice(&mrz(s, 0, 0.0, UNAVAILABLE, UNAVAILABLE));
+        file.extend_from_slice(&mrz(s + 300_000_000, 1, 45.0, UNAVAILABLE, UNAVAILABLE));
+        file.extend_from_slice(&mrz(s + 500_000_000, 2, 0.0, 27.4, -82.7));
+        file.extend_from_slice(&spo(s + 1_000_000_000, b.0, b.1));
+        file.extend_from_slice(&mrz(s + 2_500_000_000, 3, 0.0, UNAVAILABLE, UNAVAILABLE));
+        let (pings, errors, stats) = read_kmall(&file);
+        assert_eq!((pings.len(), errors, stats.positions), (4, 0, 2));
+        assert_eq!((stats.pings_interpolated, stats.pings_held), (2, 1));
+        assert_eq!(stats.pings_held_beyond_limit, 1);
+        assert_eq!(
+            (pings[2].lat_deg, pings[2].lon_deg),
+            (27.4, -82.7),
+            "its own"
+        );
+        let mut frame = LocalFrame::default();
+        let cooked: Vec<_> = pings.iter().map(|p| frame.ping(p, 0)).collect();
+        let (bx, by) = crate::sonar::raw::local_xy(b.0, b.1, a.0, a.1);
+        for (k, f) in [(0, 0.0), (1, 0.3), (3, 1.0)] {
+            let h = &cooked[k].header;
+            assert!(
+                (h.origin_x_m - f * bx).abs() < 1e-6 && (h.origin_y_m - f * by).abs() < 1e-6,
+                "ping {k}: {} {} against {} {}",
+                h.origin_x_m,
+                h.origin_y_m,
+                f * bx,
+                f * by
+            );
+        }
+        // Heading 45°: 5 m forward is north-east.
+        let w = cooked[1].world(&cooked[1].beams[0]);
+        let h = &cooked[1].header;
+        let d = 5.0 / 2f64.sqrt();
+        assert!((w[0] - h.origin_x_m - d).abs() < 1e-5 && (w[1] - h.origin_y_m - d).abs() < 1e-5);
+    }
+
+    /// On the real file the processing unit's own MRZ positions are the `#SPO` fixes
+    /// interpolated linearly to the MRZ header time: the reader's interpolation reproduces the
+    /// five pings between the file's two fixes to a millimetre. (The 20 pings before the first
+    /// fix, up to 0.79 s before it, would be 1.56 m off held at it: the MRZ's own position,
+    /// which the reader keeps, is better there.)
+    #[test]
+    fn spo_interpolation_reproduces_the_mrz_positions() {
+        use crate::sonar::kongsberg::NavQueue;
+        let Some(bytes) = file_bytes() else {
+            return;
+        };
+        let mut nav = NavQueue::default();
+        for o in testdata::kmall_offsets(&bytes, b"#SPO") {
+            let n = u32_at(&bytes, o).expect("length") as usize;
+            let f = decode_spo(&bytes[o..o + n]).expect("decodes");
+            nav.add_fix(Fix {
+                t_ns: f.time_ns,
+                lat: f.lat_deg,
+                lon: f.lon_deg,
+            });
+        }
+        let mut bracketed = 0;
+        let mut worst_held = 0f64;
+        for o in testdata::kmall_offsets(&bytes, b"#MRZ") {
+            let n = u32_at(&bytes, o).expect("length") as usize;
+            let m = decode_mrz(&bytes[o..o + n]).expect("decodes");
+            let mut p = m.to_raw_ping();
+            (p.lat_deg, p.lon_deg) = (f64::NAN, f64::NAN);
+            nav.push_ping(p);
+            let (p, placed) = nav.pop_ready(true).expect("settled");
+            let (dx, dy) =
+                crate::sonar::raw::local_xy(p.lat_deg, p.lon_deg, m.latitude_deg, m.longitude_deg);
+            match placed {
+                crate::sonar::kongsberg::Placed::Interpolated => {
+                    assert!(dx.hypot(dy) < 0.001, "{dx} {dy}");
+                    bracketed += 1;
+                }
+                _ => worst_held = worst_held.max(dx.hypot(dy)),
+            }
+        }
+        assert_eq!(bracketed, 5);
+        assert!((worst_held - 1.56).abs() < 0.01, "{worst_held}");
+    }
+
     /// Splits a complete MRZ (version 3) into `k` partitions as the PU does.
     fn split(d: &[u8], k: usize) -> Vec<Vec<u8>> {
         let cmn_len = usize::from(u16::from_le_bytes([d[24], d[25]]));

@@ -308,12 +308,23 @@ impl<R: Read> Scanner<R> {
         });
     }
 
-    /// The next error queued or ping settled, counting the ping.
+    /// The next error queued or ping settled, counting the ping and how it was positioned.
     pub(crate) fn ready(&mut self) -> Option<Result<RawPing, ReadError>> {
         if let Some(e) = self.errors.pop_front() {
             return Some(Err(e));
         }
-        let ping = self.nav.pop_ready(self.eof)?;
+        let (ping, placed) = self.nav.pop_ready(self.eof)?;
+        match placed {
+            Placed::Own => {}
+            Placed::Interpolated => self.stats.pings_interpolated += 1,
+            Placed::Held { outside_ns } => {
+                self.stats.pings_held += 1;
+                if outside_ns as f64 > MAX_POSITION_HOLD_S * 1e9 {
+                    self.stats.pings_held_beyond_limit += 1;
+                }
+            }
+            Placed::Unknown => self.stats.pings_without_position += 1,
+        }
         self.stats.pings += 1;
         self.stats.soundings += ping.beams.len() as u64;
         Some(Ok(ping))
@@ -419,13 +430,44 @@ pub(crate) const MAX_PENDING_PINGS: usize = 256;
 /// ... and while the queued pings hold at most this many beams.
 const MAX_PENDING_BEAMS: usize = 1 << 18;
 
+/// A ping outside the span of the position fixes by more than this is counted
+/// (`ReadStats::pings_held_beyond_limit`), seconds. It is given the nearest
+/// fix's position either way (no extrapolation): its error is the vessel's
+/// speed times the time outside, 1.3 m at 2.5 knots and 2.6 m at 5 knots for
+/// this limit. One second is the interval of the slowest position input a
+/// Kongsberg unit takes (1 Hz), so a ping before a file's first fix or after
+/// its last is counted only when at least one fix should have been between.
+pub const MAX_POSITION_HOLD_S: f64 = 1.0;
+
+/// How a ping's position was settled.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Placed {
+    /// The ping datagram's own (`.kmall` `#MRZ`).
+    Own,
+    /// Linear interpolation between the fixes before and after its time.
+    Interpolated,
+    /// The nearest fix's, the ping being `outside_ns` before the first fix
+    /// or after the last one held.
+    Held {
+        /// Time from the ping to the nearest fix, ns.
+        outside_ns: u64,
+    },
+    /// No fix at all: NaN.
+    Unknown,
+}
+
 /// Pings waiting for the position fix after them, and the fixes around.
 ///
 /// A ping whose position is NaN is held until a fix at or after its time
 /// arrives, the stream ends, or the queue is full (256 pings or 2^18
-/// beams); it
-/// then gets the linear interpolation between the fixes around its time, or
-/// the nearest fix when it lies outside their span (NaN if there is none).
+/// beams); it then gets the linear interpolation in time between the fixes
+/// before and after it, or the nearest fix when it lies outside their span
+/// (counted when by more than [`MAX_POSITION_HOLD_S`]; NaN if there is no
+/// fix). Interpolating latitude and longitude linearly (longitude across the
+/// antimeridian by its wrapped difference) is interpolating the local x and
+/// y: [`super::raw::local_xy`] is affine in both, its cosine taken at the
+/// frame's origin, so the ping lies on the segment between the two fixes'
+/// local positions, at the fraction of the time between them.
 #[derive(Default)]
 pub(crate) struct NavQueue {
     fixes: VecDeque<Fix>,
@@ -451,8 +493,9 @@ impl NavQueue {
         self.pending.push_back(ping);
     }
 
-    /// The next ping whose position can be settled, in arrival order.
-    pub(crate) fn pop_ready(&mut self, eof: bool) -> Option<RawPing> {
+    /// The next ping whose position can be settled, in arrival order, and how
+    /// it was.
+    pub(crate) fn pop_ready(&mut self, eof: bool) -> Option<(RawPing, Placed)> {
         let front = self.pending.front()?;
         let known = front.lat_deg.is_finite() && front.lon_deg.is_finite();
         let later_fix = self.fixes.back().is_some_and(|f| f.t_ns >= front.time_ns);
@@ -462,21 +505,35 @@ impl NavQueue {
         }
         let mut ping = self.pending.pop_front()?;
         self.pending_beams -= ping.beams.len();
-        if !known && let Some((lat, lon)) = self.position_at(ping.time_ns) {
-            ping.lat_deg = lat;
-            ping.lon_deg = lon;
-        }
+        let placed = if known {
+            Placed::Own
+        } else {
+            let (position, placed) = self.position_at(ping.time_ns);
+            if let Some((lat, lon)) = position {
+                ping.lat_deg = lat;
+                ping.lon_deg = lon;
+            }
+            placed
+        };
         self.prune();
-        Some(ping)
+        Some((ping, placed))
     }
 
-    fn position_at(&self, t: u64) -> Option<(f64, f64)> {
+    /// The position at time `t` from the fixes held, and how it was found.
+    fn position_at(&self, t: u64) -> (Option<(f64, f64)>, Placed) {
         let after = self.fixes.partition_point(|f| f.t_ns < t);
         let b = self.fixes.get(after);
         let a = after.checked_sub(1).and_then(|i| self.fixes.get(i));
         match (a, b) {
-            (None, None) => None,
-            (Some(f), None) | (None, Some(f)) => Some((f.lat, f.lon)),
+            (None, None) => (None, Placed::Unknown),
+            // A ping at the first fix's own time is that fix's position.
+            (None, Some(f)) if f.t_ns == t => (Some((f.lat, f.lon)), Placed::Interpolated),
+            (Some(f), None) | (None, Some(f)) => (
+                Some((f.lat, f.lon)),
+                Placed::Held {
+                    outside_ns: f.t_ns.abs_diff(t),
+                },
+            ),
             (Some(a), Some(b)) => {
                 let span = (b.t_ns - a.t_ns) as f64;
                 let w = if span > 0.0 {
@@ -486,7 +543,7 @@ impl NavQueue {
                 };
                 let lat = a.lat + w * (b.lat - a.lat);
                 let lon = wrap_deg(a.lon + w * wrap_deg(b.lon - a.lon));
-                Some((lat, lon))
+                (Some((lat, lon)), Placed::Interpolated)
             }
         }
     }
@@ -510,6 +567,7 @@ impl NavQueue {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sonar::raw::local_xy;
 
     #[test]
     fn civil_dates() {
@@ -544,20 +602,125 @@ mod tests {
             lat: 1.0,
             lon: 2.0,
         });
-        let p = q.pop_ready(false).expect("a fix after the ping exists");
+        let (p, placed) = q.pop_ready(false).expect("a fix after the ping exists");
         assert_eq!((p.lat_deg, p.lon_deg), (1.0, 2.0));
+        assert_eq!(placed, Placed::Held { outside_ns: 5 });
         q.add_fix(Fix {
             t_ns: 20,
             lat: 2.0,
             lon: 4.0,
         });
         q.push_ping(ping(15));
-        let p = q.pop_ready(false).expect("bracketed");
+        let (p, placed) = q.pop_ready(false).expect("bracketed");
         assert!((p.lat_deg - 1.5).abs() < 1e-12 && (p.lon_deg - 3.0).abs() < 1e-12);
+        assert_eq!(placed, Placed::Interpolated);
         q.push_ping(ping(30));
         assert!(q.pop_ready(false).is_none());
-        let p = q.pop_ready(true).expect("end of stream settles it");
+        let (p, placed) = q.pop_ready(true).expect("end of stream settles it");
         assert_eq!((p.lat_deg, p.lon_deg), (2.0, 4.0));
+        assert_eq!(placed, Placed::Held { outside_ns: 10 });
+        // A ping at a fix's own time is that fix, whether it is the first or not.
+        for t in [10, 20] {
+            q.push_ping(ping(t));
+            let (p, placed) = q.pop_ready(true).expect("settled");
+            assert_eq!(placed, Placed::Interpolated);
+            assert_eq!(p.lat_deg, if t == 10 { 1.0 } else { 2.0 });
+        }
+        // Without any fix, a ping has no position.
+        let mut empty = NavQueue::default();
+        empty.push_ping(ping(1));
+        let (p, placed) = empty.pop_ready(true).expect("end of stream");
+        assert!(p.lat_deg.is_nan() && placed == Placed::Unknown);
+    }
+
+    #[test]
+    fn pings_beyond_the_hold_limit_are_counted() {
+        // Fixes at 1 s and 2 s; pings at 0.5 s (held 0.5 s), 1.5 s (interpolated), 3.5 s (held
+        // 1.5 s, beyond the limit) and a ping with a position of its own.
+        let s = 1_000_000_000u64;
+        let mut scan = Scanner::new(&[][..]);
+        scan.nav.push_ping(ping(s / 2));
+        scan.nav.add_fix(Fix {
+            t_ns: s,
+            lat: 1.0,
+            lon: 2.0,
+        });
+        scan.nav.push_ping(ping(3 * s / 2));
+        scan.nav.add_fix(Fix {
+            t_ns: 2 * s,
+            lat: 1.001,
+            lon: 2.0,
+        });
+        scan.nav.push_ping(ping(7 * s / 2));
+        let mut own = ping(4 * s);
+        (own.lat_deg, own.lon_deg) = (5.0, 6.0);
+        scan.nav.push_ping(own);
+        scan.eof = true;
+        let lats: Vec<f64> = std::iter::from_fn(|| scan.ready())
+            .map(|p| p.expect("no error").lat_deg)
+            .collect();
+        assert_eq!(lats, [1.0, 1.0005, 1.001, 5.0]);
+        let st = &scan.stats;
+        assert_eq!(
+            (
+                st.pings,
+                st.pings_interpolated,
+                st.pings_held,
+                st.pings_held_beyond_limit
+            ),
+            (4, 1, 2, 1)
+        );
+        assert_eq!(st.pings_without_position, 0);
+        const { assert!(MAX_POSITION_HOLD_S > 0.5 && MAX_POSITION_HOLD_S < 1.5) };
+    }
+
+    proptest::proptest! {
+        // A fixed seed, so every run and machine tries the same cases (STYLE: seeded randomness).
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: 512,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x5b0),
+            ..Default::default()
+        })]
+
+        /// A ping between two fixes lies on the segment between their local positions, at the
+        /// fraction of the time between them (across the antimeridian too); one outside their
+        /// span is at the nearest fix.
+        #[test]
+        fn interpolation_lies_on_the_segment(
+            lat in -80.0f64..80.0,
+            lon in -180.0f64..180.0,
+            dlat in -0.05f64..0.05,
+            dlon in -0.05f64..0.05,
+            t0 in 0u64..1u64 << 62,
+            span in 1u64..20_000_000_000,
+            w in 0.0f64..=1.0,
+            outside in 1u64..10_000_000_000,
+        ) {
+            let a = Fix { t_ns: t0, lat, lon };
+            let b = Fix { t_ns: t0 + span, lat: lat + dlat, lon: wrap_deg(lon + dlon) };
+            let mut q = NavQueue::default();
+            q.add_fix(a);
+            q.add_fix(b);
+            let t = t0 + (w * span as f64) as u64;
+            let (pos, placed) = q.position_at(t);
+            let (plat, plon) = pos.expect("two fixes");
+            proptest::prop_assert_eq!(placed, Placed::Interpolated);
+            let f = (t - t0) as f64 / span as f64;
+            let (bx, by) = local_xy(b.lat, b.lon, a.lat, a.lon);
+            let (x, y) = local_xy(plat, plon, a.lat, a.lon);
+            // On the segment at f: within a micrometre (the fixes are up to 5.6 km apart).
+            proptest::prop_assert!((x - f * bx).abs() < 1e-6 && (y - f * by).abs() < 1e-6,
+                "{x} {y} vs {} {}", f * bx, f * by);
+            let before = t0.checked_sub(outside);
+            if let Some(tb) = before {
+                let (pos, placed) = q.position_at(tb);
+                proptest::prop_assert_eq!(pos, Some((a.lat, a.lon)));
+                proptest::prop_assert_eq!(placed, Placed::Held { outside_ns: outside });
+            }
+            let (pos, placed) = q.position_at(b.t_ns + outside);
+            proptest::prop_assert_eq!(pos, Some((b.lat, b.lon)));
+            proptest::prop_assert_eq!(placed, Placed::Held { outside_ns: outside });
+        }
     }
 
     #[test]

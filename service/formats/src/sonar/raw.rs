@@ -85,6 +85,18 @@ pub struct ReadStats {
     pub bytes_read: u64,
     /// Position fixes kept for interpolation (`.all` 'P', `.kmall` `#SPO`).
     pub positions: u64,
+    /// Kongsberg pings positioned by linear interpolation in time between the fixes before
+    /// and after them (every `.all` ping inside the fixes' span; a `.kmall` ping only when its
+    /// `#MRZ` has no position of its own).
+    pub pings_interpolated: u64,
+    /// Kongsberg pings before the first fix or after the last one (of those held), given the
+    /// nearest fix's position, not extrapolated.
+    pub pings_held: u64,
+    /// Of those, the ones more than `kongsberg::MAX_POSITION_HOLD_S` outside the fixes' span,
+    /// whose position is off by the vessel's speed times that time.
+    pub pings_held_beyond_limit: u64,
+    /// Kongsberg pings without any position (no fix in the file and none of their own): NaN.
+    pub pings_without_position: u64,
     /// Attitude datagrams decoded (`.all` 'A').
     pub attitudes: u64,
     /// `.all` 'D' depth datagrams ignored because the stream carries XYZ88.
@@ -113,8 +125,15 @@ pub struct ReadStats {
 ///   heading `h` (clockwise from north): `east += along·sin h + across·cos h`,
 ///   `north += along·cos h − across·sin h`;
 /// * the ping position itself is what the reader put in the ping: for `.all` linear
-///   interpolation in time between position fixes, held at the first / last fix outside their
-///   span; for `.kmall` the MRZ's own position; for GSF the ping header's.
+///   interpolation in time between the 'P' fixes before and after the ping, held at the first /
+///   last fix outside their span (counted beyond `kongsberg::MAX_POSITION_HOLD_S`); for `.kmall`
+///   the MRZ's own position (the processing unit's, at ping time: on the test file it equals
+///   the `#SPO` fixes interpolated to the ping's header time to 1 mm), else the `#SPO` fixes
+///   interpolated the same way; for GSF the ping header's;
+/// * the heading is the ping datagram's own (XYZ88, 'D' and MRZ carry the heading at transmit;
+///   GSF the ping header's), not interpolated from attitude: the beams' along and across
+///   distances are already in the vessel frame re the reference point, roll, pitch and heave
+///   applied by the sonar, so the heading is all that turns them to east and north.
 ///
 /// Returns NaN coordinates when the ping's position or heading is unknown.
 pub fn georef(ping: &RawPing, beam: &RawBeam, lat0_deg: f64, lon0_deg: f64) -> (f64, f64) {

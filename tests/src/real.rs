@@ -78,6 +78,8 @@ pub struct RealFile {
     pub n_rows: usize,
     /// Soundings the sonar called invalid (left out of the reference).
     pub n_invalid: usize,
+    /// A simulated survey put beside the real files (`simulated_files`), not pooled with them.
+    pub simulated: bool,
 }
 
 /// Whether a row is a sonar-valid detection, by the file's flag columns (see the module docs).
@@ -159,6 +161,7 @@ pub fn read_csv(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFil
         pings: to_pings(&s)?.pings,
         n_rows,
         n_invalid,
+        simulated: false,
     })
 }
 
@@ -182,6 +185,39 @@ pub fn read_dir(dir: &Path, max_pings: Option<usize>) -> anyhow::Result<Vec<Real
         }
     }
     Ok(out)
+}
+
+/// The simulator's default survey (`SceneConfig::default`: 50 m of water, 512 beams) on smooth
+/// and on rough terrain, with its range noise and no other fault, for `pings` pings: scored as
+/// a real file is, so that its rows and its residuals' statistics stand beside the real files'.
+pub fn simulated_files(pings: usize) -> Vec<RealFile> {
+    use swathclean_sim::{Faults, SceneConfig, Terrain};
+    [
+        (Terrain::Smooth, "simulator smooth"),
+        (Terrain::Rough, "simulator rough"),
+    ]
+    .into_iter()
+    .map(|(terrain, name)| {
+        let config = SceneConfig {
+            pings,
+            terrain,
+            faults: Faults {
+                range_noise_m: Faults::default().range_noise_m,
+                ..Faults::none()
+            },
+            ..SceneConfig::default()
+        };
+        let survey = swathclean_sim::simulate(&config);
+        let n_rows = survey.pings.iter().map(|p| p.beams.len()).sum();
+        RealFile {
+            name: name.into(),
+            pings: survey.pings,
+            n_rows,
+            n_invalid: 0,
+            simulated: true,
+        }
+    })
+    .collect()
 }
 
 /// What was planted into a sounding.
@@ -666,6 +702,8 @@ pub struct FileResult {
     pub judged: Vec<Judged>,
     /// The reference's residuals to its 5 x 5 median, with their position across the swath.
     pub reference_residuals: Vec<(f64, f64)>,
+    /// A simulated survey (`RealFile::simulated`), not pooled with the real files.
+    pub simulated: bool,
 }
 
 /// Runs the real evaluation on every file.
@@ -712,6 +750,7 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
             tallies,
             judged: all_judged,
             reference_residuals: reference,
+            simulated: file.simulated,
         });
     }
     out
@@ -722,17 +761,17 @@ fn pct(v: f64) -> String {
 }
 
 /// The markdown page, opening with the command that wrote it.
-pub fn markdown(command: &str, results: &[FileResult]) -> String {
+pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let _ = writeln!(s, "# Real multibeam files with planted faults\n");
     let _ = writeln!(s, "Written by `{command}`.\n");
     let _ = writeln!(
         s,
-        "Each file's sonar-valid soundings are the reference, gridded one cell per ping and beam in blocks of 256 pings; seeded holes (10-25 % of cells, half as blocks), gross errors above (1.5 %) and below (0.5 %; log-uniform from max(0.3 m, 2 % of depth) to max(3 m, 20 % of depth)), two fish-school blobs per block and spikes inside the noise band (0.5 %, 1.5-3 robust sigmas of the beam's scatter about a 5 x 5 median) are planted (`tests::real`). Holes: z RMSE of the cell against the held-out real sounding; recall: of the gross errors (above, below, fish); spikes: recall of the in-band spikes (not expected); false rejects: real, unplanted soundings rejected; 95 % cover: held-out soundings within 1.96 sigma_z of their cell. The row of all files pools the soundings; its z RMSE in metres is dominated by the deep files, its RMSE in TVUs of IHO order 1a (sqrt(0.5² + (0.013 d)²)) is not. `cube`: CUBE with NOAA bathycube's defaults and each sounding's vertical uncertainty the order-1a TVU at its depth (`tests::baselines::cube`), nodes at the cells, nodes without an estimate nearest-filled, a sounding rejected beyond 3 of its node's standard deviations (the larger of the posterior and the soundings' variance); its 95 % cover uses that standard deviation.\n"
+        "Each file's sonar-valid soundings are the reference, gridded one cell per ping and beam in blocks of 256 pings; seeded holes (10-25 % of cells, half as blocks), gross errors above (1.5 %) and below (0.5 %; log-uniform from max(0.3 m, 2 % of depth) to max(3 m, 20 % of depth)), two fish-school blobs per block and spikes inside the noise band (0.5 %, 1.5-3 robust sigmas of the beam's scatter about a 5 x 5 median) are planted (`tests::real`). Holes: z RMSE of the cell against the held-out real sounding; recall: of the gross errors (above, below, fish); spikes: recall of the in-band spikes (not expected); false rejects: real, unplanted soundings rejected; 95 % cover: held-out soundings within 1.96 sigma_z of their cell. The row of all files pools the real soundings; its z RMSE in metres is dominated by the deep files, its RMSE in TVUs of IHO order 1a (sqrt(0.5² + (0.013 d)²)) is not. The simulator's rows after it are its default survey (50 m of water, 512 beams) with its range noise and nothing else, planted and scored as a real file is. `cube`: CUBE with NOAA bathycube's defaults and each sounding's vertical uncertainty the order-1a TVU at its depth (`tests::baselines::cube`), nodes at the cells, nodes without an estimate nearest-filled, a sounding rejected beyond 3 of its node's standard deviations (the larger of the posterior and the soundings' variance); its 95 % cover uses that standard deviation.\n"
     );
     let mut all = vec![Tally::default(); METHODS.len()];
-    for r in results {
+    for r in results.iter().filter(|r| !r.simulated) {
         for (a, t) in all.iter_mut().zip(&r.tallies) {
             a.add(t);
         }
@@ -742,22 +781,26 @@ pub fn markdown(command: &str, results: &[FileResult]) -> String {
         "| file | pings | depth m | method | holes z RMSE m | holes RMSE / TVU 1a | recall % | spikes % | false rejects % | 95 % cover % |"
     );
     let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    let row = |r: &'a FileResult| {
+        (
+            r.name.as_str(),
+            r.pings.to_string(),
+            format!("{:.1}", r.depth_m),
+            &r.tallies,
+        )
+    };
+    // The real files, their pooled row, then the simulated surveys beside them.
     let rows = results
         .iter()
-        .map(|r| {
-            (
-                r.name.as_str(),
-                r.pings.to_string(),
-                format!("{:.1}", r.depth_m),
-                &r.tallies,
-            )
-        })
+        .filter(|r| !r.simulated)
+        .map(row)
         .chain(std::iter::once((
             "all files",
             String::new(),
             String::new(),
             &all,
-        )));
+        )))
+        .chain(results.iter().filter(|r| r.simulated).map(row));
     for (name, pings, depth, tallies) in rows {
         for (m, t) in tallies.iter().enumerate() {
             let _ = writeln!(
@@ -833,7 +876,7 @@ pub fn json(results: &[FileResult]) -> serde_json::Value {
                     )
                 })
                 .collect();
-            serde_json::json!({"name": r.name, "pings": r.pings, "depth_m": r.depth_m, "methods": methods})
+            serde_json::json!({"name": r.name, "simulated": r.simulated, "pings": r.pings, "depth_m": r.depth_m, "methods": methods})
         })
         .collect();
     serde_json::json!({ "files": files })
@@ -911,5 +954,39 @@ mod tests {
         let kmall = cols(&["ping", "beam", "x", "y", "z", "detection_type"]);
         assert!(!sonar_valid(&kmall, &[0.0, 0.0, 0.0, 0.0, 1.0, 2.0]));
         assert!(sonar_valid(&kmall, &[0.0, 0.0, 0.0, 0.0, 1.0, 1.0]));
+    }
+
+    /// The simulated surveys are listed after the pooled row and not pooled: with a real file
+    /// of holes RMSE 0.1 m and a simulated one of 0.3 m, the row of all files says 0.1 m, and
+    /// the simulated row comes after it.
+    #[test]
+    fn simulated_rows_stand_beside_the_real_files_and_are_not_pooled() {
+        let result = |name: &str, rmse: f64, simulated: bool| FileResult {
+            name: name.into(),
+            pings: 1,
+            blocks: 1,
+            rows: 100,
+            invalid: 0,
+            depth_m: 10.0,
+            tallies: vec![
+                Tally {
+                    hole_sq: 100.0 * rmse * rmse,
+                    holes: 100,
+                    ..Tally::default()
+                };
+                METHODS.len()
+            ],
+            judged: Vec::new(),
+            reference_residuals: Vec::new(),
+            simulated,
+        };
+        let md = markdown(
+            "test",
+            &[result("real", 0.1, false), result("simulator x", 0.3, true)],
+        );
+        let pooled = md.lines().find(|l| l.starts_with("| all files |")).unwrap();
+        assert!(pooled.contains("| 0.1000 |"), "{pooled}");
+        let (at_pooled, at_sim) = (md.find("| all files |"), md.find("| simulator x |"));
+        assert!(at_sim.is_some() && at_pooled < at_sim, "{md}");
     }
 }

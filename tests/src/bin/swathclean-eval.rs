@@ -35,7 +35,9 @@ struct Args {
     init_rank: Option<usize>,
     /// Evaluate on the real files of this folder instead (one CSV per sub-folder, as in
     /// `/work/shared/realdata`): faults planted into real soundings (`tests::real`), written to
-    /// DIR/eval-real.md and DIR/eval-real.json. With `--quick`, the first 256 pings of each.
+    /// DIR/eval-real.md and DIR/eval-real.json, with the simulator's default survey beside
+    /// them (one block of smooth and one of rough terrain, its range noise only). With
+    /// `--quick`, the first 256 pings of each.
     #[arg(long)]
     real: Option<PathBuf>,
     /// Evaluate the streaming solve beside the blocks instead (`tests::stream_eval`): verdict
@@ -78,7 +80,9 @@ fn run_real(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let files = tests::real::read_dir(dir, params.max_pings)?;
+    let mut files = tests::real::read_dir(dir, params.max_pings)?;
+    // The simulator's default survey beside them, one block of each terrain.
+    files.extend(tests::real::simulated_files(params.block_pings));
     let results = tests::real::run(&files, &params, &|line| eprintln!("{line}"));
     let md = tests::real::markdown(&command_line(), &results);
     let json = serde_json::to_string_pretty(&tests::real::json(&results))

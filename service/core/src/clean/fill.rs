@@ -355,10 +355,11 @@ pub(crate) fn calibrate_noise(
 /// interval) and which real terrain's roughness at the holes' own scale exceeds (too narrow).
 /// The pseudo holes have the real holes' shapes and sizes on the block's own terrain, so their
 /// errors measure that scale, in either direction. A pseudo hole that runs into a real one is
-/// larger than the hole it copies, so the factor errs high: leaving those out errs low, as the
-/// pseudo holes kept are then the smaller ones. The targets are the accepted soundings, not
-/// the fit's inliers: a sounding the fit found improbable but the verdicts keep (off the
-/// surface by less than the order's tolerance) is one a held-out sounding can be.
+/// larger than the hole it copies, so the factor errs high; leaving those out keeps the smaller
+/// pseudo holes only, whose cells' small variances ask for a larger factor still. The targets
+/// are the accepted soundings, not the fit's inliers: a sounding the fit found improbable but
+/// the verdicts keep (off the surface by less than the order's tolerance) is one a held-out
+/// sounding can be.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn calibrate_fill(
     z: &[f64],

@@ -217,6 +217,128 @@ fn edge_precision(z: &[f64], known: &[bool], grid: Grid) -> f64 {
     n as f64 / (2.0 * ss)
 }
 
+/// How `carry_texture` carries the soundings' texture across track into the holes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TextureParams {
+    /// Carry it (`false`: the holes keep the surface's own fill).
+    pub enabled: bool,
+    /// Residuals are clipped at this many robust sigmas (of the known cells' residuals) before
+    /// their correlation is measured, so that the gross errors the verdicts missed and the
+    /// heavy tails of real residuals do not make one.
+    pub clip_sigmas: f64,
+    /// The largest correlation between neighbouring beams used (dimensionless, below 1 so the
+    /// carried residual decays with distance from the hole's edge).
+    pub max_correlation: f64,
+}
+
+impl Default for TextureParams {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            clip_sigmas: 3.0,
+            max_correlation: 0.99,
+        }
+    }
+}
+
+/// The texture across track: the correlation `rho` of the residuals `y - z` between
+/// neighbouring known cells (the same ping, the next bin) after clipping them at
+/// `TextureParams::clip_sigmas` robust sigmas; 0 where they are not positively correlated or
+/// there is no such pair. The residuals carried are not clipped: the known cells are the
+/// fit's inliers, within the noise its verdicts allow (clipping them too at 3 robust sigmas
+/// gave back most of the gain on the EM2040 file, 0.0054 m holes RMSE against 0.0245).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub(crate) struct Texture {
+    pub(crate) rho: f64,
+}
+
+/// Measures the [`Texture`] of the known cells of a surface `z` of `i` bins per ping.
+pub(crate) fn across_correlation(
+    z: &[f64],
+    y: &[f64],
+    known: &[bool],
+    i: usize,
+    params: &TextureParams,
+) -> Texture {
+    let r: Vec<f64> = (0..z.len())
+        .map(|k| if known[k] { y[k] - z[k] } else { 0.0 })
+        .collect();
+    let mut abs: Vec<f64> = (0..z.len())
+        .filter(|&k| known[k])
+        .map(|k| r[k].abs())
+        .collect();
+    let bound =
+        params.clip_sigmas * crate::stats::MAD_TO_SIGMA * crate::stats::median_in_place(&mut abs);
+    let clipped = |k: usize| r[k].clamp(-bound, bound);
+    let (mut sxy, mut sxx) = (0.0, 0.0);
+    for k in (0..z.len()).filter(|&k| known[k] && (k + 1) % i != 0 && k + 1 < z.len()) {
+        if known[k + 1] {
+            let (a, b) = (clipped(k), clipped(k + 1));
+            sxy += a * b;
+            sxx += 0.5 * (a * a + b * b);
+        }
+    }
+    let rho = if sxx > 0.0 && sxy.is_finite() {
+        (sxy / sxx).clamp(0.0, params.max_correlation)
+    } else {
+        0.0
+    };
+    Texture { rho }
+}
+
+/// Adds to each unknown cell of the `m x i` surface `z` the residual `y - z` its ping's known
+/// cells on either side predict, as an AR(1) process across track of the texture's neighbour
+/// correlation `rho`: with the nearest known cells `d1` bins before and `d2` after, the best linear
+/// predictor `(ρ^d1 (1 − ρ^2d2) r1 + ρ^d2 (1 − ρ^2d1) r2) / (1 − ρ^2(d1+d2))`, and `ρ^d r` from
+/// one side alone.
+///
+/// Real soundings carry a texture the surface smooths away as noise: on the real files
+/// neighbouring beams' residuals are correlated 0.68 to 0.87 where they are at all (the
+/// EM2040 and EM2040C files), not along track, so a hole is better filled with the texture of
+/// the beams beside it. Where the residuals are noise (correlation 0) nothing changes.
+pub(crate) fn carry_texture(
+    z: &mut [f64],
+    y: &[f64],
+    known: &[bool],
+    (m, i): (usize, usize),
+    texture: Texture,
+) {
+    let rho = texture.rho;
+    if rho <= 0.0 {
+        return;
+    }
+    for p in 0..m {
+        let row = p * i;
+        let mut before: Option<(usize, f64)> = None;
+        let mut b = 0;
+        while b < i {
+            if known[row + b] {
+                before = Some((b, y[row + b] - z[row + b]));
+                b += 1;
+                continue;
+            }
+            let start = b;
+            while b < i && !known[row + b] {
+                b += 1;
+            }
+            let after = (b < i).then(|| (b, y[row + b] - z[row + b]));
+            for c in start..b {
+                let pow = |d: usize| rho.powi(d as i32);
+                z[row + c] += match (before, after) {
+                    (Some((l, r1)), Some((n, r2))) => {
+                        let (d1, d2) = (c - l, n - c);
+                        (pow(d1) * (1.0 - pow(2 * d2)) * r1 + pow(d2) * (1.0 - pow(2 * d1)) * r2)
+                            / (1.0 - pow(2 * (d1 + d2)))
+                    }
+                    (Some((l, r1)), None) => pow(c - l) * r1,
+                    (None, Some((n, r2))) => pow(n - c) * r2,
+                    (None, None) => 0.0,
+                };
+            }
+        }
+    }
+}
+
 /// How `calibrate_noise` calibrates the noise on the block's own soundings.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CalibrationParams {
@@ -349,7 +471,8 @@ pub(crate) fn calibrate_noise(
 /// A pseudo hole is the block's own set of unknown cells moved half a block along track
 /// (cyclically), where it lands on `targets` (the soundings the verdicts accept): those are
 /// filled as holes from the known cells left (the field alone, as the low rank saw their
-/// soundings) and their soundings `y` are what the fill's interval must hold there. The
+/// soundings, and the `texture` across track, `carry_texture`) and their
+/// soundings `y` are what the fill's interval must hold there. The
 /// field's variance `diag(L⁻¹) / κ` has the right shape across one hole but not the right
 /// scale: `κ` comes from neighbour differences only, which a slope raises (too wide an
 /// interval) and which real terrain's roughness at the holes' own scale exceeds (too narrow).
@@ -369,6 +492,7 @@ pub(crate) fn calibrate_fill(
     targets: &[bool],
     grid: Grid,
     noise: &[f64],
+    texture: Texture,
     params: &CalibrationParams,
 ) -> Option<f64> {
     let (m, i) = (grid.m, grid.i);
@@ -390,6 +514,7 @@ pub(crate) fn calibrate_fill(
         .map(|k| if pseudo[k] { f64::INFINITY } else { var[k] })
         .collect();
     fill(&mut zp, &mut vp, &left, m, i, grid.w);
+    carry_texture(&mut zp, y, &left, (m, i), texture);
     let mut need: Vec<f64> = (0..m * i)
         .filter(|&k| pseudo[k] && vp[k].is_finite() && vp[k] > 0.0)
         .map(|k| (((y[k] - zp[k]) / Z95).powi(2) - noise[k % i]) / vp[k])
@@ -1148,6 +1273,7 @@ mod tests {
             &known,
             grid,
             &noise,
+            Texture::default(),
             &CalibrationParams::default(),
         )
         .expect("enough pseudo-hole soundings");
@@ -1210,5 +1336,64 @@ mod tests {
             (0.93..=0.985).contains(&after),
             "texture: {after} inside after"
         );
+    }
+
+    /// Residuals that are an AR(1) process across track (correlation 0.8 between neighbouring
+    /// beams, independent from ping to ping) about a flat surface: their correlation is
+    /// measured to within 0.05, a hole of one cell between residuals `r1` and `r2` gets
+    /// `ρ (r1 + r2) / (1 + ρ²)`, and the holes' RMSE falls to under 0.7 of the surface's; on
+    /// white residuals the correlation is about 0 and nothing changes.
+    #[test]
+    fn the_texture_across_track_is_measured_and_carried_into_the_holes() {
+        use rand::{RngExt, SeedableRng, rngs::StdRng};
+        use rand_distr::{Distribution, Normal};
+        let (m, i) = (200, 80);
+        let mut rng = StdRng::seed_from_u64(9);
+        let normal = Normal::new(0.0, 1.0).unwrap();
+        let ar = |rng: &mut StdRng, rho: f64| {
+            let mut y = vec![0.0; m * i];
+            for p in 0..m {
+                y[p * i] = normal.sample(rng);
+                for b in 1..i {
+                    let k = p * i + b;
+                    y[k] = rho * y[k - 1] + (1.0 - rho * rho).sqrt() * normal.sample(rng);
+                }
+            }
+            y
+        };
+        let known: Vec<bool> = (0..m * i)
+            .map(|_| rng.random_range(0.0..1.0) > 0.2)
+            .collect();
+        let params = TextureParams::default();
+        let rmse = |z: &[f64], y: &[f64]| {
+            let holes: Vec<usize> = (0..m * i).filter(|&k| !known[k]).collect();
+            let ss: f64 = holes.iter().map(|&k| (z[k] - y[k]).powi(2)).sum();
+            (ss / holes.len() as f64).sqrt()
+        };
+        let y = ar(&mut rng, 0.8);
+        let flat = vec![0.0; m * i];
+        let texture = across_correlation(&flat, &y, &known, i, &params);
+        assert!((texture.rho - 0.8).abs() < 0.05, "{texture:?}");
+        let mut z = flat.clone();
+        carry_texture(&mut z, &y, &known, (m, i), texture);
+        assert!(
+            rmse(&z, &y) < 0.7 * rmse(&flat, &y),
+            "{} {}",
+            rmse(&z, &y),
+            rmse(&flat, &y)
+        );
+        // One cell between two known ones, on a row of its own.
+        let (row_known, row_y) = (vec![true, false, true], vec![1.0, 0.0, 3.0]);
+        let mut row_z = vec![0.0; 3];
+        carry_texture(&mut row_z, &row_y, &row_known, (1, 3), Texture { rho: 0.5 });
+        assert!((row_z[1] - 0.5 * 4.0 / 1.25).abs() < 1e-12, "{row_z:?}");
+        assert_eq!(
+            (row_z[0], row_z[2]),
+            (0.0, 0.0),
+            "known cells are never changed"
+        );
+        let white = ar(&mut rng, 0.0);
+        let texture = across_correlation(&flat, &white, &known, i, &params);
+        assert!(texture.rho < 0.03, "{texture:?}");
     }
 }

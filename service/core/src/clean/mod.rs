@@ -45,7 +45,7 @@
 
 pub use detail::DetailPrior;
 pub use features::{FeatureCandidate, FeatureParams, Features};
-pub use fill::{CalibrationParams, HoleFill};
+pub use fill::{CalibrationParams, HoleFill, TextureParams};
 pub use init::InitParams;
 pub use local::LocalDetail;
 
@@ -166,6 +166,9 @@ pub struct CleanParams {
     pub calibrate_noise: bool,
     /// The share and the pool of soundings of that calibration.
     pub calibration: CalibrationParams,
+    /// The soundings' texture across track carried into the holes after the fill
+    /// (`fill::carry_texture`).
+    pub texture: TextureParams,
     /// The start of the factorisation (`init.rs`): the suspect passes' windows (cells) and
     /// bars, the choice between the two starts and the random padding.
     pub init: InitParams,
@@ -195,6 +198,7 @@ impl Default for CleanParams {
             features: FeatureParams::default(),
             calibrate_noise: true,
             calibration: CalibrationParams::default(),
+            texture: TextureParams::default(),
             init: InitParams::default(),
         }
     }
@@ -376,14 +380,21 @@ pub fn calibrate_holes(
         i,
         w: fill::spacing_weights(h),
     };
+    let (z, y) = (&f.x[2 * n..], &tensor.values[2 * n..]);
+    let texture = if params.texture.enabled && params.robust {
+        fill::across_correlation(z, y, &known, i, &params.texture)
+    } else {
+        fill::Texture::default()
+    };
     fill::calibrate_fill(
-        &f.x[2 * n..],
-        &tensor.values[2 * n..],
+        z,
+        y,
         &mut f.var_x_z,
         &known,
         accepted,
         grid,
         &f.noise_var_z_bin,
+        texture,
         &params.calibration,
     )
 }
@@ -502,6 +513,12 @@ fn fill_surface(tensor: &Tensor<'_>, h: [f64; 2], params: &CleanParams, f: &mut 
         kept.push(std::mem::replace(&mut f.var_x_z[k], f64::INFINITY));
     }
     f.holes = fill::fill(&mut f.x[2 * n..], &mut f.var_x_z, &known, m, i, w);
+    // The residuals carried are the inliers' (`fill::Texture`): the non-robust model has
+    // none it can tell from its outliers, and carries none.
+    if params.texture.enabled && params.robust {
+        let texture = fill::across_correlation(&f.x[2 * n..], y_z, &known, i, &params.texture);
+        fill::carry_texture(&mut f.x[2 * n..], y_z, &known, (m, i), texture);
+    }
     for (&k, v) in feature.iter().zip(kept) {
         if !f.var_x_z[k].is_finite() {
             f.var_x_z[k] = v;

@@ -789,17 +789,11 @@ mod tests {
             .collect();
         let (bx, by) = crate::sonar::raw::local_xy(b.0, b.1, a.0, a.1);
         assert!(bx > 100.0 && by > 90.0, "{bx} {by}");
-        for (k, f) in [(0, 0.0), (1, 0.25), (2, 0.9), (3, 1.0), (4, 1.0)] {
-            let h = &cooked[k].header;
-            assert!(
-                (h.origin_x_m - f * bx).abs() < 1e-6 && (h.origin_y_m - f * by).abs() < 1e-6,
-                "ping {k}: {} {} against {} {}",
-                h.origin_x_m,
-                h.origin_y_m,
-                f * bx,
-                f * by
-            );
-        }
+        testdata::assert_origins_at(
+            &cooked,
+            (bx, by),
+            &[(0, 0.0), (1, 0.25), (2, 0.9), (3, 1.0), (4, 1.0)],
+        );
         // Heading north: 5 m forward is north, 10 m to starboard east; heading east (ping 2):
         // forward is east, starboard south.
         let world = |k: usize, beam: usize| cooked[k].world(&cooked[k].beams[beam]);

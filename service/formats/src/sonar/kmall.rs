@@ -906,17 +906,7 @@ mod tests {
         let mut frame = LocalFrame::default();
         let cooked: Vec<_> = pings.iter().map(|p| frame.ping(p, 0)).collect();
         let (bx, by) = crate::sonar::raw::local_xy(b.0, b.1, a.0, a.1);
-        for (k, f) in [(0, 0.0), (1, 0.3), (3, 1.0)] {
-            let h = &cooked[k].header;
-            assert!(
-                (h.origin_x_m - f * bx).abs() < 1e-6 && (h.origin_y_m - f * by).abs() < 1e-6,
-                "ping {k}: {} {} against {} {}",
-                h.origin_x_m,
-                h.origin_y_m,
-                f * bx,
-                f * by
-            );
-        }
+        testdata::assert_origins_at(&cooked, (bx, by), &[(0, 0.0), (1, 0.3), (3, 1.0)]);
         // Heading 45°: 5 m forward is north-east.
         let w = cooked[1].world(&cooked[1].beams[0]);
         let h = &cooked[1].header;

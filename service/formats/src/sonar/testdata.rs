@@ -5,6 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use super::raw::RawPing;
+use swathclean_core::ping::Ping;
 
 /// The folder `shared/realdata/<name>`, searched from the crate upwards: as
 /// `<ancestor>/shared/realdata` or `<ancestor>/../shared/realdata`, so a
@@ -332,5 +333,22 @@ pub(crate) mod alloc {
     /// Highest bytes live on this thread since the last [`reset`].
     pub(crate) fn peak() -> usize {
         PEAK.with(Cell::get)
+    }
+}
+
+/// Asserts that each `(k, f)` of `at` puts ping `k` of `pings` at the fraction `f` of the way
+/// from the local frame's origin to `(bx, by)`, metres, to within 1 µm: the interpolated (or
+/// held) positions of the position tests.
+pub(crate) fn assert_origins_at(pings: &[Ping], (bx, by): (f64, f64), at: &[(usize, f64)]) {
+    for &(k, f) in at {
+        let h = &pings[k].header;
+        assert!(
+            (h.origin_x_m - f * bx).abs() < 1e-6 && (h.origin_y_m - f * by).abs() < 1e-6,
+            "ping {k}: {} {} against {} {}",
+            h.origin_x_m,
+            h.origin_y_m,
+            f * bx,
+            f * by
+        );
     }
 }

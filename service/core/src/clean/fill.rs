@@ -245,8 +245,8 @@ impl Default for TextureParams {
 /// neighbouring known cells (the same ping, the next bin) after clipping them at
 /// `TextureParams::clip_sigmas` robust sigmas; 0 where they are not positively correlated or
 /// there is no such pair. The residuals carried are not clipped: the known cells are the
-/// fit's inliers, within the noise its verdicts allow (clipping them too at 3 robust sigmas
-/// gave back most of the gain on the EM2040 file, 0.0054 m holes RMSE against 0.0245).
+/// fit's inliers, within the noise its verdicts allow, and a texture's large residuals are
+/// what a hole beside them should carry.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub(crate) struct Texture {
     pub(crate) rho: f64,

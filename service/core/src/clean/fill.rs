@@ -56,6 +56,11 @@ pub struct HoleFill {
     pub skipped: usize,
     /// The prior precision `κ` of a unit-weight edge difference, 1 / (input unit)².
     pub kappa: f64,
+    /// The weights of an along-track and an across-track edge the fill used.
+    pub weights: [f64; 2],
+    /// The neighbour correlation across track of the texture carried into the holes
+    /// (`carry_texture`; 0 where none was).
+    pub texture_correlation: f64,
 }
 
 /// Fills every unknown cell of the `m x i` grid `z` (row-major by ping, bin), whose low-rank

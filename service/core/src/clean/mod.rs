@@ -369,26 +369,18 @@ pub fn calibrate_holes(
     if !params.calibration.pseudo_holes || f.holes.cells == 0 || accepted.len() != n {
         return None;
     }
-    // The fill's known cells (`fill_surface`): sounded, not a z outlier, not under a feature.
-    let known: Vec<bool> = (0..n)
-        .map(|k| tensor.mask[k] && !f.outlier[2 * n + k] && f.features.under.get(k) != Some(&true))
-        .collect();
-    let (x, rest) = tensor.values.split_at(n);
-    let h = fill::cell_spacing(x, &rest[..n], tensor.mask, m, i);
+    let known = fill_known(tensor, f);
     let grid = fill::Grid {
         m,
         i,
-        w: fill::spacing_weights(h),
+        w: f.holes.weights,
     };
-    let (z, y) = (&f.x[2 * n..], &tensor.values[2 * n..]);
-    let texture = if params.texture.enabled && params.robust {
-        fill::across_correlation(z, y, &known, i, &params.texture)
-    } else {
-        fill::Texture::default()
+    let texture = fill::Texture {
+        rho: f.holes.texture_correlation,
     };
     fill::calibrate_fill(
-        z,
-        y,
+        &f.x[2 * n..],
+        &tensor.values[2 * n..],
         &mut f.var_x_z,
         &known,
         accepted,
@@ -397,6 +389,15 @@ pub fn calibrate_holes(
         texture,
         &params.calibration,
     )
+}
+
+/// The hole fill's known cells: sounded, not a z outlier and not under a feature (a
+/// feature's cells are holes to fill under it, from the seafloor around it alone).
+fn fill_known(tensor: &Tensor<'_>, f: &Factorization) -> Vec<bool> {
+    let n = tensor.m * tensor.i;
+    (0..n)
+        .map(|k| tensor.mask[k] && !f.outlier[2 * n + k] && f.features.under.get(k) != Some(&true))
+        .collect()
 }
 
 /// The local detail stage of [`factorize`]: adds to z the detail the low rank leaves in the
@@ -504,20 +505,19 @@ fn fill_surface(tensor: &Tensor<'_>, h: [f64; 2], params: &CleanParams, f: &mut 
     // outlier where it took it (a fish school beside a hole): it is filled as a hole is,
     // the low rank weighed against the field of the clean cells around (`fill`), and it
     // is no known cell at the edge of another hole.
-    let mut known: Vec<bool> = (0..n)
-        .map(|k| tensor.mask[k] && !f.outlier[2 * n + k])
+    let known = fill_known(tensor, f);
+    let kept: Vec<f64> = feature
+        .iter()
+        .map(|&k| std::mem::replace(&mut f.var_x_z[k], f64::INFINITY))
         .collect();
-    let mut kept = Vec::with_capacity(feature.len());
-    for &k in &feature {
-        known[k] = false;
-        kept.push(std::mem::replace(&mut f.var_x_z[k], f64::INFINITY));
-    }
     f.holes = fill::fill(&mut f.x[2 * n..], &mut f.var_x_z, &known, m, i, w);
+    f.holes.weights = w;
     // The residuals carried are the inliers' (`fill::Texture`): the non-robust model has
     // none it can tell from its outliers, and carries none.
     if params.texture.enabled && params.robust {
         let texture = fill::across_correlation(&f.x[2 * n..], y_z, &known, i, &params.texture);
         fill::carry_texture(&mut f.x[2 * n..], y_z, &known, (m, i), texture);
+        f.holes.texture_correlation = texture.rho;
     }
     for (&k, v) in feature.iter().zip(kept) {
         if !f.var_x_z[k].is_finite() {

@@ -15,7 +15,7 @@ use std::fmt::Write as _;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use swathclean_core::grid::{GridParams, Gridded, tensorize};
-use swathclean_sim::{Faults, SceneConfig, Survey, Terrain, simulate};
+use swathclean_sim::{Faults, NoiseShape, SceneConfig, Survey, Terrain, simulate};
 
 /// What to run.
 #[derive(Debug, Clone, PartialEq)]
@@ -130,6 +130,7 @@ fn base(params: &EvalParams, terrain: Terrain) -> SceneConfig {
 fn all_faults() -> Faults {
     Faults {
         range_noise_m: 0.05,
+        noise_shape: NoiseShape::default(),
         missing_fraction: 0.10,
         missing_blocks: 3,
         static_objects: 5,

@@ -7,6 +7,7 @@
 //! grid keeps one sounding per (ping, bin), and the paper's tables measure exactly this: a wrong
 //! z in a cell. Shadows do use the slant ray, since that is what empties them.
 
+use crate::NoiseShape;
 use rand::{RngExt, rngs::StdRng};
 use serde::{Deserialize, Serialize};
 
@@ -17,6 +18,10 @@ pub struct Faults {
     /// Standard deviation of the range noise at nadir, metres, projected on z. It grows in
     /// proportion to the slant range, so the outer beams are noisier.
     pub range_noise_m: f64,
+    /// The range noise's tails, profile across the swath and correlation between beams
+    /// (smooth and rough terrain; the reference scene keeps its Gaussian). Default: Gaussian,
+    /// independent, growing with the slant range.
+    pub noise_shape: NoiseShape,
     /// Fraction of beam slots (outside the nadir gap) with no sounding, 0..1, blocks included.
     pub missing_fraction: f64,
     /// Number of rectangular blocks (pings x beams) of missing soundings. They take 40 % of
@@ -43,6 +48,7 @@ impl Default for Faults {
     fn default() -> Self {
         Self {
             range_noise_m: 0.05,
+            noise_shape: NoiseShape::default(),
             missing_fraction: 0.10,
             missing_blocks: 3,
             static_objects: 5,
@@ -61,6 +67,7 @@ impl Faults {
     pub fn none() -> Self {
         Self {
             range_noise_m: 0.0,
+            noise_shape: NoiseShape::default(),
             missing_fraction: 0.0,
             missing_blocks: 0,
             static_objects: 0,

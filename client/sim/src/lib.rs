@@ -12,12 +12,14 @@
 //! northing 4.1e6) in f64 with f32 beam offsets, as the wire carries them.
 
 mod faults;
+mod noise;
 mod reference;
 mod seafloor;
 mod track;
 pub mod truth;
 
 pub use faults::{Faults, FishSchool, StaticObject};
+pub use noise::NoiseShape;
 pub use seafloor::Seafloor;
 
 use rand::{RngExt, SeedableRng, rngs::StdRng};
@@ -226,6 +228,7 @@ mod concept {
     pub(super) const OBJECTS: u64 = 4;
     pub(super) const FISH: u64 = 5;
     pub(super) const SOUNDINGS: u64 = 6;
+    pub(super) const NOISE: u64 = 7;
 }
 
 /// Simulates the scene `cfg` describes.
@@ -333,6 +336,10 @@ fn simulate_survey(cfg: &SceneConfig) -> Survey {
     );
 
     let mut rng = stream(cfg.seed, concept::SOUNDINGS);
+    // The historical Gaussian is drawn from the soundings' stream; any other shape from its own.
+    let shape = &faults.noise_shape;
+    let mut noise_rng = stream(cfg.seed, concept::NOISE);
+    let mut noise_latent = Vec::new();
     let mut pings = Vec::with_capacity(cfg.pings);
     let mut truth = Vec::with_capacity(cfg.pings);
     for (m, pose) in poses.iter().enumerate() {
@@ -342,6 +349,11 @@ fn simulate_survey(cfg: &SceneConfig) -> Survey {
         let fw = pose.forward();
         let mut beams = Vec::with_capacity(n_beams);
         let mut beam_truth = Vec::with_capacity(n_beams);
+        let shaped_noise = if shape.is_default() {
+            Vec::new()
+        } else {
+            shape.next_ping(&mut noise_rng, &mut noise_latent, n_beams)
+        };
         for (b, &a) in across.iter().enumerate() {
             // Fixed draws per slot, used or not, keep the stream aligned across configs.
             let noise: f64 = rng.sample(StandardNormal);
@@ -382,7 +394,9 @@ fn simulate_survey(cfg: &SceneConfig) -> Survey {
             if kind == SoundingKind::Seafloor {
                 (kind, z) = sounding_fault(faults, floor, pose.z, u_kind, u_mag, u_sign);
             }
-            z += range_sigma_m(faults.range_noise_m, cfg.altitude_m, a, pose.z - z) * noise;
+            let unit = shaped_noise.get(b).copied().unwrap_or(noise);
+            let sigma = shape.sigma_m(faults.range_noise_m, cfg.altitude_m, a, pose.z - z, half);
+            z += sigma * unit;
             let dz = (z - ping_origin[2]) as f32;
             let edge = (a.abs() / half).min(1.0);
             let mut sounding = beam(b as u32, a as f32, [dx, dy, dz]);
@@ -591,6 +605,51 @@ mod tests {
                 assert!((p.world(b)[2] - bt.seafloor_z_m).abs() < 1e-4);
             }
         }
+    }
+
+    /// A noise shape moves only the soundings' elevations: the same slots, positions, kinds and
+    /// truth as the default noise of the same seed, and the profile it asks for.
+    #[test]
+    fn a_noise_shape_changes_only_the_noise() {
+        let faults = Faults {
+            noise_shape: NoiseShape {
+                tail_fraction: 0.1,
+                tail_scale: 3.0,
+                across_correlation: 0.7,
+                along_correlation: 0.2,
+                edge_over_nadir: Some(3.0),
+            },
+            ..Faults::default()
+        };
+        let shaped = simulate(&small(Terrain::Rough, faults));
+        let plain = simulate(&small(Terrain::Rough, Faults::default()));
+        assert_eq!(shaped.truth, plain.truth);
+        let (mut inner, mut outer) = (Vec::new(), Vec::new());
+        for ((s, p), truth) in shaped.pings.iter().zip(&plain.pings).zip(&shaped.truth) {
+            assert_eq!(s.header, p.header);
+            for ((a, b), t) in s.beams.iter().zip(&p.beams).zip(truth) {
+                assert_eq!((a.beam, a.dx_m, a.dy_m), (b.beam, b.dx_m, b.dy_m));
+                if t.kind != SoundingKind::Seafloor {
+                    continue;
+                }
+                let u = (a.across_m / 50.0).abs();
+                let r = (s.world(a)[2] - t.seafloor_z_m).abs();
+                if u < 1.0 / 6.0 {
+                    inner.push(r);
+                } else if u > 5.0 / 6.0 {
+                    outer.push(r);
+                }
+            }
+        }
+        assert_ne!(shaped.pings, plain.pings);
+        // Median |error| in the outer twelfths over the middle sixth: sigma is 1 + 2 u², whose
+        // mean u² is 0.84 there and 1/108 here, so about 2.64.
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let ratio = median(&mut outer) / median(&mut inner);
+        assert!((2.4..2.9).contains(&ratio), "outer over inner {ratio}");
     }
 
     #[test]

@@ -6,6 +6,7 @@ pub mod eval;
 pub mod picture;
 pub mod real;
 pub mod scoring;
+pub mod sim_calibration;
 pub mod stream_eval;
 
 pub mod bench;

@@ -187,37 +187,74 @@ pub fn read_dir(dir: &Path, max_pings: Option<usize>) -> anyhow::Result<Vec<Real
     Ok(out)
 }
 
-/// The simulator's default survey (`SceneConfig::default`: 50 m of water, 512 beams) on smooth
-/// and on rough terrain, with its range noise and no other fault, for `pings` pings: scored as
-/// a real file is, so that its rows and its residuals' statistics stand beside the real files'.
-pub fn simulated_files(pings: usize) -> Vec<RealFile> {
-    use swathclean_sim::{Faults, SceneConfig, Terrain};
-    [
-        (Terrain::Smooth, "simulator smooth"),
-        (Terrain::Rough, "simulator rough"),
-    ]
-    .into_iter()
-    .map(|(terrain, name)| {
-        let config = SceneConfig {
-            pings,
-            terrain,
-            faults: Faults {
-                range_noise_m: Faults::default().range_noise_m,
-                ..Faults::none()
-            },
-            ..SceneConfig::default()
-        };
-        let survey = swathclean_sim::simulate(&config);
-        let n_rows = survey.pings.iter().map(|p| p.beams.len()).sum();
-        RealFile {
-            name: name.into(),
-            pings: survey.pings,
-            n_rows,
-            n_invalid: 0,
-            simulated: true,
+/// The range noise of a simulated survey: its level at nadir and its shape.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimulatedNoise {
+    /// `Faults::range_noise_m`, metres.
+    pub range_noise_m: f64,
+    /// `Faults::noise_shape`.
+    pub shape: swathclean_sim::NoiseShape,
+}
+
+impl Default for SimulatedNoise {
+    /// The simulator's default: 0.05 m at nadir, Gaussian.
+    fn default() -> Self {
+        Self {
+            range_noise_m: swathclean_sim::Faults::default().range_noise_m,
+            shape: swathclean_sim::NoiseShape::default(),
         }
-    })
-    .collect()
+    }
+}
+
+/// The simulator's default survey (`SceneConfig::default`: 50 m of water, 512 beams) on
+/// `terrain` for `pings` pings, with range noise `noise` and no other fault.
+pub fn simulated_scene(
+    terrain: swathclean_sim::Terrain,
+    pings: usize,
+    noise: SimulatedNoise,
+) -> swathclean_sim::SceneConfig {
+    use swathclean_sim::{Faults, SceneConfig};
+    SceneConfig {
+        pings,
+        terrain,
+        faults: Faults {
+            range_noise_m: noise.range_noise_m,
+            noise_shape: noise.shape,
+            ..Faults::none()
+        },
+        ..SceneConfig::default()
+    }
+}
+
+/// The simulator's default survey on smooth and on rough terrain (`simulated_scene`), for
+/// `pings` pings, with its default range noise and, given `real_like`, again with that noise:
+/// scored as a real file is, so that its rows and its residuals' statistics stand beside the
+/// real files'.
+pub fn simulated_files(pings: usize, real_like: Option<SimulatedNoise>) -> Vec<RealFile> {
+    use swathclean_sim::Terrain;
+    let default = SimulatedNoise::default();
+    let mut scenes = vec![
+        (Terrain::Smooth, "simulator smooth", default),
+        (Terrain::Rough, "simulator rough", default),
+    ];
+    if let Some(noise) = real_like {
+        scenes.push((Terrain::Smooth, "simulator real-like smooth", noise));
+        scenes.push((Terrain::Rough, "simulator real-like rough", noise));
+    }
+    scenes
+        .into_iter()
+        .map(|(terrain, name, noise)| {
+            let survey = swathclean_sim::simulate(&simulated_scene(terrain, pings, noise));
+            let n_rows = survey.pings.iter().map(|p| p.beams.len()).sum();
+            RealFile {
+                name: name.into(),
+                pings: survey.pings,
+                n_rows,
+                n_invalid: 0,
+                simulated: true,
+            }
+        })
+        .collect()
 }
 
 /// What was planted into a sounding.
@@ -251,9 +288,9 @@ pub struct PlantedBlock {
     pub kind: Vec<Planted>,
     /// The held-out soundings: block ping, beam number, real elevation.
     pub held_out: Vec<(usize, u32, f64)>,
-    /// Every reference sounding's residual to the 5 x 5 median of the reference (metres) and
-    /// its position across the swath (0 to 1): the real noise and texture, before planting.
-    pub reference_residuals: Vec<(f64, f64)>,
+    /// The reference's residuals to its own 5 x 5 median: the real noise and texture, before
+    /// planting.
+    pub reference: ResidualGrid,
 }
 
 /// The size of a gross error at `depth_m`: log-uniform from max(0.3 m, 2 % of the depth) to
@@ -281,13 +318,12 @@ pub fn plant(pings: &[Ping], params: &RealParams, rng: &mut StdRng) -> PlantedBl
     }
     let z = baselines::grid_z(&g);
     // The noise band per bin: robust sigma of z about the 5 x 5 median.
-    let smooth = median::filter(z, &g.mask, np, nb, median::RADIUS);
+    let reference = residual_grid(&g);
     let band: Vec<f64> = (0..nb)
         .map(|i| {
             let r: Vec<f64> = (0..np)
-                .map(|m| m * nb + i)
-                .filter(|&k| g.mask[k])
-                .map(|k| z[k] - smooth[k])
+                .map(|m| reference.residual_m[m * nb + i])
+                .filter(|r| !r.is_nan())
                 .collect();
             baselines::robust_sigma(&r)
         })
@@ -389,15 +425,138 @@ pub fn plant(pings: &[Ping], params: &RealParams, rng: &mut StdRng) -> PlantedBl
         }
         planted.push(Ping::new(ping.header, beams));
     }
-    let reference_residuals = observed
-        .iter()
-        .map(|&k| (z[k] - smooth[k], (k % nb) as f64 / (nb.max(2) - 1) as f64))
-        .collect();
     PlantedBlock {
         pings: planted,
         kind: out_kind,
         held_out,
-        reference_residuals,
+        reference,
+    }
+}
+
+/// The residuals of a gridded block's elevations to their own 5 x 5 median (`median::RADIUS`):
+/// the noise and the texture finer than the median, before anything is planted.
+pub fn residual_grid(g: &Gridded) -> ResidualGrid {
+    let z = baselines::grid_z(g);
+    let smooth = median::filter(z, &g.mask, g.n_pings, g.n_bins, median::RADIUS);
+    ResidualGrid {
+        n_pings: g.n_pings,
+        n_bins: g.n_bins,
+        residual_m: (0..z.len())
+            .map(|k| {
+                if g.mask[k] {
+                    z[k] - smooth[k]
+                } else {
+                    f64::NAN
+                }
+            })
+            .collect(),
+    }
+}
+
+/// The residuals of one block's reference soundings to their 5 x 5 median, on its grid.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ResidualGrid {
+    /// Pings of the grid (rows).
+    pub n_pings: usize,
+    /// Bins of the grid (columns, across track).
+    pub n_bins: usize,
+    /// Residual of each cell, metres, ping by ping; NaN where the cell has no sounding.
+    pub residual_m: Vec<f64>,
+}
+
+impl ResidualGrid {
+    /// Each known residual with its position across the swath, 0 to 1.
+    fn with_across(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
+        let last_bin = (self.n_bins.max(2) - 1) as f64;
+        self.residual_m
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| !r.is_nan())
+            .map(move |(k, &r)| (r, (k % self.n_bins.max(1)) as f64 / last_bin))
+    }
+}
+
+/// The statistics of a file's residuals that a simulator should reproduce (`residual_stats`).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ResidualStats {
+    /// Robust sigma of the residuals, metres.
+    pub sigma_m: f64,
+    /// Share of the residuals beyond 3, 4 and 5 robust sigmas, 0..1.
+    pub tail_share: [f64; 3],
+    /// Robust sigma in the outer sixths of the swath over the middle third's.
+    pub outer_over_inner: f64,
+    /// Lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring
+    /// bins of a ping (across track) and neighbouring pings of a bin (along track).
+    pub lag1: [f64; 2],
+}
+
+impl ResidualStats {
+    /// The table cells of the tail shares (%), the outer / inner sigma and the two lag-1
+    /// correlations.
+    pub fn cells(&self) -> String {
+        format!(
+            "{:.2} | {:.3} | {:.4} | {:.2} | {:.2} | {:.2}",
+            100.0 * self.tail_share[0],
+            100.0 * self.tail_share[1],
+            100.0 * self.tail_share[2],
+            self.outer_over_inner,
+            self.lag1[0],
+            self.lag1[1]
+        )
+    }
+}
+
+/// The statistics of the residual grids of a file's blocks, pooled: robust sigma, tail shares,
+/// outer over inner sigma, and the lag-1 correlations `sum(a b) / sqrt(sum(a²) sum(b²))` over
+/// the neighbouring pairs of known cells, each residual clipped at 3 robust sigmas so that a
+/// few wild ones do not decide it.
+pub fn residual_stats(grids: &[ResidualGrid]) -> ResidualStats {
+    let all: Vec<(f64, f64)> = grids.iter().flat_map(ResidualGrid::with_across).collect();
+    let r: Vec<f64> = all.iter().map(|p| p.0).collect();
+    let sigma = baselines::robust_sigma(&r);
+    let tail =
+        |k: f64| r.iter().filter(|v| v.abs() > k * sigma).count() as f64 / r.len().max(1) as f64;
+    let part = |f: &dyn Fn(f64) -> bool| {
+        let v: Vec<f64> = all.iter().filter(|p| f(p.1)).map(|p| p.0).collect();
+        baselines::robust_sigma(&v)
+    };
+    let inner = part(&|a| (a - 0.5).abs() < 1.0 / 6.0);
+    let outer = part(&|a| (a - 0.5).abs() > 1.0 / 3.0);
+    let clip = |v: f64| v.clamp(-3.0 * sigma, 3.0 * sigma);
+    let mut sums = [[0.0; 3]; 2];
+    for g in grids {
+        let at = |m: usize, i: usize| g.residual_m[m * g.n_bins + i];
+        for m in 0..g.n_pings {
+            for i in 0..g.n_bins {
+                let neighbours = [
+                    (i + 1 < g.n_bins).then(|| at(m, i + 1)),
+                    (m + 1 < g.n_pings).then(|| at(m + 1, i)),
+                ];
+                for (sum, b) in sums.iter_mut().zip(neighbours) {
+                    let (a, Some(b)) = (at(m, i), b) else {
+                        continue;
+                    };
+                    if a.is_nan() || b.is_nan() {
+                        continue;
+                    }
+                    let (a, b) = (clip(a), clip(b));
+                    *sum = [sum[0] + a * b, sum[1] + a * a, sum[2] + b * b];
+                }
+            }
+        }
+    }
+    let lag1 = sums.map(|[ab, aa, bb]| {
+        if aa > 0.0 && bb > 0.0 {
+            ab / (aa * bb).sqrt()
+        } else {
+            f64::NAN
+        }
+    });
+    ResidualStats {
+        sigma_m: sigma,
+        tail_share: [tail(3.0), tail(4.0), tail(5.0)],
+        outer_over_inner: outer / inner,
+        lag1,
     }
 }
 
@@ -495,7 +654,7 @@ impl Tally {
 
 /// The total vertical uncertainty of IHO S-44 order 1a at `depth_m` (a = 0.5 m, b = 0.013),
 /// metres: the yardstick that makes hole errors comparable across depths.
-fn tvu_1a(depth_m: f64) -> f64 {
+pub fn tvu_1a(depth_m: f64) -> f64 {
     (0.5f64.powi(2) + (0.013 * depth_m).powi(2)).sqrt()
 }
 
@@ -643,23 +802,11 @@ pub fn judged(block: &PlantedBlock) -> Vec<Judged> {
         .collect()
 }
 
-/// The diagnosis of ours' verdicts on one file's real soundings, as table cells: the robust
-/// sigma of the reference's residuals to its own 5 x 5 median, their tail beyond 3, 4 and 5 of it (a Gaussian's: 0.27, 0.0063,
-/// 0.00006 %), the robust sigma in the outer sixths of the swath over the middle third's, and
-/// the false rejects' median |residual| in metres and in order-1a TVUs, and their share under
-/// a quarter of a TVU.
-fn diagnosis_row(reference: &[(f64, f64)], j: &[Judged]) -> String {
-    let r: Vec<f64> = reference.iter().map(|p| p.0).collect();
-    let sigma = baselines::robust_sigma(&r);
-    let tail = |k: f64| {
-        100.0 * r.iter().filter(|v| v.abs() > k * sigma).count() as f64 / r.len().max(1) as f64
-    };
-    let part = |f: &dyn Fn(f64) -> bool| {
-        let v: Vec<f64> = reference.iter().filter(|p| f(p.1)).map(|p| p.0).collect();
-        baselines::robust_sigma(&v)
-    };
-    let inner = part(&|a| (a - 0.5).abs() < 1.0 / 6.0);
-    let outer = part(&|a| (a - 0.5).abs() > 1.0 / 3.0);
+/// The diagnosis of ours' verdicts on one file's real soundings, as table cells: the reference
+/// residuals' statistics (`residual_stats`), and the false rejects' median |residual| in metres
+/// and in order-1a TVUs, and their share under a quarter of a TVU.
+fn diagnosis_row(reference: &[ResidualGrid], j: &[Judged]) -> String {
+    let st = residual_stats(reference);
     let fr: Vec<&Judged> = j.iter().filter(|j| j.rejected).collect();
     let mut m: Vec<f64> = fr.iter().map(|j| j.residual_m.abs()).collect();
     let mut t: Vec<f64> = fr
@@ -668,12 +815,9 @@ fn diagnosis_row(reference: &[(f64, f64)], j: &[Judged]) -> String {
         .collect();
     let quarter = t.iter().filter(|&&v| v < 0.25).count() as f64 / t.len().max(1) as f64;
     format!(
-        "{:.4} | {:.2} | {:.3} | {:.4} | {:.2} | {} | {:.4} | {:.3} | {:.1}",
-        sigma,
-        tail(3.0),
-        tail(4.0),
-        tail(5.0),
-        outer / inner,
+        "{:.4} | {} | {} | {:.4} | {:.3} | {:.1}",
+        st.sigma_m,
+        st.cells(),
         fr.len(),
         baselines::median(&mut m),
         baselines::median(&mut t),
@@ -700,8 +844,8 @@ pub struct FileResult {
     pub tallies: Vec<Tally>,
     /// Ours' verdicts on the real soundings.
     pub judged: Vec<Judged>,
-    /// The reference's residuals to its 5 x 5 median, with their position across the swath.
-    pub reference_residuals: Vec<(f64, f64)>,
+    /// The reference's residuals to its 5 x 5 median, block by block.
+    pub reference: Vec<ResidualGrid>,
     /// A simulated survey (`RealFile::simulated`), not pooled with the real files.
     pub simulated: bool,
 }
@@ -726,7 +870,7 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
                 tallies[m].add(&t);
             }
             all_judged.extend(judged(&block));
-            reference.extend_from_slice(&block.reference_residuals);
+            reference.push(block.reference);
             blocks += 1;
             progress(&format!(
                 "{} block {b}: ours false rejects {:.2} %, median-0.15m {:.2} %",
@@ -749,7 +893,7 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
             depth_m: baselines::median(&mut depths),
             tallies,
             judged: all_judged,
-            reference_residuals: reference,
+            reference,
             simulated: file.simulated,
         });
     }
@@ -822,19 +966,19 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
     let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "The real soundings' residuals to the 5 x 5 median of the reference (before planting), and ours' false rejects: robust sigma of the residuals (m); their share beyond 3, 4 and 5 of it (a Gaussian's: 0.27, 0.0063, 0.00006 %); robust sigma in the outer sixths of the swath over the middle third's; the false rejects, their median |residual| in metres and in TVUs of order 1a, and their share under a quarter of a TVU.\n"
+        "The real soundings' residuals to the 5 x 5 median of the reference (before planting), and ours' false rejects: robust sigma of the residuals (m); their share beyond 3, 4 and 5 of it (a Gaussian's: 0.27, 0.0063, 0.00006 %); robust sigma in the outer sixths of the swath over the middle third's; the lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring beams of a ping (across) and neighbouring pings of a beam (along); the false rejects, their median |residual| in metres and in TVUs of order 1a, and their share under a quarter of a TVU.\n"
     );
     let _ = writeln!(
         s,
-        "| file | sigma m | > 3 sigma % | > 4 sigma % | > 5 sigma % | outer / inner sigma | false rejects | median \\|r\\| m | median \\|r\\| / TVU | under 1/4 TVU % |"
+        "| file | sigma m | > 3 sigma % | > 4 sigma % | > 5 sigma % | outer / inner sigma | lag-1 across | lag-1 along | false rejects | median \\|r\\| m | median \\|r\\| / TVU | under 1/4 TVU % |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in results {
         let _ = writeln!(
             s,
             "| {} | {} |",
             r.name,
-            diagnosis_row(&r.reference_residuals, &r.judged)
+            diagnosis_row(&r.reference, &r.judged)
         );
     }
     let _ = writeln!(s);
@@ -956,6 +1100,51 @@ mod tests {
         assert!(sonar_valid(&kmall, &[0.0, 0.0, 0.0, 0.0, 1.0, 1.0]));
     }
 
+    /// Residuals drawn as a Gaussian AR(1) of correlation 0.7 across and 0.4 along track, twice
+    /// as wide in the outer sixths: `residual_stats` reads those correlations (clipping at 3
+    /// sigmas lowers them a little) and a profile of 2; NaN cells are skipped.
+    #[test]
+    fn residual_stats_read_the_correlations_and_the_profile() {
+        let shape = swathclean_sim::NoiseShape {
+            across_correlation: 0.7,
+            along_correlation: 0.4,
+            ..swathclean_sim::NoiseShape::default()
+        };
+        let (n_pings, n_bins) = (256, 300);
+        let mut rng = StdRng::seed_from_u64(5);
+        let mut latent = Vec::new();
+        let mut residual_m = Vec::new();
+        for m in 0..n_pings {
+            for (i, r) in shape
+                .next_ping(&mut rng, &mut latent, n_bins)
+                .into_iter()
+                .enumerate()
+            {
+                let across = i as f64 / (n_bins - 1) as f64;
+                let wide = if (across - 0.5).abs() > 1.0 / 3.0 {
+                    2.0
+                } else {
+                    1.0
+                };
+                residual_m.push(if (m + i) % 97 == 0 {
+                    f64::NAN
+                } else {
+                    0.01 * wide * r
+                });
+            }
+        }
+        let st = residual_stats(&[ResidualGrid {
+            n_pings,
+            n_bins,
+            residual_m,
+        }]);
+        assert!((st.outer_over_inner - 2.0).abs() < 0.1, "{st:?}");
+        assert!((st.lag1[0] - 0.68).abs() < 0.04, "{st:?}");
+        assert!((st.lag1[1] - 0.38).abs() < 0.04, "{st:?}");
+        // A third of the soundings twice as wide: a scale mixture, with more tail than a Gaussian.
+        assert!(st.tail_share[0] > 0.0027, "{st:?}");
+    }
+
     /// The simulated surveys are listed after the pooled row and not pooled: with a real file
     /// of holes RMSE 0.1 m and a simulated one of 0.3 m, the row of all files says 0.1 m, and
     /// the simulated row comes after it.
@@ -977,7 +1166,7 @@ mod tests {
                 METHODS.len()
             ],
             judged: Vec::new(),
-            reference_residuals: Vec::new(),
+            reference: Vec::new(),
             simulated,
         };
         let md = markdown(

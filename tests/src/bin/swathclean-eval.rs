@@ -81,12 +81,29 @@ fn run_real(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let mut files = tests::real::read_dir(dir, params.max_pings)?;
-    // The simulator's default survey beside them, one block of each terrain.
-    files.extend(tests::real::simulated_files(params.block_pings));
+    // The simulator's default survey beside them, one block of each terrain, and again with
+    // the noise shape fitted to the target real file.
+    let calibration_params = tests::sim_calibration::CalibrationParams::default();
+    let calibration =
+        tests::sim_calibration::fit_to_files(&files, params.block_pings, &calibration_params);
+    if calibration.is_none() {
+        eprintln!(
+            "no {} among the files: no real-like simulator rows",
+            calibration_params.target_file
+        );
+    }
+    files.extend(tests::real::simulated_files(
+        params.block_pings,
+        calibration.map(|c| c.noise),
+    ));
     let results = tests::real::run(&files, &params, &|line| eprintln!("{line}"));
-    let md = tests::real::markdown(&command_line(), &results);
-    let json = serde_json::to_string_pretty(&tests::real::json(&results))
-        .context("encoding eval-real.json")?;
+    let mut md = tests::real::markdown(&command_line(), &results);
+    let mut json = tests::real::json(&results);
+    if let Some(c) = &calibration {
+        md.push_str(&tests::sim_calibration::markdown(c, &calibration_params));
+        json["real_like_noise_shape"] = tests::sim_calibration::json(c);
+    }
+    let json = serde_json::to_string_pretty(&json).context("encoding eval-real.json")?;
     for (name, bytes) in [
         ("eval-real.md", md.as_bytes()),
         ("eval-real.json", json.as_bytes()),

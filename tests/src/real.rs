@@ -782,22 +782,62 @@ pub struct Judged {
     pub depth_m: f64,
     /// Whether ours rejected it.
     pub rejected: bool,
+    /// Rejected by ours and accepted without the local verdicts (`ours-no-local-verdicts`).
+    pub by_local_verdicts: bool,
+    /// Its cell is in the outer sixths of the swath (its bin's position across the block).
+    pub outer: bool,
+    /// Rejected, with at least two of its eight neighbouring soundings off the surface the same
+    /// way (the same sign, at least half its residual): a coherent patch, not a spike.
+    pub in_patch: bool,
 }
 
 /// Ours' verdicts on the real (unplanted) soundings of a planted block.
 pub fn judged(block: &PlantedBlock) -> Vec<Judged> {
-    let params = baselines::ours::params(baselines::ours::Variant::Default);
-    let b = clean_block(&block.pings, &params, &mut |_| true);
+    use baselines::ours::{Variant, params};
+    let b = clean_block(&block.pings, &params(Variant::Default), &mut |_| true);
+    let without = clean_block(&block.pings, &params(Variant::NoLocalVerdicts), &mut |_| {
+        true
+    });
+    let (m, i) = (b.n_pings, b.n_bins);
+    // Per cell, the residual of its sounding.
+    let mut residual = vec![f64::NAN; m * i];
+    for v in &b.soundings {
+        if let Some(c) = v.cell {
+            residual[c as usize] = v.residual_m;
+        }
+    }
+    // Neighbours off the surface as it is: the same sign, at least half its residual.
+    let in_patch = |c: usize, r: f64| {
+        let (p, q) = ((c / i) as i64, (c % i) as i64);
+        let alike = (-1i64..=1)
+            .flat_map(|a| (-1i64..=1).map(move |b| (p + a, q + b)))
+            .filter(|&(pp, qq)| {
+                (pp, qq) != (p, q) && pp >= 0 && qq >= 0 && pp < m as i64 && qq < i as i64
+            })
+            .map(|(pp, qq)| residual[pp as usize * i + qq as usize])
+            .filter(|&e| e * r > 0.0 && e.abs() >= 0.5 * r.abs())
+            .count();
+        alike >= 2
+    };
     let z = baselines::sounding_z(&block.pings);
     b.soundings
         .iter()
+        .zip(&without.soundings)
         .zip(&block.kind)
         .zip(&z)
-        .filter(|((v, k), _)| **k == Planted::Real && v.cell.is_some())
-        .map(|((v, _), z)| Judged {
-            residual_m: v.residual_m,
-            depth_m: -z,
-            rejected: v.flag.is_rejected(),
+        .filter(|(((v, _), k), _)| **k == Planted::Real && v.cell.is_some())
+        .map(|(((v, w), _), z)| {
+            let c = v.cell.map_or(0, |c| c as usize);
+            let across = ((c % i) as f64 + 0.5) / i as f64;
+            let rejected = v.flag.is_rejected();
+            Judged {
+                residual_m: v.residual_m,
+                depth_m: -z,
+                rejected,
+                by_local_verdicts: rejected && !w.flag.is_rejected(),
+                outer: (across - 0.5).abs() > 1.0 / 3.0,
+                in_patch: rejected && in_patch(c, v.residual_m),
+            }
         })
         .collect()
 }
@@ -814,14 +854,20 @@ fn diagnosis_row(reference: &[ResidualGrid], j: &[Judged]) -> String {
         .map(|j| j.residual_m.abs() / tvu_1a(j.depth_m))
         .collect();
     let quarter = t.iter().filter(|&&v| v < 0.25).count() as f64 / t.len().max(1) as f64;
+    let share = |f: &dyn Fn(&Judged) -> bool| {
+        100.0 * fr.iter().filter(|j| f(j)).count() as f64 / fr.len().max(1) as f64
+    };
     format!(
-        "{:.4} | {} | {} | {:.4} | {:.3} | {:.1}",
+        "{:.4} | {} | {} | {:.4} | {:.3} | {:.1} | {:.1} | {:.1} | {:.1}",
         st.sigma_m,
         st.cells(),
         fr.len(),
         baselines::median(&mut m),
         baselines::median(&mut t),
-        100.0 * quarter
+        100.0 * quarter,
+        share(&|j| j.by_local_verdicts),
+        share(&|j| j.outer),
+        share(&|j| j.in_patch),
     )
 }
 
@@ -966,13 +1012,16 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
     let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "The real soundings' residuals to the 5 x 5 median of the reference (before planting), and ours' false rejects: robust sigma of the residuals (m); their share beyond 3, 4 and 5 of it (a Gaussian's: 0.27, 0.0063, 0.00006 %); robust sigma in the outer sixths of the swath over the middle third's; the lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring beams of a ping (across) and neighbouring pings of a beam (along); the false rejects, their median |residual| in metres and in TVUs of order 1a, and their share under a quarter of a TVU.\n"
+        "The real soundings' residuals to the 5 x 5 median of the reference (before planting), and ours' false rejects: robust sigma of the residuals (m); their share beyond 3, 4 and 5 of it (a Gaussian's: 0.27, 0.0063, 0.00006 %); robust sigma in the outer sixths of the swath over the middle third's; the lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring beams of a ping (across) and neighbouring pings of a beam (along); the false rejects, their median |residual| in metres and in TVUs of order 1a, and their shares under a quarter of a TVU, made by the local verdicts alone (accepted by `ours-no-local-verdicts`), in the outer sixths of the swath (a third of the soundings are), and in a coherent patch (at least two of its eight neighbouring soundings off the surface the same way: the same sign, at least half its residual).\n"
     );
     let _ = writeln!(
         s,
-        "| file | sigma m | > 3 sigma % | > 4 sigma % | > 5 sigma % | outer / inner sigma | lag-1 across | lag-1 along | false rejects | median \\|r\\| m | median \\|r\\| / TVU | under 1/4 TVU % |"
+        "| file | sigma m | > 3 sigma % | > 4 sigma % | > 5 sigma % | outer / inner sigma | lag-1 across | lag-1 along | false rejects | median \\|r\\| m | median \\|r\\| / TVU | under 1/4 TVU % | by local verdicts % | outer sixths % | in patches % |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(
+        s,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
     for r in results {
         let _ = writeln!(
             s,
@@ -1047,6 +1096,45 @@ mod tests {
                 )
             })
             .collect()
+    }
+
+    /// A real patch 1 m below a flat seafloor (2 pings x 4 beams in the middle of the swath)
+    /// and one real sounding 1 m below at its edge: the patch's rejects are a patch, the edge
+    /// one is in the outer sixths and no patch, and none is the local verdicts' alone.
+    #[test]
+    fn the_false_rejects_are_told_apart_by_patch_and_place() {
+        let mut pings = flat();
+        for (m, p) in pings.iter_mut().enumerate() {
+            for b in &mut p.beams {
+                let (m, q) = (m as u32, b.beam);
+                if (18..20).contains(&m) && (30..34).contains(&q) || (m == 10 && q == 1) {
+                    b.dz_m -= 1.0;
+                }
+            }
+        }
+        let block = PlantedBlock {
+            kind: vec![Planted::Real; pings.iter().map(|p| p.beams.len()).sum()],
+            pings,
+            held_out: Vec::new(),
+            reference: ResidualGrid::default(),
+        };
+        let j = judged(&block);
+        let off: Vec<&Judged> = j.iter().filter(|j| j.residual_m < -0.5).collect();
+        assert_eq!(off.len(), 9, "every offset sounding judged");
+        assert!(off.iter().all(|j| j.rejected && !j.by_local_verdicts));
+        let patch: Vec<&&Judged> = off.iter().filter(|j| !j.outer).collect();
+        assert_eq!(patch.len(), 8);
+        assert!(patch.iter().all(|j| j.in_patch), "the patch is a patch");
+        let edge: Vec<&&Judged> = off.iter().filter(|j| j.outer).collect();
+        assert!(
+            edge.len() == 1 && !edge[0].in_patch,
+            "the lone one is no patch"
+        );
+        assert!(
+            j.iter()
+                .filter(|j| j.residual_m > -0.5)
+                .all(|j| !j.in_patch)
+        );
     }
 
     #[test]

@@ -7,11 +7,14 @@
 //! On the simulator z is scored against the true seafloor. On the real files there is no
 //! truth: a seeded 5 % of the sonar-valid soundings is held out of both, and each surface is
 //! scored at their cells against them (an RMSE that holds the soundings' own noise too).
+//! Beside the stream, each table has the pings cleaned from a converged block's state apart
+//! (after the bootstrap), and the causal block: the block's own method on the pings up to a ping
+//! only, whose ratio to the two-sided block is what a one-sided estimate of its kind gives up.
 
 use std::fmt::Write as _;
 use std::path::Path;
 use std::time::Instant;
-use swathclean_core::block::{BlockParams, clean_block};
+use swathclean_core::block::{BlockParams, CleanedCell, clean_block};
 use swathclean_core::ping::Ping;
 use swathclean_core::stream::{BesideBlocks, StreamParams, StreamState, beside_blocks, clean_ping};
 use swathclean_core::swath::SwathParams;
@@ -28,6 +31,9 @@ pub const SWATH: SwathParams = SwathParams {
 /// Lags (pings from a block's last ping to its converged state) of every comparison.
 pub const LAGS: [usize; 2] = [0, 16];
 
+/// Every how many published pings the causal block is solved (each is one block solve).
+pub const CAUSAL_STRIDE: usize = 4;
+
 /// One comparison of the stream with the blocks.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Comparison {
@@ -37,6 +43,14 @@ pub struct Comparison {
     pub rmse_stream: f64,
     /// z RMSE of the blocks' surface, metres.
     pub rmse_block: f64,
+    /// The same two over the pings the stream cleaned from a converged block's state (not
+    /// marked bootstrap), metres.
+    pub after_bootstrap: [f64; 2],
+    /// The causal block and the blocks at every `CAUSAL_STRIDE`th published ping, metres: the
+    /// causal block is the last row of a block of the `SWATH.block_pings` pings up to the ping,
+    /// the block's own method without the pings after (the floor a one-sided estimate of the
+    /// block's kind has against the two-sided one).
+    pub causal: [f64; 2],
 }
 
 impl Comparison {
@@ -44,6 +58,68 @@ impl Comparison {
     pub fn ratio(&self) -> f64 {
         self.rmse_stream / self.rmse_block
     }
+}
+
+/// Squared z errors of a row of cells and of the block's row at the same bins, and their
+/// count, at ping `p`.
+type Score<'a> =
+    dyn Fn(usize, (&[CleanedCell], &[i64]), (&[CleanedCell], &[i64])) -> (f64, f64, usize) + 'a;
+
+/// Sums of squares of the stream and the block.
+#[derive(Default)]
+struct Sums {
+    stream: f64,
+    block: f64,
+    n: usize,
+}
+
+impl Sums {
+    fn add(&mut self, (s, b, n): (f64, f64, usize)) {
+        self.stream += s;
+        self.block += b;
+        self.n += n;
+    }
+
+    fn rmse(&self) -> [f64; 2] {
+        [self.stream, self.block].map(|v| (v / self.n.max(1) as f64).sqrt())
+    }
+}
+
+/// The stream beside the blocks on `pings` (`lag` as in `LAGS`), each surface scored by
+/// `score`, with the causal block beside them.
+fn compare(pings: &[Ping], lag: usize, score: &Score) -> (Comparison, BesideBlocks) {
+    let params = BlockParams::default();
+    let run = beside_blocks(pings, SWATH, &params, &StreamParams::default(), lag);
+    let (mut all, mut after, mut causal) = (Sums::default(), Sums::default(), Sums::default());
+    let m = SWATH.block_pings;
+    for (p, b, row, st) in run.published() {
+        let nb = b.cleaned.n_bins;
+        let block = (
+            &b.cleaned.cells[row * nb..(row + 1) * nb],
+            &b.cleaned.bin_labels[..],
+        );
+        let sums = score(p, (&st.cells, &st.bin_labels), block);
+        all.add(sums);
+        if !st.bootstrap {
+            after.add(sums);
+        }
+        if p + 1 >= m && p % CAUSAL_STRIDE == 0 {
+            let cb = clean_block(&pings[p + 1 - m..=p], &params, &mut |_| true);
+            let cn = cb.n_bins;
+            if cb.cells.len() == m * cn {
+                causal.add(score(p, (&cb.cells[(m - 1) * cn..], &cb.bin_labels), block));
+            }
+        }
+    }
+    let [rmse_stream, rmse_block] = all.rmse();
+    let c = Comparison {
+        agreement: agreement(&run),
+        rmse_stream,
+        rmse_block,
+        after_bootstrap: after.rmse(),
+        causal: causal.rmse(),
+    };
+    (c, run)
 }
 
 fn agreement(run: &BesideBlocks) -> f64 {
@@ -55,32 +131,22 @@ fn agreement(run: &BesideBlocks) -> f64 {
 /// published cell.
 pub fn simulated(config: &SceneConfig, lag: usize) -> Comparison {
     let survey = simulate(config);
-    let run = beside_blocks(
-        &survey.pings,
-        SWATH,
-        &BlockParams::default(),
-        &StreamParams::default(),
-        lag,
-    );
-    let (mut ss, mut sb, mut n) = (0.0, 0.0, 0usize);
-    for (_, b, row, st) in run.published() {
-        let nb = b.cleaned.n_bins;
-        let labels = &b.cleaned.bin_labels;
-        for (j, cell) in st.cells.iter().enumerate() {
-            let Ok(i) = labels.binary_search(&st.bin_labels[j]) else {
+    let score = |_: usize,
+                 (cells, labels): (&[CleanedCell], &[i64]),
+                 (bcells, blabels): (&[CleanedCell], &[i64])| {
+        let (mut ss, mut sb, mut n) = (0.0, 0.0, 0usize);
+        for (j, cell) in cells.iter().enumerate() {
+            let Ok(i) = blabels.binary_search(&labels[j]) else {
                 continue;
             };
-            let bc = &b.cleaned.cells[row * nb + i];
+            let bc = &bcells[i];
             ss += (cell.z - survey.seafloor.z(cell.x, cell.y)).powi(2);
             sb += (bc.z - survey.seafloor.z(bc.x, bc.y)).powi(2);
             n += 1;
         }
-    }
-    Comparison {
-        agreement: agreement(&run),
-        rmse_stream: (ss / n.max(1) as f64).sqrt(),
-        rmse_block: (sb / n.max(1) as f64).sqrt(),
-    }
+        (ss, sb, n)
+    };
+    compare(&survey.pings, lag, &score).0
 }
 
 /// A held-out sounding: its ping, beam number and elevation, metres.
@@ -114,16 +180,26 @@ fn hold_out(pings: &[Ping], fraction: f64, seed: u64) -> (Vec<Ping>, Vec<HeldOut
 /// cells both have, metres.
 pub fn real(pings: &[Ping], lag: usize) -> (Comparison, f64, usize) {
     let (input, held) = hold_out(pings, 0.05, 29);
-    let run = beside_blocks(
-        &input,
-        SWATH,
-        &BlockParams::default(),
-        &StreamParams::default(),
-        lag,
-    );
-    let (mut ss, mut sb, mut n) = (0.0, 0.0, 0usize);
+    let score = |p: usize,
+                 (cells, labels): (&[CleanedCell], &[i64]),
+                 (bcells, blabels): (&[CleanedCell], &[i64])| {
+        let (mut ss, mut sb, mut n) = (0.0, 0.0, 0usize);
+        let first = held.partition_point(|h| h.0 < p);
+        for &(_, beam, z) in held[first..].iter().take_while(|h| h.0 == p) {
+            let label = i64::from(beam);
+            let (Ok(j), Ok(i)) = (labels.binary_search(&label), blabels.binary_search(&label))
+            else {
+                continue;
+            };
+            ss += (cells[j].z - z).powi(2);
+            sb += (bcells[i].z - z).powi(2);
+            n += 1;
+        }
+        (ss, sb, n)
+    };
+    let (c, run) = compare(&input, lag, &score);
     let (mut sd, mut nd) = (0.0, 0usize);
-    let mut held_at = held.iter().peekable();
+    let mut held_n = 0;
     for (p, b, row, st) in run.published() {
         let nb = b.cleaned.n_bins;
         let labels = &b.cleaned.bin_labels;
@@ -133,29 +209,14 @@ pub fn real(pings: &[Ping], lag: usize) -> (Comparison, f64, usize) {
                 nd += 1;
             }
         }
-        while held_at.peek().is_some_and(|h| h.0 < p) {
-            held_at.next();
-        }
-        while let Some(&&(_, beam, z)) = held_at.peek().filter(|h| h.0 == p) {
-            held_at.next();
-            let label = i64::from(beam);
-            let (Ok(j), Ok(i)) = (
-                st.bin_labels.binary_search(&label),
-                labels.binary_search(&label),
-            ) else {
-                continue;
-            };
-            ss += (st.cells[j].z - z).powi(2);
-            sb += (b.cleaned.cells[row * nb + i].z - z).powi(2);
-            n += 1;
-        }
+        held_n += score(
+            p,
+            (&st.cells, &st.bin_labels),
+            (&b.cleaned.cells[row * nb..(row + 1) * nb], labels),
+        )
+        .2;
     }
-    let c = Comparison {
-        agreement: agreement(&run),
-        rmse_stream: (ss / n.max(1) as f64).sqrt(),
-        rmse_block: (sb / n.max(1) as f64).sqrt(),
-    };
-    (c, (sd / nd.max(1) as f64).sqrt(), n)
+    (c, (sd / nd.max(1) as f64).sqrt(), held_n)
 }
 
 /// The cost of one streamed ping at `beams` beams: the median and the 90th percentile of
@@ -192,6 +253,15 @@ pub fn timing(beams: usize) -> ([f64; 2], [f64; 2], usize) {
     (pct(&mut solve), pct(&mut follow), state.rank())
 }
 
+/// Two RMSEs and their ratio, for a table cell (a dash where nothing was scored).
+fn pair([a, b]: [f64; 2]) -> String {
+    if b > 0.0 {
+        format!("{a:.4} / {b:.4} ({:.2})", a / b)
+    } else {
+        "-".to_string()
+    }
+}
+
 /// The whole report as text: the simulator's scenes, the real files of `real_dir` (if given)
 /// and the cost per ping.
 pub fn report(real_dir: Option<&Path>) -> anyhow::Result<String> {
@@ -203,9 +273,18 @@ pub fn report(real_dir: Option<&Path>) -> anyhow::Result<String> {
     )?;
     writeln!(
         out,
-        "| scene | lag pings | verdict agreement | z RMSE stream m | z RMSE block m | ratio |"
+        "After the bootstrap = the pings cleaned from a converged block's state (not those of the \
+         bootstrap blocks). Causal block = at every {CAUSAL_STRIDE}th published ping, the last row \
+         of a block of the {} pings up to it (the block's method without the pings after), \
+         beside the blocks at the same ping: the ratio a one-sided estimate of the block's kind \
+         gives up against the two-sided one.\n",
+        SWATH.block_pings
     )?;
-    writeln!(out, "|---|---|---|---|---|---|")?;
+    writeln!(
+        out,
+        "| scene | lag pings | verdict agreement | z RMSE stream m | z RMSE block m | ratio | after the bootstrap: stream m / block m (ratio) | causal block m / block m (ratio) |"
+    )?;
+    writeln!(out, "|---|---|---|---|---|---|---|---|")?;
     let scenes = [
         ("reference seed 1", SceneConfig::reference(1)),
         ("reference seed 2", SceneConfig::reference(2)),
@@ -223,11 +302,13 @@ pub fn report(real_dir: Option<&Path>) -> anyhow::Result<String> {
             let c = simulated(config, lag);
             writeln!(
                 out,
-                "| {name} | {lag} | {:.4} | {:.4} | {:.4} | {:.2} |",
+                "| {name} | {lag} | {:.4} | {:.4} | {:.4} | {:.2} | {} | {} |",
                 c.agreement,
                 c.rmse_stream,
                 c.rmse_block,
-                c.ratio()
+                c.ratio(),
+                pair(c.after_bootstrap),
+                pair(c.causal)
             )?;
         }
     }
@@ -239,21 +320,23 @@ pub fn report(real_dir: Option<&Path>) -> anyhow::Result<String> {
         )?;
         writeln!(
             out,
-            "| file | pings | lag pings | verdict agreement | held-out | held-out RMSE stream m | held-out RMSE block m | ratio | stream - block RMS m |"
+            "| file | pings | lag pings | verdict agreement | held-out | held-out RMSE stream m | held-out RMSE block m | ratio | after the bootstrap: stream m / block m (ratio) | causal block m / block m (ratio) | stream - block RMS m |"
         )?;
-        writeln!(out, "|---|---|---|---|---|---|---|---|---|")?;
+        writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|")?;
         for file in crate::real::read_dir(dir, None)? {
             for lag in LAGS {
                 let (c, diff, n) = real(&file.pings, lag);
                 writeln!(
                     out,
-                    "| {} | {} | {lag} | {:.4} | {n} | {:.4} | {:.4} | {:.2} | {diff:.4} |",
+                    "| {} | {} | {lag} | {:.4} | {n} | {:.4} | {:.4} | {:.2} | {} | {} | {diff:.4} |",
                     file.name,
                     file.pings.len(),
                     c.agreement,
                     c.rmse_stream,
                     c.rmse_block,
-                    c.ratio()
+                    c.ratio(),
+                    pair(c.after_bootstrap),
+                    pair(c.causal)
                 )?;
             }
         }

@@ -27,7 +27,8 @@
 //! `StreamParams::forgetting`). Three things bring the block's later steps and its lag into
 //! the state. `StreamState::from_block` starts `A²` from the block's final surface (each of
 //! its rows learnt as a ping without outliers), so that an object the iteration's low rank
-//! followed and the later steps took out is not extrapolated. `StreamState::catch_up` replays
+//! followed and the later steps took out is not extrapolated, and starts the detail from what
+//! that surface has beyond the low rank (the block's local detail), not from none. `StreamState::catch_up` replays
 //! through a new block's state the pings the stream cleaned after that block's last ping
 //! (a block converges some pings later), so that it is not behind the stream. And the bin's
 //! detail noise is capped at a few times the median bin's.

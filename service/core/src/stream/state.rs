@@ -180,7 +180,8 @@ impl StreamState {
     /// update `A²` as a streamed ping's do, from the iteration's `A²` weighed as one ping.
     /// The block's steps after the iteration (local detail, features, hole fill) then reach the
     /// stream: where the iteration's low rank followed an object that those steps took out,
-    /// the stream does not extrapolate the object.
+    /// the stream does not extrapolate the object. Each row's residual to the low rank updates
+    /// the detail as a streamed ping's does, so the next ping starts from the block's detail.
     fn refit_to_surface(&mut self, block: &CleanedBlock, params: &StreamParams) {
         let (r, n) = (self.post.rank, self.post.n_bins);
         let d = r + EXTRA;
@@ -222,6 +223,16 @@ impl StreamState {
             );
             cholesky_solve_in_place(d, &chol, &mut mu);
             cholesky_inverse_in_place(d, &chol, &mut work, &mut sigma);
+            // The surface's part beyond the low rank (the block's local detail) goes to the
+            // stream's detail, as a streamed ping's residual does, so that the first ping from
+            // this state starts from the block's detail, not from none.
+            let pred = Predictor::new(self, &mu);
+            let residuals: Vec<(usize, f64)> = bins
+                .iter()
+                .map(|&(j, t)| (j, t[2] - pred.at(self, j)[2]))
+                .collect();
+            let detail = self.detail.predict(&self.detail_noise, params);
+            self.detail = detail.update(&residuals, params).modes;
             for (j, t) in bins.iter_mut() {
                 let ex: f64 = extra(*j, n).iter().zip(&mu[r..]).map(|(e, m)| e * m).sum();
                 t[2] -= ex;
@@ -615,5 +626,45 @@ impl Predictor {
         let e = extra(j, n);
         x[2] += e[0] * self.ex[0] + e[1] * self.ex[1];
         x
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::block::clean_block;
+    use crate::testing::scene;
+
+    /// The squared distances, in the state's scaled units, from the block's last surface row
+    /// to the state's low rank at it, without and with the detail the state starts from.
+    fn check(seed: u64) -> (f64, f64) {
+        let sc = scene(seed, 32, 100, 0.2, 0.05);
+        let params = BlockParams::default();
+        let block = clean_block(&sc.pings, &params, &mut |_| true);
+        let st = StreamState::from_block(&block, &params, false).expect("the scene has data");
+        let sp = StreamParams::default();
+        let (post, n) = (&st.post, st.n_bins());
+        let last = &block.cells[(block.n_pings - 1) * n..block.n_pings * n];
+        let low = Predictor::new(&st, &st.start);
+        let detail = st.detail.predict(&st.detail_noise, &sp).mixed_mean;
+        let (mut without, mut with) = (0.0, 0.0);
+        for (j, cell) in last.iter().enumerate() {
+            if cell.class == CellClass::Empty {
+                continue;
+            }
+            let t = (cell.z - post.origin[2] - post.centre[2]) / post.scale[2];
+            let r = t - low.at(&st, j)[2];
+            without += r * r;
+            with += (r - detail[j]).powi(2);
+        }
+        (without, with)
+    }
+
+    #[test]
+    fn a_state_starts_from_the_detail_of_its_blocks_surface() {
+        for seed in [3, 5, 8] {
+            let (without, with) = check(seed);
+            assert!(with < without, "seed {seed}: {with} against {without}");
+        }
     }
 }

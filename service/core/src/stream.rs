@@ -11,7 +11,9 @@
 //! `Σ_i Σ_c w_ci (μ²_i ⊛ μ³_c)(y_ci − ⟨s_ci⟩)` through that factor, and a few sweeps alternate it
 //! with the spike-and-slab responsibilities of the ping's soundings (each sweep `I R`).
 //! The start leaves out of the first solve the soundings that stand off their neighbours'
-//! residual to a predicted ping (`StreamParams::suspect_sigmas`), as the block's start does.
+//! residual to a predicted ping, or in z the whole ping's median residual (what is wider than
+//! the neighbours, a fish school; `StreamParams::suspect_sigmas`), as the block's start does
+//! with its fine and coarse passes.
 //! Beside the low rank, a detail of z per bin follows the pings along track (`detail`: a slow
 //! and a fast random walk per bin, mixed by how well each predicts, gated so that an object or
 //! a school is left to the sparse term). It is marginalised out of the row's solve (the z
@@ -112,8 +114,8 @@ pub struct StreamParams {
     /// standard deviations (dimensionless).
     pub tol_sigmas: f64,
     /// The start: a sounding whose residual to the predicted ping stands off the median of
-    /// its neighbours' by more than this many noise standard deviations (dimensionless) is
-    /// left out of the first solve.
+    /// its neighbours' (or, in z, the median of the whole ping's) by more than this many noise
+    /// standard deviations (dimensionless) is left out of the first solve.
     pub suspect_sigmas: f64,
     /// Width of that median, bins (odd).
     pub suspect_window_bins: usize,

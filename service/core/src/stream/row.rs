@@ -151,7 +151,7 @@ impl<'a> Row<'a> {
             })
             .collect();
         let half = params.suspect_window_bins.max(1) / 2;
-        let suspect = suspects(state, seen, half, params.suspect_sigmas);
+        let suspect = suspects(state, seen, &prior.mixed_mean, half, params.suspect_sigmas);
         let weights = |q: usize, j: usize| [post.tau_bin[0][j], post.tau_bin[1][j], wz[q]];
         let mut sums = PrecisionSums::new(r);
         for (q, &(j, _)) in seen.obs.iter().enumerate() {
@@ -474,9 +474,18 @@ impl<'a> Row<'a> {
 }
 
 /// Which observed cells stand off their neighbours' residual to the predicted ping (the start's
-/// factor row) by more than `sigmas` noise standard deviations in any coordinate (none if all
-/// do, or without the sparse term).
-fn suspects(state: &StreamState, seen: &Seen, half: usize, sigmas: f64) -> Vec<bool> {
+/// factor row) by more than `sigmas` noise standard deviations in any coordinate, or whose z
+/// residual to it and the detail's prediction `detail` (by state bin) stands off the median of
+/// the whole ping's by as much (none if all do, or without the sparse term). The second catches
+/// what is wider than the neighbours' window (a fish school), as the block's coarse pass does:
+/// left in the first solve, it pulls the row, and the seafloor beside it is judged against that.
+fn suspects(
+    state: &StreamState,
+    seen: &Seen,
+    detail: &[f64],
+    half: usize,
+    sigmas: f64,
+) -> Vec<bool> {
     let post = &state.post;
     let mut suspect = vec![false; seen.obs.len()];
     if !post.robust || seen.obs.is_empty() {
@@ -490,6 +499,13 @@ fn suspects(state: &StreamState, seen: &Seen, half: usize, sigmas: f64) -> Vec<b
         for (q, sp) in spikes(&res, &sd, half, sigmas).into_iter().enumerate() {
             suspect[q] |= sp;
         }
+    }
+    let res: Vec<f64> = (0..seen.obs.len())
+        .map(|q| seen.y[q][2] - x[q][2] - detail[seen.obs[q].0])
+        .collect();
+    let centre = upper_median(&mut res.clone());
+    for (q, &(j, _)) in seen.obs.iter().enumerate() {
+        suspect[q] |= (res[q] - centre).abs() > sigmas * post.bin_sd[2][j];
     }
     if suspect.iter().all(|&s| s) {
         suspect.fill(false);
@@ -612,6 +628,54 @@ fn upper_median(v: &mut [f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::block::{BlockParams, clean_block};
+    use crate::testing::scene;
+
+    /// The stream's ping after a block of 32 pings of a scene of `n_bins` bins, with the beams
+    /// in `school` raised by `height_m`: the largest z error of its surface outside the school
+    /// against the scene's truth, metres, and how many of the school's soundings it accepted.
+    fn check(
+        seed: u64,
+        n_bins: usize,
+        school: std::ops::Range<u32>,
+        height_m: f32,
+    ) -> (f64, usize) {
+        let sc = scene(seed, 33, n_bins, 0.1, 0.05);
+        let params = BlockParams::default();
+        let block = clean_block(&sc.pings[..32], &params, &mut |_| true);
+        let state = StreamState::from_block(&block, &params, false).expect("the scene has data");
+        let mut ping = sc.pings[32].clone();
+        for b in ping.beams.iter_mut().filter(|b| school.contains(&b.beam)) {
+            b.dz_m += height_m;
+        }
+        let out = clean_ping(&state, &ping, &StreamParams::default());
+        let mut worst: f64 = 0.0;
+        for (j, cell) in out.cells.iter().enumerate() {
+            let beam = out.bin_labels[j] as u32;
+            if !school.contains(&beam) {
+                worst = worst.max((cell.z - sc.truth_z[32 * n_bins + beam as usize]).abs());
+            }
+        }
+        let accepted = ping
+            .beams
+            .iter()
+            .zip(&out.soundings)
+            .filter(|(b, s)| school.contains(&b.beam) && s.flag == Flag::Accepted)
+            .count();
+        (worst, accepted)
+    }
+
+    #[test]
+    fn a_school_wider_than_the_neighbours_window_leaves_the_seafloor_beside_it() {
+        // A fifth of the swath 20 m up (400 noise standard deviations) on a scene with gross
+        // outliers (so that the block's slab is wide): the seafloor beside it stays within a few
+        // noise standard deviations of the truth, the school rejected.
+        for seed in [3, 5, 8] {
+            let (worst, accepted) = check(seed, 100, 40..60, 20.0);
+            assert!(worst < 0.25, "seed {seed}: {worst} m off");
+            assert_eq!(accepted, 0, "seed {seed}");
+        }
+    }
 
     #[test]
     fn the_upper_median_is_the_sorted_middle_or_the_one_above() {

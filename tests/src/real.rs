@@ -13,7 +13,7 @@ use crate::baselines::{self, Estimate, Input, Method, median};
 use anyhow::Context;
 use rand::{RngExt, SeedableRng, rngs::StdRng};
 use std::path::{Path, PathBuf};
-use swathclean_core::block::{BlockParams, clean_block};
+use swathclean_core::block::{BlockParams, CleanedBlock, clean_block};
 use swathclean_core::grid::{GridParams, Gridded, tensorize};
 use swathclean_core::ping::Ping;
 use swathclean_formats::{Soundings, Vertical, to_pings};
@@ -723,7 +723,11 @@ fn median_tolerance(input: Input<'_>, tol_m: f64) -> Estimate {
 
 /// Ours (the service's `clean_block`) with `params`: its estimate and each cell's sigma_z.
 fn ours(pings: &[Ping], params: &BlockParams) -> (Estimate, Vec<f64>) {
-    let b = clean_block(pings, params, &mut |_| true);
+    estimate(&clean_block(pings, params, &mut |_| true))
+}
+
+/// A cleaned block's estimate and each cell's sigma_z.
+fn estimate(b: &CleanedBlock) -> (Estimate, Vec<f64>) {
     let e = Estimate {
         x: b.cells.iter().map(|c| c.x).collect(),
         y: b.cells.iter().map(|c| c.y).collect(),
@@ -731,6 +735,34 @@ fn ours(pings: &[Ping], params: &BlockParams) -> (Estimate, Vec<f64>) {
         rejected: Some(b.soundings.iter().map(|s| s.flag.is_rejected()).collect()),
     };
     (e, b.cells.iter().map(|c| c.sigma_z).collect())
+}
+
+/// Ours' cleaned block and the one without the local verdicts, solved once per planted block
+/// for both their tallies and the diagnosis of the verdicts (`judged`).
+pub struct OursBlocks {
+    /// With the service's defaults (`ours`).
+    pub default: CleanedBlock,
+    /// Without the local verdicts (`ours-no-local-verdicts`).
+    pub without_local_verdicts: CleanedBlock,
+}
+
+impl OursBlocks {
+    /// Cleans `block` both ways.
+    pub fn new(block: &PlantedBlock) -> Self {
+        use baselines::ours::{Variant, params};
+        let clean = |v| clean_block(&block.pings, &params(v), &mut |_| true);
+        Self {
+            default: clean(Variant::Default),
+            without_local_verdicts: clean(Variant::NoLocalVerdicts),
+        }
+    }
+}
+
+/// The tally of a block ours cleaned, as `run_method` gives it.
+fn tally_cleaned(block: &PlantedBlock, cleaned: &CleanedBlock) -> Tally {
+    let g = tensorize(&block.pings, &GridParams::default());
+    let (e, sigma) = estimate(cleaned);
+    tally(&g, block, &e, Some(&sigma))
 }
 
 /// Runs method `name` on a planted block.
@@ -791,13 +823,10 @@ pub struct Judged {
     pub in_patch: bool,
 }
 
-/// Ours' verdicts on the real (unplanted) soundings of a planted block.
-pub fn judged(block: &PlantedBlock) -> Vec<Judged> {
-    use baselines::ours::{Variant, params};
-    let b = clean_block(&block.pings, &params(Variant::Default), &mut |_| true);
-    let without = clean_block(&block.pings, &params(Variant::NoLocalVerdicts), &mut |_| {
-        true
-    });
+/// Ours' verdicts on the real (unplanted) soundings of a planted block, from ours' cleaned
+/// block `b` and the one without the local verdicts, `without` (`OursBlocks`).
+pub fn judged(block: &PlantedBlock, ours: &OursBlocks) -> Vec<Judged> {
+    let (b, without) = (&ours.default, &ours.without_local_verdicts);
     let (m, i) = (b.n_pings, b.n_bins);
     // Per cell, the residual of its sounding.
     let mut residual = vec![f64::NAN; m * i];
@@ -911,11 +940,16 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
         for (b, chunk) in file.pings.chunks(params.block_pings.max(1)).enumerate() {
             let mut rng = StdRng::seed_from_u64(params.seed ^ ((f as u64) << 32) ^ b as u64);
             let block = plant(chunk, params, &mut rng);
+            let ours = OursBlocks::new(&block);
             for (m, name) in METHODS.iter().enumerate() {
-                let t = run_method(name, &block, params);
+                let t = match *name {
+                    "ours" => tally_cleaned(&block, &ours.default),
+                    "ours-no-local-verdicts" => tally_cleaned(&block, &ours.without_local_verdicts),
+                    _ => run_method(name, &block, params),
+                };
                 tallies[m].add(&t);
             }
-            all_judged.extend(judged(&block));
+            all_judged.extend(judged(&block, &ours));
             reference.push(block.reference);
             blocks += 1;
             progress(&format!(
@@ -1118,7 +1152,7 @@ mod tests {
             held_out: Vec::new(),
             reference: ResidualGrid::default(),
         };
-        let j = judged(&block);
+        let j = judged(&block, &OursBlocks::new(&block));
         let off: Vec<&Judged> = j.iter().filter(|j| j.residual_m < -0.5).collect();
         assert_eq!(off.len(), 9, "every offset sounding judged");
         assert!(off.iter().all(|j| j.rejected && !j.by_local_verdicts));

@@ -658,31 +658,16 @@ pub fn tvu_1a(depth_m: f64) -> f64 {
     (0.5f64.powi(2) + (0.013 * depth_m).powi(2)).sqrt()
 }
 
+/// Whether a bin, of `n_bins` across the block, is in the outer sixths of the swath (a third
+/// of the bins are).
+fn in_outer_sixths(bin: usize, n_bins: usize) -> bool {
+    let across = (bin as f64 + 0.5) / n_bins.max(1) as f64;
+    (across - 0.5).abs() > 1.0 / 3.0
+}
+
 /// Scores one method's answer on one planted block; `sigma` per cell where it has one.
 pub fn tally(g: &Gridded, block: &PlantedBlock, e: &Estimate, sigma: Option<&[f64]>) -> Tally {
-    let mut t = Tally::default();
-    let bin_of: std::collections::HashMap<i64, usize> = g
-        .bin_labels
-        .iter()
-        .enumerate()
-        .map(|(i, &l)| (l, i))
-        .collect();
-    for &(p, beam, z_true) in &block.held_out {
-        let Some(&i) = bin_of.get(&i64::from(beam)) else {
-            continue;
-        };
-        let k = p * g.n_bins + i;
-        let err = e.z[k] - z_true;
-        t.hole_sq += err * err;
-        t.hole_sq_tvu += (err / tvu_1a(-z_true)).powi(2);
-        t.holes += 1;
-        if let Some(s) = sigma {
-            t.with_sigma += 1;
-            if err.abs() <= 1.96 * s[k] {
-                t.covered += 1;
-            }
-        }
-    }
+    let mut t = tally_holes(g, block, e, sigma, &|_, _| true);
     let none = vec![false; block.kind.len()];
     let rejected = e.rejected.as_ref().unwrap_or(&none);
     for (kind, &r) in block.kind.iter().zip(rejected) {
@@ -698,6 +683,43 @@ pub fn tally(g: &Gridded, block: &PlantedBlock, e: &Estimate, sigma: Option<&[f6
             _ => {
                 t.gross += 1;
                 t.gross_caught += usize::from(r);
+            }
+        }
+    }
+    t
+}
+
+/// The hole part of `tally` on the held-out soundings whose bin (index, count) `place` keeps.
+fn tally_holes(
+    g: &Gridded,
+    block: &PlantedBlock,
+    e: &Estimate,
+    sigma: Option<&[f64]>,
+    place: &dyn Fn(usize, usize) -> bool,
+) -> Tally {
+    let mut t = Tally::default();
+    let bin_of: std::collections::HashMap<i64, usize> = g
+        .bin_labels
+        .iter()
+        .enumerate()
+        .map(|(i, &l)| (l, i))
+        .collect();
+    for &(p, beam, z_true) in &block.held_out {
+        let Some(&i) = bin_of
+            .get(&i64::from(beam))
+            .filter(|&&i| place(i, g.n_bins))
+        else {
+            continue;
+        };
+        let k = p * g.n_bins + i;
+        let err = e.z[k] - z_true;
+        t.hole_sq += err * err;
+        t.hole_sq_tvu += (err / tvu_1a(-z_true)).powi(2);
+        t.holes += 1;
+        if let Some(s) = sigma {
+            t.with_sigma += 1;
+            if err.abs() <= 1.96 * s[k] {
+                t.covered += 1;
             }
         }
     }
@@ -763,6 +785,18 @@ fn tally_cleaned(block: &PlantedBlock, cleaned: &CleanedBlock) -> Tally {
     let g = tensorize(&block.pings, &GridParams::default());
     let (e, sigma) = estimate(cleaned);
     tally(&g, block, &e, Some(&sigma))
+}
+
+/// The hole sums of a block ours cleaned, in the outer sixths of the swath and in its middle
+/// two thirds.
+fn holes_by_place_of(block: &PlantedBlock, cleaned: &CleanedBlock) -> [Tally; 2] {
+    let g = tensorize(&block.pings, &GridParams::default());
+    let (e, sigma) = estimate(cleaned);
+    [true, false].map(|outer| {
+        tally_holes(&g, block, &e, Some(&sigma), &|i, n| {
+            in_outer_sixths(i, n) == outer
+        })
+    })
 }
 
 /// Runs method `name` on a planted block.
@@ -857,14 +891,13 @@ pub fn judged(block: &PlantedBlock, ours: &OursBlocks) -> Vec<Judged> {
         .filter(|(((v, _), k), _)| **k == Planted::Real && v.cell.is_some())
         .map(|(((v, w), _), z)| {
             let c = v.cell.map_or(0, |c| c as usize);
-            let across = ((c % i) as f64 + 0.5) / i as f64;
             let rejected = v.flag.is_rejected();
             Judged {
                 residual_m: v.residual_m,
                 depth_m: -z,
                 rejected,
                 by_local_verdicts: rejected && !w.flag.is_rejected(),
-                outer: (across - 0.5).abs() > 1.0 / 3.0,
+                outer: in_outer_sixths(c % i, i),
                 in_patch: rejected && in_patch(c, v.residual_m),
             }
         })
@@ -919,6 +952,9 @@ pub struct FileResult {
     pub tallies: Vec<Tally>,
     /// Ours' verdicts on the real soundings.
     pub judged: Vec<Judged>,
+    /// Ours' holes in the outer sixths of the swath and in its middle two thirds (`tally`'s
+    /// hole sums only).
+    pub holes_by_place: [Tally; 2],
     /// The reference's residuals to its 5 x 5 median, block by block.
     pub reference: Vec<ResidualGrid>,
     /// A simulated survey (`RealFile::simulated`), not pooled with the real files.
@@ -936,6 +972,7 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
         let mut tallies = vec![Tally::default(); METHODS.len()];
         let mut blocks = 0;
         let mut all_judged = Vec::new();
+        let mut holes_by_place = [Tally::default(); 2];
         let mut reference = Vec::new();
         for (b, chunk) in file.pings.chunks(params.block_pings.max(1)).enumerate() {
             let mut rng = StdRng::seed_from_u64(params.seed ^ ((f as u64) << 32) ^ b as u64);
@@ -950,6 +987,12 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
                 tallies[m].add(&t);
             }
             all_judged.extend(judged(&block, &ours));
+            for (t, add) in holes_by_place
+                .iter_mut()
+                .zip(holes_by_place_of(&block, &ours.default))
+            {
+                t.add(&add);
+            }
             reference.push(block.reference);
             blocks += 1;
             progress(&format!(
@@ -973,6 +1016,7 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
             depth_m: baselines::median(&mut depths),
             tallies,
             judged: all_judged,
+            holes_by_place,
             reference,
             simulated: file.simulated,
         });
@@ -1062,6 +1106,31 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
             "| {} | {} |",
             r.name,
             diagnosis_row(&r.reference, &r.judged)
+        );
+    }
+    let _ = writeln!(s);
+    let _ = writeln!(
+        s,
+        "Ours' holes by place across the swath: the held-out soundings in the outer sixths (a third of the bins) and in the middle two thirds, their z RMSE in TVUs of order 1a and their share inside the cell's 95 % interval. A surface that misses the swath's edge, or noise that grows there (the outer / inner sigma above), shows as a larger RMSE there; a sigma that does not grow with it, as a lower cover.\n"
+    );
+    let _ = writeln!(
+        s,
+        "| file | holes, outer sixths | RMSE / TVU | 95 % cover % | holes, middle | RMSE / TVU | 95 % cover % |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    for r in results {
+        let [o, m] = &r.holes_by_place;
+        let cover = |t: &Tally| t.coverage().map_or_else(|| "-".into(), pct);
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.4} | {} | {} | {:.4} | {} |",
+            r.name,
+            o.holes,
+            o.hole_rmse_tvu(),
+            cover(o),
+            m.holes,
+            m.hole_rmse_tvu(),
+            cover(m)
         );
     }
     let _ = writeln!(s);
@@ -1169,6 +1238,60 @@ mod tests {
                 .filter(|j| j.residual_m > -0.5)
                 .all(|j| !j.in_patch)
         );
+    }
+
+    /// An estimate exact in the middle two thirds and 0.1 m off in the outer sixths, with a
+    /// sigma of 0.05 m: the split scores each place on its own and adds up to the whole.
+    #[test]
+    fn the_holes_are_split_by_place_across_the_swath() {
+        let block = plant(
+            &flat(),
+            &RealParams::default(),
+            &mut StdRng::seed_from_u64(2),
+        );
+        let g = tensorize(&block.pings, &GridParams::default());
+        let mut z = vec![0.0; g.n_pings * g.n_bins];
+        for &(p, beam, z_true) in &block.held_out {
+            let i = g
+                .bin_labels
+                .iter()
+                .position(|&l| l == i64::from(beam))
+                .unwrap();
+            let off = if in_outer_sixths(i, g.n_bins) {
+                0.1
+            } else {
+                0.0
+            };
+            z[p * g.n_bins + i] = z_true + off;
+        }
+        let e = Estimate {
+            x: vec![0.0; z.len()],
+            y: vec![0.0; z.len()],
+            rejected: None,
+            z,
+        };
+        let sigma = vec![0.05; e.z.len()];
+        let whole = tally(&g, &block, &e, Some(&sigma));
+        let [outer, middle] = [true, false].map(|want| {
+            tally_holes(&g, &block, &e, Some(&sigma), &|i, n| {
+                in_outer_sixths(i, n) == want
+            })
+        });
+        assert!(outer.holes > 0 && middle.holes > 0);
+        assert_eq!(outer.holes + middle.holes, whole.holes);
+        assert_eq!(middle.hole_rmse(), 0.0);
+        assert!(
+            (outer.hole_rmse() - 0.1).abs() < 1e-9,
+            "{}",
+            outer.hole_rmse()
+        );
+        assert_eq!(
+            (outer.coverage(), middle.coverage()),
+            (Some(0.0), Some(1.0))
+        );
+        assert!((whole.hole_sq - outer.hole_sq).abs() < 1e-12);
+        // A third of 64 bins, 11 on each side, are the outer sixths.
+        assert_eq!((0..64).filter(|&i| in_outer_sixths(i, 64)).count(), 22);
     }
 
     #[test]
@@ -1288,6 +1411,7 @@ mod tests {
                 METHODS.len()
             ],
             judged: Vec::new(),
+            holes_by_place: [Tally::default(); 2],
             reference: Vec::new(),
             simulated,
         };

@@ -350,9 +350,10 @@ pub struct CalibrationParams {
     /// The share of the known soundings whose one-cell prediction the 95 % interval (1.96
     /// standard deviations) should hold.
     pub share: f64,
-    /// Known soundings pooled for one bin's quantile: the bin's own and its neighbours' across
-    /// track, the window widened until it holds as many (or every bin). A bin of a 35-ping
-    /// block has fewer than 35 soundings, whose 95 % quantile is one of its two largest.
+    /// Known soundings (and pseudo-hole soundings) pooled for one bin's quantile: the bin's
+    /// own and its neighbours' across track, the window widened until it holds as many (or
+    /// every bin). A bin of a 35-ping block has fewer than 35 soundings, whose 95 % quantile
+    /// is one of its two largest.
     pub pool_cells: usize,
     /// Fewer known soundings in the whole block than this, and the noise is left as it is;
     /// fewer pseudo-hole soundings than this, and the fill's variance is.
@@ -445,22 +446,16 @@ pub(crate) fn calibrate_noise(
     } else {
         total
     };
+    let counts: Vec<usize> = need.iter().map(Vec::len).collect();
     let mut pool = Vec::new();
     for b in 0..i {
-        // The narrowest window of bins around `b` holding `want` soundings.
-        let (mut lo, mut hi, mut count) = (b, b + 1, need[b].len());
-        while count < want {
-            if lo > 0 {
-                lo -= 1;
-                count += need[lo].len();
-            }
-            if hi < i && count < want {
-                count += need[hi].len();
-                hi += 1;
-            }
-        }
         pool.clear();
-        pool.extend(need[lo..hi].iter().flatten().copied());
+        pool.extend(
+            need[pooling_window(&counts, b, want)]
+                .iter()
+                .flatten()
+                .copied(),
+        );
         let q = conformal_quantile(&mut pool, params.share);
         if q.is_finite() && q > noise[b] {
             noise[b] = q;
@@ -468,10 +463,32 @@ pub(crate) fn calibrate_noise(
     }
 }
 
+/// The narrowest window of bins around bin `b` whose `counts` sum to at least `want` (all the
+/// bins where they do not): widened one bin to each side in turn, the other side alone at
+/// the swath's edge.
+fn pooling_window(counts: &[usize], b: usize, want: usize) -> std::ops::Range<usize> {
+    let i = counts.len();
+    let (mut lo, mut hi, mut count) = (b, b + 1, counts[b]);
+    while count < want && (lo > 0 || hi < i) {
+        if lo > 0 {
+            lo -= 1;
+            count += counts[lo];
+        }
+        if hi < i && count < want {
+            count += counts[hi];
+            hi += 1;
+        }
+    }
+    lo..hi
+}
+
 /// Scales the fill's variance `var` of every cell not `known` (the holes `fill` filled, from the
 /// surface `z` and the per-bin `noise`) by the least factor that puts `share` of pseudo-hole
-/// soundings inside their cell's 95 % interval `Z95 sqrt(c var + noise)`, and returns it (`None`,
-/// and nothing changed, with fewer than `min_cells` of them).
+/// soundings inside their cell's 95 % interval `Z95 sqrt(c var + noise)`, one factor per bin
+/// from the pseudo holes of its window across track (`CalibrationParams::pool_cells`, as
+/// `calibrate_noise` pools), and returns them (`None`, and nothing changed, with fewer than
+/// `min_cells` pseudo-hole soundings in the block). Noise and roughness grow towards the
+/// swath's edge, and one factor for the whole swath is too narrow there and too wide at nadir.
 ///
 /// A pseudo hole is the block's own set of unknown cells moved half a block along track
 /// (cyclically), where it lands on `targets` (the soundings the verdicts accept): those are
@@ -499,7 +516,7 @@ pub(crate) fn calibrate_fill(
     noise: &[f64],
     texture: Texture,
     params: &CalibrationParams,
-) -> Option<f64> {
+) -> Option<Vec<f64>> {
     let (m, i) = (grid.m, grid.i);
     assert!(z.len() == m * i && y.len() == m * i && var.len() == m * i && known.len() == m * i);
     assert!(noise.len() == i);
@@ -520,23 +537,39 @@ pub(crate) fn calibrate_fill(
         .collect();
     fill(&mut zp, &mut vp, &left, m, i, grid.w);
     carry_texture(&mut zp, y, &left, (m, i), texture);
-    let mut need: Vec<f64> = (0..m * i)
-        .filter(|&k| pseudo[k] && vp[k].is_finite() && vp[k] > 0.0)
-        .map(|k| (((y[k] - zp[k]) / Z95).powi(2) - noise[k % i]) / vp[k])
-        .filter(|c| c.is_finite())
-        .collect();
-    if need.len() < params.min_cells.max(1) {
+    // Per bin, each pseudo-hole sounding's least factor that puts it inside its interval.
+    let mut need: Vec<Vec<f64>> = vec![Vec::new(); i];
+    for k in (0..m * i).filter(|&k| pseudo[k] && vp[k].is_finite() && vp[k] > 0.0) {
+        let c = (((y[k] - zp[k]) / Z95).powi(2) - noise[k % i]) / vp[k];
+        if c.is_finite() {
+            need[k % i].push(c);
+        }
+    }
+    let counts: Vec<usize> = need.iter().map(Vec::len).collect();
+    let total: usize = counts.iter().sum();
+    if total < params.min_cells.max(1) {
         return None;
     }
-    let c = conformal_quantile(&mut need, params.share).max(0.0);
-    for (v, _) in var
-        .iter_mut()
-        .zip(known)
-        .filter(|&(ref v, &k)| !k && v.is_finite())
-    {
-        *v *= c;
+    let want = params.pool_cells.clamp(1, total);
+    let mut pool = Vec::new();
+    let factor: Vec<f64> = (0..i)
+        .map(|b| {
+            pool.clear();
+            pool.extend(
+                need[pooling_window(&counts, b, want)]
+                    .iter()
+                    .flatten()
+                    .copied(),
+            );
+            conformal_quantile(&mut pool, params.share).max(0.0)
+        })
+        .collect();
+    for (k, v) in var.iter_mut().enumerate() {
+        if !known[k] && v.is_finite() {
+            *v *= factor[k % i];
+        }
     }
-    Some(c)
+    Some(factor)
 }
 
 /// The storage of a symmetric band matrix of half-bandwidth `b`: row `r` holds its entries
@@ -1228,16 +1261,27 @@ mod tests {
         assert_eq!(edge_weights(&x, &y, &vec![false; m * i], m, i), [1.0, 1.0]);
     }
 
+    /// The holes' share of their soundings inside the 95 % interval before and after
+    /// `calibrate_fill`, after it in the outer sixths of the swath and in its middle two
+    /// thirds, and its factors per bin.
+    struct PseudoCase {
+        before: f64,
+        after: f64,
+        after_outer: f64,
+        after_middle: f64,
+        factors: Vec<f64>,
+    }
+
     /// A block of `m x i` cells with seeded block holes (3 pings x 6 bins, 15 % of the cells),
-    /// each filled from the `surface` around it, with the noise `noise_var`: the holes' share
-    /// of their soundings `y` inside the 95 % interval before and after `calibrate_fill`, and
-    /// its factor.
+    /// each filled from the `surface` around it, with the noise `noise_var`, calibrated with
+    /// `params` against its soundings `y`.
     fn pseudo_hole_case(
         surface: &[f64],
         y: &[f64],
         (m, i): (usize, usize),
         noise_var: f64,
-    ) -> (f64, f64, f64) {
+        params: &CalibrationParams,
+    ) -> PseudoCase {
         use rand::{RngExt, SeedableRng, rngs::StdRng};
         let mut rng = StdRng::seed_from_u64(5);
         let mut known = vec![true; m * i];
@@ -1261,16 +1305,17 @@ mod tests {
             .collect();
         fill(&mut z, &mut var, &known, m, i, grid.w);
         let noise = vec![noise_var; i];
-        let inside = |var: &[f64]| {
-            let holes: Vec<usize> = (0..m * i).filter(|&k| !known[k]).collect();
+        let outer = |b: usize| ((b as f64 + 0.5) / i as f64 - 0.5).abs() > 1.0 / 3.0;
+        let inside = |var: &[f64], place: &dyn Fn(usize) -> bool| {
+            let holes: Vec<usize> = (0..m * i).filter(|&k| !known[k] && place(k % i)).collect();
             let hit = holes
                 .iter()
                 .filter(|&&k| (y[k] - z[k]).abs() <= Z95 * (var[k] + noise_var).sqrt())
                 .count();
             hit as f64 / holes.len() as f64
         };
-        let before = inside(&var);
-        let c = calibrate_fill(
+        let before = inside(&var, &|_| true);
+        let factors = calibrate_fill(
             &z,
             y,
             &mut var,
@@ -1279,10 +1324,36 @@ mod tests {
             grid,
             &noise,
             Texture::default(),
-            &CalibrationParams::default(),
+            params,
         )
         .expect("enough pseudo-hole soundings");
-        (before, inside(&var), c)
+        PseudoCase {
+            before,
+            after: inside(&var, &|_| true),
+            after_outer: inside(&var, &outer),
+            after_middle: inside(&var, &|b| !outer(b)),
+            factors,
+        }
+    }
+
+    /// The mean of `v` over the 3 x 3 cells around cell `k` of an `m x i` grid (clamped at its
+    /// sides): a texture correlated over a few cells.
+    fn mean_3x3(v: &[f64], (m, i): (usize, usize), k: usize) -> f64 {
+        let (p, b) = ((k / i) as isize, (k % i) as isize);
+        let mut sum = 0.0;
+        for (dp, db) in (-1..=1).flat_map(|dp| (-1..=1).map(move |db| (dp, db))) {
+            let (q, c) = (
+                (p + dp).clamp(0, m as isize - 1),
+                (b + db).clamp(0, i as isize - 1),
+            );
+            sum += v[q as usize * i + c as usize];
+        }
+        sum / 9.0
+    }
+
+    /// The median of `v`.
+    fn median(mut v: Vec<f64>) -> f64 {
+        crate::stats::median_in_place(&mut v)
     }
 
     /// Two blocks whose holes the field's variance misjudges in opposite directions: a steep
@@ -1291,7 +1362,8 @@ mod tests {
     /// few cells that the fit smoothed away: the surface's neighbour differences say the holes
     /// are surer than they are). On pseudo holes the variance is scaled down in the first and
     /// up in the second, and both blocks' holes are then inside their interval 93-98.5 % of the
-    /// time (the factor errs high, see `calibrate_fill`).
+    /// time (the factor errs high, see `calibrate_fill`); the median bin's
+    /// factor is below 0.1 in the first and above 1 in the second.
     #[test]
     fn pseudo_holes_scale_the_fill_variance_either_way() {
         use rand::{SeedableRng, rngs::StdRng};
@@ -1303,8 +1375,14 @@ mod tests {
         let slope: Vec<f64> = (0..m * i)
             .map(|k| 0.5 * (k / i) as f64 + 0.3 * (k % i) as f64 + sd * normal.sample(&mut rng))
             .collect();
-        let (before, after, c) = pseudo_hole_case(&slope, &slope, (m, i), sd * sd);
-        assert!(c < 0.1, "slope: factor {c}");
+        let params = CalibrationParams::default();
+        let PseudoCase {
+            before,
+            after,
+            factors: c,
+            ..
+        } = pseudo_hole_case(&slope, &slope, (m, i), sd * sd, &params);
+        assert!(median(c.clone()) < 0.1, "slope: factors {c:?}");
         assert!(
             before > after,
             "slope: {before} inside before, {after} after"
@@ -1319,27 +1397,70 @@ mod tests {
             .map(|k| 0.002 * (k / i) as f64 + 0.05 * (0.2 * (k % i) as f64).sin())
             .collect();
         let white: Vec<f64> = (0..m * i).map(|_| 0.1 * normal.sample(&mut rng)).collect();
-        let texture = |k: usize| {
-            let (p, b) = ((k / i) as isize, (k % i) as isize);
-            let mut sum = 0.0;
-            for (dp, db) in (-1..=1).flat_map(|dp| (-1..=1).map(move |db| (dp, db))) {
-                let (q, c) = (
-                    (p + dp).clamp(0, m as isize - 1),
-                    (b + db).clamp(0, i as isize - 1),
-                );
-                sum += white[q as usize * i + c as usize];
-            }
-            sum / 9.0
-        };
+        let texture = |k: usize| mean_3x3(&white, (m, i), k);
         let y: Vec<f64> = (0..m * i)
             .map(|k| surface[k] + texture(k) + sd * normal.sample(&mut rng))
             .collect();
-        let (before, after, c) = pseudo_hole_case(&surface, &y, (m, i), sd * sd);
-        assert!(c > 1.0, "texture: factor {c}");
+        let PseudoCase {
+            before,
+            after,
+            factors: c,
+            ..
+        } = pseudo_hole_case(&surface, &y, (m, i), sd * sd, &params);
+        assert!(median(c.clone()) > 1.0, "texture: factors {c:?}");
         assert!(before < 0.9, "texture: {before} inside before");
         assert!(
             (0.93..=0.985).contains(&after),
             "texture: {after} inside after"
+        );
+    }
+
+    /// A seafloor whose texture (white noise averaged over 3 x 3 cells) is three times as
+    /// strong in the outer sixths of the swath as in its middle, as real swaths are: one factor
+    /// for the whole block (`pool_cells` larger than the block) leaves the outer holes' interval
+    /// too narrow and the middle's too wide; a factor per bin from its window across track puts
+    /// both places' holes inside 91-99 % of the time, and the outer factor above the middle's.
+    #[test]
+    fn pseudo_holes_calibrate_each_place_across_the_swath() {
+        use rand::{SeedableRng, rngs::StdRng};
+        use rand_distr::{Distribution, Normal};
+        let (m, i) = (160, 90);
+        let mut rng = StdRng::seed_from_u64(4);
+        let normal = Normal::new(0.0, 1.0).unwrap();
+        let sd = 0.01;
+        let outer = |b: usize| ((b as f64 + 0.5) / i as f64 - 0.5).abs() > 1.0 / 3.0;
+        let white: Vec<f64> = (0..m * i).map(|_| 0.1 * normal.sample(&mut rng)).collect();
+        let texture = |k: usize| {
+            let gain = if outer(k % i) { 3.0 } else { 1.0 };
+            gain * mean_3x3(&white, (m, i), k)
+        };
+        let surface = vec![0.0; m * i];
+        let y: Vec<f64> = (0..m * i)
+            .map(|k| texture(k) + sd * normal.sample(&mut rng))
+            .collect();
+        let one = CalibrationParams {
+            pool_cells: usize::MAX,
+            ..CalibrationParams::default()
+        };
+        let whole = pseudo_hole_case(&surface, &y, (m, i), sd * sd, &one);
+        let per_bin =
+            pseudo_hole_case(&surface, &y, (m, i), sd * sd, &CalibrationParams::default());
+        assert!(
+            whole.after_outer < 0.9 && whole.after_middle > 0.99,
+            "one factor: outer {} middle {}",
+            whole.after_outer,
+            whole.after_middle
+        );
+        for (place, v) in [
+            ("outer", per_bin.after_outer),
+            ("middle", per_bin.after_middle),
+        ] {
+            assert!((0.91..=0.99).contains(&v), "per bin: {place} {v}");
+        }
+        assert!(
+            per_bin.factors[0] > 3.0 * per_bin.factors[i / 2],
+            "{:?}",
+            per_bin.factors
         );
     }
 

@@ -357,13 +357,13 @@ pub fn factorize(
 
 /// Scales the hole fill's variance on pseudo holes (`fill::calibrate_fill`,
 /// `CalibrationParams::pseudo_holes`): `accepted` are the soundings the verdicts accept, per
-/// cell. Does nothing where the fill did not run or filled nothing; returns the factor.
+/// cell. Does nothing where the fill did not run or filled nothing; returns the factor per bin.
 pub fn calibrate_holes(
     tensor: &Tensor<'_>,
     f: &mut Factorization,
     accepted: &[bool],
     params: &CleanParams,
-) -> Option<f64> {
+) -> Option<Vec<f64>> {
     let (m, i) = (tensor.m, tensor.i);
     let n = m * i;
     if !params.calibration.pseudo_holes || f.holes.cells == 0 || accepted.len() != n {

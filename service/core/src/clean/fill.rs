@@ -1336,6 +1336,38 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig {
+            cases: 512,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed),
+            ..proptest::prelude::ProptestConfig::default()
+        })]
+
+        /// The window holds its bin, holds `want` wherever the bins together do (every bin
+        /// where they do not), and is as wide on each side of its bin, give or take one,
+        /// unless it reached the swath's edge.
+        #[test]
+        fn the_pooling_window_holds_its_bin_and_what_is_wanted(
+            counts in proptest::collection::vec(0usize..20, 1..60),
+            at in 0.0f64..1.0,
+            want in 1usize..300,
+        ) {
+            let b = ((at * counts.len() as f64) as usize).min(counts.len() - 1);
+            let r = pooling_window(&counts, b, want);
+            let total: usize = counts.iter().sum();
+            let held: usize = counts[r.clone()].iter().sum();
+            proptest::prop_assert!(r.contains(&b));
+            if total >= want {
+                proptest::prop_assert!(held >= want, "{r:?} holds {held} < {want}");
+            } else {
+                proptest::prop_assert_eq!(r.clone(), 0..counts.len());
+            }
+            let (left, right) = (b - r.start, r.end - 1 - b);
+            let at_edge = r.start == 0 || r.end == counts.len();
+            proptest::prop_assert!(at_edge || left.abs_diff(right) <= 1, "{r:?} around {b}");
+        }
+    }
+
     /// The mean of `v` over the 3 x 3 cells around cell `k` of an `m x i` grid (clamped at its
     /// sides): a texture correlated over a few cells.
     fn mean_3x3(v: &[f64], (m, i): (usize, usize), k: usize) -> f64 {

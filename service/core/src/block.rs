@@ -690,6 +690,49 @@ mod tests {
     /// Without the sparse term nothing is rejected, by the verdicts against the local detail
     /// either (without the gate they found every outlier of this scene: the evaluation's
     /// `ours-no-S` went to recall 1.000 on the reference scene).
+    /// A 4-ping block of a flat seafloor at 10 m with 2 cm of noise, and in one bin two of its
+    /// four soundings 3 m off (one above, one below): both are rejected. The bin's verdict
+    /// sigma is floored at the spread of its residuals, read from its lower median; the mean
+    /// of the two middle values of four is the blunders' scale, and both were kept with it.
+    #[test]
+    fn two_blunders_in_a_bin_of_four_soundings_are_rejected() {
+        use crate::ping::{beam, header};
+        use rand::{RngExt, SeedableRng, rngs::StdRng};
+        let mut rng = StdRng::seed_from_u64(11);
+        let pings: Vec<Ping> = (0..4u64)
+            .map(|m| {
+                let beams = (0..64u32)
+                    .map(|i| {
+                        let mut dz = 0.02 * 1.7 * (rng.random::<f32>() - 0.5) * 2.0;
+                        if i == 30 && m == 1 {
+                            dz += 3.0;
+                        }
+                        if i == 30 && m == 2 {
+                            dz -= 3.0;
+                        }
+                        beam(i, i as f32, [i as f32, 0.0, dz])
+                    })
+                    .collect();
+                Ping::new(header(1, m, m, [0.0, m as f64, -10.0]), beams)
+            })
+            .collect();
+        let out = clean_block(&pings, &BlockParams::default(), &mut |_| true);
+        let flag = |p: u32, b: u32| {
+            out.soundings
+                .iter()
+                .find(|v| v.ping == p && v.beam_idx == b)
+                .map(|v| v.flag)
+        };
+        assert_eq!(flag(1, 30), Some(Flag::NoiseAbove));
+        assert_eq!(flag(2, 30), Some(Flag::NoiseBelow));
+        let rejected = out
+            .soundings
+            .iter()
+            .filter(|v| v.flag.is_rejected())
+            .count();
+        assert_eq!(rejected, 2, "only the two blunders");
+    }
+
     #[test]
     fn the_non_robust_model_rejects_nothing() {
         let scene = reference_scene(7);

@@ -45,6 +45,17 @@ pub fn upper_median_in_place(v: &mut [f64]) -> f64 {
     *v.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
+/// The element at the middle of `v` in order, the lower of the two middle ones for an even
+/// length (reorders `v`); 0 for an empty slice. A spread read from it holds while half of the
+/// values are good, where the mean of the two middle ones is already half a bad one's.
+pub fn lower_median_in_place(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let mid = (v.len() - 1) / 2;
+    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+}
+
 /// The digamma function psi(x) for x > 0: recurrence up to x >= 12, then the asymptotic series.
 pub fn digamma(mut x: f64) -> f64 {
     let mut acc = 0.0;
@@ -159,6 +170,9 @@ mod tests {
         assert_eq!(upper_median_in_place(&mut [4.0, 1.0, 3.0, 2.0]), 3.0);
         assert_eq!(upper_median_in_place(&mut [5.0]), 5.0);
         assert_eq!(upper_median_in_place(&mut []), 0.0);
+        assert_eq!(lower_median_in_place(&mut [4.0, 1.0, 3.0, 2.0]), 2.0);
+        assert_eq!(lower_median_in_place(&mut [5.0, 9.0, 1.0]), 5.0);
+        assert_eq!(lower_median_in_place(&mut []), 0.0);
     }
 
     #[test]

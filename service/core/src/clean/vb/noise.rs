@@ -8,7 +8,7 @@ use super::{HYPER0, Observed};
 use crate::clean::CleanParams;
 use crate::clean::lanes::dot;
 use crate::clean::small::packed_len;
-use crate::stats::{MAD_TO_SIGMA, median_in_place};
+use crate::stats::{MAD_TO_SIGMA, lower_median_in_place};
 use faer::Mat;
 
 /// Shape of the Gamma prior of a per-bin noise precision around the pooled one (half the
@@ -164,7 +164,10 @@ impl Noise {
     /// The verdict's sigma per across-track bin of coordinate `c`: the bin's noise sigma, never
     /// below the robust spread of that bin's residuals to `x_c`. Range noise grows across the
     /// swath; where the sparse term has absorbed the outer beams' noise, the fitted precision
-    /// is too high and its sigma alone would reject seafloor. `column` is scratch.
+    /// is too high and its sigma alone would reject seafloor. The spread is the lower median
+    /// of the absolute residuals, which holds while half of the bin's soundings are good: the
+    /// mean of the two middle values is already the blunders' scale when half are bad (two
+    /// blunders in a bin of a 4-ping block). `column` is scratch.
     pub(super) fn verdict_sd(
         &self,
         c: usize,
@@ -185,7 +188,7 @@ impl Noise {
                 if column.is_empty() {
                     sd
                 } else {
-                    sd.max(MAD_TO_SIGMA * median_in_place(column))
+                    sd.max(MAD_TO_SIGMA * lower_median_in_place(column))
                 }
             })
             .collect()

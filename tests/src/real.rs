@@ -780,23 +780,17 @@ impl OursBlocks {
     }
 }
 
-/// The tally of a block ours cleaned, as `run_method` gives it.
-fn tally_cleaned(block: &PlantedBlock, cleaned: &CleanedBlock) -> Tally {
+/// The tally of a block ours cleaned, as `run_method` gives it, and its hole sums in the outer
+/// sixths of the swath and in its middle two thirds, from one gridding and one estimate.
+fn tally_cleaned(block: &PlantedBlock, cleaned: &CleanedBlock) -> (Tally, [Tally; 2]) {
     let g = tensorize(&block.pings, &GridParams::default());
     let (e, sigma) = estimate(cleaned);
-    tally(&g, block, &e, Some(&sigma))
-}
-
-/// The hole sums of a block ours cleaned, in the outer sixths of the swath and in its middle
-/// two thirds.
-fn holes_by_place_of(block: &PlantedBlock, cleaned: &CleanedBlock) -> [Tally; 2] {
-    let g = tensorize(&block.pings, &GridParams::default());
-    let (e, sigma) = estimate(cleaned);
-    [true, false].map(|outer| {
+    let by_place = [true, false].map(|outer| {
         tally_holes(&g, block, &e, Some(&sigma), &|i, n| {
             in_outer_sixths(i, n) == outer
         })
-    })
+    });
+    (tally(&g, block, &e, Some(&sigma)), by_place)
 }
 
 /// Runs method `name` on a planted block.
@@ -980,19 +974,21 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
             let ours = OursBlocks::new(&block);
             for (m, name) in METHODS.iter().enumerate() {
                 let t = match *name {
-                    "ours" => tally_cleaned(&block, &ours.default),
-                    "ours-no-local-verdicts" => tally_cleaned(&block, &ours.without_local_verdicts),
+                    "ours" => {
+                        let (t, by_place) = tally_cleaned(&block, &ours.default);
+                        for (sum, add) in holes_by_place.iter_mut().zip(&by_place) {
+                            sum.add(add);
+                        }
+                        t
+                    }
+                    "ours-no-local-verdicts" => {
+                        tally_cleaned(&block, &ours.without_local_verdicts).0
+                    }
                     _ => run_method(name, &block, params),
                 };
                 tallies[m].add(&t);
             }
             all_judged.extend(judged(&block, &ours));
-            for (t, add) in holes_by_place
-                .iter_mut()
-                .zip(holes_by_place_of(&block, &ours.default))
-            {
-                t.add(&add);
-            }
             reference.push(block.reference);
             blocks += 1;
             progress(&format!(

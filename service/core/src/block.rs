@@ -703,7 +703,7 @@ mod tests {
             .map(|m| {
                 let beams = (0..64u32)
                     .map(|i| {
-                        let mut dz = 0.02 * 1.7 * (rng.random::<f32>() - 0.5) * 2.0;
+                        let mut dz = 0.034 * (2.0 * rng.random::<f32>() - 1.0);
                         if i == 30 && m == 1 {
                             dz += 3.0;
                         }

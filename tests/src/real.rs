@@ -561,7 +561,7 @@ pub fn residual_stats(grids: &[ResidualGrid]) -> ResidualStats {
 }
 
 /// The methods of the real table: ours, its variants that show which stage rejects
-/// (`ours-no-tvu-gate`: every statistical outlier rejected, `swathclean_core::iho` off;
+/// (`ours-no-tvu-gate`: every statistical outlier rejected, the least offset of `swathclean_core::iho` nil;
 /// `ours-no-continuity`: no z outlier restored as terrain, `swathclean_core::continuity` off), and the
 /// filters (the 5 x 5 median twice: at 3 robust sigmas and at a fixed tolerance) and CUBE
 /// (scored with its node sigma).

@@ -291,7 +291,7 @@ impl ZVerdicts {
         let n_cells = g.n_pings * g.n_bins;
         // A z outlier of the fit stands only if its sounding is off the surface by a
         // meaningful part of the order's TVU (`iho`); nearer, it is kept, whatever its
-        // improbability.
+        // improbability. Beyond the order's own sigmas it is one, whatever the fit's noise.
         let feature = |k: usize| f.features.cells.get(k) == Some(&true);
         let horizontal = |k: usize| f.outlier[k] || f.outlier[n_cells + k];
         let mut outlier: Vec<bool> = (0..n_cells)
@@ -300,8 +300,13 @@ impl ZVerdicts {
                 g.mask[k]
                     && !horizontal(k)
                     && !feature(k)
-                    && f.outlier[2 * n_cells + k]
-                    && params.verdicts.meaningful(g.origin[2] + y, y - x)
+                    && params.clean.robust
+                    && params.verdicts.rejects(
+                        g.origin[2] + y,
+                        y - x,
+                        f.outlier[2 * n_cells + k],
+                        params.clean.outlier_sigmas,
+                    )
             })
             .collect();
         // A z outlier continuous with the accepted seafloor is terrain (`continuity`): its
@@ -484,8 +489,12 @@ fn sounding_flag(
         // fish over a wreck is noise).
         Flag::Feature
     } else if params.clean.robust
-        && s.residual_sigma.abs() > params.clean.outlier_sigmas
-        && params.verdicts.meaningful(s.z, s.residual_m)
+        && params.verdicts.rejects(
+            s.z,
+            s.residual_m,
+            s.residual_sigma.abs() > params.clean.outlier_sigmas,
+            params.clean.outlier_sigmas,
+        )
     {
         // Another sounding of the same cell: judged by its residual to the fit (the
         // non-robust model rejects nothing).
@@ -687,9 +696,6 @@ mod tests {
         assert!((5..=16).contains(&out.fit.rank), "rank {}", out.fit.rank);
     }
 
-    /// Without the sparse term nothing is rejected, by the verdicts against the local detail
-    /// either (without the gate they found every outlier of this scene: the evaluation's
-    /// `ours-no-S` went to recall 1.000 on the reference scene).
     /// A 4-ping block of a flat seafloor at 10 m with 2 cm of noise, and in one bin two of its
     /// four soundings 3 m off (one above, one below): both are rejected. The bin's verdict
     /// sigma is floored at the spread of its residuals, read from its lower median; the mean
@@ -733,6 +739,48 @@ mod tests {
         assert_eq!(rejected, 2, "only the two blunders");
     }
 
+    /// An 11-ping block of a flat seafloor in 3,500 m of water with 0.5 m of noise, and over
+    /// two of its bins a school 150 m up (3.3 TVU of order 1a) in nine of the eleven pings:
+    /// every fish is rejected and nothing else. The school is most of those bins' soundings,
+    /// so it sets their spread, and the verdict sigma floored at it kept the school; the order's
+    /// own sigma (TVU / 1.96, 23 m there) rejects it.
+    #[test]
+    fn a_school_over_most_of_a_short_bin_is_rejected() {
+        use crate::ping::{beam, header};
+        use rand::{RngExt, SeedableRng, rngs::StdRng};
+        let mut rng = StdRng::seed_from_u64(12);
+        let school = |m: u64, i: u32| (1..10).contains(&m) && (30..32).contains(&i);
+        let pings: Vec<Ping> = (0..11u64)
+            .map(|m| {
+                let beams = (0..64u32)
+                    .map(|i| {
+                        let mut dz = 0.87 * (2.0 * rng.random::<f32>() - 1.0);
+                        if school(m, i) {
+                            dz += 150.0;
+                        }
+                        beam(i, i as f32, [40.0 * i as f32, 0.0, dz])
+                    })
+                    .collect();
+                Ping::new(header(1, m, m, [0.0, 40.0 * m as f64, -3500.0]), beams)
+            })
+            .collect();
+        let out = clean_block(&pings, &BlockParams::default(), &mut |_| true);
+        for v in &out.soundings {
+            assert_eq!(
+                v.flag.is_rejected(),
+                school(v.ping as u64, v.beam_idx),
+                "ping {} beam {}: {:?}, {:.2} m off",
+                v.ping,
+                v.beam_idx,
+                v.flag,
+                v.residual_m
+            );
+        }
+    }
+
+    /// Without the sparse term nothing is rejected, by the verdicts against the local detail
+    /// either (without the gate they found every outlier of this scene: the evaluation's
+    /// `ours-no-S` went to recall 1.000 on the reference scene).
     #[test]
     fn the_non_robust_model_rejects_nothing() {
         let scene = reference_scene(7);

@@ -5,8 +5,13 @@
 //! it is both a statistical outlier (the factorisation's and the local verdicts' rules) and
 //! off the cleaned surface by a meaningful part of that tolerance (`VerdictParams`): real
 //! residuals are heavy-tailed, so "improbable under the noise" alone rejects soundings the
-//! order cannot tell from the surface. A z outlier that survives both is restored still when
-//! it is continuous with the accepted seafloor (`crate::continuity`): a pit, not a blunder.
+//! order cannot tell from the surface. The statistics never judge against a noise wider than
+//! the order's own, a budget that just meets it (sigma TVU / 1.96): a fit whose noise has lost
+//! its scale (a fish school over most of a short block's bin, a kept blunder widening the
+//! calibrated noise around it) would keep anything, and a sounding three of the order's sigmas
+//! (1.53 TVU) off the surface is improbable under any survey that meets the order. A z outlier
+//! that survives both is restored still when it is continuous with the accepted seafloor
+//! (`crate::continuity`): a pit, not a blunder.
 //!
 //! Pure: no IPC, threads, clocks or I/O.
 
@@ -104,6 +109,15 @@ impl VerdictParams {
         residual_m.abs() > self.min_offset_m(z_m)
     }
 
+    /// Whether a sounding `residual_m` off the surface at elevation `z_m` is rejected: off by
+    /// a meaningful part of the TVU (`meaningful`) and either `improbable` by the fit's
+    /// statistics or beyond `sigmas` standard deviations of an error budget that just meets
+    /// the order (TVU / 1.96; see the module docs).
+    pub fn rejects(&self, z_m: f64, residual_m: f64, improbable: bool, sigmas: f64) -> bool {
+        let tvu = self.order.tvu_m(-z_m);
+        self.meaningful(z_m, residual_m) && (improbable || residual_m.abs() > sigmas * tvu / 1.96)
+    }
+
     /// A sounding's deviation `residual_m` (metres) from the surface at elevation `z_m`, in
     /// units of the order's TVU there (dimensionless; 0 where the TVU is not positive).
     pub fn deviation_tvu(&self, z_m: f64, residual_m: f64) -> f64 {
@@ -143,6 +157,19 @@ mod tests {
         // In 3,500 m, 2 % of the depth (70 m) is a blunder, 5 m is not.
         assert!(v.meaningful(-3500.0, 70.0));
         assert!(!v.meaningful(-3500.0, 5.0));
+    }
+
+    #[test]
+    fn a_sounding_beyond_the_orders_sigmas_is_rejected_whatever_the_fit() {
+        let v = VerdictParams::default();
+        // At 3,500 m, order 1a: TVU 45.5 m, so three of the order's sigmas are 69.7 m.
+        let tvu = IhoOrder::Order1a.tvu_m(3500.0);
+        assert!((tvu - 45.502_747).abs() < 1e-5);
+        assert!(v.rejects(-3500.0, 70.0, false, 3.0));
+        assert!(!v.rejects(-3500.0, 69.0, false, 3.0));
+        assert!(v.rejects(-3500.0, -20.0, true, 3.0));
+        // Improbable but inside a quarter of the TVU: kept.
+        assert!(!v.rejects(-3500.0, 11.0, true, 3.0));
     }
 
     #[test]

@@ -347,11 +347,15 @@ impl<'a> Row<'a> {
         st.post.robust && self.s[q][c].abs() > st.outlier_sigmas * st.post.bin_sd[c][j]
     }
 
-    /// Whether observed cell `q` (state bin `j`) is an outlier in z by a meaningful offset.
+    /// Whether observed cell `q` (state bin `j`) is rejected in z (`VerdictParams::rejects`).
     fn z_outlier(&self, q: usize, j: usize) -> bool {
         let yz = self.world(2, self.seen.y[q][2]);
         let xz = self.world(2, self.x[q][2] + self.detail.mean[j]);
-        self.outlier(q, 2, j) && self.state.verdicts.meaningful(yz, yz - xz)
+        let st = self.state;
+        st.post.robust
+            && st
+                .verdicts
+                .rejects(yz, yz - xz, self.outlier(q, 2, j), st.outlier_sigmas)
     }
 
     /// The profile: one cell per state bin, the low rank plus the detail, its predictive
@@ -462,8 +466,12 @@ impl<'a> Row<'a> {
                 0.0
             };
             if st.post.robust
-                && residual_sigma.abs() > st.outlier_sigmas
-                && st.verdicts.meaningful(z, residual_m)
+                && st.verdicts.rejects(
+                    z,
+                    residual_m,
+                    residual_sigma.abs() > st.outlier_sigmas,
+                    st.outlier_sigmas,
+                )
             {
                 Flag::noise_by_side(residual_m)
             } else {

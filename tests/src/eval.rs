@@ -450,14 +450,10 @@ fn picture_of(
         Some(estimates[idx].1.z.iter().map(|&z| Some(z)).collect())
     };
     let panels = [
-        Panel {
-            z: truth.iter().map(|&z| Some(z)).collect(),
-        },
-        Panel { z: input },
-        Panel {
-            z: of(Method::Ours)?,
-        },
-        Panel { z: of(baseline)? },
+        Panel::Elevation(truth.iter().map(|&z| Some(z)).collect()),
+        Panel::Elevation(input),
+        Panel::Elevation(of(Method::Ours)?),
+        Panel::Elevation(of(baseline)?),
     ];
     let (w, h, px) = picture::render(&panels, g.n_pings, g.n_bins, (lo, hi));
     let png = picture::encode(w, h, &px).ok()?;

@@ -6,11 +6,13 @@
 
 use std::io::Write;
 
-/// One panel: a grid of `n_pings` rows by `n_bins` columns of elevations, `None` when empty.
+/// One panel: a grid of `n_pings` rows by `n_bins` columns, row-major by (ping, bin).
 #[derive(Debug, Clone)]
-pub struct Panel {
-    /// Elevation per cell, row-major by (ping, bin), metres.
-    pub z: Vec<Option<f64>>,
+pub enum Panel {
+    /// Elevation per cell, metres, `None` when empty: coloured on the shared scale.
+    Elevation(Vec<Option<f64>>),
+    /// A colour per cell (red, green, blue in 0..1), such as a class.
+    Colours(Vec<[f64; 3]>),
 }
 
 /// A colour map from dark blue (deep) through green to yellow (shallow), like bathymetry charts.
@@ -33,6 +35,9 @@ fn colour(t: f64) -> [f64; 3] {
     ]
 }
 
+/// The colour of a cell without a sounding.
+pub const EMPTY: [f64; 3] = [0.55, 0.55, 0.55];
+
 /// Renders the panels left to right into RGB bytes; returns (width, height, pixels).
 pub fn render(
     panels: &[Panel],
@@ -46,35 +51,45 @@ pub fn render(
     let height = n_pings * scale;
     let mut pixels = vec![255u8; width * height * 3];
     let span = (range.1 - range.0).max(1e-9);
+    // One cell's square of pixels, its left edge at column `px`; pings run bottom to top, as a
+    // track on a chart.
+    let put = |pixels: &mut [u8], px: usize, m: usize, rgb: [f64; 3]| {
+        for dy in 0..scale {
+            let py = (n_pings - 1 - m) * scale + dy;
+            for dx in 0..scale {
+                let o = (py * width + px + dx) * 3;
+                for c in 0..3 {
+                    pixels[o + c] = (rgb[c] * 255.0).round() as u8;
+                }
+            }
+        }
+    };
     for (p, panel) in panels.iter().enumerate() {
         let x0 = p * (n_bins * scale + gap);
         for m in 0..n_pings {
             for i in 0..n_bins {
-                let rgb = match panel.z[m * n_bins + i] {
-                    None => [0.55, 0.55, 0.55],
-                    Some(z) if z > range.1 + 0.1 * span => [1.0, 1.0, 1.0],
-                    Some(z) if z < range.0 - 0.1 * span => [0.0, 0.0, 0.0],
-                    Some(z) => {
+                let z = match panel {
+                    Panel::Elevation(z) => z,
+                    Panel::Colours(c) => {
+                        put(&mut pixels, x0 + i * scale, m, c[m * n_bins + i]);
+                        continue;
+                    }
+                };
+                let rgb = match z[m * n_bins + i] {
+                    None => EMPTY,
+                    Some(h) if h > range.1 + 0.1 * span => [1.0, 1.0, 1.0],
+                    Some(h) if h < range.0 - 0.1 * span => [0.0, 0.0, 0.0],
+                    Some(h) => {
                         // Hillshade from the along-bin slope, lit from the left.
                         let left = i
                             .checked_sub(1)
-                            .and_then(|j| panel.z[m * n_bins + j])
-                            .unwrap_or(z);
-                        let shade = (0.85 + 4.0 * (z - left) / span).clamp(0.6, 1.1);
-                        colour((z - range.0) / span).map(|c| (c * shade).clamp(0.0, 1.0))
+                            .and_then(|j| z[m * n_bins + j])
+                            .unwrap_or(h);
+                        let shade = (0.85 + 4.0 * (h - left) / span).clamp(0.6, 1.1);
+                        colour((h - range.0) / span).map(|c| (c * shade).clamp(0.0, 1.0))
                     }
                 };
-                for dy in 0..scale {
-                    for dx in 0..scale {
-                        let px = x0 + i * scale + dx;
-                        // Pings run bottom to top, as a track on a chart.
-                        let py = (n_pings - 1 - m) * scale + dy;
-                        let o = (py * width + px) * 3;
-                        for c in 0..3 {
-                            pixels[o + c] = (rgb[c] * 255.0).round() as u8;
-                        }
-                    }
-                }
+                put(&mut pixels, x0 + i * scale, m, rgb);
             }
         }
     }
@@ -102,11 +117,18 @@ mod tests {
 
     #[test]
     fn renders_and_encodes() {
-        let panel = Panel {
-            z: vec![Some(0.0), None, Some(1.0), Some(100.0)],
-        };
-        let (w, h, px) = render(&[panel.clone(), panel], 2, 2, (0.0, 1.0));
+        let panel = Panel::Elevation(vec![Some(0.0), None, Some(1.0), Some(100.0)]);
+        let red = [1.0, 0.0, 0.0];
+        let classes = Panel::Colours(vec![red, EMPTY, red, red]);
+        let (w, h, px) = render(&[panel, classes], 2, 2, (0.0, 1.0));
         assert_eq!((w, h), (2 * 2 * 2 + 6, 4));
+        // Ping 0, bin 1 (bottom row, second cell) of each panel: empty, then its class.
+        let at = |x: usize, y: usize| &px[(y * w as usize + x) * 3..][..3];
+        assert_eq!(at(2, 3), &[140, 140, 140]);
+        assert_eq!(at(4 + 6 + 2, 3), &[140, 140, 140]);
+        // Ping 1, bin 1 (top right): 100 m saturates white; the class panel's red.
+        assert_eq!(at(2, 0), &[255, 255, 255]);
+        assert_eq!(at(4 + 6 + 2, 0), &[255, 0, 0]);
         let png = encode(w, h, &px).unwrap();
         assert_eq!(&png[1..4], b"PNG");
     }

@@ -793,6 +793,85 @@ fn tally_cleaned(block: &PlantedBlock, cleaned: &CleanedBlock) -> (Tally, [Tally
     (tally(&g, block, &e, Some(&sigma)), by_place)
 }
 
+/// The classes of the verdict panel of `verdict_picture`, in the order a cell of several
+/// soundings shows them (the first that any of its soundings is): their colour and what they
+/// mean, for the page's legend.
+pub const VERDICT_CLASSES: [([f64; 3], &str); 4] = [
+    (
+        [0.85, 0.10, 0.10],
+        "red: a real sounding ours rejects (a false reject as the table counts it)",
+    ),
+    (
+        [0.90, 0.20, 0.90],
+        "magenta: a planted gross error ours keeps",
+    ),
+    ([0.10, 0.45, 0.15], "green: a planted error ours rejects"),
+    (
+        [0.88, 0.88, 0.84],
+        "pale: a sounding ours keeps (real, or a planted spike inside the noise band)",
+    ),
+];
+
+/// The page's picture of one planted block as a PNG: the input ours saw (planted errors
+/// saturate white above and black below the surface's range), ours' cleaned surface, and
+/// where ours' verdicts fall (`VERDICT_CLASSES`; grey: no sounding). Pings run bottom to top.
+pub fn verdict_picture(block: &PlantedBlock, cleaned: &CleanedBlock) -> Option<Vec<u8>> {
+    use crate::picture::{EMPTY, Panel, encode, render};
+    let (m, i) = (cleaned.n_pings, cleaned.n_bins);
+    let z = baselines::sounding_z(&block.pings);
+    let mut input = vec![None; m * i];
+    let mut class = vec![usize::MAX; m * i];
+    for ((v, k), &zs) in cleaned.soundings.iter().zip(&block.kind).zip(&z) {
+        let Some(c) = v.cell.map(|c| c as usize) else {
+            continue;
+        };
+        input[c] = Some(zs);
+        let this = match (k.is_gross(), *k != Planted::Real, v.flag.is_rejected()) {
+            (_, false, true) => 0,
+            (true, _, false) => 1,
+            (_, true, true) => 2,
+            _ => 3,
+        };
+        class[c] = class[c].min(this);
+    }
+    let surface: Vec<Option<f64>> = cleaned.cells.iter().map(|c| Some(c.z)).collect();
+    let (lo, hi) = cleaned
+        .cells
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| {
+            (a.min(c.z), b.max(c.z))
+        });
+    if !(lo.is_finite() && hi.is_finite()) {
+        return None;
+    }
+    let colours = class
+        .iter()
+        .map(|&c| VERDICT_CLASSES.get(c).map_or(EMPTY, |v| v.0))
+        .collect();
+    // A short block's pings are drawn taller, so that a block of 4 pings is no thin line.
+    let tall = PICTURE_MIN_ROWS.div_ceil(m).max(1);
+    fn stretch<T: Clone>(v: Vec<T>, i: usize, tall: usize) -> Vec<T> {
+        v.chunks(i)
+            .flat_map(|row| std::iter::repeat_n(row, tall).flatten().cloned())
+            .collect()
+    }
+    let panels = [
+        Panel::Elevation(stretch(input, i, tall)),
+        Panel::Elevation(stretch(surface, i, tall)),
+        Panel::Colours(stretch(colours, i, tall)),
+    ];
+    let (w, h, px) = render(&panels, m * tall, i, (lo, hi));
+    encode(w, h, &px).ok()
+}
+
+/// Rows of cells `verdict_picture` draws at least, each ping repeated to reach them.
+const PICTURE_MIN_ROWS: usize = 96;
+
+/// The file name of `verdict_picture`'s PNG of file `name`, beside the page.
+pub fn picture_file(name: &str) -> String {
+    format!("eval-real-{name}.png")
+}
+
 /// Runs method `name` on a planted block.
 pub fn run_method(name: &str, block: &PlantedBlock, params: &RealParams) -> Tally {
     let g = tensorize(&block.pings, &GridParams::default());
@@ -953,6 +1032,8 @@ pub struct FileResult {
     pub reference: Vec<ResidualGrid>,
     /// A simulated survey (`RealFile::simulated`), not pooled with the real files.
     pub simulated: bool,
+    /// `verdict_picture` of the file's first block (real files only).
+    pub picture: Option<Vec<u8>>,
 }
 
 /// Runs the real evaluation on every file.
@@ -968,6 +1049,7 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
         let mut all_judged = Vec::new();
         let mut holes_by_place = [Tally::default(); 2];
         let mut reference = Vec::new();
+        let mut picture = None;
         for (b, chunk) in file.pings.chunks(params.block_pings.max(1)).enumerate() {
             let mut rng = StdRng::seed_from_u64(params.seed ^ ((f as u64) << 32) ^ b as u64);
             let block = plant(chunk, params, &mut rng);
@@ -987,6 +1069,9 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
                     _ => run_method(name, &block, params),
                 };
                 tallies[m].add(&t);
+            }
+            if b == 0 && !file.simulated {
+                picture = verdict_picture(&block, &ours.default);
             }
             all_judged.extend(judged(&block, &ours));
             reference.push(block.reference);
@@ -1015,6 +1100,7 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
             holes_by_place,
             reference,
             simulated: file.simulated,
+            picture,
         });
     }
     out
@@ -1130,6 +1216,23 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
         );
     }
     let _ = writeln!(s);
+    let pictures: Vec<&FileResult> = results.iter().filter(|r| r.picture.is_some()).collect();
+    if !pictures.is_empty() {
+        let _ = writeln!(
+            s,
+            "Where ours' verdicts fall, on each file's first block (pings bottom to top, beams left to right): the input ours saw (planted errors white above the surface's range, black below), ours' cleaned surface on the same colour scale, and the verdicts: {}; grey: no sounding (a planted hole, or the sonar's).\n",
+            VERDICT_CLASSES.map(|c| c.1).join("; ")
+        );
+        for r in pictures {
+            let _ = writeln!(
+                s,
+                "{}:\n\n![{}]({})\n",
+                r.name,
+                r.name,
+                picture_file(&r.name)
+            );
+        }
+    }
     for r in results {
         let _ = writeln!(
             s,
@@ -1234,6 +1337,59 @@ mod tests {
                 .filter(|j| j.residual_m > -0.5)
                 .all(|j| !j.in_patch)
         );
+    }
+
+    /// The verdict panel of the page's picture, decoded: a real patch 1 m below a flat
+    /// seafloor is red, a planted error 2 m above it green, a beam taken out grey, and a
+    /// planted spike ours keeps pale like the seafloor.
+    #[test]
+    fn the_picture_shows_each_verdict_where_it_falls() {
+        let mut pings = flat();
+        let mut kind = Vec::new();
+        for (m, p) in pings.iter_mut().enumerate() {
+            p.beams.retain(|b| (m, b.beam) != (25, 10));
+            for b in &mut p.beams {
+                let (m, q) = (m as u32, b.beam);
+                kind.push(if (18..20).contains(&m) && (30..34).contains(&q) {
+                    b.dz_m -= 1.0;
+                    Planted::Real
+                } else if (m, q) == (5, 40) {
+                    b.dz_m += 2.0;
+                    Planted::Above
+                } else if (m, q) == (30, 20) {
+                    Planted::Spike
+                } else {
+                    Planted::Real
+                });
+            }
+        }
+        let block = PlantedBlock {
+            kind,
+            pings,
+            held_out: Vec::new(),
+            reference: ResidualGrid::default(),
+        };
+        let cleaned = OursBlocks::new(&block).default;
+        let png = verdict_picture(&block, &cleaned).expect("a picture");
+        let mut reader = png::Decoder::new(std::io::Cursor::new(png))
+            .read_info()
+            .unwrap();
+        let mut px = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut px).unwrap();
+        // Three panels of 64 beams at 2 pixels a cell, 6 pixels apart; 40 pings, each drawn as
+        // 3 rows to reach 96.
+        assert_eq!((info.width, info.height), (3 * 128 + 12, 2 * 120));
+        let at = |m: usize, q: usize| {
+            let (x, y) = (2 * 134 + 2 * q, 2 * 3 * (39 - m));
+            let o = (y * info.width as usize + x) * 3;
+            [px[o], px[o + 1], px[o + 2]].map(|c| f64::from(c) / 255.0)
+        };
+        let near = |a: [f64; 3], b: [f64; 3]| a.iter().zip(&b).all(|(x, y)| (x - y).abs() < 0.01);
+        let [red, _, green, pale] = VERDICT_CLASSES.map(|c| c.0);
+        assert!(near(at(18, 31), red) && near(at(19, 33), red));
+        assert!(near(at(5, 40), green));
+        assert!(near(at(25, 10), crate::picture::EMPTY));
+        assert!(near(at(30, 20), pale) && near(at(2, 2), pale));
     }
 
     /// An estimate exact in the middle two thirds and 0.1 m off in the outer sixths, with a
@@ -1410,6 +1566,7 @@ mod tests {
             holes_by_place: [Tally::default(); 2],
             reference: Vec::new(),
             simulated,
+            picture: None,
         };
         let md = markdown(
             "test",

@@ -111,6 +111,12 @@ fn run_real(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
         let path = args.out.join(name);
         std::fs::write(&path, bytes).with_context(|| format!("writing {}", path.display()))?;
     }
+    for r in &results {
+        if let Some(png) = &r.picture {
+            let path = args.out.join(tests::real::picture_file(&r.name));
+            std::fs::write(&path, png).with_context(|| format!("writing {}", path.display()))?;
+        }
+    }
     eprintln!("wrote {}", args.out.join("eval-real.md").display());
     Ok(())
 }

@@ -91,6 +91,7 @@ pub fn block_params(config: &ServiceConfig) -> BlockParams {
     params.verdicts = VerdictParams {
         order: IhoOrder::from_name(config.verdicts.order.name()).unwrap_or_default(),
         tvu_fraction: config.verdicts.tvu_fraction,
+        order_sigmas: config.verdicts.order_sigmas,
     };
     params
 }

@@ -159,6 +159,10 @@ pub struct VerdictsConfig {
     /// A sounding is rejected only if it stands off the surface by more than this fraction of
     /// the order's TVU at its depth (dimensionless, 0 to 1). Default 0.25.
     pub tvu_fraction: f64,
+    /// A sounding is an outlier, whatever the fit's noise, beyond this many standard
+    /// deviations of its residual under a survey that just meets the order (TVU / 1.96 and
+    /// the surface's own uncertainty; dimensionless, at least 1). Default 3.
+    pub order_sigmas: f64,
 }
 
 impl Default for VerdictsConfig {
@@ -166,6 +170,7 @@ impl Default for VerdictsConfig {
         Self {
             order: SurveyOrder::default(),
             tvu_fraction: 0.25,
+            order_sigmas: 3.0,
         }
     }
 }
@@ -436,6 +441,12 @@ impl ServiceConfig {
             (0.0..=1.0).contains(&v.tvu_fraction),
             "0 to 1",
         )?;
+        range(
+            "verdicts.order-sigmas",
+            v.order_sigmas,
+            v.order_sigmas.is_finite() && v.order_sigmas >= 1.0,
+            "finite and >= 1",
+        )?;
         let w = &self.workers;
         range(
             "workers.count",
@@ -662,6 +673,11 @@ mod tests {
             "[verdicts]\norder = \"special\"\ntvu-fraction = 0.5\n",
             Ok(()),
         );
+        check(
+            "[verdicts]\norder-sigmas = 0.5\n",
+            Err("verdicts.order-sigmas"),
+        );
+        check("[verdicts]\norder-sigmas = 4\n", Ok(()));
     }
 
     #[test]

@@ -39,6 +39,9 @@ pub struct RealParams {
     pub spike_fraction: f64,
     /// The tolerance of the `median-0.15m` baseline, metres.
     pub median_tolerance_m: f64,
+    /// Rows of cells the page's picture of a block draws at least (`verdict_picture`), each
+    /// ping repeated to reach them, so that a block of 4 pings is no thin line.
+    pub picture_min_rows: usize,
 }
 
 impl Default for RealParams {
@@ -53,6 +56,7 @@ impl Default for RealParams {
             fish_per_block: 2,
             spike_fraction: 0.005,
             median_tolerance_m: 0.15,
+            picture_min_rows: 96,
         }
     }
 }
@@ -812,10 +816,15 @@ pub const VERDICT_CLASSES: [([f64; 3], &str); 4] = [
     ),
 ];
 
-/// The page's picture of one planted block as a PNG: the input ours saw (planted errors
-/// saturate white above and black below the surface's range), ours' cleaned surface, and
-/// where ours' verdicts fall (`VERDICT_CLASSES`; grey: no sounding). Pings run bottom to top.
-pub fn verdict_picture(block: &PlantedBlock, cleaned: &CleanedBlock) -> Option<Vec<u8>> {
+/// The page's picture of one planted block as a PNG: the input ours saw (soundings beyond the
+/// surface's range saturate, white above and black below), ours' cleaned surface, and
+/// where ours' verdicts fall (`VERDICT_CLASSES`; grey: no sounding). Pings run bottom to top,
+/// each drawn as often as it takes to reach `min_rows` rows.
+pub fn verdict_picture(
+    block: &PlantedBlock,
+    cleaned: &CleanedBlock,
+    min_rows: usize,
+) -> Option<Vec<u8>> {
     use crate::picture::{EMPTY, Panel, encode, render};
     let (m, i) = (cleaned.n_pings, cleaned.n_bins);
     let z = baselines::sounding_z(&block.pings);
@@ -848,8 +857,7 @@ pub fn verdict_picture(block: &PlantedBlock, cleaned: &CleanedBlock) -> Option<V
         .iter()
         .map(|&c| VERDICT_CLASSES.get(c).map_or(EMPTY, |v| v.0))
         .collect();
-    // A short block's pings are drawn taller, so that a block of 4 pings is no thin line.
-    let tall = PICTURE_MIN_ROWS.div_ceil(m).max(1);
+    let tall = min_rows.div_ceil(m).max(1);
     fn stretch<T: Clone>(v: Vec<T>, i: usize, tall: usize) -> Vec<T> {
         v.chunks(i)
             .flat_map(|row| std::iter::repeat_n(row, tall).flatten().cloned())
@@ -863,9 +871,6 @@ pub fn verdict_picture(block: &PlantedBlock, cleaned: &CleanedBlock) -> Option<V
     let (w, h, px) = render(&panels, m * tall, i, (lo, hi));
     encode(w, h, &px).ok()
 }
-
-/// Rows of cells `verdict_picture` draws at least, each ping repeated to reach them.
-const PICTURE_MIN_ROWS: usize = 96;
 
 /// The file name of `verdict_picture`'s PNG of file `name`, beside the page.
 pub fn picture_file(name: &str) -> String {
@@ -890,7 +895,7 @@ pub fn run_method(name: &str, block: &PlantedBlock, params: &RealParams) -> Tall
     if let Some(v) = variant {
         let mut p = baselines::ours::params(v);
         if name == "ours-no-tvu-gate" {
-            // Fraction 0: every statistical outlier is rejected, as before the gate.
+            // Fraction 0: every statistical outlier is rejected, however near the surface.
             p.verdicts.tvu_fraction = 0.0;
         }
         if name == "ours-no-continuity" {
@@ -1071,7 +1076,7 @@ pub fn run(files: &[RealFile], params: &RealParams, progress: &dyn Fn(&str)) -> 
                 tallies[m].add(&t);
             }
             if b == 0 && !file.simulated {
-                picture = verdict_picture(&block, &ours.default);
+                picture = verdict_picture(&block, &ours.default, params.picture_min_rows);
             }
             all_judged.extend(judged(&block, &ours));
             reference.push(block.reference);
@@ -1220,7 +1225,7 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
     if !pictures.is_empty() {
         let _ = writeln!(
             s,
-            "Where ours' verdicts fall, on each file's first block (pings bottom to top, beams left to right): the input ours saw (planted errors white above the surface's range, black below), ours' cleaned surface on the same colour scale, and the verdicts: {}; grey: no sounding (a planted hole, or the sonar's).\n",
+            "Where ours' verdicts fall, on each file's first block (pings bottom to top, beams left to right): the input ours saw (a sounding more than a tenth of the surface's range above it saturates white, below it black: most planted gross errors), ours' cleaned surface on the same colour scale, and the verdicts: {}; grey: no sounding (a planted hole, or the sonar's).\n",
             VERDICT_CLASSES.map(|c| c.1).join("; ")
         );
         for r in pictures {
@@ -1370,7 +1375,7 @@ mod tests {
             reference: ResidualGrid::default(),
         };
         let cleaned = OursBlocks::new(&block).default;
-        let png = verdict_picture(&block, &cleaned).expect("a picture");
+        let png = verdict_picture(&block, &cleaned, 96).expect("a picture");
         let mut reader = png::Decoder::new(std::io::Cursor::new(png))
             .read_info()
             .unwrap();

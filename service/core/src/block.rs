@@ -305,7 +305,7 @@ impl ZVerdicts {
                         g.origin[2] + y,
                         y - x,
                         f.outlier[2 * n_cells + k],
-                        params.clean.outlier_sigmas,
+                        f.var_x_z[k],
                     )
             })
             .collect();
@@ -468,6 +468,7 @@ fn sounding_flag(
     let (k, n_cells) = (s.cell, g.n_pings * g.n_bins);
     let feature = f.features.cells.get(k) == Some(&true);
     let noise_sigma_z = f.noise_var_z_bin[k % g.n_bins].max(0.0).sqrt();
+    let improbable = s.residual_sigma.abs() > params.clean.outlier_sigmas;
     if g.representative[k] as usize == s.index {
         // The cell's own sounding: judged by its sparse outlier part (DESIGN.md section 4,
         // "Verdicts"), horizontally first, then as a feature's.
@@ -481,7 +482,11 @@ fn sounding_flag(
             Flag::Accepted
         }
     } else if feature
-        && s.residual_sigma > params.clean.outlier_sigmas
+        && s.residual_m > 0.0
+        && (improbable
+            || params
+                .verdicts
+                .beyond_order(s.z, s.residual_m, f.var_x_z[k]))
         && s.z - g.origin[2] - f.features.surface[k] <= params.clean.outlier_sigmas * noise_sigma_z
     {
         // Another sounding of a feature's cell that stands above the seafloor filled under
@@ -489,12 +494,9 @@ fn sounding_flag(
         // fish over a wreck is noise).
         Flag::Feature
     } else if params.clean.robust
-        && params.verdicts.rejects(
-            s.z,
-            s.residual_m,
-            s.residual_sigma.abs() > params.clean.outlier_sigmas,
-            params.clean.outlier_sigmas,
-        )
+        && params
+            .verdicts
+            .rejects(s.z, s.residual_m, improbable, f.var_x_z[k])
     {
         // Another sounding of the same cell: judged by its residual to the fit (the
         // non-robust model rejects nothing).
@@ -740,35 +742,27 @@ mod tests {
     }
 
     /// An 11-ping block of a flat seafloor in 3,500 m of water with 0.5 m of noise, and over
-    /// two of its bins a school 150 m up (3.3 TVU of order 1a) in nine of the eleven pings:
-    /// every fish is rejected and nothing else. The school is most of those bins' soundings,
-    /// so it sets their spread, and the verdict sigma floored at it kept the school; the order's
-    /// own sigma (TVU / 1.96, 23 m there) rejects it.
+    /// two of its bins a school 150 m up (3.3 TVU of order 1a) in nine of the eleven pings,
+    /// two fish to a cell: every fish is rejected and nothing else, the cell's own sounding
+    /// (`ZVerdicts`) and the other one (`sounding_flag`). The school is most of those bins'
+    /// soundings, so it sets their spread and the verdict sigma floored at it, and the fit's
+    /// noise would keep it; the order's own sigma (TVU / 1.96, 23 m there) rejects it.
     #[test]
     fn a_school_over_most_of_a_short_bin_is_rejected() {
-        use crate::ping::{beam, header};
-        use rand::{RngExt, SeedableRng, rngs::StdRng};
-        let mut rng = StdRng::seed_from_u64(12);
         let school = |m: u64, i: u32| (1..10).contains(&m) && (30..32).contains(&i);
-        let pings: Vec<Ping> = (0..11u64)
-            .map(|m| {
-                let beams = (0..64u32)
-                    .map(|i| {
-                        let mut dz = 0.87 * (2.0 * rng.random::<f32>() - 1.0);
-                        if school(m, i) {
-                            dz += 150.0;
-                        }
-                        beam(i, i as f32, [40.0 * i as f32, 0.0, dz])
-                    })
-                    .collect();
-                Ping::new(header(1, m, m, [0.0, 40.0 * m as f64, -3500.0]), beams)
-            })
-            .collect();
+        let pings = crate::testing::deep_flat_pings(11, 64, 12, &|m, i| {
+            if school(m, i) {
+                vec![150.0, 152.0]
+            } else {
+                vec![0.0]
+            }
+        });
         let out = clean_block(&pings, &BlockParams::default(), &mut |_| true);
         for v in &out.soundings {
+            let b = pings[v.ping as usize].beams[v.beam_idx as usize].beam;
             assert_eq!(
                 v.flag.is_rejected(),
-                school(v.ping as u64, v.beam_idx),
+                school(v.ping as u64, b),
                 "ping {} beam {}: {:?}, {:.2} m off",
                 v.ping,
                 v.beam_idx,

@@ -2,18 +2,22 @@
 //!
 //! S-44 (edition 6) bounds the total vertical uncertainty (95 %) of a depth `d` by
 //! `TVU(d) = sqrt(a² + (b d)²)`, with `a` and `b` per order. A sounding is rejected only when
-//! it is both a statistical outlier (the factorisation's and the local verdicts' rules) and
-//! off the cleaned surface by a meaningful part of that tolerance (`VerdictParams`): real
-//! residuals are heavy-tailed, so "improbable under the noise" alone rejects soundings the
-//! order cannot tell from the surface. The statistics never judge against a noise wider than
-//! the order's own, a budget that just meets it (sigma TVU / 1.96): a fit whose noise has lost
-//! its scale (a fish school over most of a short block's bin, a kept blunder widening the
-//! calibrated noise around it) would keep anything, and a sounding three of the order's sigmas
-//! (1.53 TVU) off the surface is improbable under any survey that meets the order. A z outlier
-//! that survives both is restored still when it is continuous with the accepted seafloor
-//! (`crate::continuity`): a pit, not a blunder.
+//! it is off the cleaned surface by a meaningful part of that tolerance and a statistical
+//! outlier there (`VerdictParams::rejects`): real residuals are heavy-tailed, so "improbable
+//! under the noise" alone rejects soundings the order cannot tell from the surface.
+//!
+//! The statistics are the fit's (the factorisation's and the local verdicts' rules), but the
+//! noise they judge against is never wider than the order's own: a sounding is an outlier too
+//! when it stands beyond `VerdictParams::order_sigmas` standard deviations of its residual
+//! under a survey that just meets the order, the sounding's own error of sigma TVU / 1.96 plus
+//! the surface's posterior variance at its cell. A fit whose noise has lost its scale (a fish
+//! school over most of a short block's bin, a kept blunder widening the calibrated noise around
+//! it) would keep anything. A z outlier that survives all this is restored still when it is
+//! continuous with the accepted seafloor (`crate::continuity`): a pit, not a blunder.
 //!
 //! Pure: no IPC, threads, clocks or I/O.
+
+use crate::stats::Z95;
 
 /// An IHO S-44 survey order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -85,6 +89,11 @@ pub struct VerdictParams {
     /// error that size added in quadrature to a budget that meets the order grows it by 3 %,
     /// which no order can see, while every blunder it can see is farther (at 1a, 0.13 m in 10 m).
     pub tvu_fraction: f64,
+    /// A sounding is an outlier, whatever the fit's noise, beyond this many standard deviations
+    /// of its residual under a survey that just meets the order (dimensionless; `rejects`).
+    /// Three, the fit's own cut (`CleanParams::outlier_sigmas`): 1.53 TVU where the surface is
+    /// certain, which a survey that meets the order passes once in 370 soundings.
+    pub order_sigmas: f64,
 }
 
 impl Default for VerdictParams {
@@ -92,6 +101,7 @@ impl Default for VerdictParams {
         Self {
             order: IhoOrder::default(),
             tvu_fraction: 0.25,
+            order_sigmas: 3.0,
         }
     }
 }
@@ -111,11 +121,30 @@ impl VerdictParams {
 
     /// Whether a sounding `residual_m` off the surface at elevation `z_m` is rejected: off by
     /// a meaningful part of the TVU (`meaningful`) and either `improbable` by the fit's
-    /// statistics or beyond `sigmas` standard deviations of an error budget that just meets
-    /// the order (TVU / 1.96; see the module docs).
-    pub fn rejects(&self, z_m: f64, residual_m: f64, improbable: bool, sigmas: f64) -> bool {
-        let tvu = self.order.tvu_m(-z_m);
-        self.meaningful(z_m, residual_m) && (improbable || residual_m.abs() > sigmas * tvu / 1.96)
+    /// statistics or beyond the order's sigmas (`beyond_order`).
+    pub fn rejects(
+        &self,
+        z_m: f64,
+        residual_m: f64,
+        improbable: bool,
+        surface_var_m2: f64,
+    ) -> bool {
+        self.meaningful(z_m, residual_m)
+            && (improbable || self.beyond_order(z_m, residual_m, surface_var_m2))
+    }
+
+    /// Whether `residual_m` stands beyond `order_sigmas` standard deviations of a sounding's
+    /// residual under a survey that just meets the order: its own error of sigma TVU / 1.96 at
+    /// elevation `z_m`, plus the surface's posterior variance `surface_var_m2` at its cell
+    /// (metres²; a negative or non-finite one counts as 0).
+    pub fn beyond_order(&self, z_m: f64, residual_m: f64, surface_var_m2: f64) -> bool {
+        let own = self.order.tvu_m(-z_m) / Z95;
+        let surface = if surface_var_m2.is_finite() {
+            surface_var_m2.max(0.0)
+        } else {
+            0.0
+        };
+        residual_m.abs() > self.order_sigmas * (own * own + surface).sqrt()
     }
 
     /// A sounding's deviation `residual_m` (metres) from the surface at elevation `z_m`, in
@@ -128,7 +157,7 @@ impl VerdictParams {
     /// Whether a cell of elevation `z_m` and standard deviation `sigma_z_m` (metres) meets
     /// the order: its 95 % uncertainty, 1.96 sigma, within the TVU at its depth.
     pub fn meets_order(&self, z_m: f64, sigma_z_m: f64) -> bool {
-        sigma_z_m.is_finite() && 1.96 * sigma_z_m <= self.order.tvu_m(-z_m)
+        sigma_z_m.is_finite() && Z95 * sigma_z_m <= self.order.tvu_m(-z_m)
     }
 }
 
@@ -162,14 +191,17 @@ mod tests {
     #[test]
     fn a_sounding_beyond_the_orders_sigmas_is_rejected_whatever_the_fit() {
         let v = VerdictParams::default();
-        // At 3,500 m, order 1a: TVU 45.5 m, so three of the order's sigmas are 69.7 m.
+        // At 3,500 m, order 1a: TVU 45.5 m, so three of the order's sigmas are 69.6 m.
         let tvu = IhoOrder::Order1a.tvu_m(3500.0);
         assert!((tvu - 45.502_747).abs() < 1e-5);
-        assert!(v.rejects(-3500.0, 70.0, false, 3.0));
-        assert!(!v.rejects(-3500.0, 69.0, false, 3.0));
-        assert!(v.rejects(-3500.0, -20.0, true, 3.0));
+        assert!(v.rejects(-3500.0, 70.0, false, 0.0));
+        assert!(!v.rejects(-3500.0, 69.0, false, 0.0));
+        assert!(v.rejects(-3500.0, -20.0, true, 0.0));
+        // A surface of sigma 23.2 m (as uncertain as the sounding) widens it by sqrt(2): 98.5 m.
+        assert!(!v.rejects(-3500.0, 98.0, false, 23.215_688_f64.powi(2)));
+        assert!(v.rejects(-3500.0, 99.0, false, 23.215_688_f64.powi(2)));
         // Improbable but inside a quarter of the TVU: kept.
-        assert!(!v.rejects(-3500.0, 11.0, true, 3.0));
+        assert!(!v.rejects(-3500.0, 11.0, true, 0.0));
     }
 
     #[test]

@@ -12,6 +12,10 @@ pub const MAD_TO_SIGMA: f64 = 1.4826;
 /// (sqrt(pi / 2)).
 pub const MEAN_ABS_TO_SIGMA: f64 = 1.2533;
 
+/// The standard normal's two-sided 95 % quantile: a 95 % interval is this many standard
+/// deviations each side.
+pub const Z95: f64 = 1.96;
+
 /// The median of a chi-square variable of one degree of freedom: the median of squared normal
 /// residuals over this is their variance.
 pub const MEDIAN_CHI2_1: f64 = 0.454_936_423_119_572_8;

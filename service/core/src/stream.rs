@@ -563,6 +563,46 @@ mod tests {
         }
     }
 
+    /// The block's school test (`block::tests::a_school_over_most_of_a_short_bin_is_rejected`)
+    /// streamed: after the 11-ping block whose school set the verdict sigma of two bins, a ping
+    /// with a fish alone in one of those cells (the cell's sounding) and a fish beside two
+    /// seafloor soundings in the other (another sounding of the cell) has both fish rejected by
+    /// the order's sigma, and nothing else.
+    #[test]
+    fn the_stream_rejects_beyond_the_orders_sigmas_too() {
+        let school = |m: u64, i: u32| (1..10).contains(&m) && (30..32).contains(&i);
+        let params = BlockParams::default();
+        let block_pings = crate::testing::deep_flat_pings(11, 64, 12, &|m, i| {
+            if school(m, i) {
+                vec![150.0, 152.0]
+            } else {
+                vec![0.0]
+            }
+        });
+        let block = crate::block::clean_block(&block_pings, &params, &mut |_| true);
+        let state = StreamState::from_block(&block, &params, false).expect("a state");
+        let mut next = crate::testing::deep_flat_pings(12, 64, 13, &|m, i| match (m, i) {
+            (11, 30) => vec![150.0],
+            (11, 31) => vec![0.0, 0.5, 150.0],
+            _ => vec![0.0],
+        });
+        let ping = next.pop().expect("ping 11");
+        let out = clean_ping(&state, &ping, &StreamParams::default());
+        for s in &out.soundings {
+            let fish = s.z > -3400.0;
+            assert_eq!(
+                s.flag.is_rejected(),
+                fish,
+                "beam {}: {:?} at {:.1} m, surface {:.1} m",
+                s.beam_idx,
+                s.flag,
+                s.z,
+                s.z_clean
+            );
+        }
+        assert_eq!(out.soundings.iter().filter(|s| s.z > -3400.0).count(), 2);
+    }
+
     #[test]
     fn bootstrap_blocks_double_up_to_their_cap_and_then_renew() {
         let p = StreamParams::default();

@@ -74,6 +74,31 @@ pub fn scene(
     }
 }
 
+/// `n_pings` pings of `n_beams` beams over a flat seafloor 3,500 m deep, 40 m apart along and
+/// across track, each sounding with uniform noise of 0.5 m sigma (seeded by `seed`): beam `b`
+/// of ping `m` has one sounding per offset in `offsets(m, b)` (metres up), all with its beam
+/// number, so several offsets put several soundings in one cell.
+pub fn deep_flat_pings(
+    n_pings: u64,
+    n_beams: u32,
+    seed: u64,
+    offsets: &dyn Fn(u64, u32) -> Vec<f32>,
+) -> Vec<Ping> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    (0..n_pings)
+        .map(|m| {
+            let beams = (0..n_beams)
+                .flat_map(|i| offsets(m, i).into_iter().map(move |o| (i, o)))
+                .map(|(i, o)| {
+                    let dz = o + 0.87 * (2.0 * rng.random::<f32>() - 1.0);
+                    beam(i, i as f32, [40.0 * i as f32, 0.0, dz])
+                })
+                .collect();
+            Ping::new(header(1, m, m, [0.0, 40.0 * m as f64, -3500.0]), beams)
+        })
+        .collect()
+}
+
 /// The reference scene of DESIGN.md section 6 with seed `seed`.
 pub fn reference_scene(seed: u64) -> ReferenceScene {
     scene(seed, 200, 100, 0.2, 0.05)

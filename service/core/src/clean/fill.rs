@@ -41,6 +41,8 @@
 //!
 //! Pure: no IPC, threads, clocks or I/O.
 
+use crate::stats::Z95;
+
 /// The largest `n b²` of a hole solved here (about 0.1 s): a 27 x 27 hole is 0.5e6, the
 /// nadir gap of a 256-ping block 12 bins wide 4.4e5; a square hole of 95 x 95 cells is at it.
 const MAX_HOLE_WORK: usize = 80_000_000;
@@ -374,9 +376,6 @@ impl Default for CalibrationParams {
         }
     }
 }
-
-/// The standard normal's two-sided 95 % quantile.
-const Z95: f64 = 1.96;
 
 /// The conformal `share` quantile of `v` (sorted here): the `⌈share (n + 1)⌉`-th smallest, the
 /// largest where that passes `n`, so that one more value from the same distribution falls at

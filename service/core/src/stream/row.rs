@@ -347,15 +347,16 @@ impl<'a> Row<'a> {
         st.post.robust && self.s[q][c].abs() > st.outlier_sigmas * st.post.bin_sd[c][j]
     }
 
-    /// Whether observed cell `q` (state bin `j`) is rejected in z (`VerdictParams::rejects`).
-    fn z_outlier(&self, q: usize, j: usize) -> bool {
+    /// Whether observed cell `q` (state bin `j`, the surface's variance there `var_z`, metres²)
+    /// is rejected in z (`VerdictParams::rejects`).
+    fn z_outlier(&self, q: usize, j: usize, var_z: f64) -> bool {
         let yz = self.world(2, self.seen.y[q][2]);
         let xz = self.world(2, self.x[q][2] + self.detail.mean[j]);
         let st = self.state;
         st.post.robust
             && st
                 .verdicts
-                .rejects(yz, yz - xz, self.outlier(q, 2, j), st.outlier_sigmas)
+                .rejects(yz, yz - xz, self.outlier(q, 2, j), var_z)
     }
 
     /// The profile: one cell per state bin, the low rank plus the detail, its predictive
@@ -377,8 +378,9 @@ impl<'a> Row<'a> {
             let (class, count) = match seen.of_bin[j] {
                 None => (CellClass::Completed, 0),
                 Some(q) => {
-                    let replaced =
-                        self.outlier(q, 0, j) || self.outlier(q, 1, j) || self.z_outlier(q, j);
+                    let replaced = self.outlier(q, 0, j)
+                        || self.outlier(q, 1, j)
+                        || self.z_outlier(q, j, var_z);
                     let class = if replaced {
                         CellClass::Replaced
                     } else {
@@ -451,10 +453,12 @@ impl<'a> Row<'a> {
     fn flag(&self, q: usize, j: usize, cell: &CleanedCell, z: f64, representative: bool) -> Flag {
         let st = self.state;
         let residual_m = z - cell.z;
+        // The surface's variance: the cell's predictive one less the noise's.
+        let var_z = cell.sigma_z * cell.sigma_z - st.post.noise_var_z_bin[j];
         if representative {
             if self.outlier(q, 0, j) || self.outlier(q, 1, j) {
                 Flag::Outlier
-            } else if self.z_outlier(q, j) {
+            } else if self.z_outlier(q, j, var_z) {
                 Flag::noise_by_side(residual_m)
             } else {
                 Flag::Accepted
@@ -470,7 +474,7 @@ impl<'a> Row<'a> {
                     z,
                     residual_m,
                     residual_sigma.abs() > st.outlier_sigmas,
-                    st.outlier_sigmas,
+                    var_z,
                 )
             {
                 Flag::noise_by_side(residual_m)

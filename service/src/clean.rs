@@ -88,8 +88,10 @@ pub struct CleanArgs {
     #[arg(long, default_value_t = SwathParams::default().overlap_pings)]
     pub overlap_pings: usize,
     /// The survey's IHO S-44 order: `exclusive`, `special`, `1a`, `1b` or `2`. A sounding is
-    /// rejected only if it is off the surface by a quarter of the order's TVU at its depth;
-    /// the summary counts the cells whose 95 % uncertainty meets the order.
+    /// rejected only if it is off the surface by a quarter of the order's TVU at its depth, and
+    /// one beyond 1.53 TVU is rejected whatever the fit's noise (three sigmas of a survey that
+    /// just meets the order, more where the surface is uncertain); the summary counts the cells
+    /// whose 95 % uncertainty meets the order.
     #[arg(long, default_value = "1a", value_parser = parse_order)]
     pub order: IhoOrder,
 }

@@ -42,22 +42,22 @@ pub fn median_in_place(v: &mut [f64]) -> f64 {
 /// length (reorders `v`); 0 for an empty slice. Cheaper than `median_in_place` and never
 /// between two values, so a count or an index stays one of the data.
 pub fn upper_median_in_place(v: &mut [f64]) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    let mid = v.len() / 2;
-    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+    nth_in_place(v, v.len() / 2)
 }
 
 /// The element at the middle of `v` in order, the lower of the two middle ones for an even
 /// length (reorders `v`); 0 for an empty slice. A spread read from it holds while half of the
 /// values are good, where the mean of the two middle ones is already half a bad one's.
 pub fn lower_median_in_place(v: &mut [f64]) -> f64 {
+    nth_in_place(v, v.len().saturating_sub(1) / 2)
+}
+
+/// The `k`-th smallest of `v` (reorders `v`); 0 for an empty slice.
+fn nth_in_place(v: &mut [f64], k: usize) -> f64 {
     if v.is_empty() {
         return 0.0;
     }
-    let mid = (v.len() - 1) / 2;
-    *v.select_nth_unstable_by(mid, f64::total_cmp).1
+    *v.select_nth_unstable_by(k, f64::total_cmp).1
 }
 
 /// The digamma function psi(x) for x > 0: recurrence up to x >= 12, then the asymptotic series.

@@ -449,21 +449,22 @@ impl<'a> Row<'a> {
     }
 
     /// The verdict of a sounding at elevation `z` in observed cell `q` (state bin `j`, cleaned
-    /// `cell`); `representative` if it is the cell's own sounding.
+    /// `cell`); `representative` if it is the cell's own sounding, whose verdict `profile`
+    /// gave the cell's class: replaced by a horizontal outlier or else by a z one.
     fn flag(&self, q: usize, j: usize, cell: &CleanedCell, z: f64, representative: bool) -> Flag {
         let st = self.state;
         let residual_m = z - cell.z;
-        // The surface's variance: the cell's predictive one less the noise's.
-        let var_z = cell.sigma_z * cell.sigma_z - st.post.noise_var_z_bin[j];
         if representative {
             if self.outlier(q, 0, j) || self.outlier(q, 1, j) {
                 Flag::Outlier
-            } else if self.z_outlier(q, j, var_z) {
+            } else if cell.class == CellClass::Replaced {
                 Flag::noise_by_side(residual_m)
             } else {
                 Flag::Accepted
             }
         } else {
+            // The surface's variance: the cell's predictive one less the noise's.
+            let var_z = cell.sigma_z * cell.sigma_z - st.post.noise_var_z_bin[j];
             let residual_sigma = if cell.sigma_z > 0.0 {
                 residual_m / cell.sigma_z
             } else {

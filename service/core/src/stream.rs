@@ -259,6 +259,8 @@ pub struct RowEvidence {
     bins: Vec<(usize, [f64; 3])>,
     /// The detail's walks after this ping, which the next starts from.
     detail: DetailModes,
+    /// The ping's cells for the next ping's continuity.
+    seafloor: Option<state::SeafloorRow>,
 }
 
 /// The first pings of a stream, cleaned as one short block before any block has converged.
@@ -601,6 +603,50 @@ mod tests {
             );
         }
         assert_eq!(out.soundings.iter().filter(|s| s.z > -3400.0).count(), 2);
+    }
+
+    /// The block's continuity (`continuity`) holds in the stream too, supported by the ping
+    /// before: a trench the fit rejects, 8 m a beam down to 24 m under a 3,500 m seafloor
+    /// (its least offset 11.4 m), is restored in its second ping, and rejected without the stage.
+    #[test]
+    fn the_stream_restores_a_trench_continuous_with_the_seafloor() {
+        let trench = |i: u32| match i {
+            30 | 34 => -8.0,
+            31 | 33 => -16.0,
+            32 => -24.0,
+            _ => 0.0,
+        };
+        let pings = crate::testing::deep_flat_pings(13, 64, 21, &|m, i| {
+            vec![if m >= 11 { trench(i) } else { 0.0 }]
+        });
+        let (block, stream) = pings.split_at(11);
+        let on = BlockParams::default();
+        let off = BlockParams {
+            continuity: crate::continuity::ContinuityParams {
+                min_support: 0,
+                ..on.continuity
+            },
+            ..on.clone()
+        };
+        let cleaned = crate::block::clean_block(block, &on, &mut |_| true);
+        let second = |params: &BlockParams| {
+            let mut state = StreamState::from_block(&cleaned, params, false).expect("a state");
+            let first = clean_ping(&state, &stream[0], &StreamParams::default());
+            state.follow(&first);
+            clean_ping(&state, &stream[1], &StreamParams::default())
+        };
+        let rejected = |out: &CleanPing| -> Vec<u32> {
+            let mut r: Vec<u32> = out
+                .soundings
+                .iter()
+                .filter(|s| s.flag.is_rejected())
+                .map(|s| s.beam_idx)
+                .collect();
+            r.sort_unstable();
+            r
+        };
+        assert_eq!(rejected(&second(&on)), Vec::<u32>::new());
+        assert_eq!(rejected(&second(&off)), vec![31, 32, 33]);
     }
 
     #[test]

@@ -11,8 +11,8 @@
 
 use super::detail::{DetailPosterior, DetailPrior};
 use super::state::{
-    EXTRA, MAX_ROW, PrecisionSums, Predictor, Slab, StreamState, extra, rhs, second_moment,
-    slab_terms,
+    EXTRA, MAX_ROW, PrecisionSums, Predictor, SeafloorRow, Slab, StreamState, extra, rhs,
+    second_moment, slab_terms,
 };
 use super::{CleanPing, RowEvidence, StreamParams, StreamSounding};
 use crate::block::CleanedCell;
@@ -30,8 +30,9 @@ pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> Cl
     let mut row = Row::new(state, &seen, params);
     let sweeps = row.iterate(params);
     let psi1 = row.second_moment();
-    let evidence = row.evidence(ping, params, &psi1);
-    let cells = row.profile(&psi1);
+    let mut evidence = row.evidence(ping, params, &psi1);
+    let mut cells = row.profile(&psi1);
+    evidence.seafloor = Some(row.restore_continuous(ping, &mut cells));
     let (soundings, unjudged) = row.verdicts(ping, &cells);
     CleanPing {
         bootstrap: state.bootstrap,
@@ -332,6 +333,7 @@ impl<'a> Row<'a> {
                     (j, [y[0] - s[0], y[1] - s[1], y[2] - s[2] - ex])
                 })
                 .collect(),
+            seafloor: None,
         }
     }
 
@@ -403,6 +405,77 @@ impl<'a> Row<'a> {
             });
         }
         cells
+    }
+
+    /// The block's continuity (`continuity::restore`) on this ping's z outliers, supported by
+    /// its accepted cells and those of the ping before (`StreamState::last_row`, when it is the
+    /// one just before in the same session): a restored cell is kept with its sounding's z, as
+    /// the block keeps it. The block also has the ping after; the stream, being causal, does
+    /// not, so it restores no more than the block would. Returns the row the next ping reads.
+    fn restore_continuous(&self, ping: &Ping, cells: &mut [CleanedCell]) -> SeafloorRow {
+        let (st, seen) = (self.state, self.seen);
+        let n = st.post.n_bins;
+        let sounding = |j: usize| seen.of_bin[j].map(|q| self.world(2, seen.y[q][2]));
+        let residual_m: Vec<f64> = (0..n)
+            .map(|j| sounding(j).map_or(f64::NAN, |z| z - cells[j].z))
+            .collect();
+        let mut accepted: Vec<bool> = (0..n)
+            .map(|j| seen.of_bin[j].is_some() && cells[j].class == CellClass::Kept)
+            .collect();
+        let mut candidate: Vec<bool> = (0..n)
+            .map(|j| match seen.of_bin[j] {
+                Some(q) => {
+                    cells[j].class == CellClass::Replaced
+                        && !self.outlier(q, 0, j)
+                        && !self.outlier(q, 1, j)
+                }
+                None => false,
+            })
+            .collect();
+        if candidate.iter().any(|&c| c) {
+            // The ping before is row 0, frozen (no candidate of its own); this ping is row 1.
+            let before = st.last_row.as_ref().filter(|r| r.precedes(ping, n));
+            let rows = 1 + usize::from(before.is_some());
+            let at = (rows - 1) * n;
+            let mut z = Vec::with_capacity(rows * n);
+            let mut acc = Vec::with_capacity(rows * n);
+            if let Some(b) = before {
+                z.extend_from_slice(&b.residual_m);
+                acc.extend_from_slice(&b.accepted);
+            }
+            z.extend_from_slice(&residual_m);
+            acc.extend_from_slice(&accepted);
+            let observed: Vec<bool> = z.iter().map(|v| v.is_finite()).collect();
+            let mut cand = vec![false; at];
+            cand.extend_from_slice(&candidate);
+            let step = |k: usize| {
+                let elevation = sounding(k - at).unwrap_or(0.0);
+                st.continuity.step_offsets * st.verdicts.min_offset_m(elevation)
+            };
+            crate::continuity::restore(
+                (rows, n),
+                &z,
+                &observed,
+                &mut cand,
+                &mut acc,
+                &step,
+                &st.continuity,
+            );
+            for j in 0..n {
+                if candidate[j] && !cand[at + j] {
+                    candidate[j] = false;
+                    accepted[j] = true;
+                    cells[j].class = CellClass::Kept;
+                    cells[j].z = sounding(j).unwrap_or(cells[j].z);
+                }
+            }
+        }
+        SeafloorRow {
+            session: ping.header.session_id,
+            seq: ping.header.seq,
+            residual_m,
+            accepted,
+        }
     }
 
     /// One verdict per sounding of `ping`, by the block's rules (`block::clean_block`), and

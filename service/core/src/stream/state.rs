@@ -14,6 +14,7 @@ use crate::clean::small::{
     BATCH, RowBatch, cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place,
     packed_len,
 };
+use crate::continuity::ContinuityParams;
 use crate::grid::{Binning, GridParams};
 use crate::iho::VerdictParams;
 use crate::ping::Ping;
@@ -69,6 +70,29 @@ pub(super) fn slab_terms(post: &BlockPosterior, pi: [f64; 3], gamma: [f64; 3]) -
         .collect()
 }
 
+/// A streamed ping's cells as the next ping's continuity reads them (`continuity::restore`,
+/// across two rows): per state bin, its sounding's residual to the surface before any was
+/// restored (metres, NaN without a sounding) and whether the sounding was accepted.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub(super) struct SeafloorRow {
+    /// The ping's `header.session_id` and `header.seq`: only the next ping of the same
+    /// session reads the row.
+    pub(super) session: u64,
+    pub(super) seq: u64,
+    pub(super) residual_m: Vec<f64>,
+    pub(super) accepted: Vec<bool>,
+}
+
+impl SeafloorRow {
+    /// Whether this row is the one just before `ping` and has `n` bins.
+    pub(super) fn precedes(&self, ping: &Ping, n: usize) -> bool {
+        self.session == ping.header.session_id
+            && self.seq.checked_add(1) == Some(ping.header.seq)
+            && self.residual_m.len() == n
+            && self.accepted.len() == n
+    }
+}
+
 /// The streaming prior: a block's posterior with the per-bin terms of the row solve.
 #[derive(Debug, Clone)]
 pub struct StreamState {
@@ -79,6 +103,10 @@ pub struct StreamState {
     pub(super) labels: Vec<i64>,
     pub(super) outlier_sigmas: f64,
     pub(super) verdicts: VerdictParams,
+    pub(super) continuity: ContinuityParams,
+    /// The cells of the ping followed last, for the next ping's continuity (`None` before the
+    /// first ping a state follows, and after a bootstrap block's own ping).
+    pub(super) last_row: Option<SeafloorRow>,
     /// `Ψ²ᵢ = μ²ᵢμ²ᵢᵀ + Σ²ᵢ` of each row of `A²`, packed (`packed_len(R)` per bin).
     pub(super) psi2: Vec<f64>,
     /// `Ψ³_c = μ³_c μ³_cᵀ + Σ³_c` per coordinate, packed.
@@ -161,6 +189,8 @@ impl StreamState {
             labels: block.bin_labels.clone(),
             outlier_sigmas: params.clean.outlier_sigmas,
             verdicts: params.verdicts,
+            continuity: params.continuity,
+            last_row: None,
             psi2,
             psi3,
             prec2,
@@ -244,6 +274,7 @@ impl StreamState {
                 psi1: second_moment(r, d, &mu, &sigma),
                 bins,
                 detail: DetailModes::default(),
+                seafloor: None,
             };
             self.learn(&ev, &mu);
             self.start.clone_from(&mu);
@@ -277,6 +308,7 @@ impl StreamState {
             self.detail.clone_from(&cleaned.evidence.detail);
         }
         let ev = &cleaned.evidence;
+        self.last_row.clone_from(&ev.seafloor);
         if let Some(ping) = &ev.ping {
             while self.recent.len() >= ev.replay_pings {
                 self.recent.pop_front();

@@ -294,6 +294,18 @@ impl ZVerdicts {
         // improbability. Beyond the order's own sigmas it is one, whatever the fit's noise.
         let feature = |k: usize| f.features.cells.get(k) == Some(&true);
         let horizontal = |k: usize| f.outlier[k] || f.outlier[n_cells + k];
+        // The verdicts against the local detail judge a sounding by the scatter of its
+        // neighbours' residuals, not by the sigma its cell reports; one counts where the
+        // sounding is also beyond the fit's outlier sigmas of that sigma, as every other
+        // sounding of a cell is judged (`sounding_flag`), so no rejected sounding stands
+        // within three of its own cell's sigmas by the fit alone.
+        let improbable = |k: usize, residual: f64| {
+            f.outlier[2 * n_cells + k]
+                && (f.local_outlier.get(k) != Some(&true)
+                    || residual.abs()
+                        > params.clean.outlier_sigmas
+                            * (f.var_x_z[k] + f.noise_var_z_bin[k % g.n_bins]).sqrt())
+        };
         let mut outlier: Vec<bool> = (0..n_cells)
             .map(|k| {
                 let (y, x) = (g.values[2 * n_cells + k], f.x[2 * n_cells + k]);
@@ -304,7 +316,7 @@ impl ZVerdicts {
                     && params.verdicts.rejects(
                         g.origin[2] + y,
                         y - x,
-                        f.outlier[2 * n_cells + k],
+                        improbable(k, y - x),
                         f.var_x_z[k],
                     )
             })
@@ -770,6 +782,58 @@ mod tests {
                 v.residual_m
             );
         }
+    }
+
+    /// A verdict against the local detail stands only beyond the fit's outlier sigmas of the
+    /// cell's own predictive sigma; the iteration's own z outliers are not held to it. Three
+    /// soundings of one bin, whose sigma is set to the least offset, are made z outliers of the
+    /// fit: the local one at two sigmas is kept, the local one at four and the iteration's at two
+    /// are rejected (all are within the order's sigmas and stand off their neighbours).
+    #[test]
+    fn a_local_verdict_stands_only_beyond_the_cells_sigmas() {
+        let scene = reference_scene(5);
+        let params = BlockParams::default();
+        let mut g = grid::tensorize(&scene.pings, &params.grid);
+        let n = g.n_pings * g.n_bins;
+        let tensor = Tensor {
+            m: g.n_pings,
+            i: g.n_bins,
+            values: &g.values,
+            mask: &g.mask,
+        };
+        let mut f = clean::factorize(&tensor, &params.clean, &mut |_| true);
+        assert_eq!(f.local_outlier.len(), n, "the local verdicts ran");
+        let j = g.n_bins / 2;
+        let clean_cell = |p: usize| {
+            let k = p * g.n_bins + j;
+            g.mask[k] && !(0..3).any(|c| f.outlier[c * n + k])
+        };
+        let rows: Vec<usize> = (10..g.n_pings)
+            .step_by(10)
+            .filter(|&p| clean_cell(p))
+            .collect();
+        assert!(rows.len() >= 3, "three clean cells in bin {j}");
+        let k = |r: usize| rows[r] * g.n_bins + j;
+        let m0 = params
+            .verdicts
+            .min_offset_m(g.origin[2] + f.x[2 * n + k(0)]);
+        let var_x = (0..3).map(|r| f.var_x_z[k(r)]).fold(0.0, f64::max);
+        assert!(var_x < 0.25 * m0 * m0, "the surface is sure there");
+        f.noise_var_z_bin[j] = m0 * m0 - var_x;
+        for (r, (sigmas, local)) in [(2.0, true), (4.0, true), (2.0, false)]
+            .into_iter()
+            .enumerate()
+        {
+            let kk = k(r);
+            g.values[2 * n + kk] = f.x[2 * n + kk] + sigmas * m0;
+            f.outlier[2 * n + kk] = true;
+            f.local_outlier[kk] = local;
+        }
+        let z = ZVerdicts::new(&g, &f, &params);
+        assert_eq!(
+            (0..3).map(|r| z.outlier[k(r)]).collect::<Vec<_>>(),
+            [false, true, true]
+        );
     }
 
     /// Without the sparse term nothing is rejected, by the verdicts against the local detail

@@ -296,6 +296,11 @@ pub struct Factorization {
     /// A feature cell's z is an outlier (`outlier`), its `<S>` what its sounding stands off
     /// the surface filled under it.
     pub features: Features,
+    /// Per cell (`m * i`), whether its z outlier was found against the local detail
+    /// (`CleanParams::local_verdicts`; empty without that stage). The block counts such a
+    /// verdict only where the sounding is also beyond `CleanParams::outlier_sigmas` of its
+    /// cell's predictive sigma (`block::clean_block`).
+    pub local_outlier: Vec<bool>,
     /// The posterior of the factors, noise and outlier prior the iteration ended with, for
     /// the streaming solve of the pings after the block (`crate::stream`); empty for no data.
     pub posterior: crate::stream::BlockPosterior,
@@ -431,6 +436,7 @@ fn add_local_detail(tensor: &Tensor<'_>, params: &CleanParams, f: &mut Factoriza
     );
     f.local = out.report;
     let rejected = out.rejected;
+    f.local_outlier.clone_from(&rejected);
     // A sounding scatters about the low rank plus the detail by the noise the variogram
     // measured, not by the low rank's residual variance (which holds the detail too).
     if let Some(v) = out.noise_var_bin {

@@ -93,6 +93,7 @@ fn no_data(m: usize, i: usize) -> Factorization {
         local: Default::default(),
         holes: Default::default(),
         features: Default::default(),
+        local_outlier: Vec::new(),
         posterior: Default::default(),
     }
 }
@@ -430,6 +431,7 @@ impl Vb {
             local: Default::default(),
             holes: Default::default(),
             features: Default::default(),
+            local_outlier: Vec::new(),
             posterior: self.posterior(scales, bin_sds),
         }
     }

@@ -280,8 +280,7 @@ pub fn clean_block(
 struct ZVerdicts {
     /// The cell's sounding is a z outlier.
     outlier: Vec<bool>,
-    /// The fit found it a z outlier and continuity restored it: its cell takes the elevation
-    /// `continuity::restored_z` weighs.
+    /// The fit found it a z outlier and continuity restored it: the cell keeps its z.
     restored: Vec<bool>,
     /// The cell's sounding is accepted: no outlier in any coordinate, not a feature's.
     accepted: Vec<bool>,
@@ -323,7 +322,7 @@ impl ZVerdicts {
             })
             .collect();
         // A z outlier continuous with the accepted seafloor is terrain (`continuity`): its
-        // cell's z is weighed between the surface and its sounding (`continuity::restored_z`).
+        // cell keeps its sounding's z.
         let mut accepted: Vec<bool> = (0..n_cells)
             .map(|k| g.mask[k] && !horizontal(k) && !outlier[k] && !feature(k))
             .collect();
@@ -388,12 +387,7 @@ fn cleaned_cells(g: &Gridded, f: &Factorization, z_verdicts: &ZVerdicts) -> Vec<
             }
         };
         let z = if restored {
-            continuity::restored_z(
-                f.x[2 * n_cells + k],
-                f.var_x_z[k],
-                g.values[2 * n_cells + k],
-                f.noise_var_z_bin[k % g.n_bins],
-            )
+            g.values[2 * n_cells + k]
         } else {
             f.x[2 * n_cells + k]
         };

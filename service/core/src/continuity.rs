@@ -15,9 +15,7 @@
 //! depression is restored from its rim. An isolated blunder, a fish school lifted as one and a
 //! multipath patch that stands off the seafloor at its edge are not: their rim steps are
 //! larger than the allowed step. Only z outliers are candidates: horizontal outliers and
-//! features keep their verdicts. A restored cell's elevation weighs the surface against its
-//! sounding (`restored_z`): a sounding inside a noisy band can pass the steps too, and its
-//! cell should not take its noise.
+//! features keep their verdicts.
 //!
 //! Pure: no IPC, threads, clocks or I/O.
 
@@ -90,41 +88,9 @@ pub fn restore(
     restored
 }
 
-/// The elevation of a restored cell: the seafloor's posterior mean there given the surface's
-/// prediction `surface_m` (variance `surface_var_m2`) and the cell's sounding `sounding_m` taken
-/// as an inlier of noise variance `noise_var_m2` (metres, metres²): their precision-weighted
-/// mean. Where the noise is small against the surface's uncertainty (a pit the surface missed,
-/// on a quiet sonar) it is about the sounding; where it is large (a sounding restored from
-/// inside a noisy band) it stays near the surface and does not carry the sounding's noise into
-/// the cell. With no finite positive variance to weigh by, it is the sounding.
-pub fn restored_z(surface_m: f64, surface_var_m2: f64, sounding_m: f64, noise_var_m2: f64) -> f64 {
-    let (v, s2) = (surface_var_m2.max(0.0), noise_var_m2.max(0.0));
-    if v.is_finite() && s2.is_finite() && v + s2 > 0.0 {
-        (surface_m * s2 + sounding_m * v) / (v + s2)
-    } else {
-        sounding_m
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proptest::prelude::*;
-
-    proptest! {
-        /// The restored elevation lies between the surface and the sounding, is the sounding
-        /// with a noiseless sounding or an unknown surface and the surface with a certain one.
-        #[test]
-        fn a_restored_cell_lies_between_the_surface_and_its_sounding(
-            x in -100.0f64..100.0, y in -100.0f64..100.0, v in 0.0f64..10.0, s2 in 0.0f64..10.0,
-        ) {
-            let z = restored_z(x, v, y, s2);
-            prop_assert!(z >= x.min(y) - 1e-9 && z <= x.max(y) + 1e-9);
-            prop_assert!((restored_z(x, v.max(1e-3), y, 0.0) - y).abs() < 1e-12);
-            prop_assert_eq!(restored_z(x, f64::INFINITY, y, s2), y);
-            prop_assert!((restored_z(x, 0.0, y, s2.max(1e-3)) - x).abs() < 1e-12);
-        }
-    }
 
     /// A plane sloping across track, one sounding per cell.
     fn plane(m: usize, i: usize) -> Vec<f64> {

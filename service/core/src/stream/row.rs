@@ -409,10 +409,9 @@ impl<'a> Row<'a> {
 
     /// The block's continuity (`continuity::restore`) on this ping's z outliers, supported by
     /// its accepted cells and those of the ping before (`StreamState::last_row`, when it is the
-    /// one just before in the same session): a restored cell is kept, its z weighed between the
-    /// surface and its sounding (`continuity::restored_z`), as the block keeps it. The block
-    /// also has the ping after; the stream, being causal, does not, so it restores no more than
-    /// the block would. Returns the row the next ping reads.
+    /// one just before in the same session): a restored cell is kept with its sounding's z, as
+    /// the block keeps it. The block also has the ping after; the stream, being causal, does
+    /// not, so it restores no more than the block would. Returns the row the next ping reads.
     fn restore_continuous(&self, ping: &Ping, cells: &mut [CleanedCell]) -> SeafloorRow {
         let (st, seen) = (self.state, self.seen);
         let n = st.post.n_bins;
@@ -467,11 +466,7 @@ impl<'a> Row<'a> {
                     candidate[j] = false;
                     accepted[j] = true;
                     cells[j].class = CellClass::Kept;
-                    if let Some(y) = sounding(j) {
-                        let noise = st.post.noise_var_z_bin[j];
-                        let var_z = cells[j].sigma_z * cells[j].sigma_z - noise;
-                        cells[j].z = crate::continuity::restored_z(cells[j].z, var_z, y, noise);
-                    }
+                    cells[j].z = sounding(j).unwrap_or(cells[j].z);
                 }
             }
         }

@@ -607,7 +607,9 @@ mod tests {
 
     /// The block's continuity (`continuity`) holds in the stream too, supported by the ping
     /// before: a trench the fit rejects, 8 m a beam down to 24 m under a 3,500 m seafloor
-    /// (its least offset 11.4 m), is restored in its second ping, and rejected without the stage.
+    /// (its least offset 11.4 m), is rejected in its first ping (one accepted neighbour each)
+    /// and restored in its second, its cells at its soundings; it stays rejected without the
+    /// stage, and after a gap in the pings.
     #[test]
     fn the_stream_restores_a_trench_continuous_with_the_seafloor() {
         let trench = |i: u32| match i {
@@ -616,7 +618,7 @@ mod tests {
             32 => -24.0,
             _ => 0.0,
         };
-        let pings = crate::testing::deep_flat_pings(13, 64, 21, &|m, i| {
+        let pings = crate::testing::deep_flat_pings(14, 64, 21, &|m, i| {
             vec![if m >= 11 { trench(i) } else { 0.0 }]
         });
         let (block, stream) = pings.split_at(11);
@@ -629,11 +631,11 @@ mod tests {
             ..on.clone()
         };
         let cleaned = crate::block::clean_block(block, &on, &mut |_| true);
-        let second = |params: &BlockParams| {
+        let run = |params: &BlockParams, second: &Ping| {
             let mut state = StreamState::from_block(&cleaned, params, false).expect("a state");
             let first = clean_ping(&state, &stream[0], &StreamParams::default());
             state.follow(&first);
-            clean_ping(&state, &stream[1], &StreamParams::default())
+            (first, clean_ping(&state, second, &StreamParams::default()))
         };
         let rejected = |out: &CleanPing| -> Vec<u32> {
             let mut r: Vec<u32> = out
@@ -645,8 +647,19 @@ mod tests {
             r.sort_unstable();
             r
         };
-        assert_eq!(rejected(&second(&on)), Vec::<u32>::new());
-        assert_eq!(rejected(&second(&off)), vec![31, 32, 33]);
+        let (first, second) = run(&on, &stream[1]);
+        assert_eq!(rejected(&first), vec![31, 32, 33]);
+        assert_eq!(rejected(&second), Vec::<u32>::new());
+        for s in second
+            .soundings
+            .iter()
+            .filter(|s| (31..34).contains(&s.beam_idx))
+        {
+            assert!((s.z_clean - s.z).abs() < 1e-9, "beam {}: {s:?}", s.beam_idx);
+        }
+        assert_eq!(rejected(&run(&off, &stream[1]).1), vec![31, 32, 33]);
+        // The third trench ping as the next after the first: a ping is missing between.
+        assert_eq!(rejected(&run(&on, &stream[2]).1), vec![31, 32, 33]);
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! The streaming solve of one ping (`clean_ping`), in stages: the ping's cells in the state's
 //! bins (`Seen`), the row's precisions and the start (`Row::new`), the sweeps (`Row::iterate`),
-//! then the row's posterior, the profile and the verdicts.
+//! then the row's posterior, the profile, continuity (`Row::restore_continuous`) and the
+//! verdicts.
 //!
 //! The detail of z is marginalised out of the row solve: given the detail's prediction
 //! `d⁻ᵢ` with variance `P⁻ᵢ` and the bin's noise `σ²ᵢ`, the row's z target at bin `i` is
@@ -409,20 +410,21 @@ impl<'a> Row<'a> {
 
     /// The block's continuity (`continuity::restore`) on this ping's z outliers, supported by
     /// its accepted cells and those of the ping before (`StreamState::last_row`, when it is the
-    /// one just before in the same session): a restored cell is kept with its sounding's z, as
-    /// the block keeps it. The block also has the ping after; the stream, being causal, does
-    /// not, so it restores no more than the block would. Returns the row the next ping reads.
+    /// one just before in the same session and bins): a restored cell is kept with its
+    /// sounding's z, as the block keeps it. The block also has the ping after, and the stream
+    /// only the one before. Returns the row the next ping reads.
     fn restore_continuous(&self, ping: &Ping, cells: &mut [CleanedCell]) -> SeafloorRow {
         let (st, seen) = (self.state, self.seen);
         let n = st.post.n_bins;
         let sounding = |j: usize| seen.of_bin[j].map(|q| self.world(2, seen.y[q][2]));
+        let observed: Vec<bool> = (0..n).map(|j| seen.of_bin[j].is_some()).collect();
         let residual_m: Vec<f64> = (0..n)
-            .map(|j| sounding(j).map_or(f64::NAN, |z| z - cells[j].z))
+            .map(|j| sounding(j).map_or(0.0, |z| z - cells[j].z))
             .collect();
         let mut accepted: Vec<bool> = (0..n)
-            .map(|j| seen.of_bin[j].is_some() && cells[j].class == CellClass::Kept)
+            .map(|j| observed[j] && cells[j].class == CellClass::Kept)
             .collect();
-        let mut candidate: Vec<bool> = (0..n)
+        let candidate: Vec<bool> = (0..n)
             .map(|j| match seen.of_bin[j] {
                 Some(q) => {
                     cells[j].class == CellClass::Replaced
@@ -434,46 +436,49 @@ impl<'a> Row<'a> {
             .collect();
         if candidate.iter().any(|&c| c) {
             // The ping before is row 0, frozen (no candidate of its own); this ping is row 1.
-            let before = st.last_row.as_ref().filter(|r| r.precedes(ping, n));
+            let before = st
+                .last_row
+                .as_ref()
+                .filter(|r| r.precedes(ping, &st.labels));
             let rows = 1 + usize::from(before.is_some());
             let at = (rows - 1) * n;
-            let mut z = Vec::with_capacity(rows * n);
-            let mut acc = Vec::with_capacity(rows * n);
+            let (mut z, mut obs, mut acc) = (Vec::new(), Vec::new(), Vec::new());
             if let Some(b) = before {
                 z.extend_from_slice(&b.residual_m);
+                obs.extend_from_slice(&b.observed);
                 acc.extend_from_slice(&b.accepted);
             }
             z.extend_from_slice(&residual_m);
+            obs.extend_from_slice(&observed);
             acc.extend_from_slice(&accepted);
-            let observed: Vec<bool> = z.iter().map(|v| v.is_finite()).collect();
             let mut cand = vec![false; at];
             cand.extend_from_slice(&candidate);
+            // Only this ping's cells are candidates, the only ones `restore` asks the step of.
             let step = |k: usize| {
-                let elevation = sounding(k - at).unwrap_or(0.0);
+                let elevation = sounding(k % n).unwrap_or(0.0);
                 st.continuity.step_offsets * st.verdicts.min_offset_m(elevation)
             };
             crate::continuity::restore(
                 (rows, n),
                 &z,
-                &observed,
+                &obs,
                 &mut cand,
                 &mut acc,
                 &step,
                 &st.continuity,
             );
-            for j in 0..n {
-                if candidate[j] && !cand[at + j] {
-                    candidate[j] = false;
-                    accepted[j] = true;
-                    cells[j].class = CellClass::Kept;
-                    cells[j].z = sounding(j).unwrap_or(cells[j].z);
-                }
+            for j in (0..n).filter(|&j| candidate[j] && !cand[at + j]) {
+                accepted[j] = true;
+                cells[j].class = CellClass::Kept;
+                cells[j].z = sounding(j).unwrap_or(cells[j].z);
             }
         }
         SeafloorRow {
             session: ping.header.session_id,
             seq: ping.header.seq,
+            labels: st.labels.clone(),
             residual_m,
+            observed,
             accepted,
         }
     }

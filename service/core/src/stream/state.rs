@@ -71,25 +71,28 @@ pub(super) fn slab_terms(post: &BlockPosterior, pi: [f64; 3], gamma: [f64; 3]) -
 }
 
 /// A streamed ping's cells as the next ping's continuity reads them (`continuity::restore`,
-/// across two rows): per state bin, its sounding's residual to the surface before any was
-/// restored (metres, NaN without a sounding) and whether the sounding was accepted.
+/// across two rows), per bin of the state that cleaned it: its sounding's residual to the
+/// surface before any was restored (metres, 0 without a sounding), whether it has one and
+/// whether it was accepted.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub(super) struct SeafloorRow {
     /// The ping's `header.session_id` and `header.seq`: only the next ping of the same
     /// session reads the row.
     pub(super) session: u64,
     pub(super) seq: u64,
+    /// The bins' labels (`grid::Gridded::bin_labels`) of the state that cleaned it.
+    pub(super) labels: Vec<i64>,
     pub(super) residual_m: Vec<f64>,
+    pub(super) observed: Vec<bool>,
     pub(super) accepted: Vec<bool>,
 }
 
 impl SeafloorRow {
-    /// Whether this row is the one just before `ping` and has `n` bins.
-    pub(super) fn precedes(&self, ping: &Ping, n: usize) -> bool {
+    /// Whether this row is the one just before `ping`, in the same bins (`labels`).
+    pub(super) fn precedes(&self, ping: &Ping, labels: &[i64]) -> bool {
         self.session == ping.header.session_id
             && self.seq.checked_add(1) == Some(ping.header.seq)
-            && self.residual_m.len() == n
-            && self.accepted.len() == n
+            && self.labels == labels
     }
 }
 
@@ -105,7 +108,8 @@ pub struct StreamState {
     pub(super) verdicts: VerdictParams,
     pub(super) continuity: ContinuityParams,
     /// The cells of the ping followed last, for the next ping's continuity (`None` before the
-    /// first ping a state follows, and after a bootstrap block's own ping).
+    /// first ping a state follows, unless `catch_up` carried its predecessor's over, and after
+    /// a bootstrap block's own ping).
     pub(super) last_row: Option<SeafloorRow>,
     /// `Ψ²ᵢ = μ²ᵢμ²ᵢᵀ + Σ²ᵢ` of each row of `A²`, packed (`packed_len(R)` per bin).
     pub(super) psi2: Vec<f64>,
@@ -340,6 +344,15 @@ impl StreamState {
         // history of this state too (those of `previous`'s own block with them).
         if !previous.recent.is_empty() {
             self.recent.clone_from(&previous.recent);
+        }
+        // With nothing to catch up, the ping `previous` followed last is the one before the
+        // next: its cells support the next ping's continuity here too, if in the same bins.
+        if pending.is_empty() && self.last_row.is_none() {
+            self.last_row = previous
+                .last_row
+                .as_ref()
+                .filter(|r| r.labels == self.labels)
+                .cloned();
         }
         pending.len()
     }

@@ -1,8 +1,10 @@
 //! The stream of cleaned pings (`sonar/pings-clean`) across real processes: `it-service` with
 //! the stream on or off, `it-fake-sonar` and `it-tile-tap`, which receives the cleaned pings on
-//! a thread of its own and writes one CSV line per ping. Nothing here depends on timing: the
-//! stream's queue holds every ping of the run, so none can be dropped however slow the
-//! machine, and every wait has a generous deadline.
+//! a thread of its own and writes one CSV line per ping. The stream's queue holds every ping of
+//! the run, so the service drops none however slow the machine, and every wait has a generous
+//! deadline. The tap's subscriber buffers `qos::CLEAN_PINGS_BUFFER` pings before the oldest is
+//! overwritten: where every ping must arrive the sonar runs at 20 Hz, which gives the tap 3 s of
+//! slack; at `--rate max` the tests count what the tap missed instead.
 
 use crate::pipeline::{PINGS, run_to_end, service_with, summary};
 use tests::procs::TestPipeline;
@@ -24,12 +26,12 @@ fn clean_pings(p: &TestPipeline, name: &str) -> Vec<(String, u64, bool)> {
 }
 
 /// Runs the service with `stream_toml`, a tap writing the cleaned pings, and the sonar to the
-/// end; returns the tap's summary.
-fn run(p: &TestPipeline, stream_toml: &str) -> serde_json::Value {
+/// end at `rate` (`fake-sonar --rate`); returns the tap's summary.
+fn run(p: &TestPipeline, stream_toml: &str, rate: &str) -> serde_json::Value {
     let config = p.service_config_with(48, 8, 500, stream_toml);
     let csv = p.path("clean-pings.csv");
     let tap_args = ["--clean-pings-csv", csv.to_str().unwrap()];
-    run_to_end(p, service_with(p, &config), &tap_args, "max");
+    run_to_end(p, service_with(p, &config), &tap_args, rate);
     summary(p, "tap")
 }
 
@@ -37,7 +39,11 @@ fn run(p: &TestPipeline, stream_toml: &str) -> serde_json::Value {
 fn every_ping_is_streamed_once_in_order_and_compared_with_its_tile() {
     let p = TestPipeline::new("stream");
     // A queue longer than the run: no ping can find it full.
-    let s = run(&p, &format!("[stream]\nqueue-depth = {}\n", 2 * PINGS));
+    let s = run(
+        &p,
+        &format!("[stream]\nqueue-depth = {}\n", 2 * PINGS),
+        "20",
+    );
     let pings = clean_pings(&p, "clean-pings.csv");
     let truth = swathclean_sim::truth::TruthFile::load(&p.path("truth.json")).unwrap();
     let session = format!("{:#x}", truth.session_id);
@@ -76,7 +82,7 @@ fn every_ping_is_streamed_once_in_order_and_compared_with_its_tile() {
 #[test]
 fn a_service_with_the_stream_off_publishes_tiles_only() {
     let p = TestPipeline::new("nostream");
-    let s = run(&p, "[stream]\nenabled = false\n");
+    let s = run(&p, "[stream]\nenabled = false\n", "max");
     assert!(clean_pings(&p, "clean-pings.csv").is_empty());
     assert_eq!(
         (
@@ -95,16 +101,20 @@ fn a_full_stream_queue_drops_pings_from_the_stream_counted_and_their_tiles_keep_
     let p = TestPipeline::new("streamfull");
     // A queue of one ping, while the bootstrap block and the blocks' solves take the cores:
     // how many find it full depends on the machine, so only the accounting is asserted.
-    let s = run(&p, "[stream]\nqueue-depth = 1\n");
+    let s = run(&p, "[stream]\nqueue-depth = 1\n", "max");
     let pings = clean_pings(&p, "clean-pings.csv");
     let streamed = s["pings_streamed"].as_u64().unwrap();
     let dropped = s["stream_pings_dropped"].as_u64().unwrap();
     eprintln!("stream queue of 1: {streamed} pings streamed, {dropped} dropped");
     assert_eq!(streamed + dropped, PINGS as u64, "{s}");
-    assert_eq!(
+    // The tap counts a gap for a ping its buffer overwrote as for one the service dropped.
+    let (arrived, missed) = (
         pings.len() as u64,
-        streamed,
-        "every streamed ping arrived: {s}"
+        s["clean_pings_missed"].as_u64().unwrap(),
+    );
+    assert!(
+        arrived <= streamed && streamed - arrived <= missed,
+        "every streamed ping arrived or shows as a gap the tap counted: {s}"
     );
     assert!(
         pings.windows(2).all(|w| w[0].1 < w[1].1),

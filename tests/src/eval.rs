@@ -1430,8 +1430,8 @@ mod tests {
     /// inside the seafloor band (0.2-1.0 m) hide in it; judged again against the local detail
     /// by their leave-one-out residuals (`CleanParams::local_verdicts`) more of them are
     /// found. Over seeds 0-2 of the quick rough scene with all faults, summed: more of the
-    /// inside-band soundings rejected than without (at least 1.2 times as many; 1.26 since
-    /// such a verdict also needs three of its cell's sigmas, `block::clean_block`), the false
+    /// inside-band soundings rejected than without (at least 1.2 times as many: such a verdict
+    /// also needs three of its cell's sigmas, `block::clean_block`), the false
     /// rejects of every seed at most 0.75 % (issue 8 allows 1 %), and at most 0.01 % added on
     /// a smooth scene. It prints the static objects' soundings rejected too: the low rank
     /// follows the rest, and no test holds it.

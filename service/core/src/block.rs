@@ -297,8 +297,9 @@ impl ZVerdicts {
         // The verdicts against the local detail judge a sounding by the scatter of its
         // neighbours' residuals, not by the sigma its cell reports; one counts where the
         // sounding is also beyond the fit's outlier sigmas of that sigma, as every other
-        // sounding of a cell is judged (`sounding_flag`), so no rejected sounding stands
-        // within three of its own cell's sigmas by the fit alone.
+        // sounding of a cell is judged (`sounding_flag`). The sigma is the one before the
+        // holes' calibration (`calibrate_holes` rescales an outlier cell's fill variance
+        // after, from the verdicts): the surface's variance there and the bin's noise.
         let improbable = |k: usize, residual: f64| {
             f.outlier[2 * n_cells + k]
                 && (f.local_outlier.get(k) != Some(&true)

@@ -149,8 +149,10 @@ pub struct CleanParams {
     /// them is the more probable; left out of the detail's fit and replaced by the surface
     /// (`Factorization::outlier`). A spike that stays inside the low rank's noise band on
     /// rough terrain (where that band is the terrain's detail) stands out against its
-    /// neighbours. Off with `robust: false`; the evaluation's row `ours-no-local-verdicts` is
-    /// `false`.
+    /// neighbours. The block counts such a verdict only beyond `outlier_sigmas` of the cell's
+    /// predictive sigma (`Factorization::local_outlier`); one it does not count is kept, its
+    /// cell the surface filled there. Off with `robust: false`; the evaluation's row
+    /// `ours-no-local-verdicts` is `false`.
     pub local_verdicts: bool,
     /// The features stage: find the compact objects standing on the seafloor (rocks, wrecks,
     /// debris) that the low rank and the local detail follow, by the top-hat of the surface at a

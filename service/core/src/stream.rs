@@ -605,6 +605,20 @@ mod tests {
         assert_eq!(out.soundings.iter().filter(|s| s.z > -3400.0).count(), 2);
     }
 
+    /// `n` pings of 64 beams over a flat seafloor in 3,500 m, pings 11 on with a trench across
+    /// beams 30-34: 8 m a beam down to 24 m at beam 32.
+    fn trench_pings(n: u64) -> Vec<Ping> {
+        let trench = |i: u32| match i {
+            30 | 34 => -8.0,
+            31 | 33 => -16.0,
+            32 => -24.0,
+            _ => 0.0,
+        };
+        crate::testing::deep_flat_pings(n, 64, 21, &|m, i| {
+            vec![if m >= 11 { trench(i) } else { 0.0 }]
+        })
+    }
+
     /// The block's continuity (`continuity`) holds in the stream too, supported by the ping
     /// before: a trench the fit rejects, 8 m a beam down to 24 m under a 3,500 m seafloor
     /// (its least offset 11.4 m), is rejected in its first ping (one accepted neighbour each)
@@ -612,15 +626,7 @@ mod tests {
     /// stage, and after a gap in the pings.
     #[test]
     fn the_stream_restores_a_trench_continuous_with_the_seafloor() {
-        let trench = |i: u32| match i {
-            30 | 34 => -8.0,
-            31 | 33 => -16.0,
-            32 => -24.0,
-            _ => 0.0,
-        };
-        let pings = crate::testing::deep_flat_pings(14, 64, 21, &|m, i| {
-            vec![if m >= 11 { trench(i) } else { 0.0 }]
-        });
+        let pings = trench_pings(14);
         let (block, stream) = pings.split_at(11);
         let on = BlockParams::default();
         let off = BlockParams {
@@ -660,6 +666,31 @@ mod tests {
         assert_eq!(rejected(&run(&off, &stream[1]).1), vec![31, 32, 33]);
         // The third trench ping as the next after the first: a ping is missing between.
         assert_eq!(rejected(&run(&on, &stream[2]).1), vec![31, 32, 33]);
+    }
+
+    /// A new state that has nothing to catch up takes the previous state's last row: the
+    /// trench's second ping, cleaned by a state made after its first, is restored as by the
+    /// state that followed the first (the trench of the test above).
+    #[test]
+    fn a_new_state_with_nothing_to_catch_up_keeps_the_ping_before() {
+        let pings = trench_pings(13);
+        let params = BlockParams::default();
+        let cleaned = crate::block::clean_block(&pings[..11], &params, &mut |_| true);
+        let mut previous = StreamState::from_block(&cleaned, &params, false).expect("a state");
+        let first = clean_ping(&previous, &pings[11], &StreamParams::default());
+        previous.follow(&first);
+        let mut next = StreamState::from_block(&cleaned, &params, false).expect("a state");
+        let rejected = |state: &StreamState| {
+            clean_ping(state, &pings[12], &StreamParams::default())
+                .soundings
+                .iter()
+                .filter(|s| s.flag.is_rejected())
+                .count()
+        };
+        assert_eq!(rejected(&next), 3, "without the ping before");
+        // Its block ends at the ping the previous state followed last: nothing to replay.
+        assert_eq!(next.catch_up(&previous, 11, &StreamParams::default()), 0);
+        assert_eq!(rejected(&next), 0, "with the ping before carried over");
     }
 
     #[test]

@@ -303,9 +303,7 @@ impl ZVerdicts {
         let improbable = |k: usize, residual: f64| {
             f.outlier[2 * n_cells + k]
                 && (f.local_outlier.get(k) != Some(&true)
-                    || residual.abs()
-                        > params.clean.outlier_sigmas
-                            * (f.var_x_z[k] + f.noise_var_z_bin[k % g.n_bins]).sqrt())
+                    || residual.abs() > params.clean.outlier_sigmas * sigma_z(f, k, g.n_bins))
         };
         let mut outlier: Vec<bool> = (0..n_cells)
             .map(|k| {
@@ -359,13 +357,19 @@ impl ZVerdicts {
     }
 }
 
+/// The predictive sigma of z at cell `k` of a grid of `n_bins` bins: the surface's posterior
+/// variance there and its bin's noise, metres.
+fn sigma_z(f: &Factorization, k: usize, n_bins: usize) -> f64 {
+    (f.var_x_z[k] + f.noise_var_z_bin[k % n_bins]).sqrt()
+}
+
 /// The cleaned cells in world coordinates, with their class.
 fn cleaned_cells(g: &Gridded, f: &Factorization, z_verdicts: &ZVerdicts) -> Vec<CleanedCell> {
     let n_cells = g.n_pings * g.n_bins;
     let no_data = f.stop == StopReason::NoData;
     let mut cells = Vec::with_capacity(n_cells);
     for (k, &restored) in z_verdicts.restored.iter().enumerate() {
-        let sigma_z = (f.var_x_z[k] + f.noise_var_z_bin[k % g.n_bins]).sqrt();
+        let sigma_z = sigma_z(f, k, g.n_bins);
         let class = if no_data {
             CellClass::Empty
         } else if !g.mask[k] {
@@ -496,10 +500,9 @@ fn sounding_flag(
         }
     } else if feature
         && s.residual_m > 0.0
-        && (improbable
-            || params
-                .verdicts
-                .beyond_order(s.z, s.residual_m, f.var_x_z[k]))
+        && params
+            .verdicts
+            .outlier(s.z, s.residual_m, improbable, f.var_x_z[k])
         && s.z - g.origin[2] - f.features.surface[k] <= params.clean.outlier_sigmas * noise_sigma_z
     {
         // Another sounding of a feature's cell that stands above the seafloor filled under

@@ -120,8 +120,7 @@ impl VerdictParams {
     }
 
     /// Whether a sounding `residual_m` off the surface at elevation `z_m` is rejected: off by
-    /// a meaningful part of the TVU (`meaningful`) and either `improbable` by the fit's
-    /// statistics or beyond the order's sigmas (`beyond_order`).
+    /// a meaningful part of the TVU (`meaningful`) and an outlier (`outlier`).
     pub fn rejects(
         &self,
         z_m: f64,
@@ -130,7 +129,19 @@ impl VerdictParams {
         surface_var_m2: f64,
     ) -> bool {
         self.meaningful(z_m, residual_m)
-            && (improbable || self.beyond_order(z_m, residual_m, surface_var_m2))
+            && self.outlier(z_m, residual_m, improbable, surface_var_m2)
+    }
+
+    /// Whether a sounding `residual_m` off the surface at elevation `z_m` is an outlier:
+    /// `improbable` by the fit's statistics or beyond the order's sigmas (`beyond_order`).
+    pub fn outlier(
+        &self,
+        z_m: f64,
+        residual_m: f64,
+        improbable: bool,
+        surface_var_m2: f64,
+    ) -> bool {
+        improbable || self.beyond_order(z_m, residual_m, surface_var_m2)
     }
 
     /// Whether `residual_m` stands beyond `order_sigmas` standard deviations of a sounding's

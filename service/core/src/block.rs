@@ -456,8 +456,43 @@ fn sounding_verdicts(
             soundings.push(verdict);
             s += 1;
         }
+        restore_along_swath(ping, s - ping.beams.len(), g, &mut soundings, params);
     }
     soundings
+}
+
+/// Restores the soundings of `ping` (from input index `first`) that share their cell with
+/// another and are continuous along the swath with the ping's accepted ones
+/// (`continuity::restore_along_swath`: a wall that across-track bins stack in one cell).
+fn restore_along_swath(
+    ping: &Ping,
+    first: usize,
+    g: &Gridded,
+    soundings: &mut [SoundingVerdict],
+    params: &BlockParams,
+) {
+    let n = ping.beams.len();
+    let shared: Vec<bool> = (first..first + n)
+        .map(|s| g.cell_of[s].is_some_and(|c| g.counts[c as usize] > 1))
+        .collect();
+    if !shared.contains(&true) {
+        return;
+    }
+    let verdicts = &mut soundings[first..first + n];
+    let beam: Vec<u32> = ping.beams.iter().map(|b| b.beam).collect();
+    let z: Vec<f64> = ping.beams.iter().map(|b| ping.world(b)[2]).collect();
+    let mut flags: Vec<Flag> = verdicts.iter().map(|v| v.flag).collect();
+    continuity::restore_along_swath(
+        &beam,
+        &z,
+        &shared,
+        &mut flags,
+        &|z| params.verdicts.min_offset_m(z),
+        &params.continuity,
+    );
+    for (v, f) in verdicts.iter_mut().zip(flags) {
+        v.flag = f;
+    }
 }
 
 /// One valid sounding, as `sounding_flag` judges it.
@@ -786,6 +821,50 @@ mod tests {
                 v.residual_m
             );
         }
+    }
+
+    /// A quay wall under across-track bins: 32 beams at one across-track distance, rising
+    /// 0.05 m each from the seafloor to 1.6 m above it, share one cell in every ping, so the
+    /// surface is off all of them but one, and the top of the wall by more than the order's
+    /// sigmas allow. The wall is kept, continuous along the swath from the seafloor beside it;
+    /// with continuity off its top is rejected.
+    #[test]
+    fn a_wall_stacked_in_one_across_track_cell_is_kept() {
+        use crate::grid::Binning;
+        use crate::ping::{beam, header};
+        let pings: Vec<Ping> = (0..24u64)
+            .map(|m| {
+                let beams = (0..64u32)
+                    .map(|b| {
+                        let wiggle = 0.005 * ((b * 7 + m as u32 * 3) % 5) as f32;
+                        if b < 32 {
+                            beam(b, 0.5 * b as f32, [0.5 * b as f32, 0.0, wiggle])
+                        } else {
+                            let up = 0.05 * (b - 31) as f32;
+                            beam(b, 16.1, [16.1, 0.0, up + wiggle])
+                        }
+                    })
+                    .collect();
+                Ping::new(header(1, m, m, [0.0, m as f64, -12.0]), beams)
+            })
+            .collect();
+        let mut params = BlockParams::default();
+        params.grid.binning = Binning::Across { width_m: 0.5 };
+        let rejected = |out: &CleanedBlock| {
+            out.soundings
+                .iter()
+                .filter(|v| v.flag.is_rejected())
+                .count()
+        };
+        let out = clean_block(&pings, &params, &mut |_| true);
+        assert_eq!(rejected(&out), 0, "the seafloor and the wall kept");
+        params.continuity.min_support = 0;
+        let off = clean_block(&pings, &params, &mut |_| true);
+        assert!(
+            rejected(&off) >= 4 * 24,
+            "without continuity: {}",
+            rejected(&off)
+        );
     }
 
     /// A verdict against the local detail stands only beyond the fit's outlier sigmas of the

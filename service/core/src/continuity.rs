@@ -17,7 +17,20 @@
 //! larger than the allowed step. Only z outliers are candidates: horizontal outliers and
 //! features keep their verdicts.
 //!
+//! Across-track bins can put several soundings of one ping in one cell. Where the seafloor is
+//! steeper than a bin is wide (a quay wall, a cliff) they stand at different depths, and the
+//! surface, one value per cell, is off all of them but one. Along their ping, in beam order,
+//! they are continuous: each steps from the beam beside it by little. So `restore_along_swath`
+//! restores a sounding of a cell that holds several, rejected as z noise, when a beam beside it
+//! in its ping is accepted, or restored, and within the same step of it in elevation; the chain
+//! runs along the swath from the accepted soundings. One neighbour is enough here: along a line
+//! the step is the whole test, and a blunder's step from the beams beside it is its size. The
+//! cell keeps its value (one value cannot stand for a wall), and its class. On beam bins a cell
+//! holds one sounding, and this does nothing.
+//!
 //! Pure: no IPC, threads, clocks or I/O.
+
+use crate::verdict::Flag;
 
 /// The continuity stage's knobs.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -84,6 +97,54 @@ pub fn restore(
         accepted[k] = true;
         restored += 1;
         work.extend(neighbours(k).filter(|&u| candidate[u] && observed[u]));
+    }
+    restored
+}
+
+/// Restores the rejected soundings of one ping that share their cell with another and are
+/// continuous along the swath with its accepted soundings (see the module docs).
+///
+/// Per sounding of the ping: `beam` its beam number, `z` its elevation, metres, `shared`
+/// whether its cell holds another sounding too (only those are candidates), and `flags` its
+/// verdict, updated in place (a restored sounding becomes `Flag::Accepted`); `min_offset(z)`
+/// is the verdicts' least offset at elevation `z`, metres, of which the step allowed is
+/// `ContinuityParams::step_offsets`. Returns the number restored.
+pub fn restore_along_swath(
+    beam: &[u32],
+    z: &[f64],
+    shared: &[bool],
+    flags: &mut [Flag],
+    min_offset: &dyn Fn(f64) -> f64,
+    params: &ContinuityParams,
+) -> usize {
+    debug_assert!(beam.len() == z.len() && z.len() == shared.len() && shared.len() == flags.len());
+    if params.min_support == 0 || !shared.iter().any(|&s| s) {
+        return 0;
+    }
+    let mut order: Vec<usize> = (0..flags.len())
+        .filter(|&j| flags[j] != Flag::Invalid && z[j].is_finite())
+        .collect();
+    order.sort_by_key(|&j| beam[j]);
+    let candidate = |j: usize, flags: &[Flag]| {
+        shared[j] && matches!(flags[j], Flag::NoiseAbove | Flag::NoiseBelow)
+    };
+    let mut restored = 0;
+    // A pass each way carries every chain from the accepted sounding at either of its ends.
+    for pass in 0..2 {
+        for w in 1..order.len() {
+            let (from, to) = if pass == 0 {
+                (order[w - 1], order[w])
+            } else {
+                (order[order.len() - w], order[order.len() - 1 - w])
+            };
+            if flags[from] == Flag::Accepted
+                && candidate(to, flags)
+                && (z[to] - z[from]).abs() <= params.step_offsets * min_offset(z[to])
+            {
+                flags[to] = Flag::Accepted;
+                restored += 1;
+            }
+        }
     }
     restored
 }
@@ -180,5 +241,89 @@ mod tests {
             &none,
         );
         assert_eq!(n, 0);
+    }
+
+    /// One ping of 40 beams: a flat seafloor at 12 m for beams 0-19, then a quay wall, beams
+    /// 20-39 rising 0.05 m each, all stacked in one across-track cell whose own sounding,
+    /// beam 30, is kept; the wall's other soundings rejected as z noise.
+    fn wall() -> (Vec<u32>, Vec<f64>, Vec<bool>, Vec<Flag>) {
+        let beam: Vec<u32> = (0..40).collect();
+        let z: Vec<f64> = (0..40)
+            .map(|b| -12.0 + if b < 20 { 0.0 } else { 0.05 * (b - 19) as f64 })
+            .collect();
+        let shared: Vec<bool> = (0..40).map(|b| b >= 20 && b != 30).collect();
+        let flags: Vec<Flag> = (0..40)
+            .map(|b| {
+                if shared[b] {
+                    Flag::NoiseAbove
+                } else {
+                    Flag::Accepted
+                }
+            })
+            .collect();
+        (beam, z, shared, flags)
+    }
+
+    fn along(beam: &[u32], z: &[f64], shared: &[bool], flags: &mut [Flag]) -> usize {
+        // The least offset of order 1a at 12 m: a quarter of 0.52 m.
+        restore_along_swath(
+            beam,
+            z,
+            shared,
+            flags,
+            &|_| 0.13,
+            &ContinuityParams::default(),
+        )
+    }
+
+    #[test]
+    fn a_wall_stacked_in_one_cell_is_restored_along_the_swath() {
+        let (beam, z, shared, mut flags) = wall();
+        // In reverse beam order in the input: the chain follows the beam numbers.
+        let rev = |v: &[Flag]| v.iter().rev().copied().collect::<Vec<_>>();
+        let (beam_r, z_r, shared_r): (Vec<u32>, Vec<f64>, Vec<bool>) = (
+            beam.iter().rev().copied().collect(),
+            z.iter().rev().copied().collect(),
+            shared.iter().rev().copied().collect(),
+        );
+        let mut flags_r = rev(&flags);
+        assert_eq!(along(&beam, &z, &shared, &mut flags), 19);
+        assert!(flags.iter().all(|f| *f == Flag::Accepted));
+        assert_eq!(along(&beam_r, &z_r, &shared_r, &mut flags_r), 19);
+        assert!(flags_r.iter().all(|f| *f == Flag::Accepted));
+    }
+
+    #[test]
+    fn a_step_a_horizontal_outlier_and_a_lone_sounding_break_the_chain() {
+        // Five beams of the wall 0.5 m off it: they step from the beams beside them by more.
+        let (beam, mut z, shared, mut flags) = wall();
+        for v in &mut z[25..30] {
+            *v += 0.5;
+        }
+        along(&beam, &z, &shared, &mut flags);
+        assert!(flags[20..25].iter().all(|f| *f == Flag::Accepted));
+        assert!(flags[25..30].iter().all(|f| *f == Flag::NoiseAbove));
+        // Beam 30 is the cell's own sounding and accepted: the chain starts again from it.
+        assert!(flags[31..].iter().all(|f| *f == Flag::Accepted));
+        // Horizontal outliers are not restored, and the chain does not pass them.
+        let (beam, z, shared, mut flags) = wall();
+        flags[20] = Flag::Outlier;
+        flags[30] = Flag::Outlier;
+        assert_eq!(along(&beam, &z, &shared, &mut flags), 0);
+        // A sounding alone in its cell is the grid's to restore (`restore`), not this.
+        let (beam, z, mut shared, mut flags) = wall();
+        shared[20] = false;
+        flags[30] = Flag::NoiseAbove;
+        assert_eq!(along(&beam, &z, &shared, &mut flags), 0);
+        // The stage off.
+        let (beam, z, shared, mut flags) = wall();
+        let off = ContinuityParams {
+            min_support: 0,
+            ..ContinuityParams::default()
+        };
+        assert_eq!(
+            restore_along_swath(&beam, &z, &shared, &mut flags, &|_| 0.13, &off),
+            0
+        );
     }
 }

@@ -523,6 +523,27 @@ impl<'a> Row<'a> {
             }
             soundings.push(out);
         }
+        // A wall that across-track bins stack in one cell, as the block restores it.
+        let shared: Vec<bool> = (0..ping.beams.len())
+            .map(|bi| g.cell_of[bi].is_some_and(|b| g.counts[b as usize] > 1))
+            .collect();
+        if shared.contains(&true) {
+            let beam: Vec<u32> = ping.beams.iter().map(|b| b.beam).collect();
+            let z: Vec<f64> = soundings.iter().map(|s| s.z).collect();
+            let mut flags: Vec<Flag> = soundings.iter().map(|s| s.flag).collect();
+            let st = self.state;
+            crate::continuity::restore_along_swath(
+                &beam,
+                &z,
+                &shared,
+                &mut flags,
+                &|z| st.verdicts.min_offset_m(z),
+                &st.continuity,
+            );
+            for (s, f) in soundings.iter_mut().zip(flags) {
+                s.flag = f;
+            }
+        }
         (soundings, unjudged)
     }
 

@@ -17,7 +17,9 @@
 //!
 //! A residual far outside a walk's prediction is no detail of the seafloor's (an object, a
 //! school, a run of outliers wider than the spike window) and does not update that walk, as
-//! the block's local verdicts leave it to the sparse term.
+//! the block's local verdicts leave it to the sparse term; but one within the verdicts' least
+//! offset of it does, however many sigmas that is: the verdicts keep such a sounding as
+//! seafloor, and a walk gated off the seafloor it keeps would never come back to it.
 
 use super::StreamParams;
 
@@ -154,20 +156,27 @@ impl DetailModes {
 }
 
 impl DetailPrior {
-    /// The detail after the residuals `res` (state bin, value; no spikes).
-    pub(super) fn update(&self, res: &[(usize, f64)], params: &StreamParams) -> DetailPosterior {
+    /// The detail after the residuals `res` (state bin, value, and the least offset the
+    /// verdicts reject at that sounding's depth; scaled units; no spikes). A residual updates a
+    /// walk within `StreamParams::detail_gate_sigmas` of its prediction, or within the least
+    /// offset of it: what the verdicts keep as seafloor is detail of the seafloor.
+    pub(super) fn update(
+        &self,
+        res: &[(usize, f64, f64)],
+        params: &StreamParams,
+    ) -> DetailPosterior {
         let gate = params.detail_gate_sigmas * params.detail_gate_sigmas;
         let mut bins = self.bins.clone();
         // The log likelihood ratio, fast over slow, of each observed bin's residual.
         let mut ratio = vec![0.0; bins.len()];
-        for &(j, r) in res {
+        for &(j, r, offset) in res {
             let (prior, post) = (&self.bins[j], &mut bins[j]);
             let mut log_lik = [0.0; 2];
             for (k, ll) in log_lik.iter_mut().enumerate() {
                 let (s, ln_s) = self.spread[j][k];
                 let innovation = r - prior.mean[k];
                 *ll = -0.5 * (ln_s + innovation * innovation / s);
-                if innovation * innovation > gate * s {
+                if innovation * innovation > gate * s && innovation.abs() > offset {
                     continue;
                 }
                 let gain = prior.var[k] / s;
@@ -212,13 +221,25 @@ mod tests {
         truth: impl Fn(usize, usize) -> f64,
         rng: &mut StdRng,
     ) -> DetailPosterior {
+        run_with_offset(modes, n, pings, truth, 0.0, rng)
+    }
+
+    /// `run` with the verdicts' least offset `offset` (noise sigmas) on every residual.
+    fn run_with_offset(
+        modes: &mut DetailModes,
+        n: usize,
+        pings: std::ops::Range<usize>,
+        truth: impl Fn(usize, usize) -> f64,
+        offset: f64,
+        rng: &mut StdRng,
+    ) -> DetailPosterior {
         let params = StreamParams::default();
         let noise = vec![1.0; n];
         let unit = Normal::new(0.0, 1.0).unwrap();
         let mut last = DetailPosterior::default();
         for p in pings {
-            let res: Vec<(usize, f64)> = (0..n)
-                .map(|j| (j, truth(p, j) + unit.sample(rng)))
+            let res: Vec<(usize, f64, f64)> = (0..n)
+                .map(|j| (j, truth(p, j) + unit.sample(rng), offset))
                 .collect();
             last = modes.predict(&noise, &params).update(&res, &params);
             modes.clone_from(&last.modes);
@@ -251,5 +272,30 @@ mod tests {
         assert!(fast[..8].iter().all(|&f| f < 0.2), "{fast:?}");
         let lag: f64 = (24..36).map(|j| rising(74, j) - moved.mean[j]).sum::<f64>() / 12.0;
         assert!(lag.abs() < 1.5, "the detail lags by {lag}");
+    }
+
+    /// The seafloor of bins 20-39 rises by 3 noise sigmas a ping, faster than the fast walk
+    /// steps: its innovations grow past the gate of 6 sigmas and, with no least offset, the
+    /// walks stop following and fall ever further behind; within a least offset of 1,000
+    /// sigmas (soundings the verdicts keep) they go on following.
+    #[test]
+    fn a_rise_within_the_least_offset_is_followed_past_the_sigma_gate() {
+        let n = 64;
+        let rise = |p: usize, j: usize| {
+            if p >= 60 && (20..40).contains(&j) {
+                3.0 * (p - 59) as f64
+            } else {
+                0.0
+            }
+        };
+        let lag = |offset: f64| {
+            let mut rng = StdRng::seed_from_u64(29);
+            let mut modes = DetailModes::start(&vec![1.0; n], 4.0);
+            let after = run_with_offset(&mut modes, n, 0..90, rise, offset, &mut rng);
+            (24..36).map(|j| rise(89, j) - after.mean[j]).sum::<f64>() / 12.0
+        };
+        let (gated, kept) = (lag(0.0), lag(1000.0));
+        assert!(gated > 40.0, "gated off the rise: lags by {gated}");
+        assert!(kept < 10.0, "within the least offset: lags by {kept}");
     }
 }

@@ -127,8 +127,11 @@ struct Row<'a> {
     x: Vec<[f64; 3]>,
     detail: DetailPosterior,
     mu: Vec<f64>,
-    /// The residuals to the low rank that are no spike, by state bin (the last sweep's).
-    kept: Vec<(usize, f64)>,
+    /// The residuals to the low rank that are no spike, by state bin, with their least
+    /// offsets (the last sweep's).
+    kept: Vec<(usize, f64, f64)>,
+    /// The verdicts' least offset at each observed cell's sounding, scaled units.
+    offset: Vec<f64>,
 }
 
 impl<'a> Row<'a> {
@@ -177,9 +180,20 @@ impl<'a> Row<'a> {
             chol0.clone_from(&chol);
         }
         let m = seen.obs.len();
+        // The verdicts' least offset at each sounding's depth, scaled units (as `world`).
+        let post = &state.post;
+        let offset = seen
+            .y
+            .iter()
+            .map(|y| {
+                let z = post.origin[2] + post.centre[2] + post.scale[2] * y[2] - seen.shift[2];
+                state.verdicts.min_offset_m(z) / post.scale[2]
+            })
+            .collect();
         Self {
             state,
             seen,
+            offset,
             slab,
             half,
             prior,
@@ -274,14 +288,16 @@ impl<'a> Row<'a> {
         } else {
             vec![false; res.len()]
         };
+        let offset = &self.offset;
         self.kept.clear();
         self.kept.extend(
             seen.obs
                 .iter()
                 .zip(&res)
                 .zip(&spike)
-                .filter(|&(_, &sp)| !sp)
-                .map(|((&(j, _), &r), _)| (j, r)),
+                .enumerate()
+                .filter(|&(_, (_, &sp))| !sp)
+                .map(|(q, ((&(j, _), &r), _))| (j, r, offset[q])),
         );
         self.detail = self.prior.update(&self.kept, params);
     }

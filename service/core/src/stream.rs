@@ -133,8 +133,8 @@ pub struct StreamParams {
     /// The probability per ping that a bin's detail switches walks (dimensionless).
     pub detail_switch: f64,
     /// A residual updates the detail only within this many standard deviations of the
-    /// detail's prediction and the noise together (dimensionless), or within the verdicts'
-    /// least offset of that prediction (what they keep as seafloor).
+    /// detail's prediction and the noise together (dimensionless), or where the verdicts
+    /// would keep it off that prediction (within their least offset or outlier sigmas).
     pub detail_gate_sigmas: f64,
     /// The weight the across-track factor's earlier evidence keeps per ping
     /// (dimensionless; `1 / (1 − forgetting)` pings is its memory; 1: the block's factor

@@ -17,9 +17,9 @@
 //!
 //! A residual far outside a walk's prediction is no detail of the seafloor's (an object, a
 //! school, a run of outliers wider than the spike window) and does not update that walk, as
-//! the block's local verdicts leave it to the sparse term; but one within the verdicts' least
-//! offset of it does, however many sigmas that is: the verdicts keep such a sounding as
-//! seafloor, and a walk gated off the seafloor it keeps would never come back to it.
+//! the block's local verdicts leave it to the sparse term; but one that the verdicts would keep
+//! off it does, however many sigmas that is (within their least offset, or within their
+//! outlier sigmas of their noise): a walk gated off the seafloor they keep would not come back.
 
 use super::StreamParams;
 
@@ -156,10 +156,10 @@ impl DetailModes {
 }
 
 impl DetailPrior {
-    /// The detail after the residuals `res` (state bin, value, and the least offset the
-    /// verdicts reject at that sounding's depth; scaled units; no spikes). A residual updates a
-    /// walk within `StreamParams::detail_gate_sigmas` of its prediction, or within the least
-    /// offset of it: what the verdicts keep as seafloor is detail of the seafloor.
+    /// The detail after the residuals `res` (state bin, value, and the largest residual the
+    /// verdicts keep there; scaled units; no spikes). A residual updates a walk within
+    /// `StreamParams::detail_gate_sigmas` of its prediction, or within that largest kept
+    /// residual of it: what the verdicts keep as seafloor is detail of the seafloor.
     pub(super) fn update(
         &self,
         res: &[(usize, f64, f64)],
@@ -224,7 +224,8 @@ mod tests {
         run_with_offset(modes, n, pings, truth, 0.0, rng)
     }
 
-    /// `run` with the verdicts' least offset `offset` (noise sigmas) on every residual.
+    /// `run` with the largest residual the verdicts keep, `offset` (noise sigmas), on every
+    /// residual.
     fn run_with_offset(
         modes: &mut DetailModes,
         n: usize,
@@ -275,11 +276,11 @@ mod tests {
     }
 
     /// The seafloor of bins 20-39 rises by 3 noise sigmas a ping, faster than the fast walk
-    /// steps: its innovations grow past the gate of 6 sigmas and, with no least offset, the
-    /// walks stop following and fall ever further behind; within a least offset of 1,000
-    /// sigmas (soundings the verdicts keep) they go on following.
+    /// steps: its innovations grow past the gate of 6 sigmas and, where the verdicts keep
+    /// nothing beyond it, the walks stop following and fall ever further behind; where they
+    /// keep residuals of up to 1,000 sigmas the walks go on following.
     #[test]
-    fn a_rise_within_the_least_offset_is_followed_past_the_sigma_gate() {
+    fn a_rise_the_verdicts_keep_is_followed_past_the_sigma_gate() {
         let n = 64;
         let rise = |p: usize, j: usize| {
             if p >= 60 && (20..40).contains(&j) {
@@ -296,6 +297,6 @@ mod tests {
         };
         let (gated, kept) = (lag(0.0), lag(1000.0));
         assert!(gated > 40.0, "gated off the rise: lags by {gated}");
-        assert!(kept < 10.0, "within the least offset: lags by {kept}");
+        assert!(kept < 10.0, "kept by the verdicts: lags by {kept}");
     }
 }

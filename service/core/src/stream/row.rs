@@ -127,10 +127,10 @@ struct Row<'a> {
     x: Vec<[f64; 3]>,
     detail: DetailPosterior,
     mu: Vec<f64>,
-    /// The residuals to the low rank that are no spike, by state bin, with their least
-    /// offsets (the last sweep's).
+    /// The residuals to the low rank that are no spike, by state bin, with the largest
+    /// residual the verdicts keep there (the last sweep's).
     kept: Vec<(usize, f64, f64)>,
-    /// The verdicts' least offset at each observed cell's sounding, scaled units.
+    /// The largest residual the verdicts keep at each observed cell's sounding, scaled units.
     offset: Vec<f64>,
 }
 
@@ -180,14 +180,17 @@ impl<'a> Row<'a> {
             chol0.clone_from(&chol);
         }
         let m = seen.obs.len();
-        // The verdicts' least offset at each sounding's depth, scaled units (as `world`).
+        // The largest residual the verdicts keep at each sounding: their least offset at its
+        // depth, or their outlier sigmas of the bin's noise (scaled units; z as in `world`).
         let post = &state.post;
         let offset = seen
             .y
             .iter()
-            .map(|y| {
+            .zip(&seen.obs)
+            .map(|(y, &(j, _))| {
                 let z = post.origin[2] + post.centre[2] + post.scale[2] * y[2] - seen.shift[2];
-                state.verdicts.min_offset_m(z) / post.scale[2]
+                let probable = state.outlier_sigmas * post.bin_sd[2][j];
+                (state.verdicts.min_offset_m(z) / post.scale[2]).max(probable)
             })
             .collect();
         Self {

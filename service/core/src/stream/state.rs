@@ -261,7 +261,7 @@ impl StreamState {
             // stream's detail, as a streamed ping's residual does, so that the first ping from
             // this state starts from the block's detail, not from none.
             let pred = Predictor::new(self, &mu);
-            // The block's surface, not soundings: gated by the sigmas alone (no least offset).
+            // The block's surface, not soundings: gated by the sigmas alone.
             let residuals: Vec<(usize, f64, f64)> = bins
                 .iter()
                 .map(|&(j, t)| (j, t[2] - pred.at(self, j)[2], 0.0))

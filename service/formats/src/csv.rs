@@ -81,6 +81,14 @@ pub enum CsvReadError {
         #[source]
         source: crate::SoundingsAllocError,
     },
+    /// A line is not UTF-8 text: a binary file, most likely a sonar format not read here.
+    #[error(
+        "line {line} is not text (UTF-8), so this is no CSV file; of the binary formats, Kongsberg .all and .kmall and GSF are read, recognised by their content; others (XTF, .s7k, ...) are not: convert them to CSV with columns ping,beam,x,y,z (or depth)"
+    )]
+    NotText {
+        /// 1-based line number.
+        line: usize,
+    },
     /// Reading failed.
     #[error("reading failed at line {line}")]
     Io {
@@ -101,6 +109,15 @@ fn field_count_hint(got: &usize, expected: &usize) -> &'static str {
     }
 }
 
+/// The error of a line that could not be read: `NotText` where it is not UTF-8.
+fn io_error(line: usize, source: std::io::Error) -> CsvReadError {
+    if source.kind() == std::io::ErrorKind::InvalidData {
+        CsvReadError::NotText { line }
+    } else {
+        CsvReadError::Io { line, source }
+    }
+}
+
 /// Reads soundings from CSV text.
 pub fn read(input: impl BufRead) -> Result<Soundings, CsvReadError> {
     let mut lines = input.lines().enumerate();
@@ -108,10 +125,7 @@ pub fn read(input: impl BufRead) -> Result<Soundings, CsvReadError> {
         match lines.next() {
             None => return Err(CsvReadError::Empty),
             Some((n, line)) => {
-                let line = line.map_err(|source| CsvReadError::Io {
-                    line: n + 1,
-                    source,
-                })?;
+                let line = line.map_err(|source| io_error(n + 1, source))?;
                 let line = line.trim_start_matches('\u{feff}');
                 if !line.trim().is_empty() {
                     break line.to_string();
@@ -155,10 +169,7 @@ pub fn read(input: impl BufRead) -> Result<Soundings, CsvReadError> {
     };
     for (n, line) in lines {
         let line_no = n + 1;
-        let line = line.map_err(|source| CsvReadError::Io {
-            line: line_no,
-            source,
-        })?;
+        let line = line.map_err(|source| io_error(line_no, source))?;
         if line.trim().is_empty() {
             continue;
         }
@@ -419,6 +430,22 @@ mod tests {
         assert_eq!(s.xyz[0], [1.0, 2.0, -20.5]);
         assert_eq!(s.intensity[0], 9.0);
         assert_eq!(s.across[0], None);
+    }
+
+    #[test]
+    fn a_binary_file_is_named_as_no_csv_at_its_first_line_that_is_not_text() {
+        // The first bytes of an XTF file: its file header's 0x7B and a zero.
+        let xtf: &[u8] = &[0x7b, 0x01, 0xff, 0xfe, 0x00, 0x9c, b'\n'];
+        let err = read(xtf).unwrap_err();
+        assert!(matches!(err, CsvReadError::NotText { line: 1 }), "{err:?}");
+        assert!(err.to_string().contains("XTF"), "{err}");
+        // A CSV whose third line is binary: named there.
+        let mut text = b"ping,beam,x,y,z\n0,0,1,2,3\n".to_vec();
+        text.extend_from_slice(&[0xff, 0xfe, b'\n']);
+        assert!(matches!(
+            read(&text[..]),
+            Err(CsvReadError::NotText { line: 3 })
+        ));
     }
 
     #[test]

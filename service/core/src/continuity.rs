@@ -26,7 +26,9 @@
 //! runs along the swath from the accepted soundings. One neighbour is enough here: along a line
 //! the step is the whole test, and a blunder's step from the beams beside it is its size. The
 //! cell keeps its value (one value cannot stand for a wall), and its class. On beam bins a cell
-//! holds one sounding, and this does nothing.
+//! holds one sounding unless a beam number repeats in a ping, and this does nothing there.
+//! The chain has no ceiling: in one ping, a run that rises from the accepted seafloor by less
+//! than the step per beam is kept at any height.
 //!
 //! Pure: no IPC, threads, clocks or I/O.
 
@@ -36,7 +38,8 @@ use crate::verdict::Flag;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ContinuityParams {
     /// Neighbours (of the eight, cells) that must be accepted and within the allowed step of a
-    /// z outlier for it to be restored; 0 turns the stage off. Two: one neighbour may be a
+    /// z outlier for it to be restored; 0 turns the stage off, along the swath too (which
+    /// needs one neighbour, see the module docs). Two: one neighbour may be a
     /// blunder's chance companion, two in a row is a surface.
     pub min_support: usize,
     /// The step allowed between the residuals of neighbours, in least offsets (dimensionless;

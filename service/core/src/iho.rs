@@ -158,6 +158,20 @@ impl VerdictParams {
         residual_m.abs() > self.order_sigmas * (own * own + surface).sqrt()
     }
 
+    /// The largest residual, metres, that `rejects` keeps at elevation `z_m` where the fit
+    /// calls a residual improbable beyond `probable_m` and the surface's variance is
+    /// `surface_var_m2`: within the least offset, or probable and within the order's sigmas.
+    pub fn largest_kept_m(&self, z_m: f64, probable_m: f64, surface_var_m2: f64) -> f64 {
+        let own = self.order.tvu_m(-z_m) / Z95;
+        let surface = if surface_var_m2.is_finite() {
+            surface_var_m2.max(0.0)
+        } else {
+            0.0
+        };
+        let order = self.order_sigmas * (own * own + surface).sqrt();
+        self.min_offset_m(z_m).max(probable_m.min(order))
+    }
+
     /// A sounding's deviation `residual_m` (metres) from the surface at elevation `z_m`, in
     /// units of the order's TVU there (dimensionless; 0 where the TVU is not positive).
     pub fn deviation_tvu(&self, z_m: f64, residual_m: f64) -> f64 {
@@ -174,6 +188,27 @@ impl VerdictParams {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn the_largest_kept_residual_is_where_rejects_starts() {
+        let v = VerdictParams::default();
+        // 12 m and 500 m deep; the fit's limit below the least offset, between it and the
+        // order's sigmas, and beyond those.
+        for z in [-12.0, -500.0] {
+            let (offset, order) = (v.min_offset_m(z), 3.0 * v.order.tvu_m(-z) / Z95);
+            for probable in [0.5 * offset, 0.5 * (offset + order), 2.0 * order] {
+                let kept = v.largest_kept_m(z, probable, 0.0);
+                for r in [kept * 0.999, -kept * 0.999] {
+                    assert!(
+                        !v.rejects(z, r, r.abs() > probable, 0.0),
+                        "{z} {probable} {r}"
+                    );
+                }
+                let r = kept * 1.001;
+                assert!(v.rejects(z, r, r > probable, 0.0), "{z} {probable} {r}");
+            }
+        }
+    }
     use super::*;
 
     #[test]

@@ -81,9 +81,10 @@ pub enum CsvReadError {
         #[source]
         source: crate::SoundingsAllocError,
     },
-    /// A line is not UTF-8 text: a binary file, most likely a sonar format not read here.
+    /// A line is not UTF-8 text: a binary file (most likely a sonar format not read here), or
+    /// text in another encoding.
     #[error(
-        "line {line} is not text (UTF-8), so this is no CSV file; of the binary formats, Kongsberg .all and .kmall and GSF are read, recognised by their content; others (XTF, .s7k, ...) are not: convert them to CSV with columns ping,beam,x,y,z (or depth)"
+        "line {line} is not UTF-8 text: a binary file, or text in another encoding (convert it to UTF-8); the binary formats read are Kongsberg .all and .kmall and GSF, recognised by their content, and LAS, by its name or `--format las`; others (XTF, .s7k, ...) are not: convert them to CSV with columns ping,beam,x,y,z (or depth)"
     )]
     NotText {
         /// 1-based line number.
@@ -434,7 +435,7 @@ mod tests {
 
     #[test]
     fn a_binary_file_is_named_as_no_csv_at_its_first_line_that_is_not_text() {
-        // The first bytes of an XTF file: its file header's 0x7B and a zero.
+        // An XTF file starts with the byte 0x7B; what follows is binary.
         let xtf: &[u8] = &[0x7b, 0x01, 0xff, 0xfe, 0x00, 0x9c, b'\n'];
         let err = read(xtf).unwrap_err();
         assert!(matches!(err, CsvReadError::NotText { line: 1 }), "{err:?}");

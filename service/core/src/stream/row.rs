@@ -180,8 +180,8 @@ impl<'a> Row<'a> {
             chol0.clone_from(&chol);
         }
         let m = seen.obs.len();
-        // The largest residual the verdicts keep at each sounding: their least offset at its
-        // depth, or their outlier sigmas of the bin's noise (scaled units; z as in `world`).
+        // The largest residual the verdicts keep at each sounding (`largest_kept_m`, the
+        // fit's limit their outlier sigmas of the bin's noise; scaled units; z as in `world`).
         let post = &state.post;
         let offset = seen
             .y
@@ -189,8 +189,8 @@ impl<'a> Row<'a> {
             .zip(&seen.obs)
             .map(|(y, &(j, _))| {
                 let z = post.origin[2] + post.centre[2] + post.scale[2] * y[2] - seen.shift[2];
-                let probable = state.outlier_sigmas * post.bin_sd[2][j];
-                (state.verdicts.min_offset_m(z) / post.scale[2]).max(probable)
+                let probable_m = state.outlier_sigmas * post.bin_sd[2][j] * post.scale[2];
+                state.verdicts.largest_kept_m(z, probable_m, 0.0) / post.scale[2]
             })
             .collect();
         Self {
@@ -549,7 +549,14 @@ impl<'a> Row<'a> {
         if shared.contains(&true) {
             let beam: Vec<u32> = ping.beams.iter().map(|b| b.beam).collect();
             let z: Vec<f64> = soundings.iter().map(|s| s.z).collect();
-            let mut flags: Vec<Flag> = soundings.iter().map(|s| s.flag).collect();
+            // A sounding in a bin the state does not know was never judged: it starts no chain.
+            let judged =
+                |bi: usize| g.cell_of[bi].is_some_and(|b| bin_of_cell[b as usize].is_some());
+            let mut flags: Vec<Flag> = soundings
+                .iter()
+                .enumerate()
+                .map(|(bi, s)| if judged(bi) { s.flag } else { Flag::Invalid })
+                .collect();
             let st = self.state;
             crate::continuity::restore_along_swath(
                 &beam,
@@ -559,8 +566,10 @@ impl<'a> Row<'a> {
                 &|z| st.verdicts.min_offset_m(z),
                 &st.continuity,
             );
-            for (s, f) in soundings.iter_mut().zip(flags) {
-                s.flag = f;
+            for (bi, (s, f)) in soundings.iter_mut().zip(flags).enumerate() {
+                if judged(bi) {
+                    s.flag = f;
+                }
             }
         }
         (soundings, unjudged)

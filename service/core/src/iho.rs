@@ -149,26 +149,25 @@ impl VerdictParams {
     /// elevation `z_m`, plus the surface's posterior variance `surface_var_m2` at its cell
     /// (metres²; a negative or non-finite one counts as 0).
     pub fn beyond_order(&self, z_m: f64, residual_m: f64, surface_var_m2: f64) -> bool {
+        residual_m.abs() > self.order_limit_m(z_m, surface_var_m2)
+    }
+
+    /// `order_sigmas` standard deviations of that residual (`beyond_order`), metres.
+    fn order_limit_m(&self, z_m: f64, surface_var_m2: f64) -> f64 {
         let own = self.order.tvu_m(-z_m) / Z95;
         let surface = if surface_var_m2.is_finite() {
             surface_var_m2.max(0.0)
         } else {
             0.0
         };
-        residual_m.abs() > self.order_sigmas * (own * own + surface).sqrt()
+        self.order_sigmas * (own * own + surface).sqrt()
     }
 
     /// The largest residual, metres, that `rejects` keeps at elevation `z_m` where the fit
     /// calls a residual improbable beyond `probable_m` and the surface's variance is
     /// `surface_var_m2`: within the least offset, or probable and within the order's sigmas.
     pub fn largest_kept_m(&self, z_m: f64, probable_m: f64, surface_var_m2: f64) -> f64 {
-        let own = self.order.tvu_m(-z_m) / Z95;
-        let surface = if surface_var_m2.is_finite() {
-            surface_var_m2.max(0.0)
-        } else {
-            0.0
-        };
-        let order = self.order_sigmas * (own * own + surface).sqrt();
+        let order = self.order_limit_m(z_m, surface_var_m2);
         self.min_offset_m(z_m).max(probable_m.min(order))
     }
 

@@ -472,12 +472,10 @@ fn restore_along_swath(
     params: &BlockParams,
 ) {
     let n = ping.beams.len();
-    let shared: Vec<bool> = (first..first + n)
-        .map(|s| g.cell_of[s].is_some_and(|c| g.counts[c as usize] > 1))
-        .collect();
-    if !shared.contains(&true) {
+    if !(first..first + n).any(|s| g.shares_cell(s)) {
         return;
     }
+    let shared: Vec<bool> = (first..first + n).map(|s| g.shares_cell(s)).collect();
     let verdicts = &mut soundings[first..first + n];
     let beam: Vec<u32> = ping.beams.iter().map(|b| b.beam).collect();
     let z: Vec<f64> = ping.beams.iter().map(|b| ping.world(b)[2]).collect();

@@ -94,6 +94,11 @@ impl Gridded {
     pub fn n_soundings(&self) -> usize {
         self.cell_of.len()
     }
+
+    /// Whether input sounding `s` shares its cell with another sounding.
+    pub fn shares_cell(&self, s: usize) -> bool {
+        self.cell_of[s].is_some_and(|c| self.counts[c as usize] > 1)
+    }
 }
 
 /// Whether a sounding can enter the fit: not marked invalid by the sonar

@@ -181,14 +181,14 @@ impl<'a> Row<'a> {
         }
         let m = seen.obs.len();
         // The largest residual the verdicts keep at each sounding (`largest_kept_m`, the
-        // fit's limit their outlier sigmas of the bin's noise; scaled units; z as in `world`).
+        // fit's limit their outlier sigmas of the bin's noise; scaled units).
         let post = &state.post;
         let offset = seen
             .y
             .iter()
             .zip(&seen.obs)
             .map(|(y, &(j, _))| {
-                let z = post.origin[2] + post.centre[2] + post.scale[2] * y[2] - seen.shift[2];
+                let z = world(state, seen, 2, y[2]);
                 let probable_m = state.outlier_sigmas * post.bin_sd[2][j] * post.scale[2];
                 state.verdicts.largest_kept_m(z, probable_m, 0.0) / post.scale[2]
             })
@@ -359,8 +359,7 @@ impl<'a> Row<'a> {
 
     /// Coordinate `c` of `v` (scaled units) in world metres.
     fn world(&self, c: usize, v: f64) -> f64 {
-        let post = &self.state.post;
-        post.origin[c] + post.centre[c] + post.scale[c] * v - self.seen.shift[c]
+        world(self.state, self.seen, c, v)
     }
 
     /// Whether observed cell `q` (state bin `j`) is an outlier in coordinate `c`.
@@ -543,10 +542,8 @@ impl<'a> Row<'a> {
             soundings.push(out);
         }
         // A wall that across-track bins stack in one cell, as the block restores it.
-        let shared: Vec<bool> = (0..ping.beams.len())
-            .map(|bi| g.cell_of[bi].is_some_and(|b| g.counts[b as usize] > 1))
-            .collect();
-        if shared.contains(&true) {
+        if (0..ping.beams.len()).any(|bi| g.shares_cell(bi)) {
+            let shared: Vec<bool> = (0..ping.beams.len()).map(|bi| g.shares_cell(bi)).collect();
             let beam: Vec<u32> = ping.beams.iter().map(|b| b.beam).collect();
             let z: Vec<f64> = soundings.iter().map(|s| s.z).collect();
             // A sounding in a bin the state does not know was never judged: it starts no chain.
@@ -611,6 +608,12 @@ impl<'a> Row<'a> {
             }
         }
     }
+}
+
+/// Coordinate `c` of `v` (scaled units of `state`) in world metres, for a cell of `seen`.
+fn world(state: &StreamState, seen: &Seen, c: usize, v: f64) -> f64 {
+    let post = &state.post;
+    post.origin[c] + post.centre[c] + post.scale[c] * v - seen.shift[c]
 }
 
 /// Which observed cells stand off their neighbours' residual to the predicted ping (the start's

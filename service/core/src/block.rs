@@ -829,23 +829,7 @@ mod tests {
     #[test]
     fn a_wall_stacked_in_one_across_track_cell_is_kept() {
         use crate::grid::Binning;
-        use crate::ping::{beam, header};
-        let pings: Vec<Ping> = (0..24u64)
-            .map(|m| {
-                let beams = (0..64u32)
-                    .map(|b| {
-                        let wiggle = 0.005 * ((b * 7 + m as u32 * 3) % 5) as f32;
-                        if b < 32 {
-                            beam(b, 0.5 * b as f32, [0.5 * b as f32, 0.0, wiggle])
-                        } else {
-                            let up = 0.05 * (b - 31) as f32;
-                            beam(b, 16.1, [16.1, 0.0, up + wiggle])
-                        }
-                    })
-                    .collect();
-                Ping::new(header(1, m, m, [0.0, m as f64, -12.0]), beams)
-            })
-            .collect();
+        let pings = crate::testing::wall_pings(24);
         let mut params = BlockParams::default();
         params.grid.binning = Binning::Across { width_m: 0.5 };
         let rejected = |out: &CleanedBlock| {

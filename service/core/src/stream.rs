@@ -669,6 +669,44 @@ mod tests {
         assert_eq!(rejected(&run(&on, &stream[2]).1), vec![31, 32, 33]);
     }
 
+    /// The block's wall under across-track bins
+    /// (`block::tests::a_wall_stacked_in_one_across_track_cell_is_kept`) streamed: the ping
+    /// after the block has its 32 wall soundings in one cell, and keeps them all as the block
+    /// does, continuous along the swath; with continuity off the wall's top is rejected. The
+    /// block fits the seafloor's bins to micrometres, so the start finds nearly every cell off
+    /// the predicted ping and must leave none out of the first solve rather than all but the
+    /// wall's (`suspects`).
+    #[test]
+    fn the_stream_keeps_a_wall_stacked_in_one_across_track_cell() {
+        let pings = crate::testing::wall_pings(24);
+        let (block, next) = pings.split_at(23);
+        let mut on = BlockParams::default();
+        on.grid.binning = crate::grid::Binning::Across { width_m: 0.5 };
+        let mut off = on.clone();
+        off.continuity.min_support = 0;
+        let rejected = |params: &BlockParams| -> Vec<u32> {
+            let cleaned = crate::block::clean_block(block, params, &mut |_| true);
+            let state = StreamState::from_block(&cleaned, params, false).expect("a state");
+            let out = clean_ping(&state, &next[0], &StreamParams::default());
+            assert_eq!(out.soundings.len(), 64);
+            out.soundings
+                .iter()
+                .filter(|s| s.flag.is_rejected())
+                .map(|s| s.beam_idx)
+                .collect()
+        };
+        assert_eq!(
+            rejected(&on),
+            Vec::<u32>::new(),
+            "the seafloor and the wall kept"
+        );
+        let without = rejected(&off);
+        assert!(
+            without.len() >= 4 && without.iter().all(|&b| b >= 32),
+            "without continuity, only the wall rejected: {without:?}"
+        );
+    }
+
     /// A new state that has nothing to catch up takes the previous state's last row: the
     /// trench's second ping, cleaned by a state made after its first, is restored as by the
     /// state that followed the first (the trench of the test above).

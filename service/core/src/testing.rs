@@ -99,6 +99,29 @@ pub fn deep_flat_pings(
         .collect()
 }
 
+/// `n_pings` pings of 64 beams 12 m deep, a sounding every 0.5 m across track for beams
+/// 0-31 and then a quay wall: beams 32-63 all at 16.1 m across, each 0.05 m above the one
+/// before, with a few millimetres of deterministic wiggle. Binned 0.5 m across track, the
+/// wall's 32 soundings of a ping share one cell.
+pub fn wall_pings(n_pings: u64) -> Vec<Ping> {
+    (0..n_pings)
+        .map(|m| {
+            let beams = (0..64u32)
+                .map(|b| {
+                    let wiggle = 0.005 * ((b * 7 + m as u32 * 3) % 5) as f32;
+                    if b < 32 {
+                        beam(b, 0.5 * b as f32, [0.5 * b as f32, 0.0, wiggle])
+                    } else {
+                        let up = 0.05 * (b - 31) as f32;
+                        beam(b, 16.1, [16.1, 0.0, up + wiggle])
+                    }
+                })
+                .collect();
+            Ping::new(header(1, m, m, [0.0, m as f64, -12.0]), beams)
+        })
+        .collect()
+}
+
 /// The reference scene of DESIGN.md section 6 with seed `seed`.
 pub fn reference_scene(seed: u64) -> ReferenceScene {
     scene(seed, 200, 100, 0.2, 0.05)

@@ -619,7 +619,9 @@ fn world(state: &StreamState, seen: &Seen, c: usize, v: f64) -> f64 {
 /// Which observed cells stand off their neighbours' residual to the predicted ping (the start's
 /// factor row) by more than `sigmas` noise standard deviations in any coordinate, or whose z
 /// residual to it and the detail's prediction `detail` (by state bin) stands off the median of
-/// the whole ping's by as much (none if all do, or without the sparse term). The second catches
+/// the whole ping's by as much (none if most do: outliers are the sparse part, and a ping most
+/// of whose cells stand off the prediction is one the prediction misses; none without the
+/// sparse term either). The second catches
 /// what is wider than the neighbours' window (a fish school), as the block's coarse pass does:
 /// left in the first solve, it pulls the row, and the seafloor beside it is judged against that.
 fn suspects(
@@ -650,7 +652,7 @@ fn suspects(
     for (q, &(j, _)) in seen.obs.iter().enumerate() {
         suspect[q] |= (res[q] - centre).abs() > sigmas * post.bin_sd[2][j];
     }
-    if suspect.iter().all(|&s| s) {
+    if 2 * suspect.iter().filter(|&&s| s).count() > suspect.len() {
         suspect.fill(false);
     }
     suspect

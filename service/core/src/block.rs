@@ -344,6 +344,32 @@ impl ZVerdicts {
             &step,
             &params.continuity,
         );
+        // Along each ping, in across-track order: a z outlier continuous in elevation with an
+        // accepted cell beside it is terrain too (`continuity::restore_along_line`), a slope
+        // or an escarpment the surface puts a bin or two off.
+        let n_bins = g.n_bins;
+        for m in 0..g.n_pings {
+            let row: Vec<usize> = (m * n_bins..(m + 1) * n_bins)
+                .filter(|&k| g.mask[k])
+                .collect();
+            if !row.iter().any(|&k| outlier[k]) {
+                continue;
+            }
+            let z: Vec<f64> = row.iter().map(|&k| g.origin[2] + z_obs[k]).collect();
+            let mut candidate: Vec<bool> = row.iter().map(|&k| outlier[k]).collect();
+            let mut line_accepted: Vec<bool> = row.iter().map(|&k| accepted[k]).collect();
+            continuity::restore_along_line(
+                &z,
+                &mut candidate,
+                &mut line_accepted,
+                &|q| params.continuity.step_offsets * params.verdicts.min_offset_m(z[q]),
+                &params.continuity,
+            );
+            for (q, &k) in row.iter().enumerate() {
+                outlier[k] = candidate[q];
+                accepted[k] = line_accepted[q];
+            }
+        }
         let restored = before
             .iter()
             .zip(&outlier)
@@ -847,6 +873,49 @@ mod tests {
             "without continuity: {}",
             rejected(&off)
         );
+    }
+
+    /// A scarp under 3,500 m that moves across the swath between pings (as on the EM302 file):
+    /// in four pings the seafloor drops 48 m over six beams, 8 m a beam, from beam 26 in the
+    /// first two and from beam 32 in the last two. One surface of low rank does not put the drop where
+    /// each ping has it, but every sounding steps from the beam beside it by 8 m, within the
+    /// 11.4 m the verdicts allow there: the scarp is kept, continuous along each ping
+    /// (`continuity::restore_along_line`), its restored cells at their soundings; with
+    /// continuity off soundings on it are rejected.
+    #[test]
+    fn a_scarp_that_moves_across_the_swath_is_kept() {
+        let pings = crate::testing::deep_flat_pings(4, 64, 5, &|m, i| {
+            let start = if m < 2 { 26 } else { 32 };
+            vec![-8.0 * i.saturating_sub(start).min(6) as f32]
+        });
+        let on = BlockParams::default();
+        let mut off = on.clone();
+        off.continuity.min_support = 0;
+        let (kept, without) = (
+            clean_block(&pings, &on, &mut |_| true),
+            clean_block(&pings, &off, &mut |_| true),
+        );
+        let rejected = |out: &CleanedBlock| -> Vec<(u32, u32)> {
+            out.soundings
+                .iter()
+                .filter(|v| v.flag.is_rejected())
+                .map(|v| (v.ping, v.beam_idx))
+                .collect()
+        };
+        assert!(
+            !rejected(&without).is_empty(),
+            "the fit rejects soundings on the scarp"
+        );
+        assert_eq!(rejected(&kept), Vec::<(u32, u32)>::new());
+        for (p, b) in rejected(&without) {
+            let ping = &pings[p as usize];
+            let z = ping.world(&ping.beams[b as usize])[2];
+            let cell = kept.cells[p as usize * kept.n_bins + b as usize];
+            assert!(
+                (cell.z - z).abs() < 1e-6,
+                "ping {p} beam {b}: {cell:?}, sounding {z}"
+            );
+        }
     }
 
     /// A verdict against the local detail stands only beyond the fit's outlier sigmas of the

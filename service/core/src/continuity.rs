@@ -17,18 +17,25 @@
 //! larger than the allowed step. Only z outliers are candidates: horizontal outliers and
 //! features keep their verdicts.
 //!
-//! Across-track bins can put several soundings of one ping in one cell. Where the seafloor is
-//! steeper than a bin is wide (a quay wall, a cliff) they stand at different depths, and the
-//! surface, one value per cell, is off all of them but one. Along their ping, in beam order,
-//! they are continuous: each steps from the beam beside it by little. So `restore_along_swath`
-//! restores a sounding of a cell that holds several, rejected as z noise, when a beam beside it
-//! in its ping is accepted, or restored, and within the same step of it in elevation; the chain
-//! runs along the swath from the accepted soundings. One neighbour is enough here: along a line
-//! the step is the whole test, and a blunder's step from the beams beside it is its size. The
-//! cell keeps its value (one value cannot stand for a wall), and its class. On beam bins a cell
-//! holds one sounding unless a beam number repeats in a ping, and this does nothing there.
-//! The chain has no ceiling: in one ping, a run that rises from the accepted seafloor by less
-//! than the step per beam is kept at any height.
+//! Along a ping the test is simpler. A ping is a line across the swath, and along a line the
+//! step is the whole test: a blunder steps from the beams beside it by its size, terrain by
+//! little, however far off the surface it stands. So `restore_along_line` restores a z outlier
+//! when the entry beside it along its ping, in across-track order, is accepted, or restored,
+//! and within the same step of it in elevation (one neighbour is enough: the chain runs from
+//! the accepted soundings). The step is in elevation, not residual, so that terrain the
+//! surface puts a bin or two off is kept: a scarp that moves across the swath from ping to
+//! ping, which a surface of low rank draws where most pings have it. The chain has no
+//! ceiling: in one ping, a run that rises from the accepted seafloor by less than the step per
+//! beam is kept at any height. A blunder that lands within a step of the sounding beside it,
+//! on rough ground, is kept too: at the order it cannot be told from the ground.
+//!
+//! The block runs it on its cells (`block`), the stream on its ping's (`stream`). Across-track
+//! bins can also put several soundings of one ping in one cell: where the seafloor is steeper
+//! than a bin is wide (a quay wall, a cliff) they stand at different depths, and the surface,
+//! one value per cell, is off all of them but one. `restore_along_swath` runs the same chain
+//! on a ping's soundings in beam order, with only those of such cells as candidates; the cell
+//! keeps its value (one value cannot stand for a wall), and its class. On beam bins a cell
+//! holds one sounding unless a beam number repeats in a ping, and it does nothing there.
 //!
 //! Pure: no IPC, threads, clocks or I/O.
 
@@ -128,23 +135,60 @@ pub fn restore_along_swath(
         .filter(|&j| flags[j] != Flag::Invalid && z[j].is_finite())
         .collect();
     order.sort_by_key(|&j| beam[j]);
-    let candidate = |j: usize, flags: &[Flag]| {
-        shared[j] && matches!(flags[j], Flag::NoiseAbove | Flag::NoiseBelow)
-    };
+    let line_z: Vec<f64> = order.iter().map(|&j| z[j]).collect();
+    let mut candidate: Vec<bool> = order
+        .iter()
+        .map(|&j| shared[j] && matches!(flags[j], Flag::NoiseAbove | Flag::NoiseBelow))
+        .collect();
+    let mut accepted: Vec<bool> = order.iter().map(|&j| flags[j] == Flag::Accepted).collect();
+    let restored = restore_along_line(
+        &line_z,
+        &mut candidate,
+        &mut accepted,
+        &|q| params.step_offsets * min_offset(line_z[q]),
+        params,
+    );
+    for (&j, &a) in order.iter().zip(&accepted) {
+        if a {
+            flags[j] = Flag::Accepted;
+        }
+    }
+    restored
+}
+
+/// Restores the candidates of one line (a ping's cells or soundings in across-track order)
+/// that are continuous in elevation with its accepted entries: a candidate is restored when
+/// the entry beside it in the line is accepted, or restored, and within `max_step(q)` metres
+/// of it; the chain runs from the accepted entries both ways (see the module docs).
+///
+/// Per entry: `z` its elevation, metres (finite); `candidate` whether it is a z outlier the
+/// stage may restore and `accepted` whether it is accepted, both updated in place; an entry
+/// that is neither (a horizontal outlier, a feature's) breaks the chain. Returns the number
+/// restored; none with the stage off (`ContinuityParams::min_support` 0).
+pub fn restore_along_line(
+    z: &[f64],
+    candidate: &mut [bool],
+    accepted: &mut [bool],
+    max_step: &dyn Fn(usize) -> f64,
+    params: &ContinuityParams,
+) -> usize {
+    debug_assert!(z.len() == candidate.len() && candidate.len() == accepted.len());
+    if params.min_support == 0 {
+        return 0;
+    }
+    let n = z.len();
     let mut restored = 0;
-    // A pass each way carries every chain from the accepted sounding at either of its ends.
+    // A pass each way carries every chain from the accepted entry at either of its ends.
     for pass in 0..2 {
-        for w in 1..order.len() {
+        for w in 1..n {
             let (from, to) = if pass == 0 {
-                (order[w - 1], order[w])
+                (w - 1, w)
             } else {
-                (order[order.len() - w], order[order.len() - 1 - w])
+                (n - w, n - 1 - w)
             };
-            if flags[from] == Flag::Accepted
-                && candidate(to, flags)
-                && (z[to] - z[from]).abs() <= params.step_offsets * min_offset(z[to])
-            {
-                flags[to] = Flag::Accepted;
+            if accepted[from] && candidate[to] && (z[to] - z[from]).abs() <= max_step(to) {
+                candidate[to] = false;
+                accepted[to] = true;
                 restored += 1;
             }
         }

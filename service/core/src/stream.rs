@@ -606,28 +606,23 @@ mod tests {
         assert_eq!(out.soundings.iter().filter(|s| s.z > -3400.0).count(), 2);
     }
 
-    /// `n` pings of 64 beams over a flat seafloor in 3,500 m, pings 11 on with a trench across
-    /// beams 30-34: 8 m a beam down to 24 m at beam 32.
+    /// `n` pings of 64 beams over a flat seafloor in 3,500 m, pings 11 on with a trench under
+    /// beams 32-33 that deepens 8 m a ping (8 m, 16 m, 24 m): across track its walls step by
+    /// more than the 11.4 m the verdicts allow, along track by less.
     fn trench_pings(n: u64) -> Vec<Ping> {
-        let trench = |i: u32| match i {
-            30 | 34 => -8.0,
-            31 | 33 => -16.0,
-            32 => -24.0,
-            _ => 0.0,
-        };
         crate::testing::deep_flat_pings(n, 64, 21, &|m, i| {
-            vec![if m >= 11 { trench(i) } else { 0.0 }]
+            let deep = matches!(i, 32 | 33) && m >= 11;
+            vec![if deep { -8.0 * (m - 10) as f32 } else { 0.0 }]
         })
     }
 
-    /// The block's continuity (`continuity`) holds in the stream too, supported by the ping
-    /// before: a trench the fit rejects, 8 m a beam down to 24 m under a 3,500 m seafloor
-    /// (its least offset 11.4 m), is rejected in its first ping (one accepted neighbour each)
-    /// and restored in its second, its cells at its soundings; it stays rejected without the
+    /// The block's continuity (`continuity::restore`) holds in the stream too, supported by the
+    /// ping before: the trench's first ping is within the order (8 m), its second (16 m) is
+    /// restored from the first, its cells at its soundings; it stays rejected without the
     /// stage, and after a gap in the pings.
     #[test]
     fn the_stream_restores_a_trench_continuous_with_the_seafloor() {
-        let pings = trench_pings(14);
+        let pings = trench_pings(13);
         let (block, stream) = pings.split_at(11);
         let on = BlockParams::default();
         let off = BlockParams {
@@ -655,18 +650,20 @@ mod tests {
             r
         };
         let (first, second) = run(&on, &stream[1]);
-        assert_eq!(rejected(&first), vec![31, 32, 33]);
+        assert_eq!(rejected(&first), Vec::<u32>::new());
         assert_eq!(rejected(&second), Vec::<u32>::new());
         for s in second
             .soundings
             .iter()
-            .filter(|s| (31..34).contains(&s.beam_idx))
+            .filter(|s| (32..34).contains(&s.beam_idx))
         {
             assert!((s.z_clean - s.z).abs() < 1e-9, "beam {}: {s:?}", s.beam_idx);
         }
-        assert_eq!(rejected(&run(&off, &stream[1]).1), vec![31, 32, 33]);
-        // The third trench ping as the next after the first: a ping is missing between.
-        assert_eq!(rejected(&run(&on, &stream[2]).1), vec![31, 32, 33]);
+        assert_eq!(rejected(&run(&off, &stream[1]).1), vec![32, 33]);
+        // The second trench ping as if a ping were missing between it and the first.
+        let mut after_gap = stream[1].clone();
+        after_gap.header.seq += 1;
+        assert_eq!(rejected(&run(&on, &after_gap).1), vec![32, 33]);
     }
 
     /// The block's wall under across-track bins
@@ -726,7 +723,7 @@ mod tests {
                 .filter(|s| s.flag.is_rejected())
                 .count()
         };
-        assert_eq!(rejected(&next), 3, "without the ping before");
+        assert_eq!(rejected(&next), 2, "without the ping before");
         // Its block ends at the ping the previous state followed last: nothing to replay.
         assert_eq!(next.catch_up(&previous, 11, &StreamParams::default()), 0);
         assert_eq!(rejected(&next), 0, "with the ping before carried over");

@@ -485,6 +485,21 @@ impl<'a> Row<'a> {
                 &step,
                 &st.continuity,
             );
+            // Then along the ping, in across-track order (`continuity::restore_along_line`).
+            let line: Vec<usize> = (0..n).filter(|&j| observed[j]).collect();
+            let line_z: Vec<f64> = line.iter().map(|&j| sounding(j).unwrap_or(0.0)).collect();
+            let mut line_candidate: Vec<bool> = line.iter().map(|&j| cand[at + j]).collect();
+            let mut line_accepted: Vec<bool> = line.iter().map(|&j| acc[at + j]).collect();
+            crate::continuity::restore_along_line(
+                &line_z,
+                &mut line_candidate,
+                &mut line_accepted,
+                &|q| st.continuity.step_offsets * st.verdicts.min_offset_m(line_z[q]),
+                &st.continuity,
+            );
+            for (q, &j) in line.iter().enumerate() {
+                cand[at + j] = line_candidate[q];
+            }
             for j in (0..n).filter(|&j| candidate[j] && !cand[at + j]) {
                 accepted[j] = true;
                 cells[j].class = CellClass::Kept;

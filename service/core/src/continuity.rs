@@ -4,8 +4,8 @@
 //! between them can explain. A pit, a trench or a scour that the low rank and the local detail
 //! do not follow is continuous: its soundings step away from the accepted seafloor around it
 //! gradually. The step allowed between neighbours is the verdicts' least offset
-//! (`VerdictParams::min_offset_m`), measured on the residuals to the surface (so the terrain's
-//! slope, which the surface follows, is no step): the tolerance a sounding gets against the
+//! (`VerdictParams::min_offset_m`), measured across the grid on the residuals to the surface
+//! (so the terrain's slope, which the surface follows, is no step): the tolerance a sounding gets against the
 //! surface, applied to the seafloor it touches. Twice it would let an isolated error of up to
 //! two offsets back in, since its residual is its step to neighbours on the surface.
 //!
@@ -29,7 +29,10 @@
 //! beam is kept at any height. A blunder that lands within a step of the sounding beside it,
 //! on rough ground, is kept too: at the order it cannot be told from the ground.
 //!
-//! The block runs it on its cells (`block`), the stream on its ping's (`stream`). Across-track
+//! The block runs it on its cells (`block`), the stream on its ping's (`stream`), each
+//! alternating it with `restore` until neither restores more, since a cell one restores can
+//! support the other's. A chain passes over the ping's holes (cells without a sounding) with
+//! the same step, and stops at a horizontal outlier or a feature's cell. Across-track
 //! bins can also put several soundings of one ping in one cell: where the seafloor is steeper
 //! than a bin is wide (a quay wall, a cliff) they stand at different depths, and the surface,
 //! one value per cell, is off all of them but one. `restore_along_swath` runs the same chain
@@ -45,12 +48,14 @@ use crate::verdict::Flag;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ContinuityParams {
     /// Neighbours (of the eight, cells) that must be accepted and within the allowed step of a
-    /// z outlier for it to be restored; 0 turns the stage off, along the swath too (which
-    /// needs one neighbour, see the module docs). Two: one neighbour may be a
-    /// blunder's chance companion, two in a row is a surface.
+    /// z outlier for `restore` to restore it; 0 turns the whole stage off, along a line too
+    /// (`restore_along_line`, which needs one neighbour whatever this is, see the module
+    /// docs). Two: one neighbour may be a blunder's chance companion, two in a row is a
+    /// surface.
     pub min_support: usize,
-    /// The step allowed between the residuals of neighbours, in least offsets (dimensionless;
-    /// metres = this x `VerdictParams::min_offset_m` at the sounding's depth).
+    /// The step allowed between neighbours, in least offsets (dimensionless; metres = this x
+    /// `VerdictParams::min_offset_m` at the sounding's depth): between their residuals in
+    /// `restore`, between their elevations along a line.
     pub step_offsets: f64,
 }
 
@@ -288,6 +293,64 @@ mod tests {
             &none,
         );
         assert_eq!(n, 0);
+    }
+
+    /// `restore_along_line` on a line with the step 0.13 m, the least offset of order 1a at
+    /// 12 m; returns the candidates left.
+    fn line(z: &[f64], candidate: &[bool], accepted: &[bool]) -> (Vec<bool>, usize) {
+        let (mut c, mut a) = (candidate.to_vec(), accepted.to_vec());
+        let n = restore_along_line(z, &mut c, &mut a, &|_| 0.13, &ContinuityParams::default());
+        for (c, a) in c.iter().zip(&a) {
+            assert!(!(*c && *a), "an entry both candidate and accepted");
+        }
+        (c, n)
+    }
+
+    #[test]
+    fn a_line_keeps_a_blunder_and_restores_a_slope_from_either_end() {
+        // A slope dropping 0.1 m an entry, its middle rejected, accepted at both ends.
+        let z: Vec<f64> = (0..10).map(|k| -12.0 - 0.1 * k as f64).collect();
+        let candidate: Vec<bool> = (0..10).map(|k| (2..8).contains(&k)).collect();
+        let accepted: Vec<bool> = candidate.iter().map(|c| !c).collect();
+        assert_eq!(line(&z, &candidate, &accepted), (vec![false; 10], 6));
+        // Accepted only at its far end: the chain runs back along the whole line.
+        let candidate: Vec<bool> = (0..10).map(|k| k < 9).collect();
+        let accepted: Vec<bool> = candidate.iter().map(|c| !c).collect();
+        assert_eq!(line(&z, &candidate, &accepted).1, 9);
+        // A blunder 0.3 m above flat ground, between accepted neighbours, stays rejected;
+        // so does a pair of them, each within a step of the other but not of the ground.
+        let mut z = vec![-12.0; 10];
+        z[4] += 0.3;
+        let mut candidate = vec![false; 10];
+        candidate[4] = true;
+        let accepted: Vec<bool> = candidate.iter().map(|c| !c).collect();
+        assert_eq!(line(&z, &candidate, &accepted), (candidate.clone(), 0));
+        z[5] += 0.35;
+        candidate[5] = true;
+        let accepted: Vec<bool> = candidate.iter().map(|c| !c).collect();
+        assert_eq!(line(&z, &candidate, &accepted), (candidate.clone(), 0));
+    }
+
+    #[test]
+    fn a_line_is_broken_by_an_entry_neither_candidate_nor_accepted() {
+        // Flat ground; entry 3 a horizontal outlier (neither), entries 4-6 rejected, 7 on not
+        // accepted either: nothing reaches 4-6.
+        let z = vec![-12.0; 10];
+        let candidate: Vec<bool> = (0..10).map(|k| (4..7).contains(&k)).collect();
+        let accepted: Vec<bool> = (0..10).map(|k| k < 3).collect();
+        assert_eq!(line(&z, &candidate, &accepted), (candidate.clone(), 0));
+        // Empty and one-entry lines, and the stage off.
+        assert_eq!(line(&[], &[], &[]).1, 0);
+        assert_eq!(line(&[-12.0], &[true], &[false]), (vec![true], 0));
+        let (mut c, mut a) = (vec![false, true], vec![true, false]);
+        let off = ContinuityParams {
+            min_support: 0,
+            ..ContinuityParams::default()
+        };
+        assert_eq!(
+            restore_along_line(&[-12.0, -12.0], &mut c, &mut a, &|_| 0.13, &off),
+            0
+        );
     }
 
     /// One ping of 40 beams: a flat seafloor at 12 m for beams 0-19, then a quay wall, beams

@@ -666,6 +666,48 @@ mod tests {
         assert_eq!(rejected(&run(&on, &after_gap).1), vec![32, 33]);
     }
 
+    /// The block's scarp (`block::tests::a_scarp_that_moves_across_the_swath_is_kept`)
+    /// streamed: after a block of eight pings with the drop from beam 26, the next ping has it
+    /// from beam 30, where the state's surface does not; its soundings each step 8 m from the
+    /// beam beside them, within the 11.4 m allowed, and are kept along the ping
+    /// (`continuity::restore_along_line`), their cells at their soundings; with continuity off
+    /// some are rejected. (Moved six beams, the row's fit is pulled off in x too, and the
+    /// stream calls the flat seafloor beside it horizontal outliers, continuity or not.)
+    #[test]
+    fn the_stream_keeps_a_scarp_that_moves_across_the_swath() {
+        let pings = crate::testing::deep_flat_pings(9, 64, 5, &|m, i| {
+            let start = if m < 8 { 26 } else { 30 };
+            vec![-8.0 * i.saturating_sub(start).min(6) as f32]
+        });
+        let (block, next) = pings.split_at(8);
+        let on = BlockParams::default();
+        let mut off = on.clone();
+        off.continuity.min_support = 0;
+        let run = |params: &BlockParams| {
+            let cleaned = crate::block::clean_block(block, params, &mut |_| true);
+            let state = StreamState::from_block(&cleaned, params, false).expect("a state");
+            clean_ping(&state, &next[0], &StreamParams::default())
+        };
+        let rejected = |out: &CleanPing| -> Vec<u32> {
+            out.soundings
+                .iter()
+                .filter(|s| s.flag.is_rejected())
+                .map(|s| s.beam_idx)
+                .collect()
+        };
+        let without = rejected(&run(&off));
+        assert!(
+            !without.is_empty(),
+            "the fit rejects soundings on the scarp"
+        );
+        let kept = run(&on);
+        assert_eq!(rejected(&kept), Vec::<u32>::new());
+        for b in without {
+            let s = &kept.soundings[b as usize];
+            assert!((s.z_clean - s.z).abs() < 1e-9, "beam {b}: {s:?}");
+        }
+    }
+
     /// The block's wall under across-track bins
     /// (`block::tests::a_wall_stacked_in_one_across_track_cell_is_kept`) streamed: the ping
     /// after the block has its 32 wall soundings in one cell, and keeps them all as the block

@@ -476,29 +476,36 @@ impl<'a> Row<'a> {
                 let elevation = sounding(k % n).unwrap_or(0.0);
                 st.continuity.step_offsets * st.verdicts.min_offset_m(elevation)
             };
-            crate::continuity::restore(
-                (rows, n),
-                &z,
-                &obs,
-                &mut cand,
-                &mut acc,
-                &step,
-                &st.continuity,
-            );
-            // Then along the ping, in across-track order (`continuity::restore_along_line`).
+            // Across the two rows on the residuals, then along the ping in elevation
+            // (`continuity::restore_along_line`), until neither restores more, as the block.
             let line: Vec<usize> = (0..n).filter(|&j| observed[j]).collect();
             let line_z: Vec<f64> = line.iter().map(|&j| sounding(j).unwrap_or(0.0)).collect();
-            let mut line_candidate: Vec<bool> = line.iter().map(|&j| cand[at + j]).collect();
-            let mut line_accepted: Vec<bool> = line.iter().map(|&j| acc[at + j]).collect();
-            crate::continuity::restore_along_line(
-                &line_z,
-                &mut line_candidate,
-                &mut line_accepted,
-                &|q| st.continuity.step_offsets * st.verdicts.min_offset_m(line_z[q]),
-                &st.continuity,
-            );
-            for (q, &j) in line.iter().enumerate() {
-                cand[at + j] = line_candidate[q];
+            loop {
+                crate::continuity::restore(
+                    (rows, n),
+                    &z,
+                    &obs,
+                    &mut cand,
+                    &mut acc,
+                    &step,
+                    &st.continuity,
+                );
+                let mut line_candidate: Vec<bool> = line.iter().map(|&j| cand[at + j]).collect();
+                let mut line_accepted: Vec<bool> = line.iter().map(|&j| acc[at + j]).collect();
+                let restored = crate::continuity::restore_along_line(
+                    &line_z,
+                    &mut line_candidate,
+                    &mut line_accepted,
+                    &|q| st.continuity.step_offsets * st.verdicts.min_offset_m(line_z[q]),
+                    &st.continuity,
+                );
+                for (q, &j) in line.iter().enumerate() {
+                    cand[at + j] = line_candidate[q];
+                    acc[at + j] = line_accepted[q];
+                }
+                if restored == 0 {
+                    break;
+                }
             }
             for j in (0..n).filter(|&j| candidate[j] && !cand[at + j]) {
                 accepted[j] = true;

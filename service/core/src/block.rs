@@ -347,7 +347,7 @@ impl ZVerdicts {
                 &step,
                 &params.continuity,
             );
-            if restore_along_pings(g, &mut outlier, &mut accepted, params) == 0 {
+            if restore_along_pings(g, &mut outlier, &mut accepted, &step, params) == 0 {
                 break;
             }
         }
@@ -366,37 +366,31 @@ impl ZVerdicts {
 
 /// Along each ping of the grid, in across-track order: a z outlier continuous in elevation
 /// with an accepted cell beside it is terrain too (`continuity::restore_along_line`), a slope
-/// or a scarp that the surface puts a bin or two off. Updates `outlier` and `accepted` per
-/// cell and returns the number restored.
+/// or a scarp that the surface puts a bin or two off; `step(k)` the step allowed at cell `k`,
+/// metres. Updates `outlier` and `accepted` per cell and returns the number restored.
 fn restore_along_pings(
     g: &Gridded,
     outlier: &mut [bool],
     accepted: &mut [bool],
+    step: &dyn Fn(usize) -> f64,
     params: &BlockParams,
 ) -> usize {
     let (n_bins, n_cells) = (g.n_bins, g.n_pings * g.n_bins);
     let z_obs = &g.values[2 * n_cells..3 * n_cells];
     let mut restored = 0;
+    let mut row = Vec::with_capacity(n_bins);
     for m in 0..g.n_pings {
-        let row: Vec<usize> = (m * n_bins..(m + 1) * n_bins)
-            .filter(|&k| g.mask[k])
-            .collect();
-        if !row.iter().any(|&k| outlier[k]) {
-            continue;
-        }
-        let z: Vec<f64> = row.iter().map(|&k| g.origin[2] + z_obs[k]).collect();
-        let mut candidate: Vec<bool> = row.iter().map(|&k| outlier[k]).collect();
-        let mut line_accepted: Vec<bool> = row.iter().map(|&k| accepted[k]).collect();
-        restored += continuity::restore_along_line(
-            &z,
-            &mut candidate,
-            &mut line_accepted,
-            &|q| params.continuity.step_offsets * params.verdicts.min_offset_m(z[q]),
-            &params.continuity,
-        );
-        for (q, &k) in row.iter().enumerate() {
-            outlier[k] = candidate[q];
-            accepted[k] = line_accepted[q];
+        row.clear();
+        row.extend((m * n_bins..(m + 1) * n_bins).filter(|&k| g.mask[k]));
+        if row.iter().any(|&k| outlier[k]) {
+            restored += continuity::restore_along_line(
+                &row,
+                &|k| g.origin[2] + z_obs[k],
+                outlier,
+                accepted,
+                step,
+                &params.continuity,
+            );
         }
     }
     restored

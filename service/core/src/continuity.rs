@@ -140,21 +140,20 @@ pub fn restore_along_swath(
         .filter(|&j| flags[j] != Flag::Invalid && z[j].is_finite())
         .collect();
     order.sort_by_key(|&j| beam[j]);
-    let line_z: Vec<f64> = order.iter().map(|&j| z[j]).collect();
-    let mut candidate: Vec<bool> = order
-        .iter()
-        .map(|&j| shared[j] && matches!(flags[j], Flag::NoiseAbove | Flag::NoiseBelow))
+    let mut candidate: Vec<bool> = (0..flags.len())
+        .map(|j| shared[j] && matches!(flags[j], Flag::NoiseAbove | Flag::NoiseBelow))
         .collect();
-    let mut accepted: Vec<bool> = order.iter().map(|&j| flags[j] == Flag::Accepted).collect();
+    let mut accepted: Vec<bool> = flags.iter().map(|f| *f == Flag::Accepted).collect();
     let restored = restore_along_line(
-        &line_z,
+        &order,
+        &|j| z[j],
         &mut candidate,
         &mut accepted,
-        &|q| params.step_offsets * min_offset(line_z[q]),
+        &|j| params.step_offsets * min_offset(z[j]),
         params,
     );
-    for (&j, &a) in order.iter().zip(&accepted) {
-        if a {
+    for &j in &order {
+        if accepted[j] {
             flags[j] = Flag::Accepted;
         }
     }
@@ -163,35 +162,37 @@ pub fn restore_along_swath(
 
 /// Restores the candidates of one line (a ping's cells or soundings in across-track order)
 /// that are continuous in elevation with its accepted entries: a candidate is restored when
-/// the entry beside it in the line is accepted, or restored, and within `max_step(q)` metres
-/// of it; the chain runs from the accepted entries both ways (see the module docs).
+/// the entry before or after it in `line` is accepted, or restored, and within `max_step(k)`
+/// metres of it; the chain runs from the accepted entries both ways (see the module docs).
 ///
-/// Per entry: `z` its elevation, metres (finite); `candidate` whether it is a z outlier the
-/// stage may restore and `accepted` whether it is accepted, both updated in place; an entry
-/// that is neither (a horizontal outlier, a feature's) breaks the chain. Returns the number
-/// restored; none with the stage off (`ContinuityParams::min_support` 0).
+/// `line` lists the line's entries, in order, as indices `k` into `candidate` (whether it is a
+/// z outlier the stage may restore) and `accepted` (whether it is accepted), both updated in
+/// place; `z(k)` is an entry's elevation, metres (finite). An entry that is neither (a
+/// horizontal outlier, a feature's) breaks the chain. Returns the number restored; none with
+/// the stage off (`ContinuityParams::min_support` 0).
 pub fn restore_along_line(
-    z: &[f64],
+    line: &[usize],
+    z: &dyn Fn(usize) -> f64,
     candidate: &mut [bool],
     accepted: &mut [bool],
     max_step: &dyn Fn(usize) -> f64,
     params: &ContinuityParams,
 ) -> usize {
-    debug_assert!(z.len() == candidate.len() && candidate.len() == accepted.len());
+    debug_assert!(candidate.len() == accepted.len());
     if params.min_support == 0 {
         return 0;
     }
-    let n = z.len();
+    let n = line.len();
     let mut restored = 0;
     // A pass each way carries every chain from the accepted entry at either of its ends.
     for pass in 0..2 {
         for w in 1..n {
             let (from, to) = if pass == 0 {
-                (w - 1, w)
+                (line[w - 1], line[w])
             } else {
-                (n - w, n - 1 - w)
+                (line[n - w], line[n - 1 - w])
             };
-            if accepted[from] && candidate[to] && (z[to] - z[from]).abs() <= max_step(to) {
+            if accepted[from] && candidate[to] && (z(to) - z(from)).abs() <= max_step(to) {
                 candidate[to] = false;
                 accepted[to] = true;
                 restored += 1;
@@ -299,7 +300,15 @@ mod tests {
     /// 12 m; returns the candidates left.
     fn line(z: &[f64], candidate: &[bool], accepted: &[bool]) -> (Vec<bool>, usize) {
         let (mut c, mut a) = (candidate.to_vec(), accepted.to_vec());
-        let n = restore_along_line(z, &mut c, &mut a, &|_| 0.13, &ContinuityParams::default());
+        let all: Vec<usize> = (0..z.len()).collect();
+        let n = restore_along_line(
+            &all,
+            &|k| z[k],
+            &mut c,
+            &mut a,
+            &|_| 0.13,
+            &ContinuityParams::default(),
+        );
         for (c, a) in c.iter().zip(&a) {
             assert!(!(*c && *a), "an entry both candidate and accepted");
         }
@@ -348,7 +357,7 @@ mod tests {
             ..ContinuityParams::default()
         };
         assert_eq!(
-            restore_along_line(&[-12.0, -12.0], &mut c, &mut a, &|_| 0.13, &off),
+            restore_along_line(&[0, 1], &|_| -12.0, &mut c, &mut a, &|_| 0.13, &off),
             0
         );
     }

@@ -187,6 +187,7 @@ impl VerdictParams {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
 
     #[test]
     fn the_largest_kept_residual_is_where_rejects_starts() {
@@ -208,7 +209,6 @@ mod tests {
             }
         }
     }
-    use super::*;
 
     #[test]
     fn tvu_follows_s44() {

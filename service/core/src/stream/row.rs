@@ -478,8 +478,7 @@ impl<'a> Row<'a> {
             };
             // Across the two rows on the residuals, then along the ping in elevation
             // (`continuity::restore_along_line`), until neither restores more, as the block.
-            let line: Vec<usize> = (0..n).filter(|&j| observed[j]).collect();
-            let line_z: Vec<f64> = line.iter().map(|&j| sounding(j).unwrap_or(0.0)).collect();
+            let line: Vec<usize> = (0..n).filter(|&j| observed[j]).map(|j| at + j).collect();
             loop {
                 crate::continuity::restore(
                     (rows, n),
@@ -490,19 +489,14 @@ impl<'a> Row<'a> {
                     &step,
                     &st.continuity,
                 );
-                let mut line_candidate: Vec<bool> = line.iter().map(|&j| cand[at + j]).collect();
-                let mut line_accepted: Vec<bool> = line.iter().map(|&j| acc[at + j]).collect();
                 let restored = crate::continuity::restore_along_line(
-                    &line_z,
-                    &mut line_candidate,
-                    &mut line_accepted,
-                    &|q| st.continuity.step_offsets * st.verdicts.min_offset_m(line_z[q]),
+                    &line,
+                    &|k| sounding(k % n).unwrap_or(0.0),
+                    &mut cand,
+                    &mut acc,
+                    &step,
                     &st.continuity,
                 );
-                for (q, &j) in line.iter().enumerate() {
-                    cand[at + j] = line_candidate[q];
-                    acc[at + j] = line_accepted[q];
-                }
                 if restored == 0 {
                     break;
                 }

@@ -455,8 +455,13 @@ fn picture_of(
         Panel::Elevation(of(Method::Ours)?),
         Panel::Elevation(of(baseline)?),
     ];
-    let (w, h, px) = picture::render(&panels, g.n_pings, g.n_bins, (lo, hi));
-    let png = picture::encode(w, h, &px).ok()?;
+    let best = format!("{} (best baseline)", baseline.name());
+    let labels = picture::Labels {
+        titles: &["truth", "input", "ours", &best],
+        legend: &[],
+    };
+    let (canvas, _) = picture::render(&panels, g.n_pings, g.n_bins, (lo, hi), &labels);
+    let png = picture::encode(&canvas).ok()?;
     Some(Picture {
         file: format!("{}.png", s.name),
         png,

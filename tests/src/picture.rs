@@ -2,9 +2,11 @@
 //!
 //! Colour is elevation on one shared scale (the truth's range; values outside it saturate, so
 //! an outlier left in shows as a white or black speck), with a light hillshade so that relief is
-//! readable. Empty cells are grey.
+//! readable. Empty cells are grey. Each picture carries its panels' titles, the colour scale
+//! with its values and the legend of its class colours (`swathclean_tools::label`).
 
 use std::io::Write;
+use swathclean_tools::label::{self, Canvas};
 
 /// One panel: a grid of `n_pings` rows by `n_bins` columns, row-major by (ping, bin).
 #[derive(Debug, Clone)]
@@ -38,15 +40,82 @@ fn colour(t: f64) -> [f64; 3] {
 /// The colour of a cell without a sounding.
 pub const EMPTY: [f64; 3] = [0.55, 0.55, 0.55];
 
-/// Renders the panels left to right into RGB bytes; returns (width, height, pixels).
+/// What a picture says beside its panels.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Labels<'a> {
+    /// One title per panel, left to right.
+    pub titles: &'a [&'a str],
+    /// The class colours of its `Panel::Colours` and their meaning.
+    pub legend: &'a [([f64; 3], &'a str)],
+}
+
+/// A colour in 0..1 as bytes.
+fn bytes(rgb: [f64; 3]) -> [u8; 3] {
+    rgb.map(|c| (c * 255.0).round() as u8)
+}
+
+/// Renders the panels left to right, their titles above and the elevation scale, the legend
+/// and the axes below (`label::framed`); returns the canvas and the row where the panels
+/// start.
 pub fn render(
     panels: &[Panel],
     n_pings: usize,
     n_bins: usize,
     range: (f64, f64),
-) -> (u32, u32, Vec<u8>) {
-    let scale = if n_bins < 300 { 2 } else { 1 };
-    let gap = 6;
+    labels: &Labels<'_>,
+) -> (Canvas, usize) {
+    let (width, height, pixels) = panels_px(panels, n_pings, n_bins, range);
+    let titles: Vec<(usize, &str)> = labels
+        .titles
+        .iter()
+        .enumerate()
+        .map(|(p, &t)| (p * (n_bins * cell_px(n_bins) + GAP_PX), t))
+        .collect();
+    let legend: Vec<([u8; 3], &str)> = labels
+        .legend
+        .iter()
+        .map(|&(c, name)| (bytes(c), name))
+        .chain(std::iter::once((bytes(EMPTY), "no sounding")))
+        .collect();
+    let ramp = |t: f64| bytes(colour(t));
+    let frame = label::Frame {
+        titles: &titles,
+        scale: Some(label::Scale {
+            name: "elevation m",
+            lo: range.0,
+            hi: range.1,
+            colour: &ramp,
+        }),
+        legend: &legend,
+        notes: &[
+            "pings bottom to top, across track left to right",
+            "white / black: more than a tenth of the range above / below it",
+        ],
+    };
+    let body = Canvas {
+        width,
+        height,
+        pixels,
+    };
+    label::framed(&body, &frame)
+}
+
+/// Pixels between two panels.
+const GAP_PX: usize = 6;
+
+/// Pixels a side of a cell: 2 for narrow grids, 1 from 300 bins.
+fn cell_px(n_bins: usize) -> usize {
+    if n_bins < 300 { 2 } else { 1 }
+}
+
+/// The panels' pixels, left to right, `GAP_PX` apart: (width, height, RGB bytes).
+fn panels_px(
+    panels: &[Panel],
+    n_pings: usize,
+    n_bins: usize,
+    range: (f64, f64),
+) -> (usize, usize, Vec<u8>) {
+    let (scale, gap) = (cell_px(n_bins), GAP_PX);
     let width = panels.len() * n_bins * scale + gap * panels.len().saturating_sub(1);
     let height = n_pings * scale;
     let mut pixels = vec![255u8; width * height * 3];
@@ -93,18 +162,19 @@ pub fn render(
             }
         }
     }
-    (width as u32, height as u32, pixels)
+    (width, height, pixels)
 }
 
-/// Encodes RGB pixels as a PNG.
-pub fn encode(width: u32, height: u32, pixels: &[u8]) -> Result<Vec<u8>, png::EncodingError> {
+/// Encodes a canvas as a PNG.
+pub fn encode(canvas: &Canvas) -> Result<Vec<u8>, png::EncodingError> {
     let mut out = Vec::new();
+    let size = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
     {
-        let mut encoder = png::Encoder::new(&mut out, width, height);
+        let mut encoder = png::Encoder::new(&mut out, size(canvas.width), size(canvas.height));
         encoder.set_color(png::ColorType::Rgb);
         encoder.set_depth(png::BitDepth::Eight);
         let mut writer = encoder.write_header()?;
-        writer.write_image_data(pixels)?;
+        writer.write_image_data(&canvas.pixels)?;
         writer.finish()?;
     }
     out.flush().ok();
@@ -120,16 +190,29 @@ mod tests {
         let panel = Panel::Elevation(vec![Some(0.0), None, Some(1.0), Some(100.0)]);
         let red = [1.0, 0.0, 0.0];
         let classes = Panel::Colours(vec![red, EMPTY, red, red]);
-        let (w, h, px) = render(&[panel, classes], 2, 2, (0.0, 1.0));
-        assert_eq!((w, h), (2 * 2 * 2 + 6, 4));
+        let labels = Labels {
+            titles: &["surface", "classes"],
+            legend: &[(red, "rejected")],
+        };
+        let (c, top) = render(&[panel, classes], 2, 2, (0.0, 1.0), &labels);
+        // The panels, 2 x 2 cells of 2 pixels 6 apart, below a line of titles and above the
+        // footer, on a canvas wide enough for the footer's text.
+        assert!(top > 0 && c.height > top + 4 && c.width >= 2 * 2 * 2 + 6);
         // Ping 0, bin 1 (bottom row, second cell) of each panel: empty, then its class.
-        let at = |x: usize, y: usize| &px[(y * w as usize + x) * 3..][..3];
-        assert_eq!(at(2, 3), &[140, 140, 140]);
-        assert_eq!(at(4 + 6 + 2, 3), &[140, 140, 140]);
+        let at = |x: usize, y: usize| c.at(x, top + y);
+        assert_eq!(at(2, 3), [140, 140, 140]);
+        assert_eq!(at(4 + 6 + 2, 3), [140, 140, 140]);
         // Ping 1, bin 1 (top right): 100 m saturates white; the class panel's red.
-        assert_eq!(at(2, 0), &[255, 255, 255]);
-        assert_eq!(at(4 + 6 + 2, 0), &[255, 0, 0]);
-        let png = encode(w, h, &px).unwrap();
+        assert_eq!(at(2, 0), [255, 255, 255]);
+        assert_eq!(at(4 + 6 + 2, 0), [255, 0, 0]);
+        // Titles above the panels; the legend's red swatch and the grey of no sounding below.
+        let has = |y0: usize, y1: usize, rgb: [u8; 3]| {
+            (y0..y1).any(|y| (0..c.width).any(|x| c.at(x, y) == rgb))
+        };
+        assert!(has(0, top, label::INK));
+        assert!(has(top + 4, c.height, [255, 0, 0]));
+        assert!(has(top + 4, c.height, [140, 140, 140]));
+        let png = encode(&c).unwrap();
         assert_eq!(&png[1..4], b"PNG");
     }
 }

@@ -798,20 +798,27 @@ fn tally_cleaned(block: &PlantedBlock, cleaned: &CleanedBlock) -> (Tally, [Tally
 }
 
 /// The classes of the verdict panel of `verdict_picture`, in the order a cell of several
-/// soundings shows them (the first that any of its soundings is): their colour and what they
-/// mean, for the page's legend.
-pub const VERDICT_CLASSES: [([f64; 3], &str); 4] = [
+/// soundings shows them (the first that any of its soundings is): their colour, their name in
+/// the picture's legend and what they mean, for the page.
+pub const VERDICT_CLASSES: [([f64; 3], &str, &str); 4] = [
     (
         [0.85, 0.10, 0.10],
+        "real, rejected (false reject)",
         "red: a real sounding ours rejects (a false reject as the table counts it)",
     ),
     (
         [0.90, 0.20, 0.90],
+        "planted error, kept",
         "magenta: a planted gross error ours keeps",
     ),
-    ([0.10, 0.45, 0.15], "green: a planted error ours rejects"),
+    (
+        [0.10, 0.45, 0.15],
+        "planted error, rejected",
+        "green: a planted error ours rejects",
+    ),
     (
         [0.88, 0.88, 0.84],
+        "kept",
         "pale: a sounding ours keeps (real, or a planted spike inside the noise band)",
     ),
 ];
@@ -825,7 +832,7 @@ pub fn verdict_picture(
     cleaned: &CleanedBlock,
     min_rows: usize,
 ) -> Option<Vec<u8>> {
-    use crate::picture::{EMPTY, Panel, encode, render};
+    use crate::picture::{EMPTY, Labels, Panel, encode, render};
     let (m, i) = (cleaned.n_pings, cleaned.n_bins);
     let z = baselines::sounding_z(&block.pings);
     let mut input = vec![None; m * i];
@@ -868,8 +875,13 @@ pub fn verdict_picture(
         Panel::Elevation(stretch(surface, i, tall)),
         Panel::Colours(stretch(colours, i, tall)),
     ];
-    let (w, h, px) = render(&panels, m * tall, i, (lo, hi));
-    encode(w, h, &px).ok()
+    let legend = VERDICT_CLASSES.map(|(c, name, _)| (c, name));
+    let labels = Labels {
+        titles: &["input", "ours: cleaned surface", "ours: verdicts"],
+        legend: &legend,
+    };
+    let (canvas, _) = render(&panels, m * tall, i, (lo, hi), &labels);
+    encode(&canvas).ok()
 }
 
 /// The file name of `verdict_picture`'s PNG of file `name`, beside the page.
@@ -1226,7 +1238,7 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
         let _ = writeln!(
             s,
             "Where ours' verdicts fall, on each file's first block (pings bottom to top, beams left to right): the input ours saw (a sounding more than a tenth of the surface's range above it saturates white, below it black: most planted gross errors), ours' cleaned surface on the same colour scale, and the verdicts: {}; grey: no sounding (a planted hole, or the sonar's).\n",
-            VERDICT_CLASSES.map(|c| c.1).join("; ")
+            VERDICT_CLASSES.map(|c| c.2).join("; ")
         );
         for r in pictures {
             let _ = writeln!(
@@ -1381,11 +1393,12 @@ mod tests {
             .unwrap();
         let mut px = vec![0; reader.output_buffer_size().unwrap()];
         let info = reader.next_frame(&mut px).unwrap();
-        // Three panels of 64 beams at 2 pixels a cell, 6 pixels apart; 40 pings, each drawn as
-        // 3 rows to reach 96.
-        assert_eq!((info.width, info.height), (3 * 128 + 12, 2 * 120));
+        // Three panels of 64 beams at 2 pixels a cell, 6 pixels apart, under the titles; 40
+        // pings, each drawn as 3 rows to reach 96.
+        let top = swathclean_tools::label::HEADER_PX;
+        assert!(info.width as usize >= 3 * 128 + 12 && info.height as usize > top + 2 * 120);
         let at = |m: usize, q: usize| {
-            let (x, y) = (2 * 134 + 2 * q, 2 * 3 * (39 - m));
+            let (x, y) = (2 * 134 + 2 * q, top + 2 * 3 * (39 - m));
             let o = (y * info.width as usize + x) * 3;
             [px[o], px[o + 1], px[o + 2]].map(|c| f64::from(c) / 255.0)
         };

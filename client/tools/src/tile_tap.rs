@@ -15,6 +15,7 @@
     reason = "a command-line tool that reports on stdout"
 )]
 
+use crate::label::{self, Canvas};
 use crate::stream_tap::{StreamRecord, StreamTap};
 use anyhow::Context as _;
 use clap::Parser;
@@ -574,10 +575,38 @@ fn flag_colour(flag: Flag) -> [u8; 3] {
 }
 
 /// Three panels side by side, one row per ping: raw sounding elevations (needs the truth
-/// file's survey), the cleaned surface, and the verdicts (grey accepted, red noise above, blue
-/// noise below, magenta outlier, black invalid, orange feature). Elevations share one colour scale (2nd to
-/// 98th percentile of the cleaned surface); white is no data.
+/// file's survey), the cleaned surface, and the verdicts (`FLAG_LEGEND`). Elevations share one
+/// colour scale (2nd to 98th percentile of the cleaned surface); white is no data. Titles
+/// above, the scale, the legend and the axes below (`label::framed`).
 fn write_png(path: &Path, tiles: &[Received], survey: Option<&Survey>) -> anyhow::Result<()> {
+    let canvas = picture(tiles, survey)?;
+    let file =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut encoder = png::Encoder::new(
+        std::io::BufWriter::new(file),
+        u32::try_from(canvas.width)?,
+        u32::try_from(canvas.height)?,
+    );
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header()?;
+    writer.write_image_data(&canvas.pixels)?;
+    writer.finish()?;
+    Ok(())
+}
+
+/// The verdicts' colours and names, as `picture` draws them.
+const FLAG_LEGEND: [(Flag, &str); 6] = [
+    (Flag::Accepted, "accepted"),
+    (Flag::NoiseAbove, "noise above"),
+    (Flag::NoiseBelow, "noise below"),
+    (Flag::Outlier, "outlier"),
+    (Flag::Invalid, "invalid (sonar)"),
+    (Flag::Feature, "feature"),
+];
+
+/// `write_png`'s picture.
+fn picture(tiles: &[Received], survey: Option<&Survey>) -> anyhow::Result<Canvas> {
     let mut tiles: Vec<&Received> = tiles.iter().collect();
     tiles.sort_by_key(|r| (r.tile.header.session_id, r.tile.header.first_ping_seq));
     let mut row_of: HashMap<u64, usize> = HashMap::new();
@@ -620,13 +649,7 @@ fn write_png(path: &Path, tiles: &[Received], survey: Option<&Survey>) -> anyhow
     let gap = 4usize;
     let raw_width = if survey.is_some() { n_beams + gap } else { 0 };
     let width = raw_width + n_bins + gap + n_beams;
-    let mut image = vec![255u8; width * rows * 3];
-    let mut put = |x: usize, y: usize, rgb: [u8; 3]| {
-        if x < width && y < rows {
-            let at = (y * width + x) * 3;
-            image[at..at + 3].copy_from_slice(&rgb);
-        }
-    };
+    let mut body = Canvas::new(width, rows);
     if let Some(survey) = survey {
         for (&seq, &row) in &row_of {
             let Some(ping) = survey.pings.get(seq as usize) else {
@@ -635,7 +658,7 @@ fn write_png(path: &Path, tiles: &[Received], survey: Option<&Survey>) -> anyhow
             for b in &ping.beams {
                 let z = ping.header.origin_z_m + f64::from(b.dz_m);
                 if (b.beam as usize) < n_beams && z.is_finite() {
-                    put(b.beam as usize, row, scale(z));
+                    body.put(b.beam as usize, row, scale(z));
                 }
             }
         }
@@ -650,7 +673,7 @@ fn write_png(path: &Path, tiles: &[Received], survey: Option<&Survey>) -> anyhow
             if CellClass::from_code(c.class) == CellClass::Empty {
                 continue;
             }
-            put(
+            body.put(
                 raw_width + i % bins,
                 row0 + i / bins,
                 scale(h.origin_z_m + f64::from(c.dz_m)),
@@ -659,7 +682,7 @@ fn write_png(path: &Path, tiles: &[Received], survey: Option<&Survey>) -> anyhow
         if let Some((_, verdicts)) = &r.tile.flags {
             for v in verdicts {
                 if let Some(&row) = row_of.get(&v.ping_seq) {
-                    put(
+                    body.put(
                         raw_width + n_bins + gap + v.beam as usize,
                         row,
                         flag_colour(Flag::from_code(v.flag)),
@@ -668,17 +691,98 @@ fn write_png(path: &Path, tiles: &[Received], survey: Option<&Survey>) -> anyhow
             }
         }
     }
-    let file =
-        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut encoder = png::Encoder::new(
-        std::io::BufWriter::new(file),
-        u32::try_from(width)?,
-        u32::try_from(rows)?,
-    );
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header()?;
-    writer.write_image_data(&image)?;
-    writer.finish()?;
-    Ok(())
+    let mut titles = Vec::new();
+    if survey.is_some() {
+        titles.push((0, "raw soundings, by beam"));
+    }
+    titles.push((raw_width, "cleaned surface, by bin"));
+    titles.push((raw_width + n_bins + gap, "verdicts, by beam"));
+    let legend = FLAG_LEGEND.map(|(f, name)| (flag_colour(f), name));
+    let frame = label::Frame {
+        titles: &titles,
+        scale: Some(label::Scale {
+            name: "elevation m",
+            lo,
+            hi,
+            colour: &ramp,
+        }),
+        legend: &legend,
+        notes: &[
+            "one row per ping, the first at the top; across track left to right",
+            "white: no data; the colours clip at the surface's 2nd and 98th percentiles",
+        ],
+    };
+    Ok(label::framed(&body, &frame).0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared::wire::{Cell, FlagsHeader, SoundingVerdict, TileHeader};
+
+    /// A tile of 2 pings x 4 bins sloping across track, its soundings accepted but one.
+    fn tile() -> Received {
+        let (n_pings, n_bins) = (2u32, 4u32);
+        let cells = (0..n_pings * n_bins)
+            .map(|k| Cell {
+                dx_m: 0.0,
+                dy_m: 0.0,
+                dz_m: (k % n_bins) as f32,
+                sigma_z_m: 0.1,
+                class: CellClass::Kept as u8,
+                reserved: 0,
+                n_soundings: 1,
+            })
+            .collect();
+        let verdicts = (0..n_pings * n_bins)
+            .map(|k| SoundingVerdict {
+                ping_seq: u64::from(k / n_bins),
+                beam: k % n_bins,
+                residual_m: 0.0,
+                residual_sigma: 0.0,
+                flag: if k == 6 {
+                    Flag::NoiseAbove
+                } else {
+                    Flag::Accepted
+                } as u8,
+                mb_flag: 0,
+                reserved: [0; 2],
+            })
+            .collect();
+        Received {
+            tile: Tile {
+                header: TileHeader {
+                    n_pings,
+                    n_bins,
+                    origin_z_m: -10.0,
+                    ..TileHeader::default()
+                },
+                cells,
+                flags: Some((FlagsHeader::default(), verdicts)),
+                gap: 0,
+                ping_hole: 0,
+            },
+            received_ns: 0,
+        }
+    }
+
+    #[test]
+    fn the_picture_draws_the_surface_and_verdicts_under_their_titles() {
+        let c = picture(&[tile()], None).expect("a picture");
+        let top = label::HEADER_PX;
+        // The cleaned surface from the left: bins 0 and 3 at the scale's ends.
+        assert_eq!(c.at(0, top), ramp(0.0));
+        assert_eq!(c.at(3, top + 1), ramp(1.0));
+        // The verdicts after a gap of 4: the noise above in ping 1, beam 2.
+        assert_eq!(c.at(4 + 4 + 2, top + 1), flag_colour(Flag::NoiseAbove));
+        assert_eq!(c.at(4 + 4 + 1, top + 1), flag_colour(Flag::Accepted));
+        // Titles above, the legend's red swatch below.
+        let ink =
+            |y0: usize, y1: usize| (y0..y1).any(|y| (0..c.width).any(|x| c.at(x, y) == label::INK));
+        assert!(ink(0, top));
+        let red = flag_colour(Flag::NoiseAbove);
+        assert!(
+            (top + 2..c.height).any(|y| (0..c.width).filter(|&x| c.at(x, y) == red).count() > 3)
+        );
+    }
 }

@@ -99,7 +99,8 @@ pub struct CleanArgs {
 /// The format of the input file.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum InputFormat {
-    /// By the file name: LAS if it ends in `.las` or `.laz`, else CSV.
+    /// A Kongsberg `.all` or `.kmall` or a GSF file by its content, else LAS if the name ends
+    /// in `.las` or `.laz`, else CSV.
     Auto,
     /// CSV.
     Csv,

@@ -15,7 +15,8 @@ struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Clean a file of soundings (CSV) through the same code path as the service.
+    /// Clean a file of soundings (CSV, LAS, Kongsberg `.all` or `.kmall`, GSF) through the same
+    /// code path as the service.
     Clean(crate::clean::CleanArgs),
     /// Clean pings from the iceoryx2 frames topic into tiles (the onboard service).
     Serve(crate::run::ServeArgs),

@@ -41,7 +41,9 @@
 //! solving blocks of its last pings, longer each time (`bootstrap_due`): with long blocks (the
 //! mapping profile's 256 pings) the first converges hundreds of pings in, and a state from
 //! the first 24 pings drifts off by then. The other warm start (the stream's state starting
-//! the next block's solve) is not done: a block starts from its own data as before.
+//! the next block's solve) is not done: a block starts from its own data as before, so that it
+//! stays the independent estimate the stream's agreement is counted against, and the stream's
+//! rows for one block's pings come from the states of several blocks, whose factors differ.
 //! `beside_blocks` runs a stream beside the blocks as the service would, for comparing the two.
 //!
 //! Pure: no IPC, threads, clocks or I/O.

@@ -945,7 +945,16 @@ pub struct Judged {
     /// Rejected, with at least two of its eight neighbouring soundings off the surface the same
     /// way (the same sign, at least half its residual): a coherent patch, not a spike.
     pub in_patch: bool,
+    /// Rejected, and more than a quarter of its order-1a TVU off the median of the real
+    /// soundings of its bin in the `ALONG_PINGS` pings before and after it (at least two of
+    /// them): the pings around it do not confirm it (the seafloor under a bin changes little
+    /// from one ping to the next; a sonar's error usually lasts one ping).
+    pub unconfirmed_along: bool,
 }
+
+/// Pings before and after a false reject whose soundings of its bin may confirm it
+/// (`Judged::unconfirmed_along`), count.
+const ALONG_PINGS: usize = 3;
 
 /// Ours' verdicts on the real (unplanted) soundings of a planted block, from ours' cleaned
 /// block `b` and the one without the local verdicts, `without` (`OursBlocks`).
@@ -973,15 +982,26 @@ pub fn judged(block: &PlantedBlock, ours: &OursBlocks) -> Vec<Judged> {
         alike >= 2
     };
     let z = baselines::sounding_z(&block.pings);
+    // Per cell, the elevation of its first real sounding.
+    let mut real_z = vec![f64::NAN; m * i];
+    for ((v, k), &zs) in b.soundings.iter().zip(&block.kind).zip(&z) {
+        if let Some(c) = v.cell.map(|c| c as usize)
+            && *k == Planted::Real
+            && real_z[c].is_nan()
+        {
+            real_z[c] = zs;
+        }
+    }
     b.soundings
         .iter()
         .zip(&without.soundings)
         .zip(&block.kind)
         .zip(&z)
         .filter(|(((v, _), k), _)| **k == Planted::Real && v.cell.is_some())
-        .map(|(((v, w), _), z)| {
+        .map(|(((v, w), _), &z)| {
             let c = v.cell.map_or(0, |c| c as usize);
             let rejected = v.flag.is_rejected();
+            let unconfirmed = unconfirmed_along(&real_z, i, c, z);
             Judged {
                 residual_m: v.residual_m,
                 depth_m: -z,
@@ -989,9 +1009,24 @@ pub fn judged(block: &PlantedBlock, ours: &OursBlocks) -> Vec<Judged> {
                 by_local_verdicts: rejected && !w.flag.is_rejected(),
                 outer: in_outer_sixths(c % i, i),
                 in_patch: rejected && in_patch(c, v.residual_m),
+                unconfirmed_along: rejected && unconfirmed,
             }
         })
         .collect()
+}
+
+/// Whether the sounding of elevation `z` (metres) in cell `c` of a grid of `n_bins` bins
+/// stands more than a quarter of its order-1a TVU off the median of `real_z` (per cell, the
+/// elevation of its real sounding, NaN where none) in its bin over the `ALONG_PINGS` pings
+/// before and after it; false where fewer than two of those have one.
+fn unconfirmed_along(real_z: &[f64], n_bins: usize, c: usize, z: f64) -> bool {
+    let (m, p, q) = (real_z.len() / n_bins, c / n_bins, c % n_bins);
+    let mut around: Vec<f64> = (p.saturating_sub(ALONG_PINGS)..(p + ALONG_PINGS + 1).min(m))
+        .filter(|&pp| pp != p)
+        .map(|pp| real_z[pp * n_bins + q])
+        .filter(|v| v.is_finite())
+        .collect();
+    around.len() >= 2 && (z - baselines::median(&mut around)).abs() > 0.25 * tvu_1a(-z)
 }
 
 /// The diagnosis of ours' verdicts on one file's real soundings, as table cells: the reference
@@ -1010,7 +1045,7 @@ fn diagnosis_row(reference: &[ResidualGrid], j: &[Judged]) -> String {
         100.0 * fr.iter().filter(|j| f(j)).count() as f64 / fr.len().max(1) as f64
     };
     format!(
-        "{:.4} | {} | {} | {:.4} | {:.3} | {:.1} | {:.1} | {:.1} | {:.1}",
+        "{:.4} | {} | {} | {:.4} | {:.3} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1}",
         st.sigma_m,
         st.cells(),
         fr.len(),
@@ -1020,6 +1055,7 @@ fn diagnosis_row(reference: &[ResidualGrid], j: &[Judged]) -> String {
         share(&|j| j.by_local_verdicts),
         share(&|j| j.outer),
         share(&|j| j.in_patch),
+        share(&|j| j.unconfirmed_along),
     )
 }
 
@@ -1189,15 +1225,15 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
     let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "The real soundings' residuals to the 5 x 5 median of the reference (before planting), and ours' false rejects: robust sigma of the residuals (m); their share beyond 3, 4 and 5 of it (a Gaussian's: 0.27, 0.0063, 0.00006 %); robust sigma in the outer sixths of the swath over the middle third's; the lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring beams of a ping (across) and neighbouring pings of a beam (along); the false rejects, their median |residual| in metres and in TVUs of order 1a, and their shares under a quarter of a TVU, made by the local verdicts alone (accepted by `ours-no-local-verdicts`), in the outer sixths of the swath (a third of the soundings are), and in a coherent patch (at least two of its eight neighbouring soundings off the surface the same way: the same sign, at least half its residual).\n"
+        "The real soundings' residuals to the 5 x 5 median of the reference (before planting), and ours' false rejects: robust sigma of the residuals (m); their share beyond 3, 4 and 5 of it (a Gaussian's: 0.27, 0.0063, 0.00006 %); robust sigma in the outer sixths of the swath over the middle third's; the lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring beams of a ping (across) and neighbouring pings of a beam (along); the false rejects, their median |residual| in metres and in TVUs of order 1a, and their shares under a quarter of a TVU, made by the local verdicts alone (accepted by `ours-no-local-verdicts`), in the outer sixths of the swath (a third of the soundings are), in a coherent patch (at least two of its eight neighbouring soundings off the surface the same way: the same sign, at least half its residual), and unconfirmed along track (more than a quarter of a TVU off the median of its bin's real soundings in the {ALONG_PINGS} pings before and after: the seafloor under a bin changes little from one ping to the next, and a sonar's error usually lasts one ping).\n"
     );
     let _ = writeln!(
         s,
-        "| file | sigma m | > 3 sigma % | > 4 sigma % | > 5 sigma % | outer / inner sigma | lag-1 across | lag-1 along | false rejects | median \\|r\\| m | median \\|r\\| / TVU | under 1/4 TVU % | by local verdicts % | outer sixths % | in patches % |"
+        "| file | sigma m | > 3 sigma % | > 4 sigma % | > 5 sigma % | outer / inner sigma | lag-1 across | lag-1 along | false rejects | median \\|r\\| m | median \\|r\\| / TVU | under 1/4 TVU % | by local verdicts % | outer sixths % | in patches % | unconfirmed along % |"
     );
     let _ = writeln!(
         s,
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for r in results {
         let _ = writeln!(
@@ -1354,6 +1390,36 @@ mod tests {
                 .filter(|j| j.residual_m > -0.5)
                 .all(|j| !j.in_patch)
         );
+        // The pings around them see the flat seafloor in their bins: none is confirmed.
+        assert!(off.iter().all(|j| j.unconfirmed_along));
+        assert!(
+            j.iter()
+                .filter(|j| !j.rejected)
+                .all(|j| !j.unconfirmed_along)
+        );
+    }
+
+    /// A sounding is confirmed along track by its bin's real soundings in the pings around it
+    /// when their median is within a quarter of its TVU (0.13 m at 10 m), and unconfirmed
+    /// beyond; with fewer than two of them it is not called unconfirmed.
+    #[test]
+    fn the_pings_around_a_sounding_confirm_it_or_not() {
+        // 9 pings of 2 bins at -10 m; bin 1 of pings 3-5 at -11 m; bin 0 of ping 8 missing.
+        let mut real_z = vec![-10.0; 9 * 2];
+        for p in 3..6 {
+            real_z[p * 2 + 1] = -11.0;
+        }
+        real_z[8 * 2] = f64::NAN;
+        // Ping 4, bin 1: 2 of its 6 around are at -11 m, the median -10 m: unconfirmed.
+        assert!(unconfirmed_along(&real_z, 2, 4 * 2 + 1, -11.0));
+        // Ping 4, bin 0, at -10.1 m: within a quarter TVU of its around, confirmed.
+        assert!(!unconfirmed_along(&real_z, 2, 4 * 2, -10.1));
+        assert!(unconfirmed_along(&real_z, 2, 4 * 2, -10.2));
+        // Ping 0, bin 0: only the 3 pings after it; ping 8, bin 1: only the 3 before.
+        assert!(unconfirmed_along(&real_z, 2, 0, -10.5));
+        assert!(!unconfirmed_along(&real_z, 2, 8 * 2 + 1, -10.0));
+        // One around only (a 2-ping grid): not called unconfirmed.
+        assert!(!unconfirmed_along(&[-10.0, -12.0], 1, 0, -10.0));
     }
 
     /// The verdict panel of the page's picture, decoded: a real patch 1 m below a flat

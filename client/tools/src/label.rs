@@ -230,6 +230,38 @@ pub fn value(v: f64, span: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig {
+            cases: 256,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x1abe1),
+            ..ProptestConfig::default()
+        })]
+
+        /// Any text anywhere, clipped at any edge: no ink right of the edge or outside the
+        /// line, and the column returned is where the last character drawn ends.
+        #[test]
+        fn text_never_draws_beyond_its_edge(
+            text in "\\PC{0,40}",
+            x in 0usize..120,
+            y in 0usize..40,
+            right in 0usize..140,
+        ) {
+            let mut c = Canvas::new(100, 30);
+            let end = c.text(x, y, &text, right, INK);
+            let limit = right.min(c.width);
+            prop_assert!(end >= x && (end == x || end <= limit));
+            prop_assert_eq!((end - x) % CHAR_PX, 0);
+            for yy in 0..c.height {
+                for xx in 0..c.width {
+                    if c.at(xx, yy) == INK {
+                        prop_assert!(xx >= x && xx < end && yy >= y && yy < y + 8);
+                    }
+                }
+            }
+        }
+    }
 
     /// The columns of `canvas` in rows `y..y + h` that hold a pixel of `rgb`.
     fn columns_with(canvas: &Canvas, y: usize, h: usize, rgb: [u8; 3]) -> Vec<usize> {

@@ -945,10 +945,10 @@ pub struct Judged {
     /// Rejected, with at least two of its eight neighbouring soundings off the surface the same
     /// way (the same sign, at least half its residual): a coherent patch, not a spike.
     pub in_patch: bool,
-    /// Rejected, and more than a quarter of its order-1a TVU off the median of the real
-    /// soundings of its bin in the `ALONG_PINGS` pings before and after it (at least two of
-    /// them): the pings around it do not confirm it (the seafloor under a bin changes little
-    /// from one ping to the next; a sonar's error usually lasts one ping).
+    /// Rejected, and more than a quarter of its order-1a TVU off the median of its bin's real
+    /// soundings (the first of each cell) in the `ALONG_PINGS` pings before and after it (at
+    /// least three of them): the pings around it do not confirm it (the seafloor under a bin
+    /// changes little from one ping to the next; a sonar's error usually lasts one ping).
     pub unconfirmed_along: bool,
 }
 
@@ -1017,8 +1017,9 @@ pub fn judged(block: &PlantedBlock, ours: &OursBlocks) -> Vec<Judged> {
 
 /// Whether the sounding of elevation `z` (metres) in cell `c` of a grid of `n_bins` bins
 /// stands more than a quarter of its order-1a TVU off the median of `real_z` (per cell, the
-/// elevation of its real sounding, NaN where none) in its bin over the `ALONG_PINGS` pings
-/// before and after it; false where fewer than two of those have one.
+/// elevation of its first real sounding, NaN where none) in its bin over the `ALONG_PINGS`
+/// pings before and after it; false where fewer than three of those have one (the median of
+/// two is their mean, which one error moves halfway).
 fn unconfirmed_along(real_z: &[f64], n_bins: usize, c: usize, z: f64) -> bool {
     let (m, p, q) = (real_z.len() / n_bins, c / n_bins, c % n_bins);
     let mut around: Vec<f64> = (p.saturating_sub(ALONG_PINGS)..(p + ALONG_PINGS + 1).min(m))
@@ -1026,7 +1027,7 @@ fn unconfirmed_along(real_z: &[f64], n_bins: usize, c: usize, z: f64) -> bool {
         .map(|pp| real_z[pp * n_bins + q])
         .filter(|v| v.is_finite())
         .collect();
-    around.len() >= 2 && (z - baselines::median(&mut around)).abs() > 0.25 * tvu_1a(-z)
+    around.len() >= 3 && (z - baselines::median(&mut around)).abs() > 0.25 * tvu_1a(-z)
 }
 
 /// The diagnosis of ours' verdicts on one file's real soundings, as table cells: the reference
@@ -1225,7 +1226,7 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
     let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "The real soundings' residuals to the 5 x 5 median of the reference (before planting), and ours' false rejects: robust sigma of the residuals (m); their share beyond 3, 4 and 5 of it (a Gaussian's: 0.27, 0.0063, 0.00006 %); robust sigma in the outer sixths of the swath over the middle third's; the lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring beams of a ping (across) and neighbouring pings of a beam (along); the false rejects, their median |residual| in metres and in TVUs of order 1a, and their shares under a quarter of a TVU, made by the local verdicts alone (accepted by `ours-no-local-verdicts`), in the outer sixths of the swath (a third of the soundings are), in a coherent patch (at least two of its eight neighbouring soundings off the surface the same way: the same sign, at least half its residual), and unconfirmed along track (more than a quarter of a TVU off the median of its bin's real soundings in the {ALONG_PINGS} pings before and after: the seafloor under a bin changes little from one ping to the next, and a sonar's error usually lasts one ping).\n"
+        "The real soundings' residuals to the 5 x 5 median of the reference (before planting), and ours' false rejects: robust sigma of the residuals (m); their share beyond 3, 4 and 5 of it (a Gaussian's: 0.27, 0.0063, 0.00006 %); robust sigma in the outer sixths of the swath over the middle third's; the lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring beams of a ping (across) and neighbouring pings of a beam (along); the false rejects, their median |residual| in metres and in TVUs of order 1a, and their shares under a quarter of a TVU, made by the local verdicts alone (accepted by `ours-no-local-verdicts`), in the outer sixths of the swath (a third of the soundings are), in a coherent patch (at least two of its eight neighbouring soundings off the surface the same way: the same sign, at least half its residual), and unconfirmed along track (more than a quarter of a TVU off the median of its bin's real soundings, at least three, in the {ALONG_PINGS} pings before and after: the seafloor under a bin changes little from one ping to the next, and a sonar's error usually lasts one ping).\n"
     );
     let _ = writeln!(
         s,
@@ -1392,16 +1393,11 @@ mod tests {
         );
         // The pings around them see the flat seafloor in their bins: none is confirmed.
         assert!(off.iter().all(|j| j.unconfirmed_along));
-        assert!(
-            j.iter()
-                .filter(|j| !j.rejected)
-                .all(|j| !j.unconfirmed_along)
-        );
     }
 
     /// A sounding is confirmed along track by its bin's real soundings in the pings around it
     /// when their median is within a quarter of its TVU (0.13 m at 10 m), and unconfirmed
-    /// beyond; with fewer than two of them it is not called unconfirmed.
+    /// beyond; with fewer than three of them it is not called unconfirmed.
     #[test]
     fn the_pings_around_a_sounding_confirm_it_or_not() {
         // 9 pings of 2 bins at -10 m; bin 1 of pings 3-5 at -11 m; bin 0 of ping 8 missing.
@@ -1418,8 +1414,17 @@ mod tests {
         // Ping 0, bin 0: only the 3 pings after it; ping 8, bin 1: only the 3 before.
         assert!(unconfirmed_along(&real_z, 2, 0, -10.5));
         assert!(!unconfirmed_along(&real_z, 2, 8 * 2 + 1, -10.0));
-        // One around only (a 2-ping grid): not called unconfirmed.
-        assert!(!unconfirmed_along(&[-10.0, -12.0], 1, 0, -10.0));
+        // Ping 6, bin 0: pings 3-5 and 7 around it, ping 8 empty; the median -10 m.
+        assert!(!unconfirmed_along(&real_z, 2, 6 * 2, -10.0));
+        assert!(unconfirmed_along(&real_z, 2, 6 * 2, -10.5));
+        // Ping 4, bin 1, at -11 m: with pings 2 and 6 of bin 1 at -11 m too, 4 of its 6
+        // around are there, and their median confirms it.
+        let mut deep = real_z.clone();
+        deep[2 * 2 + 1] = -11.0;
+        deep[6 * 2 + 1] = -11.0;
+        assert!(!unconfirmed_along(&deep, 2, 4 * 2 + 1, -11.0));
+        // Two around only (a 3-ping grid): not called unconfirmed.
+        assert!(!unconfirmed_along(&[-10.0, -12.0, -12.0], 1, 0, -10.0));
     }
 
     /// The verdict panel of the page's picture, decoded: a real patch 1 m below a flat

@@ -102,13 +102,15 @@ impl Canvas {
         (w, h): (usize, usize),
         colour: &dyn Fn(f64) -> [u8; 3],
     ) {
-        for xx in 0..w {
-            let t = if w > 1 {
-                xx as f64 / (w - 1) as f64
+        // Inside the frame, the first column is t = 0 and the last t = 1.
+        let inner = w.saturating_sub(2);
+        for xx in 0..inner {
+            let t = if inner > 1 {
+                xx as f64 / (inner - 1) as f64
             } else {
                 0.0
             };
-            self.fill(x + xx, y, 1, h, colour(t));
+            self.fill(x + 1 + xx, y, 1, h, colour(t));
         }
         self.fill(x, y, w, 1, INK);
         self.fill(x, y + h.saturating_sub(1), w, 1, INK);
@@ -127,7 +129,7 @@ impl Canvas {
     ) -> usize {
         let (mut cx, mut cy) = (x, y);
         for (rgb, name) in entries {
-            let w = LINE_PX + 2 + text_px(name) + 2 * CHAR_PX;
+            let w = LINE_PX + 2 + text_px(name);
             if cx > x && cx + w > right {
                 (cx, cy) = (x, cy + LINE_PX + 2);
             }
@@ -141,6 +143,7 @@ impl Canvas {
 }
 
 /// A colour scale for the footer: `colour(t)` for `t` from 0 (value `lo`) to 1 (`hi`).
+#[derive(Clone, Copy)]
 pub struct Scale<'a> {
     /// What the colour shows, with its unit ("elevation m").
     pub name: &'a str,
@@ -153,6 +156,7 @@ pub struct Scale<'a> {
 }
 
 /// What `framed` writes around a picture's panels.
+#[derive(Clone, Copy)]
 pub struct Frame<'a> {
     /// Each panel's left edge in the body, pixels, and its title; a title is clipped at the
     /// next panel's edge.
@@ -167,7 +171,8 @@ pub struct Frame<'a> {
 
 /// Width of a framed picture's colour bar, pixels.
 const BAR_PX: usize = 160;
-/// The least width of a framed picture, pixels: room for its footer's lines.
+/// The least width of a framed picture, pixels: room for its colour scale's line (a longer
+/// note or last title widens it to fit).
 const MIN_WIDTH_PX: usize = 480;
 /// Margin around the header and the footer, pixels.
 const PAD_PX: usize = 3;
@@ -175,12 +180,22 @@ const PAD_PX: usize = 3;
 pub const HEADER_PX: usize = LINE_PX + 2 * PAD_PX;
 
 /// `body` (the panels) with their titles above and the colour scale, legend and notes below,
-/// on a canvas at least `MIN_WIDTH_PX` wide; returns it and the row at which `body` starts.
+/// on a canvas at least `MIN_WIDTH_PX` wide and wide enough for every note and the last
+/// title; returns it and the row at which `body` starts.
 pub fn framed(body: &Canvas, frame: &Frame<'_>) -> (Canvas, usize) {
-    let width = body.width.max(MIN_WIDTH_PX);
+    let notes_px = frame.notes.iter().map(|n| text_px(n) + 2 * PAD_PX);
+    let last_title_px = frame
+        .titles
+        .last()
+        .map(|&(x, t)| x + text_px(t) + 2 * PAD_PX);
+    let width = notes_px
+        .chain(last_title_px)
+        .fold(body.width.max(MIN_WIDTH_PX), usize::max);
     let top = HEADER_PX;
-    // The footer drawn on a tall scratch canvas, then cut to what it used.
-    let mut foot = Canvas::new(width, 64 * LINE_PX);
+    // The footer drawn on a scratch canvas as tall as it can need (a line for the scale, one
+    // per legend entry at most, one per note), then cut to what it used.
+    let lines = 1 + frame.legend.len() + frame.notes.len();
+    let mut foot = Canvas::new(width, lines * (LINE_PX + PAD_PX) + 2 * PAD_PX);
     let mut y = PAD_PX;
     if let Some(scale) = &frame.scale {
         let span = scale.hi - scale.lo;
@@ -297,10 +312,10 @@ mod tests {
         let mut c = Canvas::new(50, 10);
         let grey = |t: f64| [(t * 255.0).round() as u8; 3];
         c.colour_bar((5, 2), (41, 6), &grey);
-        // Inside the frame: the left end dark, the right end light, increasing between.
+        // Inside the frame: from the first colour to the last, increasing between.
         let row: Vec<u8> = (6..45).map(|x| c.at(x, 4)[0]).collect();
         assert!(row.windows(2).all(|w| w[0] <= w[1]));
-        assert!(row[0] < 20 && row[row.len() - 1] > 235);
+        assert_eq!((row[0], row[row.len() - 1]), (0, 255));
         assert_eq!(c.at(5, 4), INK);
         assert_eq!(c.at(4, 4), [255; 3]);
     }
@@ -311,7 +326,7 @@ mod tests {
         let blue = [40, 90, 230];
         let mut c = Canvas::new(100, 40);
         let below = c.legend(0, 0, &[(red, "above"), (blue, "below")], 100);
-        // Each entry needs 9 + 2 + 40 + 16 = 67 pixels: the second goes on the next line.
+        // Each entry needs 9 + 2 + 40 = 51 pixels and 16 after it: the second would end at 118.
         assert_eq!(below, 2 * (LINE_PX + 2));
         assert_eq!(c.at(3, 3), red);
         assert_eq!(c.at(3, LINE_PX + 2 + 3), blue);
@@ -361,12 +376,35 @@ mod tests {
         // Below the body: the colour bar's dark and light ends, and the legend's swatch.
         let footer = top + 20;
         let bar_row: Vec<[u8; 3]> = (0..600).map(|x| c.at(x, footer + PAD_PX + 4)).collect();
-        assert!(bar_row.iter().any(|p| (1..=10).contains(&p[0])));
-        assert!(bar_row.iter().any(|p| (245..=254).contains(&p[0])));
+        assert!(bar_row.contains(&[0, 0, 0]) && bar_row.contains(&[255, 255, 255]));
         assert!(!columns_with(&c, footer, c.height - footer, [230, 40, 40]).is_empty());
         // A narrow body gets a canvas wide enough for the footer.
         let narrow = Canvas::new(50, 10);
         let (c, _) = framed(&narrow, &frame);
         assert_eq!(c.width, MIN_WIDTH_PX);
+        // A note or a last title longer than that widens the canvas to show it whole.
+        let long = "n".repeat(70);
+        let wide = Frame {
+            titles: &[(0, "a"), (40, "a last title that runs on beyond the body")],
+            notes: &[&long],
+            ..frame
+        };
+        let (c, _) = framed(&narrow, &wide);
+        assert_eq!(c.width, 70 * CHAR_PX + 2 * PAD_PX);
+        let ink = columns_with(&c, 0, HEADER_PX, INK);
+        assert!(ink.iter().any(|&x| x > 40 + 40 * CHAR_PX));
+        // A legend of 100 entries a line each: every line drawn, the last swatch too.
+        let name = "x".repeat(56);
+        let many: Vec<([u8; 3], &str)> = vec![([0, 0, 255], name.as_str()); 100];
+        let (c, top) = framed(
+            &narrow,
+            &Frame {
+                legend: &many,
+                ..frame
+            },
+        );
+        assert!(c.height > top + 10 + 100 * (LINE_PX + 2));
+        let swatch_rows = (0..c.height).filter(|&y| c.at(PAD_PX + 3, y) == [0, 0, 255]);
+        assert_eq!(swatch_rows.count(), 100 * (LINE_PX - 3));
     }
 }

@@ -461,7 +461,7 @@ fn picture_of(
         legend: &[],
     };
     let (canvas, _) = picture::render(&panels, g.n_pings, g.n_bins, (lo, hi), &labels);
-    let png = picture::encode(&canvas).ok()?;
+    let png = canvas.png().ok()?;
     Some(Picture {
         file: format!("{}.png", s.name),
         png,

@@ -5,7 +5,6 @@
 //! readable. Empty cells are grey. Each picture carries its panels' titles, the colour scale
 //! with its values and the legend of its class colours (`swathclean_tools::label`).
 
-use std::io::Write;
 use swathclean_tools::label::{self, Canvas};
 
 /// One panel: a grid of `n_pings` rows by `n_bins` columns, row-major by (ping, bin).
@@ -165,22 +164,6 @@ fn panels_px(
     (width, height, pixels)
 }
 
-/// Encodes a canvas as a PNG.
-pub fn encode(canvas: &Canvas) -> Result<Vec<u8>, png::EncodingError> {
-    let mut out = Vec::new();
-    let size = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
-    {
-        let mut encoder = png::Encoder::new(&mut out, size(canvas.width), size(canvas.height));
-        encoder.set_color(png::ColorType::Rgb);
-        encoder.set_depth(png::BitDepth::Eight);
-        let mut writer = encoder.write_header()?;
-        writer.write_image_data(&canvas.pixels)?;
-        writer.finish()?;
-    }
-    out.flush().ok();
-    Ok(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -212,7 +195,7 @@ mod tests {
         assert!(has(0, top, label::INK));
         assert!(has(top + 4, c.height, [255, 0, 0]));
         assert!(has(top + 4, c.height, [140, 140, 140]));
-        let png = encode(&c).unwrap();
+        let png = c.png().unwrap();
         assert_eq!(&png[1..4], b"PNG");
     }
 }

@@ -832,7 +832,7 @@ pub fn verdict_picture(
     cleaned: &CleanedBlock,
     min_rows: usize,
 ) -> Option<Vec<u8>> {
-    use crate::picture::{EMPTY, Labels, Panel, encode, render};
+    use crate::picture::{EMPTY, Labels, Panel, render};
     let (m, i) = (cleaned.n_pings, cleaned.n_bins);
     let z = baselines::sounding_z(&block.pings);
     let mut input = vec![None; m * i];
@@ -881,7 +881,7 @@ pub fn verdict_picture(
         legend: &legend,
     };
     let (canvas, _) = render(&panels, m * tall, i, (lo, hi), &labels);
-    encode(&canvas).ok()
+    canvas.png().ok()
 }
 
 /// The file name of `verdict_picture`'s PNG of file `name`, beside the page.

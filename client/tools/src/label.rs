@@ -1,5 +1,6 @@
 //! Labels for the tools' and the evaluation's PNG pictures: an RGB canvas with text in an
-//! 8 x 8 bitmap font, filled rectangles, a colour bar and a legend of colour swatches.
+//! 8 x 8 bitmap font, filled rectangles, a colour bar and a legend of colour swatches, encoded
+//! as PNG (`Canvas::png`).
 //!
 //! Every picture a person reads carries its panels' titles, its colour scale with the values
 //! at its ends and the meaning of each class colour, so that it reads without the page beside
@@ -57,6 +58,19 @@ impl Canvas {
                 self.put(xx, yy, rgb);
             }
         }
+    }
+
+    /// The canvas as an 8-bit RGB PNG.
+    pub fn png(&self) -> Result<Vec<u8>, png::EncodingError> {
+        let mut out = Vec::new();
+        let size = |n: usize| u32::try_from(n).unwrap_or(u32::MAX);
+        let mut encoder = png::Encoder::new(&mut out, size(self.width), size(self.height));
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        let mut writer = encoder.write_header()?;
+        writer.write_image_data(&self.pixels)?;
+        writer.finish()?;
+        Ok(out)
     }
 
     /// Copies `other` in with its top left at (`x`, `y`), clipped to this canvas.
@@ -220,11 +234,8 @@ pub fn framed(body: &Canvas, frame: &Frame<'_>) -> (Canvas, usize) {
         out.text(x + PAD_PX, PAD_PX, title, right.saturating_sub(PAD_PX), INK);
     }
     out.paste(body, 0, top);
-    for yy in 0..foot_h {
-        for xx in 0..width {
-            out.put(xx, top + body.height + yy, foot.at(xx, yy));
-        }
-    }
+    // The scratch footer's rows below `foot_h` fall off the canvas.
+    out.paste(&foot, 0, top + body.height);
     (out, top)
 }
 

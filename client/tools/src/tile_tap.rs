@@ -579,20 +579,8 @@ fn flag_colour(flag: Flag) -> [u8; 3] {
 /// colour scale (2nd to 98th percentile of the cleaned surface); white is no data. Titles
 /// above, the scale, the legend and the axes below (`label::framed`).
 fn write_png(path: &Path, tiles: &[Received], survey: Option<&Survey>) -> anyhow::Result<()> {
-    let canvas = picture(tiles, survey)?;
-    let file =
-        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut encoder = png::Encoder::new(
-        std::io::BufWriter::new(file),
-        u32::try_from(canvas.width)?,
-        u32::try_from(canvas.height)?,
-    );
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let mut writer = encoder.write_header()?;
-    writer.write_image_data(&canvas.pixels)?;
-    writer.finish()?;
-    Ok(())
+    let png = picture(tiles, survey)?.png()?;
+    std::fs::write(path, png).with_context(|| format!("writing {}", path.display()))
 }
 
 /// The verdicts' colours and names, as `picture` draws them.

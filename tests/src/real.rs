@@ -211,9 +211,11 @@ impl Default for SimulatedNoise {
 }
 
 /// The simulator's default survey (`SceneConfig::default`: 50 m of water, 512 beams) on
-/// `terrain` for `pings` pings, with range noise `noise` and no other fault.
+/// `terrain` of `texture` (if rough) for `pings` pings, with range noise `noise` and no other
+/// fault.
 pub fn simulated_scene(
     terrain: swathclean_sim::Terrain,
+    texture: swathclean_sim::Texture,
     pings: usize,
     noise: SimulatedNoise,
 ) -> swathclean_sim::SceneConfig {
@@ -221,6 +223,7 @@ pub fn simulated_scene(
     SceneConfig {
         pings,
         terrain,
+        texture,
         faults: Faults {
             range_noise_m: noise.range_noise_m,
             noise_shape: noise.shape,
@@ -231,24 +234,27 @@ pub fn simulated_scene(
 }
 
 /// The simulator's default survey on smooth and on rough terrain (`simulated_scene`), for
-/// `pings` pings, with its default range noise and, given `real_like`, again with that noise:
-/// scored as a real file is, so that its rows and its residuals' statistics stand beside the
-/// real files'.
-pub fn simulated_files(pings: usize, real_like: Option<SimulatedNoise>) -> Vec<RealFile> {
-    use swathclean_sim::Terrain;
-    let default = SimulatedNoise::default();
+/// `pings` pings, with its default range noise and texture and, given `real_like`, again with
+/// that noise and (on the rough terrain) that texture: scored as a real file is, so that its
+/// rows and its residuals' statistics stand beside the real files'.
+pub fn simulated_files(
+    pings: usize,
+    real_like: Option<(SimulatedNoise, swathclean_sim::Texture)>,
+) -> Vec<RealFile> {
+    use swathclean_sim::{Terrain, Texture};
+    let default = (SimulatedNoise::default(), Texture::default());
     let mut scenes = vec![
         (Terrain::Smooth, "simulator smooth", default),
         (Terrain::Rough, "simulator rough", default),
     ];
-    if let Some(noise) = real_like {
-        scenes.push((Terrain::Smooth, "simulator real-like smooth", noise));
-        scenes.push((Terrain::Rough, "simulator real-like rough", noise));
+    if let Some(fitted) = real_like {
+        scenes.push((Terrain::Smooth, "simulator real-like smooth", fitted));
+        scenes.push((Terrain::Rough, "simulator real-like rough", fitted));
     }
     scenes
         .into_iter()
-        .map(|(terrain, name, noise)| {
-            let survey = swathclean_sim::simulate(&simulated_scene(terrain, pings, noise));
+        .map(|(terrain, name, (noise, texture))| {
+            let survey = swathclean_sim::simulate(&simulated_scene(terrain, texture, pings, noise));
             let n_rows = survey.pings.iter().map(|p| p.beams.len()).sum();
             RealFile {
                 name: name.into(),
@@ -442,18 +448,12 @@ pub fn plant(pings: &[Ping], params: &RealParams, rng: &mut StdRng) -> PlantedBl
 pub fn residual_grid(g: &Gridded) -> ResidualGrid {
     let z = baselines::grid_z(g);
     let smooth = median::filter(z, &g.mask, g.n_pings, g.n_bins, median::RADIUS);
+    let known = |k: usize, v: f64| if g.mask[k] { v } else { f64::NAN };
     ResidualGrid {
         n_pings: g.n_pings,
         n_bins: g.n_bins,
-        residual_m: (0..z.len())
-            .map(|k| {
-                if g.mask[k] {
-                    z[k] - smooth[k]
-                } else {
-                    f64::NAN
-                }
-            })
-            .collect(),
+        residual_m: (0..z.len()).map(|k| known(k, z[k] - smooth[k])).collect(),
+        surface_m: (0..z.len()).map(|k| known(k, smooth[k])).collect(),
     }
 }
 
@@ -466,6 +466,9 @@ pub struct ResidualGrid {
     pub n_bins: usize,
     /// Residual of each cell, metres, ping by ping; NaN where the cell has no sounding.
     pub residual_m: Vec<f64>,
+    /// The 5 x 5 median surface at each cell, elevation in metres; NaN where the cell has no
+    /// sounding.
+    pub surface_m: Vec<f64>,
 }
 
 impl ResidualGrid {
@@ -492,7 +495,47 @@ pub struct ResidualStats {
     /// Lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring
     /// bins of a ping (across track) and neighbouring pings of a bin (along track).
     pub lag1: [f64; 2],
+    /// The terrain's texture: the RMS second difference `s(k - L) - 2 s(k) + s(k + L)` of the
+    /// 5 x 5 median surface at each lag L of `TEXTURE_LAGS_CELLS`, across track and along
+    /// track, metres; NaN where the grid is too small for the lag.
+    pub texture_m: [[f64; TEXTURE_LAGS_CELLS.len()]; 2],
 }
+
+/// The header of a texture table (`texture_cells`) whose first column is `first`.
+pub fn texture_header(first: &str) -> String {
+    let lags = |side: &str| {
+        TEXTURE_LAGS_CELLS
+            .map(|l| format!("{side} {l}"))
+            .join(" | ")
+    };
+    format!(
+        "| {first} | {} | {} |\n|---|{}",
+        lags("across"),
+        lags("along"),
+        "---|".repeat(2 * TEXTURE_LAGS_CELLS.len())
+    )
+}
+
+/// The table cells of `stats`' texture over `tvu_m`: across track at each lag, then along.
+pub fn texture_cells(stats: &ResidualStats, tvu_m: f64) -> String {
+    stats
+        .texture_m
+        .iter()
+        .flatten()
+        .map(|t| {
+            if t.is_finite() {
+                format!("{:.4}", t / tvu_m)
+            } else {
+                "-".into()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join(" | ")
+}
+
+/// The lags of `ResidualStats::texture_m`, cells: from about the median's window, where its
+/// residual noise still shows, to a sixth of a swath of 200 bins, where the relief shows.
+pub const TEXTURE_LAGS_CELLS: [usize; 3] = [2, 8, 32];
 
 impl ResidualStats {
     /// The table cells of the tail shares (%), the outer / inner sigma and the two lag-1
@@ -561,7 +604,47 @@ pub fn residual_stats(grids: &[ResidualGrid]) -> ResidualStats {
         tail_share: [tail(3.0), tail(4.0), tail(5.0)],
         outer_over_inner: outer / inner,
         lag1,
+        texture_m: texture(grids),
     }
+}
+
+/// `ResidualStats::texture_m` of `grids`, pooled over their blocks.
+fn texture(grids: &[ResidualGrid]) -> [[f64; TEXTURE_LAGS_CELLS.len()]; 2] {
+    let mut out = [[f64::NAN; TEXTURE_LAGS_CELLS.len()]; 2];
+    for (direction, row) in out.iter_mut().enumerate() {
+        for (&lag, cell) in TEXTURE_LAGS_CELLS.iter().zip(row.iter_mut()) {
+            let (mut sum, mut n) = (0.0, 0usize);
+            for g in grids {
+                // One step along the direction, in cells of the ping-major grid, and how many
+                // cells there are along it.
+                let (step, len) = if direction == 0 {
+                    (1, g.n_bins)
+                } else {
+                    (g.n_bins, g.n_pings)
+                };
+                for k in 0..g.surface_m.len() {
+                    let at = if direction == 0 {
+                        k % g.n_bins
+                    } else {
+                        k / g.n_bins
+                    };
+                    if at < lag || at + lag >= len {
+                        continue;
+                    }
+                    let d = g.surface_m[k - lag * step] - 2.0 * g.surface_m[k]
+                        + g.surface_m[k + lag * step];
+                    if d.is_finite() {
+                        sum += d * d;
+                        n += 1;
+                    }
+                }
+            }
+            if n > 0 {
+                *cell = (sum / n as f64).sqrt();
+            }
+        }
+    }
+    out
 }
 
 /// The methods of the real table: ours, its variants that show which stage rejects
@@ -1247,6 +1330,21 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
     let _ = writeln!(s);
     let _ = writeln!(
         s,
+        "The terrain's texture as the cleaner sees it, in cells: the RMS second difference `s(k - L) - 2 s(k) + s(k + L)` of the reference's 5 x 5 median surface at lags L of {TEXTURE_LAGS_CELLS:?} cells, across track (bins of a ping) and along track (pings of a bin), in TVUs of order 1a at the file's median depth; '-' where the file is too short for the lag. At 2 cells the median's own noise still shows; at 32 the relief does.\n"
+    );
+    let _ = writeln!(s, "{}", texture_header("file"));
+    for r in results {
+        let st = residual_stats(&r.reference);
+        let _ = writeln!(
+            s,
+            "| {} | {} |",
+            r.name,
+            texture_cells(&st, tvu_1a(r.depth_m))
+        );
+    }
+    let _ = writeln!(s);
+    let _ = writeln!(
+        s,
         "Ours' holes by place across the swath: the held-out soundings in the outer sixths (a third of the bins) and in the middle two thirds, their z RMSE in TVUs of order 1a and their share inside the cell's 95 % interval. A surface that misses the swath's edge, or noise that grows there (the outer / inner sigma above), shows as a larger RMSE there; a sigma that does not grow with it, as a lower cover.\n"
     );
     let _ = writeln!(
@@ -1619,16 +1717,52 @@ mod tests {
                 });
             }
         }
+        let surface_m = vec![f64::NAN; residual_m.len()];
         let st = residual_stats(&[ResidualGrid {
             n_pings,
             n_bins,
             residual_m,
+            surface_m,
         }]);
         assert!((st.outer_over_inner - 2.0).abs() < 0.1, "{st:?}");
         assert!((st.lag1[0] - 0.68).abs() < 0.04, "{st:?}");
         assert!((st.lag1[1] - 0.38).abs() < 0.04, "{st:?}");
         // A third of the soundings twice as wide: a scale mixture, with more tail than a Gaussian.
         assert!(st.tail_share[0] > 0.0027, "{st:?}");
+    }
+
+    /// On a surface curved across track (z = a i², second difference 2 a L²) and straight
+    /// along it, the texture reads 2 a L² across and 0 along; a lag longer than the grid gives
+    /// NaN, and unknown cells are skipped.
+    #[test]
+    fn texture_reads_the_second_differences() {
+        let (n_pings, n_bins, a) = (20, 80, 0.001);
+        let surface_m: Vec<f64> = (0..n_pings * n_bins)
+            .map(|k| {
+                let (m, i) = ((k / n_bins) as f64, (k % n_bins) as f64);
+                if k % 13 == 0 {
+                    f64::NAN
+                } else {
+                    a * i * i + 0.05 * m
+                }
+            })
+            .collect();
+        let grid = ResidualGrid {
+            n_pings,
+            n_bins,
+            residual_m: vec![0.0; n_pings * n_bins],
+            surface_m,
+        };
+        let t = residual_stats(&[grid]).texture_m;
+        for (k, &lag) in TEXTURE_LAGS_CELLS.iter().enumerate() {
+            let want = 2.0 * a * (lag * lag) as f64;
+            assert!((t[0][k] - want).abs() < 1e-9 * want.max(1.0), "{t:?}");
+            if 2 * lag < n_pings {
+                assert!(t[1][k].abs() < 1e-9, "{t:?}");
+            } else {
+                assert!(t[1][k].is_nan(), "{t:?}");
+            }
+        }
     }
 
     /// The simulated surveys are listed after the pooled row and not pooled: with a real file

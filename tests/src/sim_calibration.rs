@@ -12,11 +12,20 @@
 //! simulated one's, the tail shares fed to `NoiseShape::with_tails` by the ratio of the target's
 //! to the measured, the edge profile by the ratio of the outer/inner sigmas, the across- and
 //! along-track correlations by the differences of the lag-1 correlations.
+//!
+//! Then the rough terrain's texture (`swathclean_sim::Texture`) is fitted under that noise, to
+//! the target's relief: the RMS second differences of its 5 x 5 median surface
+//! (`ResidualStats::texture_m`) at the two longer lags, the geometric mean of across and along
+//! track, over the order-1a TVU. Each round moves the detail's scale by the ratio of the
+//! target's relief at the shorter lag to the simulated one's, and the Hurst exponent by the
+//! difference of the two relief slopes (log relief over log lag). Measured in cells and TVUs,
+//! the texture is what the cleaner sees of a file; the simulator's survey has its own depth and
+//! beam spacing.
 
 use crate::real::{self, RealFile, ResidualStats, SimulatedNoise};
 use swathclean_core::grid::{GridParams, tensorize};
 use swathclean_core::ping::Ping;
-use swathclean_sim::{NoiseShape, Terrain};
+use swathclean_sim::{NoiseShape, Terrain, Texture};
 
 /// How the calibration runs.
 #[derive(Debug, Clone, PartialEq)]
@@ -31,6 +40,13 @@ pub struct CalibrationParams {
     pub rounds: usize,
     /// The largest across-track correlation tried, dimensionless.
     pub max_correlation: f64,
+    /// The most rounds of the texture's fit, on the rough terrain under the fitted noise.
+    pub texture_rounds: usize,
+    /// The texture's fit stops when both reliefs are within this share of the target's,
+    /// dimensionless.
+    pub texture_tolerance: f64,
+    /// The Hurst exponents tried, dimensionless.
+    pub hurst_range: (f64, f64),
 }
 
 impl Default for CalibrationParams {
@@ -41,6 +57,9 @@ impl Default for CalibrationParams {
             pings: 256,
             rounds: 8,
             max_correlation: 0.95,
+            texture_rounds: 12,
+            texture_tolerance: 0.02,
+            hurst_range: (0.2, 1.0),
         }
     }
 }
@@ -52,17 +71,51 @@ pub struct Measured {
     pub stats: ResidualStats,
     /// Their robust sigma over the order-1a TVU at the file's median depth, dimensionless.
     pub sigma_over_tvu: f64,
+    /// The order-1a TVU at the file's median depth, metres.
+    pub tvu_m: f64,
 }
 
-/// A fitted noise with the statistics it was fitted to and those it gives.
+impl Measured {
+    /// The relief the texture is fitted to: at the two longer lags of `real::TEXTURE_LAGS_CELLS`,
+    /// the geometric mean of the across- and along-track texture (across alone where the file
+    /// is too short along track), over the TVU.
+    pub fn relief(&self) -> [f64; 2] {
+        let t = &self.stats.texture_m;
+        [1, 2].map(|k| {
+            let (a, b) = (t[0][k], t[1][k]);
+            let both = if b.is_finite() { (a * b).sqrt() } else { a };
+            both / self.tvu_m
+        })
+    }
+}
+
+/// A fitted noise and texture with the statistics they were fitted to and those they give.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Calibration {
     /// The real file's statistics.
     pub target: Measured,
     /// The fitted noise.
     pub noise: SimulatedNoise,
-    /// The simulated survey's statistics under `noise`.
+    /// The simulated survey's statistics under `noise`, on the terrain it was fitted on.
     pub simulated: Measured,
+    /// The fitted texture of the rough terrain.
+    pub texture: Texture,
+    /// The rounds its fit took.
+    pub texture_rounds: usize,
+    /// The rough survey's statistics under `noise`: with the designed texture, and with the
+    /// fitted one.
+    pub rough: [Measured; 2],
+}
+
+/// The simulated survey of `params` on `terrain` of `texture`, measured.
+fn simulate(
+    params: &CalibrationParams,
+    terrain: Terrain,
+    texture: Texture,
+    noise: SimulatedNoise,
+) -> Measured {
+    let scene = real::simulated_scene(terrain, texture, params.pings, noise);
+    measure(&swathclean_sim::simulate(&scene).pings, params.pings)
 }
 
 /// The residual statistics of `pings` cut into blocks of `block_pings`, as the real evaluation
@@ -78,18 +131,62 @@ pub fn measure(pings: &[Ping], block_pings: usize) -> Measured {
         .flat_map(|p| p.beams.iter().map(move |b| -p.world(b)[2]))
         .collect();
     let depth = crate::baselines::median(&mut depths);
+    let tvu_m = real::tvu_1a(depth);
     Measured {
         stats,
-        sigma_over_tvu: stats.sigma_m / real::tvu_1a(depth),
+        sigma_over_tvu: stats.sigma_m / tvu_m,
+        tvu_m,
     }
 }
 
-/// Fits the noise to `target` (see the module docs).
+/// Fits the noise and then the texture to `target` (see the module docs).
 pub fn fit(target: &Measured, params: &CalibrationParams) -> Calibration {
-    let run = |noise: SimulatedNoise| {
-        let scene = real::simulated_scene(params.terrain, params.pings, noise);
-        measure(&swathclean_sim::simulate(&scene).pings, params.pings)
-    };
+    let (noise, simulated) = fit_noise(target, params);
+    let designed = simulate(params, Terrain::Rough, Texture::default(), noise);
+    let (texture, texture_rounds, fitted) = fit_texture(target, noise, params);
+    Calibration {
+        target: *target,
+        noise,
+        simulated,
+        texture,
+        texture_rounds,
+        rough: [designed, fitted],
+    }
+}
+
+/// The rough terrain's texture fitted to `target` under `noise`, the rounds it took, and its
+/// survey's statistics.
+pub fn fit_texture(
+    target: &Measured,
+    noise: SimulatedNoise,
+    params: &CalibrationParams,
+) -> (Texture, usize, Measured) {
+    let goal = target.relief();
+    let mut texture = Texture::default();
+    let mut simulated = simulate(params, Terrain::Rough, texture, noise);
+    let mut rounds = 0;
+    while rounds < params.texture_rounds {
+        let got = simulated.relief();
+        let met = goal
+            .iter()
+            .zip(&got)
+            .all(|(g, s)| (s / g - 1.0).abs() <= params.texture_tolerance);
+        if met || !(goal.iter().chain(&got).all(|v| v.is_finite() && *v > 0.0)) {
+            break;
+        }
+        rounds += 1;
+        texture.detail_scale *= goal[0] / got[0];
+        let slope = |r: [f64; 2]| (r[1] / r[0]).ln() / 4f64.ln();
+        texture.hurst = (texture.hurst + slope(goal) - slope(got))
+            .clamp(params.hurst_range.0, params.hurst_range.1);
+        simulated = simulate(params, Terrain::Rough, texture, noise);
+    }
+    (texture, rounds, simulated)
+}
+
+/// The noise fitted to `target` on `params.terrain`, with its survey's statistics.
+fn fit_noise(target: &Measured, params: &CalibrationParams) -> (SimulatedNoise, Measured) {
+    let run = |noise: SimulatedNoise| simulate(params, params.terrain, Texture::default(), noise);
     let t = &target.stats;
     let mut level = SimulatedNoise::default().range_noise_m;
     let mut shares = [t.tail_share[0], t.tail_share[2]];
@@ -126,11 +223,7 @@ pub fn fit(target: &Measured, params: &CalibrationParams) -> Calibration {
         noise = noise_of(level, shares, edge, rho);
         simulated = run(noise);
     }
-    Calibration {
-        target: *target,
-        noise,
-        simulated,
-    }
+    (noise, simulated)
 }
 
 /// The calibration against `params.target_file` among `files`, `None` if it is not there.
@@ -175,6 +268,23 @@ pub fn markdown(c: &Calibration, params: &CalibrationParams) -> String {
             m.stats.cells()
         );
     }
+    let _ = writeln!(
+        s,
+        "\nThe real-like rough row's texture (`SceneConfig::texture`), fitted by `tests::sim_calibration` on the Rough terrain under that noise in {} rounds: detail-scale {:.3} (1: as designed), hurst {:.3} (designed: {:.1}). Its relief, measured as in the texture table above (in TVUs of order 1a at the median depth), beside the target's and the designed texture's under the same noise:\n",
+        c.texture_rounds,
+        c.texture.detail_scale,
+        c.texture.hurst,
+        Texture::default().hurst,
+    );
+    let _ = writeln!(s, "{}", real::texture_header(""));
+    for (name, m) in [
+        ("target", &c.target),
+        ("simulated smooth, fitted noise", &c.simulated),
+        ("simulated rough, designed texture", &c.rough[0]),
+        ("simulated rough, fitted texture", &c.rough[1]),
+    ] {
+        let _ = writeln!(s, "| {name} | {} |", real::texture_cells(&m.stats, m.tvu_m));
+    }
     s
 }
 
@@ -188,6 +298,8 @@ pub fn json(c: &Calibration) -> serde_json::Value {
         "across_correlation": sh.across_correlation,
         "along_correlation": sh.along_correlation,
         "edge_over_nadir": sh.edge_over_nadir,
+        "texture_detail_scale": c.texture.detail_scale,
+        "texture_hurst": c.texture.hurst,
     })
 }
 
@@ -196,8 +308,7 @@ mod tests {
     use super::*;
 
     fn simulated(params: &CalibrationParams, noise: SimulatedNoise) -> Measured {
-        let scene = real::simulated_scene(params.terrain, params.pings, noise);
-        measure(&swathclean_sim::simulate(&scene).pings, params.pings)
+        simulate(params, params.terrain, Texture::default(), noise)
     }
 
     /// A target made by the simulator itself under a known noise is met again: the fitted
@@ -220,9 +331,9 @@ mod tests {
             },
         };
         let target = simulated(&params, known);
-        let c = fit(&target, &params);
-        let (t, s) = (c.target.stats, c.simulated.stats);
-        let level = c.simulated.sigma_over_tvu / c.target.sigma_over_tvu;
+        let (_, fitted) = fit_noise(&target, &params);
+        let (t, s) = (target.stats, fitted.stats);
+        let level = fitted.sigma_over_tvu / target.sigma_over_tvu;
         assert!((level - 1.0).abs() < 0.05, "level {level}");
         for k in [0, 2] {
             let ratio = s.tail_share[k] / t.tail_share[k];
@@ -245,5 +356,30 @@ mod tests {
         let default = simulated(&params, SimulatedNoise::default()).stats;
         assert!((default.lag1[0] - t.lag1[0]).abs() > 0.2, "{default:?}");
         assert!(default.tail_share[2] < 0.5 * t.tail_share[2], "{default:?}");
+    }
+
+    /// A rough target made by the simulator under a known texture is met again within the
+    /// tolerance at both lags, from the designed texture, which is far from it.
+    #[test]
+    fn a_simulated_texture_is_met_again() {
+        let params = CalibrationParams {
+            pings: 96,
+            texture_tolerance: 0.03,
+            ..CalibrationParams::default()
+        };
+        let noise = SimulatedNoise::default();
+        let known = Texture {
+            detail_scale: 0.4,
+            hurst: 0.5,
+        };
+        let target = simulate(&params, Terrain::Rough, known, noise);
+        let (_, rounds, fitted) = fit_texture(&target, noise, &params);
+        let (goal, got) = (target.relief(), fitted.relief());
+        assert!(rounds < params.texture_rounds, "{rounds} rounds");
+        for k in 0..2 {
+            assert!((got[k] / goal[k] - 1.0).abs() <= 0.03, "{got:?} {goal:?}");
+        }
+        let designed = simulate(&params, Terrain::Rough, Texture::default(), noise).relief();
+        assert!(designed[0] > 1.3 * goal[0], "{designed:?} {goal:?}");
     }
 }

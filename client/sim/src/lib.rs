@@ -20,7 +20,7 @@ pub mod truth;
 
 pub use faults::{Faults, FishSchool, StaticObject};
 pub use noise::NoiseShape;
-pub use seafloor::Seafloor;
+pub use seafloor::{Seafloor, Texture};
 
 use rand::{RngExt, SeedableRng, rngs::StdRng};
 use rand_distr::StandardNormal;
@@ -77,6 +77,8 @@ pub struct SceneConfig {
     pub heading_deg: f64,
     /// Seafloor family.
     pub terrain: Terrain,
+    /// The detail of `Terrain::Rough` (ignored by the other terrains).
+    pub texture: Texture,
     /// Path shape.
     pub track: Track,
     /// Length of one lawnmower line, metres.
@@ -112,6 +114,7 @@ impl Default for SceneConfig {
             speed_mps: 1.5,
             heading_deg: 35.0,
             terrain: Terrain::Smooth,
+            texture: Texture::default(),
             track: Track::Straight,
             leg_length_m: 200.0,
             nadir_gap_m: 1.0,
@@ -277,7 +280,7 @@ fn simulate_survey(cfg: &SceneConfig) -> Survey {
         origin,
         extent,
         cfg.depth_m,
-        cfg.terrain == Terrain::Rough,
+        (cfg.terrain == Terrain::Rough).then_some(cfg.texture),
     );
 
     // Objects and schools are placed along the path actually flown.

@@ -16,15 +16,37 @@
 use rand::{RngExt, rngs::StdRng};
 use std::f64::consts::{PI, TAU};
 
-/// Hurst exponent of the rough detail: amplitude per wave grows as wavelength^H
-/// (power spectral density ~ k^-(2H+2), typical of natural seafloor, 0.7-0.9).
-const HURST: f64 = 0.8;
-/// Amplitude of one 64 m wave of rough detail, metres.
+use serde::{Deserialize, Serialize};
+
+/// Amplitude of one 64 m wave of rough detail at `Texture::detail_scale` 1, metres.
 const ROUGH_AMP_64_M: f64 = 0.35;
 /// Wavelengths of the rough detail octaves, metres.
 const ROUGH_OCTAVES_M: [f64; 7] = [64.0, 32.0, 16.0, 8.0, 4.0, 2.0, 1.0];
 /// Waves per octave, each with its own direction and phase.
 const WAVES_PER_OCTAVE: usize = 6;
+
+/// The texture of `Terrain::Rough` on top of its smooth relief: how strong its detail is and
+/// how that detail's power-law part spreads over wavelengths. The default is the rough terrain
+/// as first drawn; `tests::sim_calibration` fits it to a real file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields, rename_all = "kebab-case")]
+pub struct Texture {
+    /// Scale of every detail term (the power-law waves, the ripples, the outcrops and the
+    /// scarp), dimensionless: 1 draws them as designed (0.35 m per 64 m wave, scarps of 4-8 m).
+    pub detail_scale: f64,
+    /// Hurst exponent of the power-law detail, dimensionless: amplitude per wave grows as
+    /// wavelength^H (power spectral density ~ k^-(2H+2); natural seafloor 0.7-0.9).
+    pub hurst: f64,
+}
+
+impl Default for Texture {
+    fn default() -> Self {
+        Self {
+            detail_scale: 1.0,
+            hurst: 0.8,
+        }
+    }
+}
 
 /// A plane wave `amp * sin(k . p + phase)`.
 #[derive(Debug, Clone, PartialEq)]
@@ -151,14 +173,15 @@ impl Seafloor {
         }
     }
 
-    /// A smooth or rough seafloor at mean elevation `-depth_m` with features inside `extent`
-    /// (local coordinates relative to `origin`), drawn from `rng`.
+    /// A smooth seafloor, or with `rough` a rough one of that texture, at mean elevation
+    /// `-depth_m` with features inside `extent` (local coordinates relative to `origin`), drawn
+    /// from `rng`.
     pub(crate) fn synthetic(
         rng: &mut StdRng,
         origin: [f64; 2],
         extent: Extent,
         depth_m: f64,
-        rough: bool,
+        rough: Option<Texture>,
     ) -> Self {
         // Smooth large-scale relief: always drawn first, so that the rough surface of a seed is
         // the smooth surface of the same seed plus detail.
@@ -193,8 +216,8 @@ impl Seafloor {
             outcrops: Vec::new(),
             scarps: Vec::new(),
         };
-        if rough {
-            add_roughness(&mut synthetic, rng, extent);
+        if let Some(texture) = rough {
+            add_roughness(&mut synthetic, rng, extent, texture);
         }
         // Centre the plane slope on the extent so that the depth there stays nominal.
         let c = extent.centre();
@@ -215,12 +238,15 @@ impl Seafloor {
     }
 }
 
-fn add_roughness(s: &mut Synthetic, rng: &mut StdRng, extent: Extent) {
+fn add_roughness(s: &mut Synthetic, rng: &mut StdRng, extent: Extent, texture: Texture) {
+    // Every draw is made as at the default texture and then scaled, so that a texture changes
+    // the sizes of a seed's features, not where they are.
+    let scale = texture.detail_scale;
     // Power-law detail: per octave a few waves of random direction, so the detail is isotropic
     // and, unlike a separable surface, of high rank in any ping x beam grid.
     let per_wave = 1.0 / (WAVES_PER_OCTAVE as f64).sqrt();
     for &wavelength in &ROUGH_OCTAVES_M {
-        let amp = ROUGH_AMP_64_M * (wavelength / 64.0).powf(HURST) * per_wave;
+        let amp = scale * ROUGH_AMP_64_M * (wavelength / 64.0).powf(texture.hurst) * per_wave;
         for _ in 0..WAVES_PER_OCTAVE {
             // Jitter the wavelength within the octave so the spectrum has no comb.
             let jitter = rng.random_range(0.8..1.25);
@@ -234,7 +260,7 @@ fn add_roughness(s: &mut Synthetic, rng: &mut StdRng, extent: Extent) {
             patch_sigma: rng.random_range(25.0..50.0),
             dir: random_dir(rng),
             wavelength: rng.random_range(1.5..3.0),
-            amp: rng.random_range(0.05..0.12),
+            amp: scale * rng.random_range(0.05..0.12),
             phase: rng.random_range(0.0..TAU),
         });
     }
@@ -242,13 +268,13 @@ fn add_roughness(s: &mut Synthetic, rng: &mut StdRng, extent: Extent) {
         let facets = (0..4)
             .map(|_| {
                 let wavelength = rng.random_range(1.5..5.0);
-                random_wave(rng, wavelength, 0.15)
+                random_wave(rng, wavelength, scale * 0.15)
             })
             .collect();
         s.outcrops.push(Outcrop {
             centre: extent.sample(rng),
             radius: rng.random_range(5.0..15.0),
-            height: rng.random_range(1.0..3.0),
+            height: scale * rng.random_range(1.0..3.0),
             flank: rng.random_range(1.0..2.5),
             facets,
         });
@@ -258,7 +284,7 @@ fn add_roughness(s: &mut Synthetic, rng: &mut StdRng, extent: Extent) {
     s.scarps.push(Scarp {
         normal,
         offset: normal[0] * c[0] + normal[1] * c[1],
-        height: rng.random_range(4.0..8.0) * if rng.random_bool(0.5) { 1.0 } else { -1.0 },
+        height: scale * rng.random_range(4.0..8.0) * if rng.random_bool(0.5) { 1.0 } else { -1.0 },
         width: rng.random_range(3.0..5.0),
     });
 }
@@ -371,9 +397,14 @@ mod tests {
     fn rough_is_smooth_plus_detail_and_stays_near_depth() {
         let origin = [500_000.0, 4_100_000.0];
         let smooth =
-            Seafloor::synthetic(&mut StdRng::seed_from_u64(7), origin, extent(), 40.0, false);
-        let rough =
-            Seafloor::synthetic(&mut StdRng::seed_from_u64(7), origin, extent(), 40.0, true);
+            Seafloor::synthetic(&mut StdRng::seed_from_u64(7), origin, extent(), 40.0, None);
+        let rough = Seafloor::synthetic(
+            &mut StdRng::seed_from_u64(7),
+            origin,
+            extent(),
+            40.0,
+            Some(Texture::default()),
+        );
         let (mut diff2, mut n) = (0.0, 0.0);
         for i in 0..60 {
             for j in 0..20 {
@@ -390,5 +421,37 @@ mod tests {
         let rms = (diff2 / n).sqrt();
         // Detail of tens of centimetres plus outcrops and a scarp of metres.
         assert!(rms > 0.2 && rms < 6.0, "rough detail rms {rms}");
+    }
+
+    /// A texture scales the detail, not where it is: at detail scale 0 the rough seafloor of a
+    /// seed is its smooth seafloor, and at 0.5 it is halfway between smooth and designed rough.
+    #[test]
+    fn texture_scales_the_detail_of_the_same_draw() {
+        let origin = [500_000.0, 4_100_000.0];
+        let at = |rough: Option<Texture>| {
+            Seafloor::synthetic(&mut StdRng::seed_from_u64(3), origin, extent(), 40.0, rough)
+        };
+        let texture = |detail_scale: f64| {
+            Some(Texture {
+                detail_scale,
+                ..Texture::default()
+            })
+        };
+        let (smooth, none, half, full) = (
+            at(None),
+            at(texture(0.0)),
+            at(texture(0.5)),
+            at(texture(1.0)),
+        );
+        for i in 0..40 {
+            let (x, y) = (
+                origin[0] + 7.0 * i as f64,
+                origin[1] - 40.0 + 2.0 * i as f64,
+            );
+            assert!((none.z(x, y) - smooth.z(x, y)).abs() < 1e-9);
+            let mid = 0.5 * (smooth.z(x, y) + full.z(x, y));
+            assert!((half.z(x, y) - mid).abs() < 1e-9, "at {i}");
+        }
+        assert_ne!(full, smooth);
     }
 }

@@ -82,7 +82,7 @@ fn run_real(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
         .with_context(|| format!("creating {}", args.out.display()))?;
     let mut files = tests::real::read_dir(dir, params.max_pings)?;
     // The simulator's default survey beside them, one block of each terrain, and again with
-    // the noise shape fitted to the target real file.
+    // the noise and the rough texture fitted to the target real file.
     let calibration_params = tests::sim_calibration::CalibrationParams::default();
     let calibration =
         tests::sim_calibration::fit_to_files(&files, params.block_pings, &calibration_params);
@@ -94,7 +94,7 @@ fn run_real(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
     }
     files.extend(tests::real::simulated_files(
         params.block_pings,
-        calibration.map(|c| c.noise),
+        calibration.map(|c| (c.noise, c.texture)),
     ));
     let results = tests::real::run(&files, &params, &|line| eprintln!("{line}"));
     let mut md = tests::real::markdown(&command_line(), &results);

@@ -481,6 +481,24 @@ fn pooling_window(counts: &[usize], b: usize, want: usize) -> std::ops::Range<us
     lo..hi
 }
 
+/// The pseudo holes of `calibrate_fill` on an `m x i` grid: the cells not `known` moved half
+/// the grid along track (cyclically), where they land on `targets`; none with fewer than two
+/// pings.
+pub(crate) fn pseudo_holes(known: &[bool], targets: &[bool], (m, i): (usize, usize)) -> Vec<bool> {
+    assert!(known.len() == m * i && targets.len() == m * i);
+    let mut pseudo = vec![false; m * i];
+    if m < 2 {
+        return pseudo;
+    }
+    let shift = m / 2;
+    let moved = |k: usize| ((k / i + shift) % m) * i + k % i;
+    for k in (0..m * i).filter(|&k| !known[k]) {
+        let t = moved(k);
+        pseudo[t] = targets[t];
+    }
+    pseudo
+}
+
 /// Scales the fill's variance `var` of every cell not `known` (the holes `fill` filled, from the
 /// surface `z` and the per-bin `noise`) by the least factor that puts `share` of pseudo-hole
 /// soundings inside their cell's 95 % interval `Z95 sqrt(c var + noise)`, one factor per bin
@@ -489,11 +507,12 @@ fn pooling_window(counts: &[usize], b: usize, want: usize) -> std::ops::Range<us
 /// `min_cells` pseudo-hole soundings in the block). Noise and roughness grow towards the
 /// swath's edge, and one factor for the whole swath is too narrow there and too wide at nadir.
 ///
-/// A pseudo hole is the block's own set of unknown cells moved half a block along track
-/// (cyclically), where it lands on `targets` (the soundings the verdicts accept): those are
-/// filled as holes from the known cells left (the field alone, as the low rank saw their
-/// soundings, and the `texture` across track, `carry_texture`) and their
-/// soundings `y` are what the fill's interval must hold there. The
+/// The `pseudo` cells (`pseudo_holes`: the block's own unknown cells moved half a block along
+/// track, where they land on soundings the verdicts accept) are filled as holes from the
+/// known cells left (the field alone, as the low rank saw their soundings, and the `texture`
+/// across track, `carry_texture`) and their soundings `y` are what the fill's interval must
+/// hold there. The caller gives the surface `z` with the local detail refitted without the
+/// pseudo cells' soundings, so that the cells around them have not followed them. The
 /// field's variance `diag(L⁻¹) / κ` has the right shape across one hole but not the right
 /// scale: `κ` comes from neighbour differences only, which a slope raises (too wide an
 /// interval) and which real terrain's roughness at the holes' own scale exceeds (too narrow).
@@ -510,7 +529,7 @@ pub(crate) fn calibrate_fill(
     y: &[f64],
     var: &mut [f64],
     known: &[bool],
-    targets: &[bool],
+    pseudo: &[bool],
     grid: Grid,
     noise: &[f64],
     texture: Texture,
@@ -518,18 +537,11 @@ pub(crate) fn calibrate_fill(
 ) -> Option<Vec<f64>> {
     let (m, i) = (grid.m, grid.i);
     assert!(z.len() == m * i && y.len() == m * i && var.len() == m * i && known.len() == m * i);
-    assert!(noise.len() == i);
+    assert!(noise.len() == i && pseudo.len() == m * i);
     if m < 2 {
         return None;
     }
-    let shift = m / 2;
-    let moved = |k: usize| ((k / i + shift) % m) * i + k % i;
-    let mut pseudo = vec![false; m * i];
-    for k in (0..m * i).filter(|&k| !known[k]) {
-        let t = moved(k);
-        pseudo[t] = targets[t];
-    }
-    let left: Vec<bool> = known.iter().zip(&pseudo).map(|(&k, &p)| k && !p).collect();
+    let left: Vec<bool> = known.iter().zip(pseudo).map(|(&k, &p)| k && !p).collect();
     let mut zp = z.to_vec();
     let mut vp: Vec<f64> = (0..m * i)
         .map(|k| if pseudo[k] { f64::INFINITY } else { var[k] })
@@ -1314,12 +1326,13 @@ mod tests {
             hit as f64 / holes.len() as f64
         };
         let before = inside(&var, &|_| true);
+        let pseudo = pseudo_holes(&known, &known, (m, i));
         let factors = calibrate_fill(
             &z,
             y,
             &mut var,
             &known,
-            &known,
+            &pseudo,
             grid,
             &noise,
             Texture::default(),

@@ -72,7 +72,42 @@ struct Fit {
     diag: Vec<f64>,
     /// The noise precision of each bin (a used cell's is its bin's).
     tau_bin: Vec<f64>,
+    /// The prior's precision per direction (along, across).
+    kappa: [f64; 2],
     report: LocalDetail,
+}
+
+/// The detail `add_detail` added and what it was fitted to, kept so that the same fit (the
+/// same prior and noise) can be repeated with more cells left out: `calibrate_fill`'s pseudo
+/// holes must be predicted by a detail that never saw their soundings, as a real hole's is.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub(crate) struct DetailFit {
+    /// The residual the detail was fitted to, every cell (read where `used`).
+    r: Vec<f64>,
+    /// The cells it was fitted on.
+    used: Vec<bool>,
+    /// The detail on every cell.
+    d: Vec<f64>,
+    /// The noise precision of each bin.
+    tau_bin: Vec<f64>,
+    /// The prior's precision per direction.
+    kappa: [f64; 2],
+}
+
+impl DetailFit {
+    /// The change of the detail on every cell of the `m x i` grid when the cells of
+    /// `left_out` are left out of the fit too.
+    pub(crate) fn change_without(&self, left_out: &[bool], (m, i): (usize, usize)) -> Vec<f64> {
+        let n = m * i;
+        assert!(left_out.len() == n && self.d.len() == n);
+        let use_k = |k: usize| self.used[k] && !left_out[k];
+        let t: Vec<f64> = (0..n)
+            .map(|k| if use_k(k) { self.tau_bin[k % i] } else { 0.0 })
+            .collect();
+        let b: Vec<f64> = (0..n).map(|k| t[k] * self.r[k]).collect();
+        let (d, _, _) = gradient_field_mean(m, i, t, self.kappa, &b, CG_TOL);
+        d.iter().zip(&self.d).map(|(a, b)| a - b).collect()
+    }
 }
 
 /// The variogram, the prior it sets and the posterior mean of the detail given the residual
@@ -128,6 +163,7 @@ fn fit(r: &[f64], used: &[bool], m: usize, i: usize) -> Result<Fit, LocalDetail>
         d,
         diag,
         tau_bin,
+        kappa,
         report,
     })
 }
@@ -240,6 +276,8 @@ pub(crate) struct Outcome {
     pub noise_var_bin: Option<Vec<f64>>,
     /// The same pooled over the used cells (0 where no detail was fitted).
     pub noise_var: f64,
+    /// The fit, to be repeated without some cells (`None` where no detail was fitted).
+    pub fit: Option<DetailFit>,
 }
 
 /// Adds the local detail to `z` (the `m x i` low-rank z, row-major) on the observed cells and
@@ -273,6 +311,7 @@ pub(crate) fn add_detail(
                 rejected,
                 noise_var_bin: None,
                 noise_var: 0.0,
+                fit: None,
             };
         }
     };
@@ -302,6 +341,7 @@ pub(crate) fn add_detail(
         d,
         diag,
         tau_bin,
+        kappa,
         mut report,
     } = f;
     let (sum_v, n_used) = (0..n)
@@ -320,11 +360,20 @@ pub(crate) fn add_detail(
     } else {
         0.0
     };
+    let noise_var_bin = Some(tau_bin.iter().map(|t| 1.0 / t).collect());
+    let fit = DetailFit {
+        r: r.to_vec(),
+        used: (0..n).map(|k| used[k] && !rejected[k]).collect(),
+        d,
+        tau_bin,
+        kappa,
+    };
     Outcome {
         report,
         rejected,
-        noise_var_bin: Some(tau_bin.iter().map(|t| 1.0 / t).collect()),
+        noise_var_bin,
         noise_var: sum_v / n_used.max(1) as f64,
+        fit: Some(fit),
     }
 }
 
@@ -633,6 +682,42 @@ mod tests {
             );
             assert!(var.iter().all(|&v| v > 0.0 && v < 0.0025));
         }
+    }
+
+    /// Refitted without a 6 x 6 patch of its cells, the detail is the fit of a residual that
+    /// never had them: the same as fitting, with the same prior and noise, a residual whose
+    /// patch holds anything else (here its cells' signs flipped). Leaving nothing more out
+    /// changes nothing.
+    #[test]
+    fn a_refit_without_cells_never_saw_them() {
+        let truth = detail();
+        let e = noise(3, 0.05);
+        let r: Vec<f64> = truth.iter().zip(&e).map(|(d, e)| d + e).collect();
+        let all = vec![true; M * I];
+        let patch: Vec<bool> = (0..M * I)
+            .map(|k| (20..26).contains(&(k / I)) && (30..36).contains(&(k % I)))
+            .collect();
+        let (mut z, mut var) = (vec![0.0; M * I], vec![0.0; M * I]);
+        let fit = add_detail(&mut z, &mut var, &r, &all, &all, (M, I), false)
+            .fit
+            .expect("a detail is fitted");
+        let without = |fit: &DetailFit| -> Vec<f64> {
+            let dz = fit.change_without(&patch, (M, I));
+            fit.d.iter().zip(&dz).map(|(d, c)| d + c).collect()
+        };
+        let flipped = DetailFit {
+            r: (0..M * I)
+                .map(|k| if patch[k] { -r[k] } else { r[k] })
+                .collect(),
+            ..fit.clone()
+        };
+        let (a, b) = (without(&fit), without(&flipped));
+        assert!(rms((0..M * I).map(|k| a[k] - b[k])) < 1e-4 * rms(a.iter().copied()));
+        // The patch's own soundings had pulled the detail there; without them it moves.
+        let moved = rms((0..M * I).filter(|&k| patch[k]).map(|k| a[k] - fit.d[k]));
+        assert!(moved > 0.005, "moved {moved}");
+        let none = fit.change_without(&vec![false; M * I], (M, I));
+        assert!(rms(none.into_iter()) < 1e-4 * rms(fit.d.iter().copied()));
     }
 
     /// Spikes of 0.25-0.6 (5-12 noise sigmas, twice the detail's RMS and more) on every 97th

@@ -303,6 +303,9 @@ pub struct Factorization {
     /// verdict only where the sounding is also beyond `CleanParams::outlier_sigmas` of its
     /// cell's predictive sigma (`block::clean_block`).
     pub local_outlier: Vec<bool>,
+    /// The local detail's fit, kept so that the holes' calibration can predict its pseudo
+    /// holes from a detail fitted without their soundings (`None` where no detail was fitted).
+    pub(crate) detail_fit: Option<local::DetailFit>,
     /// The posterior of the factors, noise and outlier prior the iteration ended with, for
     /// the streaming solve of the pings after the block (`crate::stream`); empty for no data.
     pub posterior: crate::stream::BlockPosterior,
@@ -385,12 +388,23 @@ pub fn calibrate_holes(
     let texture = fill::Texture {
         rho: f.holes.texture_correlation,
     };
+    let pseudo = fill::pseudo_holes(&known, accepted, (m, i));
+    // The surface the pseudo holes are predicted from: the detail refitted without their
+    // soundings, as a real hole's detail never saw its own.
+    let mut z = f.x[2 * n..].to_vec();
+    if let Some(fit) = &f.detail_fit {
+        for (k, dz) in fit.change_without(&pseudo, (m, i)).into_iter().enumerate() {
+            if tensor.mask[k] {
+                z[k] += dz;
+            }
+        }
+    }
     fill::calibrate_fill(
-        &f.x[2 * n..],
+        &z,
         &tensor.values[2 * n..],
         &mut f.var_x_z,
         &known,
-        accepted,
+        &pseudo,
         grid,
         &f.noise_var_z_bin,
         texture,
@@ -437,6 +451,7 @@ fn add_local_detail(tensor: &Tensor<'_>, params: &CleanParams, f: &mut Factoriza
         params.local_verdicts && params.robust,
     );
     f.local = out.report;
+    f.detail_fit = out.fit;
     let rejected = out.rejected;
     f.local_outlier.clone_from(&rejected);
     // A sounding scatters about the low rank plus the detail by the noise the variogram

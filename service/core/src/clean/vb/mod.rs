@@ -94,6 +94,7 @@ fn no_data(m: usize, i: usize) -> Factorization {
         holes: Default::default(),
         features: Default::default(),
         local_outlier: Vec::new(),
+        detail_fit: None,
         posterior: Default::default(),
     }
 }
@@ -432,6 +433,7 @@ impl Vb {
             holes: Default::default(),
             features: Default::default(),
             local_outlier: Vec::new(),
+            detail_fit: None,
             posterior: self.posterior(scales, bin_sds),
         }
     }

@@ -495,11 +495,18 @@ pub struct ResidualStats {
     /// Lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring
     /// bins of a ping (across track) and neighbouring pings of a bin (along track).
     pub lag1: [f64; 2],
+    /// The same correlation between bins `FAR_ACROSS_CELLS` apart in a ping: what is common
+    /// to the whole ping (an offset of it) rather than to neighbours.
+    pub far_across: f64,
     /// The terrain's texture: the RMS second difference `s(k - L) - 2 s(k) + s(k + L)` of the
     /// 5 x 5 median surface at each lag L of `TEXTURE_LAGS_CELLS`, across track and along
     /// track, metres; NaN where the grid is too small for the lag.
     pub texture_m: [[f64; TEXTURE_LAGS_CELLS.len()]; 2],
 }
+
+/// The lag of `ResidualStats::far_across`, cells: past the noise's own correlation between
+/// neighbouring beams, well inside a swath.
+pub const FAR_ACROSS_CELLS: usize = 8;
 
 /// The header of a texture table (`texture_cells`) whose first column is `first`.
 pub fn texture_header(first: &str) -> String {
@@ -538,24 +545,25 @@ pub fn texture_cells(stats: &ResidualStats, tvu_m: f64) -> String {
 pub const TEXTURE_LAGS_CELLS: [usize; 3] = [2, 8, 32];
 
 impl ResidualStats {
-    /// The table cells of the tail shares (%), the outer / inner sigma and the two lag-1
-    /// correlations.
+    /// The table cells of the tail shares (%), the outer / inner sigma, the two lag-1
+    /// correlations and the far one.
     pub fn cells(&self) -> String {
         format!(
-            "{:.2} | {:.3} | {:.4} | {:.2} | {:.2} | {:.2}",
+            "{:.2} | {:.3} | {:.4} | {:.2} | {:.2} | {:.2} | {:.2}",
             100.0 * self.tail_share[0],
             100.0 * self.tail_share[1],
             100.0 * self.tail_share[2],
             self.outer_over_inner,
             self.lag1[0],
-            self.lag1[1]
+            self.lag1[1],
+            self.far_across
         )
     }
 }
 
 /// The statistics of the residual grids of a file's blocks, pooled: robust sigma, tail shares,
-/// outer over inner sigma, and the lag-1 correlations `sum(a b) / sqrt(sum(a²) sum(b²))` over
-/// the neighbouring pairs of known cells, each residual clipped at 3 robust sigmas so that a
+/// outer over inner sigma, and the lag-1 and far correlations `sum(a b) / sqrt(sum(a²) sum(b²))`
+/// over the pairs of known cells, each residual clipped at 3 robust sigmas so that a
 /// few wild ones do not decide it.
 pub fn residual_stats(grids: &[ResidualGrid]) -> ResidualStats {
     let all: Vec<(f64, f64)> = grids.iter().flat_map(ResidualGrid::with_across).collect();
@@ -570,7 +578,7 @@ pub fn residual_stats(grids: &[ResidualGrid]) -> ResidualStats {
     let inner = part(&|a| (a - 0.5).abs() < 1.0 / 6.0);
     let outer = part(&|a| (a - 0.5).abs() > 1.0 / 3.0);
     let clip = |v: f64| v.clamp(-3.0 * sigma, 3.0 * sigma);
-    let mut sums = [[0.0; 3]; 2];
+    let mut sums = [[0.0; 3]; 3];
     for g in grids {
         let at = |m: usize, i: usize| g.residual_m[m * g.n_bins + i];
         for m in 0..g.n_pings {
@@ -578,6 +586,7 @@ pub fn residual_stats(grids: &[ResidualGrid]) -> ResidualStats {
                 let neighbours = [
                     (i + 1 < g.n_bins).then(|| at(m, i + 1)),
                     (m + 1 < g.n_pings).then(|| at(m + 1, i)),
+                    (i + FAR_ACROSS_CELLS < g.n_bins).then(|| at(m, i + FAR_ACROSS_CELLS)),
                 ];
                 for (sum, b) in sums.iter_mut().zip(neighbours) {
                     let (a, Some(b)) = (at(m, i), b) else {
@@ -592,7 +601,7 @@ pub fn residual_stats(grids: &[ResidualGrid]) -> ResidualStats {
             }
         }
     }
-    let lag1 = sums.map(|[ab, aa, bb]| {
+    let [across, along, far_across] = sums.map(|[ab, aa, bb]| {
         if aa > 0.0 && bb > 0.0 {
             ab / (aa * bb).sqrt()
         } else {
@@ -603,7 +612,8 @@ pub fn residual_stats(grids: &[ResidualGrid]) -> ResidualStats {
         sigma_m: sigma,
         tail_share: [tail(3.0), tail(4.0), tail(5.0)],
         outer_over_inner: outer / inner,
-        lag1,
+        lag1: [across, along],
+        far_across,
         texture_m: texture(grids),
     }
 }
@@ -1309,15 +1319,15 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
     let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "The real soundings' residuals to the 5 x 5 median of the reference (before planting), and ours' false rejects: robust sigma of the residuals (m); their share beyond 3, 4 and 5 of it (a Gaussian's: 0.27, 0.0063, 0.00006 %); robust sigma in the outer sixths of the swath over the middle third's; the lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring beams of a ping (across) and neighbouring pings of a beam (along); the false rejects, their median |residual| in metres and in TVUs of order 1a, and their shares under a quarter of a TVU, made by the local verdicts alone (accepted by `ours-no-local-verdicts`), in the outer sixths of the swath (a third of the soundings are), in a coherent patch (at least two of its eight neighbouring soundings off the surface the same way: the same sign, at least half its residual), and unconfirmed along track (more than a quarter of a TVU off the median of its bin's real soundings, at least three, in the {ALONG_PINGS} pings before and after: the seafloor under a bin changes little from one ping to the next, and a sonar's error usually lasts one ping).\n"
+        "The real soundings' residuals to the 5 x 5 median of the reference (before planting), and ours' false rejects: robust sigma of the residuals (m); their share beyond 3, 4 and 5 of it (a Gaussian's: 0.27, 0.0063, 0.00006 %); robust sigma in the outer sixths of the swath over the middle third's; the lag-1 correlation of the residuals clipped at 3 robust sigmas between neighbouring beams of a ping (across) and neighbouring pings of a beam (along), and between beams {FAR_ACROSS_CELLS} apart in a ping (what is common to the whole ping, as an offset of it); the false rejects, their median |residual| in metres and in TVUs of order 1a, and their shares under a quarter of a TVU, made by the local verdicts alone (accepted by `ours-no-local-verdicts`), in the outer sixths of the swath (a third of the soundings are), in a coherent patch (at least two of its eight neighbouring soundings off the surface the same way: the same sign, at least half its residual), and unconfirmed along track (more than a quarter of a TVU off the median of its bin's real soundings, at least three, in the {ALONG_PINGS} pings before and after: the seafloor under a bin changes little from one ping to the next, and a sonar's error usually lasts one ping).\n"
     );
     let _ = writeln!(
         s,
-        "| file | sigma m | > 3 sigma % | > 4 sigma % | > 5 sigma % | outer / inner sigma | lag-1 across | lag-1 along | false rejects | median \\|r\\| m | median \\|r\\| / TVU | under 1/4 TVU % | by local verdicts % | outer sixths % | in patches % | unconfirmed along % |"
+        "| file | sigma m | > 3 sigma % | > 4 sigma % | > 5 sigma % | outer / inner sigma | lag-1 across | lag-1 along | lag-{FAR_ACROSS_CELLS} across | false rejects | median \\|r\\| m | median \\|r\\| / TVU | under 1/4 TVU % | by local verdicts % | outer sixths % | in patches % | unconfirmed along % |"
     );
     let _ = writeln!(
         s,
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for r in results {
         let _ = writeln!(

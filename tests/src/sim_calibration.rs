@@ -11,7 +11,8 @@
 //! ratio of the target's robust sigma over the order-1a TVU at its median depth to the
 //! simulated one's, the tail shares fed to `NoiseShape::with_tails` by the ratio of the target's
 //! to the measured, the edge profile by the ratio of the outer/inner sigmas, the across- and
-//! along-track correlations by the differences of the lag-1 correlations.
+//! along-track correlations by the differences of the lag-1 correlations, the share common to
+//! a ping by the difference of the correlations between beams `real::FAR_ACROSS_CELLS` apart.
 //!
 //! Then the rough terrain's texture (`swathclean_sim::Texture`) is fitted under that noise, to
 //! the target's relief: the RMS second differences of its 5 x 5 median surface
@@ -192,17 +193,27 @@ fn fit_noise(target: &Measured, params: &CalibrationParams) -> (SimulatedNoise, 
     let mut shares = [t.tail_share[0], t.tail_share[2]];
     let mut edge = t.outer_over_inner;
     let mut rho = t.lag1.map(|r| r.clamp(0.0, params.max_correlation));
-    let noise_of = |level: f64, shares: [f64; 2], edge: f64, rho: [f64; 2]| SimulatedNoise {
-        range_noise_m: level,
-        shape: NoiseShape {
-            across_correlation: rho[0],
-            along_correlation: rho[1],
-            edge_over_nadir: Some(edge),
-            ..NoiseShape::default()
+    let far = |st: &ResidualStats| {
+        if st.far_across.is_finite() {
+            st.far_across
+        } else {
+            0.0
         }
-        .with_tails(shares[0], shares[1]),
     };
-    let mut noise = noise_of(level, shares, edge, rho);
+    let mut common = far(t).clamp(0.0, params.max_correlation);
+    let noise_of =
+        |level: f64, shares: [f64; 2], edge: f64, rho: [f64; 2], common: f64| SimulatedNoise {
+            range_noise_m: level,
+            shape: NoiseShape {
+                across_correlation: rho[0],
+                along_correlation: rho[1],
+                ping_common_share: common,
+                edge_over_nadir: Some(edge),
+                ..NoiseShape::default()
+            }
+            .with_tails(shares[0], shares[1]),
+        };
+    let mut noise = noise_of(level, shares, edge, rho, common);
     let mut simulated = run(noise);
     for _ in 0..params.rounds {
         let s = &simulated.stats;
@@ -220,7 +231,8 @@ fn fit_noise(target: &Measured, params: &CalibrationParams) -> (SimulatedNoise, 
         for (k, r) in rho.iter_mut().enumerate() {
             *r = (*r + t.lag1[k] - s.lag1[k]).clamp(0.0, params.max_correlation);
         }
-        noise = noise_of(level, shares, edge, rho);
+        common = (common + far(t) - far(s)).clamp(0.0, params.max_correlation);
+        noise = noise_of(level, shares, edge, rho, common);
         simulated = run(noise);
     }
     (noise, simulated)
@@ -244,7 +256,7 @@ pub fn markdown(c: &Calibration, params: &CalibrationParams) -> String {
     let sh = &c.noise.shape;
     let _ = writeln!(
         s,
-        "\nThe real-like rows' range noise (`Faults::range_noise_m` and `Faults::noise_shape`), fitted by `tests::sim_calibration` to {} on the {:?} terrain in {} rounds and used on both terrains: range-noise-m {:.4}, tail-fraction {:.4}, tail-scale {:.3}, across-correlation {:.3}, along-correlation {:.3}, edge-over-nadir {:.3}. Its statistics, measured as in the table above (sigma / TVU: the robust sigma over the order-1a TVU at the median depth):\n",
+        "\nThe real-like rows' range noise (`Faults::range_noise_m` and `Faults::noise_shape`), fitted by `tests::sim_calibration` to {} on the {:?} terrain in {} rounds and used on both terrains: range-noise-m {:.4}, tail-fraction {:.4}, tail-scale {:.3}, across-correlation {:.3}, along-correlation {:.3}, ping-common-share {:.3}, edge-over-nadir {:.3}. Its statistics, measured as in the table above (sigma / TVU: the robust sigma over the order-1a TVU at the median depth):\n",
         params.target_file,
         params.terrain,
         params.rounds,
@@ -253,13 +265,15 @@ pub fn markdown(c: &Calibration, params: &CalibrationParams) -> String {
         sh.tail_scale,
         sh.across_correlation,
         sh.along_correlation,
+        sh.ping_common_share,
         sh.edge_over_nadir.unwrap_or(f64::NAN),
     );
     let _ = writeln!(
         s,
-        "| | sigma / TVU | > 3 sigma % | > 4 sigma % | > 5 sigma % | outer / inner sigma | lag-1 across | lag-1 along |"
+        "| | sigma / TVU | > 3 sigma % | > 4 sigma % | > 5 sigma % | outer / inner sigma | lag-1 across | lag-1 along | lag-{} across |",
+        real::FAR_ACROSS_CELLS
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|");
     for (name, m) in [("target", &c.target), ("simulated", &c.simulated)] {
         let _ = writeln!(
             s,
@@ -297,6 +311,7 @@ pub fn json(c: &Calibration) -> serde_json::Value {
         "tail_scale": sh.tail_scale,
         "across_correlation": sh.across_correlation,
         "along_correlation": sh.along_correlation,
+        "ping_common_share": sh.ping_common_share,
         "edge_over_nadir": sh.edge_over_nadir,
         "texture_detail_scale": c.texture.detail_scale,
         "texture_hurst": c.texture.hurst,
@@ -312,7 +327,7 @@ mod tests {
     }
 
     /// A target made by the simulator itself under a known noise is met again: the fitted
-    /// noise's survey has the target's level, tail shares, profile and across-track correlation.
+    /// noise's survey has the target's level, tail shares, profile and correlations.
     #[test]
     fn a_simulated_target_is_met_again() {
         let params = CalibrationParams {
@@ -327,6 +342,7 @@ mod tests {
                 tail_scale: 4.0,
                 across_correlation: 0.5,
                 along_correlation: 0.3,
+                ping_common_share: 0.2,
                 edge_over_nadir: Some(2.0),
             },
         };
@@ -352,9 +368,11 @@ mod tests {
                 "lag-1 {k}: {s:?} {t:?}"
             );
         }
+        assert!((s.far_across - t.far_across).abs() < 0.05, "{s:?} {t:?}");
         // The default noise is far from this target, so the checks above can fail.
         let default = simulated(&params, SimulatedNoise::default()).stats;
         assert!((default.lag1[0] - t.lag1[0]).abs() > 0.2, "{default:?}");
+        assert!(t.far_across - default.far_across > 0.1, "{default:?}");
         assert!(default.tail_share[2] < 0.5 * t.tail_share[2], "{default:?}");
     }
 

@@ -620,6 +620,7 @@ mod tests {
                 tail_scale: 3.0,
                 across_correlation: 0.7,
                 along_correlation: 0.2,
+                ping_common_share: 0.3,
                 edge_over_nadir: Some(3.0),
             },
             ..Faults::default()

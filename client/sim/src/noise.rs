@@ -28,6 +28,10 @@ pub struct NoiseShape {
     /// dimensionless, in [0, 1): an AR(1) from ping to ping of the across-track AR(1) rows, so
     /// that the two together are a texture finer than the terrain. Default 0.
     pub along_correlation: f64,
+    /// Share of the noise's variance common to every beam slot of a ping, dimensionless, in
+    /// [0, 1): an offset of the whole ping (as a heave or draft error puts it), drawn afresh
+    /// for each ping. Default 0.
+    pub ping_common_share: f64,
     /// The noise's standard deviation at the swath's edge over at nadir, dimensionless, growing
     /// with the square of the distance across track: sigma = `range_noise_m` (1 + (r - 1) u²),
     /// u = |across| / half swath. `None` (default): it grows with the slant range instead.
@@ -41,6 +45,7 @@ impl Default for NoiseShape {
             tail_scale: 1.0,
             across_correlation: 0.0,
             along_correlation: 0.0,
+            ping_common_share: 0.0,
             edge_over_nadir: None,
         }
     }
@@ -76,11 +81,19 @@ impl NoiseShape {
     /// The unit noise of the next ping's beam slots (to be scaled by `sigma_m`): a stationary
     /// Gaussian of unit variance, AR(1) along the slots and AR(1) from the previous ping's
     /// `latent` row (empty before the first ping; it is updated in place and sets the number of
-    /// slots, `n`, on the first), each slot then widened by `tail_scale` with probability
-    /// `tail_fraction`.
+    /// slots, `n`, on the first), mixed with the ping's common offset (`ping_common_share` of
+    /// the variance; drawn only where that is above 0, so the other shapes draw as before),
+    /// each slot then widened by `tail_scale` with probability `tail_fraction`.
     pub fn next_ping(&self, rng: &mut StdRng, latent: &mut Vec<f64>, n: usize) -> Vec<f64> {
         let across = self.across_correlation.clamp(0.0, MAX_CORRELATION);
         let along = self.along_correlation.clamp(0.0, MAX_CORRELATION);
+        let common = self.ping_common_share.clamp(0.0, MAX_CORRELATION);
+        let offset: f64 = if common > 0.0 {
+            common.sqrt() * rng.sample::<f64, _>(StandardNormal)
+        } else {
+            0.0
+        };
+        let own = (1.0 - common).sqrt();
         let first = latent.is_empty();
         latent.resize(n, 0.0);
         let (across_innovation, along_innovation) =
@@ -108,7 +121,7 @@ impl NoiseShape {
                 } else {
                     1.0
                 };
-                scale * *previous_ping
+                scale * (own * *previous_ping + offset)
             })
             .collect()
     }
@@ -316,6 +329,33 @@ mod tests {
         check(shape, 1);
     }
 
+    /// Half the variance common to the ping: beams far apart in a ping correlate by about
+    /// the share, the same beam in neighbouring pings by none, and the unit variance stays.
+    #[test]
+    fn a_common_share_offsets_the_whole_ping() {
+        let shape = NoiseShape {
+            ping_common_share: 0.5,
+            ..NoiseShape::default()
+        };
+        let mut rng = StdRng::seed_from_u64(4);
+        let mut latent = Vec::new();
+        let pings: Vec<Vec<f64>> = (0..2000)
+            .map(|_| shape.next_ping(&mut rng, &mut latent, 50))
+            .collect();
+        let correlation = |pairs: Vec<(f64, f64)>| {
+            let (ab, aa, bb) = pairs.iter().fold((0.0, 0.0, 0.0), |(ab, aa, bb), (a, b)| {
+                (ab + a * b, aa + a * a, bb + b * b)
+            });
+            ab / (aa * bb).sqrt()
+        };
+        let far = correlation(pings.iter().map(|p| (p[0], p[40])).collect());
+        let along = correlation(pings.windows(2).map(|w| (w[0][10], w[1][10])).collect());
+        let var = pings.iter().flatten().map(|x| x * x).sum::<f64>() / (2000.0 * 50.0);
+        assert!((far - 0.5).abs() < 0.05, "far {far}");
+        assert!(along.abs() < 0.05, "along {along}");
+        assert!((var - 1.0).abs() < 0.05, "variance {var}");
+    }
+
     #[test]
     fn erfc_matches_known_values() {
         for (x, want) in [
@@ -365,6 +405,7 @@ mod tests {
                 tail_scale: k,
                 across_correlation: across,
                 along_correlation: along,
+                ping_common_share: 0.0,
                 edge_over_nadir: None,
             };
             check(shape, seed);

@@ -1694,6 +1694,17 @@ mod tests {
         assert!(sonar_valid(&kmall, &[0.0, 0.0, 0.0, 0.0, 1.0, 1.0]));
     }
 
+    /// `residual_stats` of one grid of residuals without a surface.
+    fn stats_of_residuals(n_pings: usize, n_bins: usize, residual_m: Vec<f64>) -> ResidualStats {
+        let surface_m = vec![f64::NAN; residual_m.len()];
+        residual_stats(&[ResidualGrid {
+            n_pings,
+            n_bins,
+            residual_m,
+            surface_m,
+        }])
+    }
+
     /// Residuals drawn as a Gaussian AR(1) of correlation 0.7 across and 0.4 along track, twice
     /// as wide in the outer sixths: `residual_stats` reads those correlations (clipping at 3
     /// sigmas lowers them a little) and a profile of 2; NaN cells are skipped.
@@ -1727,18 +1738,34 @@ mod tests {
                 });
             }
         }
-        let surface_m = vec![f64::NAN; residual_m.len()];
-        let st = residual_stats(&[ResidualGrid {
-            n_pings,
-            n_bins,
-            residual_m,
-            surface_m,
-        }]);
+        let st = stats_of_residuals(n_pings, n_bins, residual_m);
         assert!((st.outer_over_inner - 2.0).abs() < 0.1, "{st:?}");
         assert!((st.lag1[0] - 0.68).abs() < 0.04, "{st:?}");
         assert!((st.lag1[1] - 0.38).abs() < 0.04, "{st:?}");
         // A third of the soundings twice as wide: a scale mixture, with more tail than a Gaussian.
         assert!(st.tail_share[0] > 0.0027, "{st:?}");
+    }
+
+    /// Residuals half of whose variance is an offset of the whole ping: beams
+    /// `FAR_ACROSS_CELLS` apart correlate by about a half, as neighbours do; neighbouring pings
+    /// by none.
+    #[test]
+    fn far_across_reads_an_offset_of_the_ping() {
+        use rand_distr::{Distribution, StandardNormal};
+        let (n_pings, n_bins) = (300, 100);
+        let mut rng = StdRng::seed_from_u64(9);
+        let mut residual_m = Vec::new();
+        for _ in 0..n_pings {
+            let offset: f64 = StandardNormal.sample(&mut rng);
+            for _ in 0..n_bins {
+                let own: f64 = StandardNormal.sample(&mut rng);
+                residual_m.push(0.01 * (0.5f64.sqrt() * offset + 0.5f64.sqrt() * own));
+            }
+        }
+        let st = stats_of_residuals(n_pings, n_bins, residual_m);
+        assert!((st.far_across - 0.5).abs() < 0.05, "{st:?}");
+        assert!((st.lag1[0] - 0.5).abs() < 0.05, "{st:?}");
+        assert!(st.lag1[1].abs() < 0.05, "{st:?}");
     }
 
     /// On a surface curved across track (z = a i², second difference 2 a L²) and straight

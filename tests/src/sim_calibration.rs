@@ -1,6 +1,7 @@
-//! The simulator's real-like noise: the range noise (`real::SimulatedNoise`: level and
-//! `NoiseShape`) under which the simulated survey's residuals have a real file's statistics,
-//! measured the same way (`real::residual_stats`).
+//! The simulator's real-like noise and texture: the range noise (`real::SimulatedNoise`: level
+//! and `NoiseShape`) under which the simulated survey's residuals have a real file's
+//! statistics, measured the same way (`real::residual_stats`), and the rough terrain's texture
+//! under which its relief has the file's.
 //!
 //! The target is one real file (`CalibrationParams::target_file`, the R2Sonic survey: the only
 //! development file that is a moving survey of several blocks). The noise is fitted on the
@@ -48,6 +49,8 @@ pub struct CalibrationParams {
     pub texture_tolerance: f64,
     /// The Hurst exponents tried, dimensionless.
     pub hurst_range: (f64, f64),
+    /// The detail scales tried, dimensionless (1: the rough terrain as designed).
+    pub detail_scale_range: (f64, f64),
 }
 
 impl Default for CalibrationParams {
@@ -61,6 +64,7 @@ impl Default for CalibrationParams {
             texture_rounds: 12,
             texture_tolerance: 0.02,
             hurst_range: (0.2, 1.0),
+            detail_scale_range: (0.01, 4.0),
         }
     }
 }
@@ -76,18 +80,30 @@ pub struct Measured {
     pub tvu_m: f64,
 }
 
-impl Measured {
-    /// The relief the texture is fitted to: at the two longer lags of `real::TEXTURE_LAGS_CELLS`,
-    /// the geometric mean of the across- and along-track texture (across alone where the file
-    /// is too short along track), over the TVU.
-    pub fn relief(&self) -> [f64; 2] {
-        let t = &self.stats.texture_m;
-        [1, 2].map(|k| {
-            let (a, b) = (t[0][k], t[1][k]);
-            let both = if b.is_finite() { (a * b).sqrt() } else { a };
-            both / self.tvu_m
-        })
+/// The relief the texture is fitted to, of `target` and of `simulated` alike: at the two
+/// longer lags of `real::TEXTURE_LAGS_CELLS`, the geometric mean of the texture over the
+/// directions finite in both (across alone where the target is too short along track), over
+/// each one's TVU; `None` where no direction is finite in both.
+pub fn reliefs(target: &Measured, simulated: &Measured) -> Option<[[f64; 2]; 2]> {
+    let lags = [1, 2];
+    let finite = |m: &Measured, d: usize| lags.iter().all(|&k| m.stats.texture_m[d][k].is_finite());
+    let directions: Vec<usize> = (0..2)
+        .filter(|&d| finite(target, d) && finite(simulated, d))
+        .collect();
+    if directions.is_empty() {
+        return None;
     }
+    let relief = |m: &Measured| {
+        lags.map(|k| {
+            let log_mean = directions
+                .iter()
+                .map(|&d| m.stats.texture_m[d][k].ln())
+                .sum::<f64>()
+                / directions.len() as f64;
+            log_mean.exp() / m.tvu_m
+        })
+    };
+    Some([relief(target), relief(simulated)])
 }
 
 /// A fitted noise and texture with the statistics they were fitted to and those they give.
@@ -103,6 +119,8 @@ pub struct Calibration {
     pub texture: Texture,
     /// The rounds its fit took.
     pub texture_rounds: usize,
+    /// Whether the fit met the target's relief within `CalibrationParams::texture_tolerance`.
+    pub texture_met: bool,
     /// The rough survey's statistics under `noise`: with the designed texture, and with the
     /// fitted one.
     pub rough: [Measured; 2],
@@ -143,46 +161,70 @@ pub fn measure(pings: &[Ping], block_pings: usize) -> Measured {
 /// Fits the noise and then the texture to `target` (see the module docs).
 pub fn fit(target: &Measured, params: &CalibrationParams) -> Calibration {
     let (noise, simulated) = fit_noise(target, params);
-    let designed = simulate(params, Terrain::Rough, Texture::default(), noise);
-    let (texture, texture_rounds, fitted) = fit_texture(target, noise, params);
+    let t = fit_texture(target, noise, params);
     Calibration {
         target: *target,
         noise,
         simulated,
-        texture,
-        texture_rounds,
-        rough: [designed, fitted],
+        texture: t.texture,
+        texture_rounds: t.rounds,
+        texture_met: t.met,
+        rough: [t.designed, t.fitted],
     }
 }
 
-/// The rough terrain's texture fitted to `target` under `noise`, the rounds it took, and its
-/// survey's statistics.
+/// The rough terrain's texture fitted to a target (`fit_texture`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TextureFit {
+    /// The fitted texture.
+    pub texture: Texture,
+    /// The rounds it took.
+    pub rounds: usize,
+    /// Whether both reliefs came within `CalibrationParams::texture_tolerance` of the target's.
+    pub met: bool,
+    /// The rough survey's statistics with the designed texture, and with the fitted one.
+    pub designed: Measured,
+    /// See `designed`.
+    pub fitted: Measured,
+}
+
+/// The rough terrain's texture fitted to `target` under `noise` (see the module docs).
 pub fn fit_texture(
     target: &Measured,
     noise: SimulatedNoise,
     params: &CalibrationParams,
-) -> (Texture, usize, Measured) {
-    let goal = target.relief();
+) -> TextureFit {
+    let [short, long] = [1, 2].map(|k| real::TEXTURE_LAGS_CELLS[k] as f64);
+    let slope = |r: [f64; 2]| (r[1] / r[0]).ln() / (long / short).ln();
     let mut texture = Texture::default();
-    let mut simulated = simulate(params, Terrain::Rough, texture, noise);
-    let mut rounds = 0;
-    while rounds < params.texture_rounds {
-        let got = simulated.relief();
-        let met = goal
+    let designed = simulate(params, Terrain::Rough, texture, noise);
+    let mut fitted = designed;
+    let (mut rounds, mut met) = (0, false);
+    while let Some([goal, got]) = reliefs(target, &fitted) {
+        if !goal.iter().chain(&got).all(|v| v.is_finite() && *v > 0.0) {
+            break;
+        }
+        met = goal
             .iter()
             .zip(&got)
             .all(|(g, s)| (s / g - 1.0).abs() <= params.texture_tolerance);
-        if met || !(goal.iter().chain(&got).all(|v| v.is_finite() && *v > 0.0)) {
+        if met || rounds == params.texture_rounds {
             break;
         }
         rounds += 1;
-        texture.detail_scale *= goal[0] / got[0];
-        let slope = |r: [f64; 2]| (r[1] / r[0]).ln() / 4f64.ln();
+        texture.detail_scale = (texture.detail_scale * goal[0] / got[0])
+            .clamp(params.detail_scale_range.0, params.detail_scale_range.1);
         texture.hurst = (texture.hurst + slope(goal) - slope(got))
             .clamp(params.hurst_range.0, params.hurst_range.1);
-        simulated = simulate(params, Terrain::Rough, texture, noise);
+        fitted = simulate(params, Terrain::Rough, texture, noise);
     }
-    (texture, rounds, simulated)
+    TextureFit {
+        texture,
+        rounds,
+        met,
+        designed,
+        fitted,
+    }
 }
 
 /// The noise fitted to `target` on `params.terrain`, with its survey's statistics.
@@ -284,18 +326,30 @@ pub fn markdown(c: &Calibration, params: &CalibrationParams) -> String {
     }
     let _ = writeln!(
         s,
-        "\nThe real-like rough row's texture (`SceneConfig::texture`), fitted by `tests::sim_calibration` on the Rough terrain under that noise in {} rounds: detail-scale {:.3} (1: as designed), hurst {:.3} (designed: {:.1}). Its relief, measured as in the texture table above (in TVUs of order 1a at the median depth), beside the target's and the designed texture's under the same noise:\n",
+        "\nThe real-like rough row's texture (`SceneConfig::texture`), fitted by `tests::sim_calibration` on the Rough terrain under that noise in {} rounds ({}): detail-scale {:.3} (1: as designed), hurst {:.3} (designed: {:.1}). Its relief, measured as in the texture table above (in TVUs of order 1a at the median depth), beside the target's and the designed texture's under the same noise:\n",
         c.texture_rounds,
+        if c.texture_met {
+            format!(
+                "its relief at {:?} cells within {:.0} % of the target's",
+                &real::TEXTURE_LAGS_CELLS[1..],
+                100.0 * params.texture_tolerance
+            )
+        } else {
+            "not met: the last round's texture".to_string()
+        },
         c.texture.detail_scale,
         c.texture.hurst,
         Texture::default().hurst,
     );
     let _ = writeln!(s, "{}", real::texture_header(""));
     for (name, m) in [
-        ("target", &c.target),
-        ("simulated smooth, fitted noise", &c.simulated),
-        ("simulated rough, designed texture", &c.rough[0]),
-        ("simulated rough, fitted texture", &c.rough[1]),
+        ("target".to_string(), &c.target),
+        (
+            format!("simulated {:?}, fitted noise", params.terrain).to_lowercase(),
+            &c.simulated,
+        ),
+        ("simulated rough, designed texture".to_string(), &c.rough[0]),
+        ("simulated rough, fitted texture".to_string(), &c.rough[1]),
     ] {
         let _ = writeln!(s, "| {name} | {} |", real::texture_cells(&m.stats, m.tvu_m));
     }
@@ -376,8 +430,9 @@ mod tests {
         assert!(default.tail_share[2] < 0.5 * t.tail_share[2], "{default:?}");
     }
 
-    /// A rough target made by the simulator under a known texture is met again within the
-    /// tolerance at both lags, from the designed texture, which is far from it.
+    /// A rough target made by the simulator under a known texture, on another seed's terrain,
+    /// is met from the designed texture (far from it), and the texture found is near the one
+    /// that made it.
     #[test]
     fn a_simulated_texture_is_met_again() {
         let params = CalibrationParams {
@@ -390,14 +445,16 @@ mod tests {
             detail_scale: 0.4,
             hurst: 0.5,
         };
-        let target = simulate(&params, Terrain::Rough, known, noise);
-        let (_, rounds, fitted) = fit_texture(&target, noise, &params);
-        let (goal, got) = (target.relief(), fitted.relief());
-        assert!(rounds < params.texture_rounds, "{rounds} rounds");
-        for k in 0..2 {
-            assert!((got[k] / goal[k] - 1.0).abs() <= 0.03, "{got:?} {goal:?}");
-        }
-        let designed = simulate(&params, Terrain::Rough, Texture::default(), noise).relief();
+        let scene = swathclean_sim::SceneConfig {
+            seed: 5,
+            ..real::simulated_scene(Terrain::Rough, known, params.pings, noise)
+        };
+        let target = measure(&swathclean_sim::simulate(&scene).pings, params.pings);
+        let fit = fit_texture(&target, noise, &params);
+        assert!(fit.met && fit.rounds > 0, "{fit:?}");
+        let [goal, designed] = reliefs(&target, &fit.designed).expect("reliefs");
         assert!(designed[0] > 1.3 * goal[0], "{designed:?} {goal:?}");
+        let scale = fit.texture.detail_scale / known.detail_scale;
+        assert!((0.6..1.6).contains(&scale), "{fit:?}");
     }
 }

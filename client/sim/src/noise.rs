@@ -1,5 +1,6 @@
 //! The shape of the simulated range noise: heavy tails (a contaminated normal), a profile across
-//! the swath, and correlation between neighbouring beams of a ping (AR(1) along the beams).
+//! the swath, correlation between neighbouring beams of a ping and between the same beam of
+//! neighbouring pings (AR(1) in each direction), and an offset common to a whole ping.
 //!
 //! The default shape is the simulator's historical one: Gaussian, independent, growing with the
 //! slant range (`range_sigma_m`). Any other shape draws from its own random stream, so the
@@ -28,9 +29,9 @@ pub struct NoiseShape {
     /// dimensionless, in [0, 1): an AR(1) from ping to ping of the across-track AR(1) rows, so
     /// that the two together are a texture finer than the terrain. Default 0.
     pub along_correlation: f64,
-    /// Share of the noise's variance common to every beam slot of a ping, dimensionless, in
-    /// [0, 1): an offset of the whole ping (as a heave or draft error puts it), drawn afresh
-    /// for each ping. Default 0.
+    /// Share of the Gaussian core's variance common to every beam slot of a ping,
+    /// dimensionless, in [0, 1): an offset of the whole ping (as a heave or draft error puts
+    /// it), drawn afresh for each ping and not widened by the tails. Default 0.
     pub ping_common_share: f64,
     /// The noise's standard deviation at the swath's edge over at nadir, dimensionless, growing
     /// with the square of the distance across track: sigma = `range_noise_m` (1 + (r - 1) u²),
@@ -81,13 +82,13 @@ impl NoiseShape {
     /// The unit noise of the next ping's beam slots (to be scaled by `sigma_m`): a stationary
     /// Gaussian of unit variance, AR(1) along the slots and AR(1) from the previous ping's
     /// `latent` row (empty before the first ping; it is updated in place and sets the number of
-    /// slots, `n`, on the first), mixed with the ping's common offset (`ping_common_share` of
-    /// the variance; drawn only where that is above 0, so the other shapes draw as before),
-    /// each slot then widened by `tail_scale` with probability `tail_fraction`.
+    /// slots, `n`, on the first), each slot widened by `tail_scale` with probability
+    /// `tail_fraction`, plus the ping's common offset (`ping_common_share` of the core's
+    /// variance; drawn only where that is above 0, so the other shapes draw as before).
     pub fn next_ping(&self, rng: &mut StdRng, latent: &mut Vec<f64>, n: usize) -> Vec<f64> {
         let across = self.across_correlation.clamp(0.0, MAX_CORRELATION);
         let along = self.along_correlation.clamp(0.0, MAX_CORRELATION);
-        let common = self.ping_common_share.clamp(0.0, MAX_CORRELATION);
+        let common = self.ping_common_share.clamp(0.0, MAX_COMMON_SHARE);
         let offset: f64 = if common > 0.0 {
             common.sqrt() * rng.sample::<f64, _>(StandardNormal)
         } else {
@@ -121,7 +122,8 @@ impl NoiseShape {
                 } else {
                     1.0
                 };
-                scale * (own * *previous_ping + offset)
+                // The tails widen a beam's own noise, not the ping's offset.
+                scale * own * *previous_ping + offset
             })
             .collect()
     }
@@ -211,6 +213,9 @@ impl NoiseShape {
 /// The largest correlation `NoiseShape::next_ping` uses, dimensionless (below 1, so that the
 /// innovations keep a variance).
 const MAX_CORRELATION: f64 = 0.999;
+/// The largest `NoiseShape::ping_common_share` used, dimensionless (below 1, so that each
+/// beam keeps noise of its own).
+const MAX_COMMON_SHARE: f64 = 0.999;
 /// The largest tail fraction `NoiseShape::with_tails` tries, 0..1: up to it the share beyond 3
 /// robust sigmas grows with the fraction (beyond about 0.35 it falls, as the robust sigma
 /// grows with the fraction), so the bisection finds the one root.
@@ -329,31 +334,41 @@ mod tests {
         check(shape, 1);
     }
 
-    /// Half the variance common to the ping: beams far apart in a ping correlate by about
-    /// the share, the same beam in neighbouring pings by none, and the unit variance stays.
+    /// Half the core's variance common to the ping: beams far apart in a ping share that
+    /// covariance, with or without tails (which widen a beam's own noise only), the same beam
+    /// in neighbouring pings shares none, and without tails the variance stays 1.
     #[test]
     fn a_common_share_offsets_the_whole_ping() {
-        let shape = NoiseShape {
-            ping_common_share: 0.5,
-            ..NoiseShape::default()
-        };
-        let mut rng = StdRng::seed_from_u64(4);
-        let mut latent = Vec::new();
-        let pings: Vec<Vec<f64>> = (0..2000)
-            .map(|_| shape.next_ping(&mut rng, &mut latent, 50))
-            .collect();
-        let correlation = |pairs: Vec<(f64, f64)>| {
-            let (ab, aa, bb) = pairs.iter().fold((0.0, 0.0, 0.0), |(ab, aa, bb), (a, b)| {
-                (ab + a * b, aa + a * a, bb + b * b)
-            });
-            ab / (aa * bb).sqrt()
-        };
-        let far = correlation(pings.iter().map(|p| (p[0], p[40])).collect());
-        let along = correlation(pings.windows(2).map(|w| (w[0][10], w[1][10])).collect());
-        let var = pings.iter().flatten().map(|x| x * x).sum::<f64>() / (2000.0 * 50.0);
-        assert!((far - 0.5).abs() < 0.05, "far {far}");
-        assert!(along.abs() < 0.05, "along {along}");
-        assert!((var - 1.0).abs() < 0.05, "variance {var}");
+        for (tail_fraction, tail_scale) in [(0.0, 1.0), (0.2, 3.0)] {
+            let shape = NoiseShape {
+                ping_common_share: 0.5,
+                tail_fraction,
+                tail_scale,
+                ..NoiseShape::default()
+            };
+            let mut rng = StdRng::seed_from_u64(4);
+            let mut latent = Vec::new();
+            let pings: Vec<Vec<f64>> = (0..4000)
+                .map(|_| shape.next_ping(&mut rng, &mut latent, 50))
+                .collect();
+            let mean = |pairs: Vec<(f64, f64)>| {
+                pairs.iter().map(|(a, b)| a * b).sum::<f64>() / pairs.len() as f64
+            };
+            let far = mean(pings.iter().map(|p| (p[0], p[40])).collect());
+            let along = mean(pings.windows(2).map(|w| (w[0][10], w[1][10])).collect());
+            assert!(
+                (far - 0.5).abs() < 0.06,
+                "far {far} with tails {tail_fraction}"
+            );
+            assert!(
+                along.abs() < 0.06,
+                "along {along} with tails {tail_fraction}"
+            );
+            if tail_fraction == 0.0 {
+                let var = mean(pings.iter().flatten().map(|&x| (x, x)).collect());
+                assert!((var - 1.0).abs() < 0.05, "variance {var}");
+            }
+        }
     }
 
     #[test]

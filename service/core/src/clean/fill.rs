@@ -499,8 +499,8 @@ pub(crate) fn pseudo_holes(known: &[bool], targets: &[bool], (m, i): (usize, usi
     pseudo
 }
 
-/// Scales the fill's variance `var` of every cell not `known` (the holes `fill` filled, from the
-/// surface `z` and the per-bin `noise`) by the least factor that puts `share` of pseudo-hole
+/// Scales the fill's variance `var` of every cell not `known` (the holes `fill` filled, with
+/// the per-bin `noise`) by the least factor that puts `share` of pseudo-hole
 /// soundings inside their cell's 95 % interval `Z95 sqrt(c var + noise)`, one factor per bin
 /// from the pseudo holes of its window across track (`CalibrationParams::pool_cells`, as
 /// `calibrate_noise` pools), and returns them (`None`, and nothing changed, with fewer than

@@ -104,7 +104,9 @@ impl DetailFit {
         let t: Vec<f64> = (0..n)
             .map(|k| if use_k(k) { self.tau_bin[k % i] } else { 0.0 })
             .collect();
-        let b: Vec<f64> = (0..n).map(|k| t[k] * self.r[k]).collect();
+        let b: Vec<f64> = (0..n)
+            .map(|k| if use_k(k) { t[k] * self.r[k] } else { 0.0 })
+            .collect();
         let (d, _, _) = gradient_field_mean(m, i, t, self.kappa, &b, CG_TOL);
         d.iter().zip(&self.d).map(|(a, b)| a - b).collect()
     }
@@ -745,6 +747,9 @@ mod tests {
                 let (mut z, mut var) = (vec![0.0; M * I], vec![0.0; M * I]);
                 let out = add_detail(&mut z, &mut var, &r, &all, &all, (M, I), judge);
                 let (rep, rejected) = (out.report, out.rejected);
+                // The fit kept for a refit is the one without the rejected cells.
+                let fit = out.fit.expect("a detail is fitted");
+                assert!((0..M * I).all(|k| fit.used[k] != rejected[k]));
                 let err = rms((0..M * I).filter(|&k| !spike(k)).map(|k| z[k] - truth[k]));
                 let at = rms((0..M * I).filter(|&k| spike(k)).map(|k| z[k] - truth[k]));
                 (rep, rejected, err, at)

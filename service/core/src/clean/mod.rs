@@ -304,7 +304,8 @@ pub struct Factorization {
     /// cell's predictive sigma (`block::clean_block`).
     pub local_outlier: Vec<bool>,
     /// The local detail's fit, kept so that the holes' calibration can predict its pseudo
-    /// holes from a detail fitted without their soundings (`None` where no detail was fitted).
+    /// holes from a detail fitted without their soundings (`None` where no detail was fitted,
+    /// and after `calibrate_holes`, which drops it).
     pub(crate) detail_fit: Option<local::DetailFit>,
     /// The posterior of the factors, noise and outlier prior the iteration ended with, for
     /// the streaming solve of the pings after the block (`crate::stream`); empty for no data.
@@ -391,8 +392,11 @@ pub fn calibrate_holes(
     let pseudo = fill::pseudo_holes(&known, accepted, (m, i));
     // The surface the pseudo holes are predicted from: the detail refitted without their
     // soundings, as a real hole's detail never saw its own.
+    // The fit is needed only here: dropped after.
     let mut z = f.x[2 * n..].to_vec();
-    if let Some(fit) = &f.detail_fit {
+    if let Some(fit) = f.detail_fit.take()
+        && pseudo.contains(&true)
+    {
         for (k, dz) in fit.change_without(&pseudo, (m, i)).into_iter().enumerate() {
             if tensor.mask[k] {
                 z[k] += dz;

@@ -358,6 +358,10 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
 
+    /// Where `the_default_texture_draws_the_rough_seafloor_as_before` reads the surface,
+    /// metres east and north of the origin.
+    const PINNED_AT: [(f64, f64); 3] = [(10.0, -20.0), (150.0, 0.0), (290.0, 45.0)];
+
     fn extent() -> Extent {
         Extent {
             min: [0.0, -50.0],
@@ -453,5 +457,25 @@ mod tests {
             assert!((half.z(x, y) - mid).abs() < 1e-9, "at {i}");
         }
         assert_ne!(full, smooth);
+    }
+
+    /// The default texture draws the rough seafloor as it was drawn before the texture
+    /// existed: the values at `PINNED_AT` for seed 7 are those the rough terrain gave then (to
+    /// 1e-9 m), so the simulated tables stay comparable.
+    #[test]
+    fn the_default_texture_draws_the_rough_seafloor_as_before() {
+        let origin = [500_000.0, 4_100_000.0];
+        let floor = Seafloor::synthetic(
+            &mut StdRng::seed_from_u64(7),
+            origin,
+            extent(),
+            40.0,
+            Some(Texture::default()),
+        );
+        let before = [-44.602987119389, -38.396962724393, -39.787882583821];
+        for ((x, y), want) in PINNED_AT.into_iter().zip(before) {
+            let z = floor.z(origin[0] + x, origin[1] + y);
+            assert!((z - want).abs() < 1e-9, "z({x}, {y}) = {z}, before {want}");
+        }
     }
 }

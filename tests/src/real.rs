@@ -1124,10 +1124,9 @@ fn unconfirmed_along(real_z: &[f64], n_bins: usize, c: usize, z: f64) -> bool {
 }
 
 /// The diagnosis of ours' verdicts on one file's real soundings, as table cells: the reference
-/// residuals' statistics (`residual_stats`), and the false rejects' median |residual| in metres
-/// and in order-1a TVUs, and their share under a quarter of a TVU.
-fn diagnosis_row(reference: &[ResidualGrid], j: &[Judged]) -> String {
-    let st = residual_stats(reference);
+/// residuals' statistics `st` (`residual_stats`), and the false rejects' median |residual| in
+/// metres and in order-1a TVUs, and their share under a quarter of a TVU.
+fn diagnosis_row(st: &ResidualStats, j: &[Judged]) -> String {
     let fr: Vec<&Judged> = j.iter().filter(|j| j.rejected).collect();
     let mut m: Vec<f64> = fr.iter().map(|j| j.residual_m.abs()).collect();
     let mut t: Vec<f64> = fr
@@ -1329,13 +1328,13 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
         s,
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
-    for r in results {
-        let _ = writeln!(
-            s,
-            "| {} | {} |",
-            r.name,
-            diagnosis_row(&r.reference, &r.judged)
-        );
+    // Each file's reference statistics, for the diagnosis and the texture tables.
+    let stats: Vec<ResidualStats> = results
+        .iter()
+        .map(|r| residual_stats(&r.reference))
+        .collect();
+    for (r, st) in results.iter().zip(&stats) {
+        let _ = writeln!(s, "| {} | {} |", r.name, diagnosis_row(st, &r.judged));
     }
     let _ = writeln!(s);
     let _ = writeln!(
@@ -1343,13 +1342,12 @@ pub fn markdown<'a>(command: &str, results: &'a [FileResult]) -> String {
         "The terrain's texture as the cleaner sees it, in cells: the RMS second difference `s(k - L) - 2 s(k) + s(k + L)` of the reference's 5 x 5 median surface at lags L of {TEXTURE_LAGS_CELLS:?} cells, across track (bins of a ping) and along track (pings of a bin), in TVUs of order 1a at the file's median depth; '-' where the file is too short for the lag. At 2 cells the median's own noise still shows; at 32 the relief does.\n"
     );
     let _ = writeln!(s, "{}", texture_header("file"));
-    for r in results {
-        let st = residual_stats(&r.reference);
+    for (r, st) in results.iter().zip(&stats) {
         let _ = writeln!(
             s,
             "| {} | {} |",
             r.name,
-            texture_cells(&st, tvu_1a(r.depth_m))
+            texture_cells(st, tvu_1a(r.depth_m))
         );
     }
     let _ = writeln!(s);

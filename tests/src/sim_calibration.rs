@@ -80,12 +80,15 @@ pub struct Measured {
     pub tvu_m: f64,
 }
 
+/// The indices in `real::TEXTURE_LAGS_CELLS` of the two lags the texture is fitted at.
+const RELIEF_LAGS: [usize; 2] = [1, 2];
+
 /// The relief the texture is fitted to, of `target` and of `simulated` alike: at the two
 /// longer lags of `real::TEXTURE_LAGS_CELLS`, the geometric mean of the texture over the
 /// directions finite in both (across alone where the target is too short along track), over
 /// each one's TVU; `None` where no direction is finite in both.
 pub fn reliefs(target: &Measured, simulated: &Measured) -> Option<[[f64; 2]; 2]> {
-    let lags = [1, 2];
+    let lags = RELIEF_LAGS;
     let finite = |m: &Measured, d: usize| lags.iter().all(|&k| m.stats.texture_m[d][k].is_finite());
     let directions: Vec<usize> = (0..2)
         .filter(|&d| finite(target, d) && finite(simulated, d))
@@ -194,7 +197,7 @@ pub fn fit_texture(
     noise: SimulatedNoise,
     params: &CalibrationParams,
 ) -> TextureFit {
-    let [short, long] = [1, 2].map(|k| real::TEXTURE_LAGS_CELLS[k] as f64);
+    let [short, long] = RELIEF_LAGS.map(|k| real::TEXTURE_LAGS_CELLS[k] as f64);
     let slope = |r: [f64; 2]| (r[1] / r[0]).ln() / (long / short).ln();
     let mut texture = Texture::default();
     let designed = simulate(params, Terrain::Rough, texture, noise);
@@ -331,7 +334,7 @@ pub fn markdown(c: &Calibration, params: &CalibrationParams) -> String {
         if c.texture_met {
             format!(
                 "its relief at {:?} cells within {:.0} % of the target's",
-                &real::TEXTURE_LAGS_CELLS[1..],
+                RELIEF_LAGS.map(|k| real::TEXTURE_LAGS_CELLS[k]),
                 100.0 * params.texture_tolerance
             )
         } else {
@@ -376,10 +379,6 @@ pub fn json(c: &Calibration) -> serde_json::Value {
 mod tests {
     use super::*;
 
-    fn simulated(params: &CalibrationParams, noise: SimulatedNoise) -> Measured {
-        simulate(params, params.terrain, Texture::default(), noise)
-    }
-
     /// A target made by the simulator itself under a known noise is met again: the fitted
     /// noise's survey has the target's level, tail shares, profile and correlations.
     #[test]
@@ -400,7 +399,7 @@ mod tests {
                 edge_over_nadir: Some(2.0),
             },
         };
-        let target = simulated(&params, known);
+        let target = simulate(&params, params.terrain, Texture::default(), known);
         let (_, fitted) = fit_noise(&target, &params);
         let (t, s) = (target.stats, fitted.stats);
         let level = fitted.sigma_over_tvu / target.sigma_over_tvu;
@@ -424,7 +423,13 @@ mod tests {
         }
         assert!((s.far_across - t.far_across).abs() < 0.05, "{s:?} {t:?}");
         // The default noise is far from this target, so the checks above can fail.
-        let default = simulated(&params, SimulatedNoise::default()).stats;
+        let default = simulate(
+            &params,
+            params.terrain,
+            Texture::default(),
+            SimulatedNoise::default(),
+        )
+        .stats;
         assert!((default.lag1[0] - t.lag1[0]).abs() > 0.2, "{default:?}");
         assert!(t.far_across - default.far_across > 0.1, "{default:?}");
         assert!(default.tail_share[2] < 0.5 * t.tail_share[2], "{default:?}");

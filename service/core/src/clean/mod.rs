@@ -391,8 +391,8 @@ pub fn calibrate_holes(
     };
     let pseudo = fill::pseudo_holes(&known, accepted, (m, i));
     // The surface the pseudo holes are predicted from: the detail refitted without their
-    // soundings, as a real hole's detail never saw its own.
-    // The fit is needed only here: dropped after.
+    // soundings, as a real hole's detail never saw its own. The fit is needed only here, so
+    // it is taken.
     let mut z = f.x[2 * n..].to_vec();
     if let Some(fit) = f.detail_fit.take()
         && pseudo.contains(&true)

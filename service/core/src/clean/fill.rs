@@ -361,7 +361,7 @@ pub struct CalibrationParams {
     /// fewer pseudo-hole soundings than this, and the fill's variance is.
     pub min_cells: usize,
     /// Scale the fill's variance in the holes by what puts `share` of the soundings of pseudo
-    /// holes (the block's own holes moved half a block along track onto known cells, filled
+    /// holes (the block's own holes inside the swath moved half a block along track onto known cells, filled
     /// from the rest) inside their interval (`calibrate_fill`).
     pub pseudo_holes: bool,
 }
@@ -499,6 +499,20 @@ pub(crate) fn pseudo_holes(known: &[bool], targets: &[bool], (m, i): (usize, usi
     pseudo
 }
 
+/// Whether each cell of the `m x i` grid lies inside its ping's swath: from its first
+/// `observed` bin to its last (none for a ping without an observed cell).
+pub(crate) fn inside_swath(observed: &[bool], (m, i): (usize, usize)) -> Vec<bool> {
+    assert!(observed.len() == m * i);
+    let mut inside = vec![false; m * i];
+    for p in 0..m {
+        let row = &observed[p * i..(p + 1) * i];
+        if let (Some(a), Some(b)) = (row.iter().position(|&o| o), row.iter().rposition(|&o| o)) {
+            inside[p * i + a..=p * i + b].fill(true);
+        }
+    }
+    inside
+}
+
 /// Scales the fill's variance `var` of every cell not `known` (the holes `fill` filled, with
 /// the per-bin `noise`) by the least factor that puts `share` of pseudo-hole
 /// soundings inside their cell's 95 % interval `Z95 sqrt(c var + noise)`, one factor per bin
@@ -507,7 +521,7 @@ pub(crate) fn pseudo_holes(known: &[bool], targets: &[bool], (m, i): (usize, usi
 /// `min_cells` pseudo-hole soundings in the block). Noise and roughness grow towards the
 /// swath's edge, and one factor for the whole swath is too narrow there and too wide at nadir.
 ///
-/// The `pseudo` cells (`pseudo_holes`: the block's own unknown cells moved half a block along
+/// The `pseudo` cells (`pseudo_holes`: the block's own holes inside the swath moved half a block along
 /// track, where they land on soundings the verdicts accept) are filled as holes from the
 /// known cells left (the field alone, as the low rank saw their soundings, and the `texture`
 /// across track, `carry_texture`) and their soundings `y` are what the fill's interval must
@@ -1398,6 +1412,35 @@ mod tests {
     /// The median of `v`.
     fn median(mut v: Vec<f64>) -> f64 {
         crate::stats::median_in_place(&mut v)
+    }
+
+    /// A ping's swath runs from its first observed bin to its last, and a ping without one
+    /// has none; `calibrate_holes` copies only the holes inside it.
+    #[test]
+    fn the_swath_runs_from_a_pings_first_sounding_to_its_last() {
+        let o = [
+            false, true, false, true, false, //
+            false, false, false, false, false, //
+            true, true, true, true, true,
+        ];
+        let inside = inside_swath(&o, (3, 5));
+        let expect = [
+            false, true, true, true, false, //
+            false, false, false, false, false, //
+            true, true, true, true, true,
+        ];
+        assert_eq!(inside, expect);
+        // Copied as `calibrate_holes` copies: of the first ping's three cells without a
+        // sounding only the one inside its swath (bin 2) moves, half the 4 pings along.
+        let o: Vec<bool> = (0..20).map(|k| k >= 5 || k % 2 == 1).collect();
+        let inside = inside_swath(&o, (4, 5));
+        let not_copied: Vec<bool> = o.iter().zip(&inside).map(|(&k, &s)| k || !s).collect();
+        let moved = |known: &[bool]| -> Vec<usize> {
+            let pseudo = pseudo_holes(known, &o, (4, 5));
+            (0..20).filter(|&k| pseudo[k]).collect()
+        };
+        assert_eq!(moved(&not_copied), vec![12]);
+        assert_eq!(moved(&o), vec![10, 12, 14]);
     }
 
     /// Two blocks whose holes the field's variance misjudges in opposite directions: a steep

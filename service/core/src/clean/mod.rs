@@ -389,7 +389,15 @@ pub fn calibrate_holes(
     let texture = fill::Texture {
         rho: f.holes.texture_correlation,
     };
-    let pseudo = fill::pseudo_holes(&known, accepted, (m, i));
+    // The holes copied are those inside the swath: the cells beyond a ping's outermost
+    // soundings are its edge, whose runs of bins past it (the outer beams a sonar did not
+    // get) are no hole's shape, and copied they would ask too wide an interval of the holes.
+    let not_copied: Vec<bool> = known
+        .iter()
+        .zip(fill::inside_swath(tensor.mask, (m, i)))
+        .map(|(&k, inside)| k || !inside)
+        .collect();
+    let pseudo = fill::pseudo_holes(&not_copied, accepted, (m, i));
     // The surface the pseudo holes are predicted from: the detail refitted without their
     // soundings, as a real hole's detail never saw its own. The fit is needed only here, so
     // it is taken.

@@ -298,7 +298,7 @@ impl ZVerdicts {
         // neighbours' residuals, not by the sigma its cell reports; one counts where the
         // sounding is also beyond the fit's outlier sigmas of that sigma, as every other
         // sounding of a cell is judged (`sounding_flag`). The sigma is the one before the
-        // holes' calibration (`calibrate_holes` rescales an outlier cell's fill variance
+        // holes' calibration (`calibrate_holes` rescales an outlier cell's predictive variance
         // after, from the verdicts): the surface's variance there and the bin's noise.
         let improbable = |k: usize, residual: f64| {
             f.outlier[2 * n_cells + k]
@@ -397,9 +397,11 @@ fn restore_along_pings(
 }
 
 /// The predictive sigma of z at cell `k` of a grid of `n_bins` bins: the surface's posterior
-/// variance there and its bin's noise, metres.
+/// variance there and its bin's noise (scaled in a hole by the holes' calibration,
+/// `Factorization::noise_scale_z`), metres.
 fn sigma_z(f: &Factorization, k: usize, n_bins: usize) -> f64 {
-    (f.var_x_z[k] + f.noise_var_z_bin[k % n_bins]).sqrt()
+    let scale = f.noise_scale_z.get(k).copied().unwrap_or(1.0);
+    (f.var_x_z[k] + scale * f.noise_var_z_bin[k % n_bins]).sqrt()
 }
 
 /// The cleaned cells in world coordinates, with their class.

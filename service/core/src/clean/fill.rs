@@ -360,9 +360,9 @@ pub struct CalibrationParams {
     /// Fewer known soundings in the whole block than this, and the noise is left as it is;
     /// fewer pseudo-hole soundings than this, and the fill's variance is.
     pub min_cells: usize,
-    /// Scale the fill's variance in the holes by what puts `share` of the soundings of pseudo
-    /// holes (the block's own holes inside the swath moved half a block along track onto known cells, filled
-    /// from the rest) inside their interval (`calibrate_fill`).
+    /// Scale the predictive variance in the holes by what puts `share` of the soundings of
+    /// pseudo holes (the block's own holes inside the swath moved half a block along track
+    /// onto known cells, filled from the rest) inside their interval (`calibrate_fill`).
     pub pseudo_holes: bool,
 }
 
@@ -513,13 +513,18 @@ pub(crate) fn inside_swath(observed: &[bool], (m, i): (usize, usize)) -> Vec<boo
     inside
 }
 
-/// Scales the fill's variance `var` of every cell not `known` (the holes `fill` filled, with
-/// the per-bin `noise`) by the least factor that puts `share` of pseudo-hole
-/// soundings inside their cell's 95 % interval `Z95 sqrt(c var + noise)`, one factor per bin
-/// from the pseudo holes of its window across track (`CalibrationParams::pool_cells`, as
-/// `calibrate_noise` pools), and returns them (`None`, and nothing changed, with fewer than
-/// `min_cells` pseudo-hole soundings in the block). Noise and roughness grow towards the
-/// swath's edge, and one factor for the whole swath is too narrow there and too wide at nadir.
+/// Scales the whole predictive variance `var + noise` of every cell not `known` (the holes
+/// `fill` filled, with the per-bin `noise`) by the least factor that puts `share` of
+/// pseudo-hole soundings inside their cell's 95 % interval `Z95 sqrt(c (var + noise))`, one
+/// factor per bin from the pseudo holes of its window across track
+/// (`CalibrationParams::pool_cells`, as `calibrate_noise` pools): `var` is multiplied by it
+/// here, and the caller multiplies the noise of those cells. Returns the factors (`None`, and
+/// nothing changed, with fewer than `min_cells` pseudo-hole soundings in the block). Noise and
+/// roughness grow towards the swath's edge, and one factor for the whole swath is too narrow
+/// there and too wide at nadir. The noise is scaled too, not only the field's variance: it
+/// was raised to what a known sounding predicted from its neighbours alone needs
+/// (`calibrate_noise`), which can be more than a hole's sounding needs where the low rank
+/// predicts the hole better than the neighbours do.
 ///
 /// The `pseudo` cells (`pseudo_holes`: the block's own holes inside the swath moved half a block along
 /// track, where they land on soundings the verdicts accept) are filled as holes from the
@@ -565,7 +570,7 @@ pub(crate) fn calibrate_fill(
     // Per bin, each pseudo-hole sounding's least factor that puts it inside its interval.
     let mut need: Vec<Vec<f64>> = vec![Vec::new(); i];
     for k in (0..m * i).filter(|&k| pseudo[k] && vp[k].is_finite() && vp[k] > 0.0) {
-        let c = (((y[k] - zp[k]) / Z95).powi(2) - noise[k % i]) / vp[k];
+        let c = ((y[k] - zp[k]) / Z95).powi(2) / (vp[k] + noise[k % i]);
         if c.is_finite() {
             need[k % i].push(c);
         }
@@ -1331,15 +1336,21 @@ mod tests {
         fill(&mut z, &mut var, &known, m, i, grid.w);
         let noise = vec![noise_var; i];
         let outer = |b: usize| ((b as f64 + 0.5) / i as f64 - 0.5).abs() > 1.0 / 3.0;
-        let inside = |var: &[f64], place: &dyn Fn(usize) -> bool| {
-            let holes: Vec<usize> = (0..m * i).filter(|&k| !known[k] && place(k % i)).collect();
-            let hit = holes
-                .iter()
-                .filter(|&&k| (y[k] - z[k]).abs() <= Z95 * (var[k] + noise_var).sqrt())
-                .count();
-            hit as f64 / holes.len() as f64
-        };
-        let before = inside(&var, &|_| true);
+        // The share of the holes' soundings inside their interval, the noise of a hole in bin
+        // `b` scaled by `noise_scale(b)`.
+        let inside =
+            |var: &[f64], noise_scale: &dyn Fn(usize) -> f64, place: &dyn Fn(usize) -> bool| {
+                let holes: Vec<usize> = (0..m * i).filter(|&k| !known[k] && place(k % i)).collect();
+                let hit = holes
+                    .iter()
+                    .filter(|&&k| {
+                        let v = var[k] + noise_var * noise_scale(k % i);
+                        (y[k] - z[k]).abs() <= Z95 * v.sqrt()
+                    })
+                    .count();
+                hit as f64 / holes.len() as f64
+            };
+        let before = inside(&var, &|_| 1.0, &|_| true);
         let pseudo = pseudo_holes(&known, &known, (m, i));
         let factors = calibrate_fill(
             &z,
@@ -1353,11 +1364,15 @@ mod tests {
             params,
         )
         .expect("enough pseudo-hole soundings");
+        let scale = |b: usize| factors[b];
+        let after = inside(&var, &scale, &|_| true);
+        let after_outer = inside(&var, &scale, &outer);
+        let after_middle = inside(&var, &scale, &|b| !outer(b));
         PseudoCase {
             before,
-            after: inside(&var, &|_| true),
-            after_outer: inside(&var, &outer),
-            after_middle: inside(&var, &|b| !outer(b)),
+            after,
+            after_outer,
+            after_middle,
             factors,
         }
     }
@@ -1409,9 +1424,45 @@ mod tests {
         sum / 9.0
     }
 
+    /// A gentle surface of an `m x i` grid: a slight slope along track and a swell across.
+    fn gentle_surface((m, i): (usize, usize)) -> Vec<f64> {
+        (0..m * i)
+            .map(|k| 0.002 * (k / i) as f64 + 0.05 * (0.2 * (k % i) as f64).sin())
+            .collect()
+    }
+
     /// The median of `v`.
     fn median(mut v: Vec<f64>) -> f64 {
         crate::stats::median_in_place(&mut v)
+    }
+
+    /// Noise given five times too wide (as `calibrate_noise` can raise it, from soundings
+    /// predicted by their neighbours alone, beyond what a hole's sounding needs): the
+    /// pseudo holes narrow the holes' whole interval, noise included, from nearly all the
+    /// soundings inside to 93-98.5 % of them.
+    #[test]
+    fn pseudo_holes_narrow_an_interval_the_noise_makes_too_wide() {
+        use rand::{SeedableRng, rngs::StdRng};
+        use rand_distr::{Distribution, Normal};
+        let (m, i) = (160, 60);
+        let mut rng = StdRng::seed_from_u64(11);
+        let normal = Normal::new(0.0, 1.0).unwrap();
+        let sd = 0.02;
+        let surface = gentle_surface((m, i));
+        let y: Vec<f64> = surface
+            .iter()
+            .map(|z| z + sd * normal.sample(&mut rng))
+            .collect();
+        let wide = (5.0 * sd) * (5.0 * sd);
+        let PseudoCase {
+            before,
+            after,
+            factors: c,
+            ..
+        } = pseudo_hole_case(&surface, &y, (m, i), wide, &CalibrationParams::default());
+        assert!(median(c.clone()) < 0.2, "factors {c:?}");
+        assert!(before > 0.99, "{before} inside before");
+        assert!((0.93..=0.985).contains(&after), "{after} inside after");
     }
 
     /// A ping's swath runs from its first observed bin to its last, and a ping without one
@@ -1480,9 +1531,7 @@ mod tests {
         );
         // A gentle surface and, in the soundings only, a texture: white noise of 0.1 m
         // averaged over 3 x 3 cells (0.033 m), plus the noise.
-        let surface: Vec<f64> = (0..m * i)
-            .map(|k| 0.002 * (k / i) as f64 + 0.05 * (0.2 * (k % i) as f64).sin())
-            .collect();
+        let surface = gentle_surface((m, i));
         let white: Vec<f64> = (0..m * i).map(|_| 0.1 * normal.sample(&mut rng)).collect();
         let texture = |k: usize| mean_3x3(&white, (m, i), k);
         let y: Vec<f64> = (0..m * i)

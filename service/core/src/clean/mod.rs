@@ -303,6 +303,11 @@ pub struct Factorization {
     /// verdict only where the sounding is also beyond `CleanParams::outlier_sigmas` of its
     /// cell's predictive sigma (`block::clean_block`).
     pub local_outlier: Vec<bool>,
+    /// Per cell (`m * i`), the factor the holes' calibration put on its bin's noise variance
+    /// in the cell's predictive variance (`calibrate_holes`, as on `var_x_z`): the bin's
+    /// factor on a cell the fill filled, 1 elsewhere; empty before the calibration or where
+    /// it did not run (every factor 1).
+    pub noise_scale_z: Vec<f64>,
     /// The local detail's fit, kept so that the holes' calibration can predict its pseudo
     /// holes from a detail fitted without their soundings (`None` where no detail was fitted,
     /// and after `calibrate_holes`, which drops it).
@@ -366,8 +371,9 @@ pub fn factorize(
     f
 }
 
-/// Scales the hole fill's variance on pseudo holes (`fill::calibrate_fill`,
-/// `CalibrationParams::pseudo_holes`): `accepted` are the soundings the verdicts accept, per
+/// Scales the holes' predictive variance, the fill's and the noise's, on pseudo holes
+/// (`fill::calibrate_fill`, `CalibrationParams::pseudo_holes`; the noise's factor per cell in
+/// `Factorization::noise_scale_z`): `accepted` are the soundings the verdicts accept, per
 /// cell. Does nothing where the fill did not run or filled nothing; returns the factor per bin.
 pub fn calibrate_holes(
     tensor: &Tensor<'_>,
@@ -411,7 +417,7 @@ pub fn calibrate_holes(
             }
         }
     }
-    fill::calibrate_fill(
+    let factor = fill::calibrate_fill(
         &z,
         &tensor.values[2 * n..],
         &mut f.var_x_z,
@@ -421,7 +427,11 @@ pub fn calibrate_holes(
         &f.noise_var_z_bin,
         texture,
         &params.calibration,
-    )
+    )?;
+    f.noise_scale_z = (0..n)
+        .map(|k| if known[k] { 1.0 } else { factor[k % i] })
+        .collect();
+    Some(factor)
 }
 
 /// The hole fill's known cells: sounded, not a z outlier and not under a feature (a

@@ -94,6 +94,7 @@ fn no_data(m: usize, i: usize) -> Factorization {
         holes: Default::default(),
         features: Default::default(),
         local_outlier: Vec::new(),
+        noise_scale_z: Vec::new(),
         detail_fit: None,
         posterior: Default::default(),
     }
@@ -433,6 +434,7 @@ impl Vb {
             holes: Default::default(),
             features: Default::default(),
             local_outlier: Vec::new(),
+            noise_scale_z: Vec::new(),
             detail_fit: None,
             posterior: self.posterior(scales, bin_sds),
         }

@@ -29,10 +29,12 @@
 //! multiplied as if independent (each weighed by the other's variance): where the low rank
 //! is sure of a hole (a tensor that is low rank, the property test
 //! `planted_low_rank_plus_sparse_is_recovered`) it keeps it, where it is not the field fills
-//! it. Both come from the same soundings, so the product's variance is a lower estimate: the
-//! filled cell keeps the field's variance, which the clean cells around measure, and the low
-//! rank's posterior variance, which leaves out the terrain the low rank does not represent,
-//! does not narrow it.
+//! it. The low rank's estimate misses the terrain the low rank does not represent, so its
+//! variance in a hole holds the local detail's as well (`clean::fill_surface` adds it):
+//! on rough terrain the field is then weighed in where the low rank's own posterior would
+//! have kept the low rank. Both come from the same soundings, so the product's variance is a
+//! lower estimate: the filled cell keeps the field's variance, which the clean cells around
+//! measure, and the low rank's does not narrow it.
 //!
 //! Each hole is solved exactly: a band Cholesky factor of `L_hh` in the ordering (ping-major or
 //! bin-major) of smaller bandwidth, and the diagonal of its inverse by Takahashi's recursion

@@ -555,6 +555,7 @@ fn fill_surface(tensor: &Tensor<'_>, h: [f64; 2], params: &CleanParams, f: &mut 
         .iter()
         .map(|&k| std::mem::replace(&mut f.var_x_z[k], f64::INFINITY))
         .collect();
+    add_detail_variance(&mut f.var_x_z, &known, f.local.rms);
     f.holes = fill::fill(&mut f.x[2 * n..], &mut f.var_x_z, &known, m, i, w);
     f.holes.weights = w;
     // The residuals carried are the inliers' (`fill::Texture`): the non-robust model has
@@ -587,5 +588,42 @@ fn fill_surface(tensor: &Tensor<'_>, h: [f64; 2], params: &CleanParams, f: &mut 
     }
 }
 
+/// Adds to the low rank's variance `var` of every cell not `known` (a hole, an outlier's z)
+/// the variance of the local detail, whose RMS on the observed cells is `detail_rms`: the low
+/// rank's estimate there misses the detail the low rank cannot represent (`add_local_detail`
+/// adds it on the observed cells only), and weighed against the field (`fill::fill`) its
+/// variance must hold it. An infinite variance (a feature's cell, left out of the product)
+/// stays infinite.
+fn add_detail_variance(var: &mut [f64], known: &[bool], detail_rms: f64) {
+    for (v, _) in var
+        .iter_mut()
+        .zip(known)
+        .filter(|(v, k)| !**k && v.is_finite())
+    {
+        *v += detail_rms * detail_rms;
+    }
+}
+
 #[cfg(test)]
 mod proptests;
+
+#[cfg(test)]
+mod tests {
+    use super::add_detail_variance;
+
+    /// The detail's variance is added where the fill weighs the low rank in, a cell not
+    /// known with a finite variance, and nowhere else.
+    #[test]
+    fn the_detail_variance_is_added_to_the_low_rank_in_holes_only() {
+        let mut var = vec![0.01, 0.02, f64::INFINITY, 0.04];
+        let known = [true, false, false, false];
+        add_detail_variance(&mut var, &known, 0.1);
+        let want = [0.01, 0.03, f64::INFINITY, 0.05];
+        for (v, w) in var.iter().zip(want) {
+            assert!(
+                (v - w).abs() < 1e-12 || (v.is_infinite() && w.is_infinite()),
+                "{var:?}"
+            );
+        }
+    }
+}

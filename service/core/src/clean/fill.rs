@@ -8,7 +8,7 @@
 //! rest of the block into the hole, streaks along a narrow hole's pings and bins. In the quick
 //! evaluation at 22 % missing (`swathclean-eval --quick`, z RMSE on the missing cells, rows
 //! `ours-low-rank-fill` and `ours`) the low rank's own fill is 0.485 m on rough terrain and
-//! 0.0335 m on smooth terrain, against 0.222 and 0.0181 m with this one.
+//! 0.0335 m on smooth terrain, against 0.213 and 0.0181 m with this one.
 //!
 //! The field: the surface `z` has the prior `p(z) ∝ exp(−κ/2 Σ_edges w_e (z_u − z_v)²)` over
 //! the grid's 4-neighbour edges, with `w_e = 1 / h_e²` for the along- or across-track cell
@@ -131,8 +131,7 @@ fn weigh(lr: (f64, f64), field: (f64, f64)) -> (f64, f64) {
         field
     } else {
         // The product's mean, the field's variance: the product's would count the soundings
-        // both estimates come from twice, and the low rank's own variance leaves out the
-        // terrain it does not represent.
+        // both estimates come from twice.
         let (mean, v) = fuse(lr, field);
         if field.1.is_finite() && field.1 >= 0.0 {
             (mean, field.1.max(v))
@@ -360,7 +359,7 @@ pub struct CalibrationParams {
     /// is one of its two largest.
     pub pool_cells: usize,
     /// Fewer known soundings in the whole block than this, and the noise is left as it is;
-    /// fewer pseudo-hole soundings than this, and the fill's variance is.
+    /// fewer pseudo-hole soundings than this, and the holes' interval is.
     pub min_cells: usize,
     /// Scale the predictive variance in the holes by what puts `share` of the soundings of
     /// pseudo holes (the block's own holes inside the swath moved half a block along track
@@ -515,24 +514,72 @@ pub(crate) fn inside_swath(observed: &[bool], (m, i): (usize, usize)) -> Vec<boo
     inside
 }
 
-/// Scales the whole predictive variance `var + noise` of every cell not `known` (the holes
-/// `fill` filled, with the per-bin `noise`) by the least factor that puts `share` of
-/// pseudo-hole soundings inside their cell's 95 % interval `Z95 sqrt(c (var + noise))`, one
-/// factor per bin from the pseudo holes of its window across track
-/// (`CalibrationParams::pool_cells`, as `calibrate_noise` pools): `var` is multiplied by it
-/// here, and the caller multiplies the noise of those cells. Returns the factors (`None`, and
-/// nothing changed, with fewer than `min_cells` pseudo-hole soundings in the block). Noise and
-/// roughness grow towards the swath's edge, and one factor for the whole swath is too narrow
-/// there and too wide at nadir. The noise is scaled too, not only the field's variance: it
-/// was raised to what a known sounding predicted from its neighbours alone needs
-/// (`calibrate_noise`), which can be more than a hole's sounding needs where the low rank
-/// predicts the hole better than the neighbours do.
+/// The cells `calibrate_fill`'s pseudo holes do not copy (`pseudo_holes`' `known`): the
+/// `known` cells, and those beyond their ping's swath (`inside_swath` of the `observed`
+/// cells). The cells beyond a ping's outermost soundings are its edge, whose runs of bins past
+/// it (the outer beams a sonar did not get) are no hole's shape: copied, they would ask too
+/// wide an interval of the holes inside.
+pub(crate) fn not_copied(known: &[bool], observed: &[bool], (m, i): (usize, usize)) -> Vec<bool> {
+    assert!(known.len() == m * i && observed.len() == m * i);
+    known
+        .iter()
+        .zip(inside_swath(observed, (m, i)))
+        .map(|(&k, inside)| k || !inside)
+        .collect()
+}
+
+/// Applies `calibrate_fill`'s factor per bin to the `m x i` cells not `known`: multiplies
+/// their fill's variance `var` by it, and returns each cell's factor on its bin's noise
+/// (1 on a cell that is known). On a cell without a sounding inside its ping's swath (a hole
+/// as the pseudo holes copy them) both parts take the factor; beyond the swath, where no
+/// pseudo hole measured it, the factor is at least 1, so that an extrapolation is never
+/// narrowed; on a cell with a sounding that is not known (an outlier's z, a feature's cell)
+/// the noise keeps its factor of 1, since that sounding is judged against the noise of a real
+/// sounding, and the fill's variance takes the factor.
+pub(crate) fn scale_holes(
+    var: &mut [f64],
+    factor: &[f64],
+    known: &[bool],
+    observed: &[bool],
+    (m, i): (usize, usize),
+) -> Vec<f64> {
+    assert!(var.len() == m * i && known.len() == m * i && observed.len() == m * i);
+    assert!(factor.len() == i);
+    let inside = inside_swath(observed, (m, i));
+    let mut noise_scale = vec![1.0; m * i];
+    for k in (0..m * i).filter(|&k| !known[k]) {
+        let c = factor[k % i];
+        let c = if observed[k] || inside[k] {
+            c
+        } else {
+            c.max(1.0)
+        };
+        if var[k].is_finite() {
+            var[k] *= c;
+        }
+        if !observed[k] {
+            noise_scale[k] = c;
+        }
+    }
+    noise_scale
+}
+
+/// The factor per bin on the whole predictive variance `var + noise` of a hole (a cell not
+/// `known`, its fill's variance `var` and its bin's `noise`) that puts `share` of pseudo-hole
+/// soundings inside their cell's 95 % interval `Z95 sqrt(c (var + noise))`, from the pseudo
+/// holes of the bin's window across track (`CalibrationParams::pool_cells`, as
+/// `calibrate_noise` pools); `None` with fewer than `min_cells` pseudo-hole soundings in the
+/// block. `scale_holes` applies them. Noise and roughness grow towards the swath's edge, and
+/// one factor for the whole swath is too narrow there and too wide at nadir. The noise is
+/// scaled too, not only the field's variance: `calibrate_noise` raised it to what a known
+/// sounding predicted from its neighbours alone needs, which can be more than a hole's
+/// sounding needs where the low rank predicts the hole better than the neighbours do.
 ///
-/// The `pseudo` cells (`pseudo_holes`: the block's own holes inside the swath moved half a block along
-/// track, where they land on soundings the verdicts accept) are filled as holes from the
-/// known cells left (the field alone, as the low rank saw their soundings, and the `texture`
-/// across track, `carry_texture`) and their soundings `y` are what the fill's interval must
-/// hold there. The caller gives the surface `z` with the local detail refitted without the
+/// The `pseudo` cells (`pseudo_holes`: the block's own holes inside the swath moved half a
+/// block along track, where they land on soundings the verdicts accept) are filled as holes
+/// from the known cells left (the field alone, as the low rank saw their soundings, and the
+/// `texture` across track, `carry_texture`) and their soundings `y` are what the fill's
+/// interval must hold there. The caller gives the surface `z` with the local detail refitted without the
 /// pseudo cells' soundings, so that the cells around them have not followed them. The
 /// field's variance `diag(L⁻¹) / κ` has the right shape across one hole but not the right
 /// scale: `κ` comes from neighbour differences only, which a slope raises (too wide an
@@ -548,7 +595,7 @@ pub(crate) fn inside_swath(observed: &[bool], (m, i): (usize, usize)) -> Vec<boo
 pub(crate) fn calibrate_fill(
     z: &[f64],
     y: &[f64],
-    var: &mut [f64],
+    var: &[f64],
     known: &[bool],
     pseudo: &[bool],
     grid: Grid,
@@ -596,11 +643,6 @@ pub(crate) fn calibrate_fill(
             conformal_quantile(&mut pool, params.share).max(0.0)
         })
         .collect();
-    for (k, v) in var.iter_mut().enumerate() {
-        if !known[k] && v.is_finite() {
-            *v *= factor[k % i];
-        }
-    }
     Some(factor)
 }
 
@@ -1357,7 +1399,7 @@ mod tests {
         let factors = calibrate_fill(
             &z,
             y,
-            &mut var,
+            &var,
             &known,
             &pseudo,
             grid,
@@ -1366,6 +1408,10 @@ mod tests {
             params,
         )
         .expect("enough pseudo-hole soundings");
+        // The factor is on the whole interval, the fill's variance and the noise alike.
+        for k in (0..m * i).filter(|&k| !known[k]) {
+            var[k] *= factors[k % i];
+        }
         let scale = |b: usize| factors[b];
         let after = inside(&var, &scale, &|_| true);
         let after_outer = inside(&var, &scale, &outer);
@@ -1467,6 +1513,28 @@ mod tests {
         assert!((0.93..=0.985).contains(&after), "{after} inside after");
     }
 
+    /// The factor is applied by the cell's kind: a known cell keeps its variance and noise, an
+    /// outlier's cell (a sounding, not known) scales its variance only, a hole inside the
+    /// swath both by the factor, and one beyond it both by at least 1.
+    #[test]
+    fn the_holes_factor_is_applied_by_the_cells_kind() {
+        // One ping of five bins: known, an outlier's cell, a hole inside, known, beyond.
+        let known = [true, false, false, true, false];
+        let observed = [true, true, false, true, false];
+        let mut var = vec![0.1; 5];
+        let noise_scale = scale_holes(&mut var, &[0.5; 5], &known, &observed, (1, 5));
+        assert_eq!(var, [0.1, 0.05, 0.05, 0.1, 0.1]);
+        assert_eq!(noise_scale, [1.0, 1.0, 0.5, 1.0, 1.0]);
+        let mut var = vec![0.1; 5];
+        let noise_scale = scale_holes(&mut var, &[3.0; 5], &known, &observed, (1, 5));
+        let want = [0.1, 0.3, 0.3, 0.1, 0.3];
+        assert!(
+            var.iter().zip(want).all(|(v, w)| (v - w).abs() < 1e-12),
+            "{var:?}"
+        );
+        assert_eq!(noise_scale, [1.0, 1.0, 3.0, 1.0, 3.0]);
+    }
+
     /// A ping's swath runs from its first observed bin to its last, and a ping without one
     /// has none; `calibrate_holes` copies only the holes inside it.
     #[test]
@@ -1487,12 +1555,12 @@ mod tests {
         // sounding only the one inside its swath (bin 2) moves, half the 4 pings along.
         let o: Vec<bool> = (0..20).map(|k| k >= 5 || k % 2 == 1).collect();
         let inside = inside_swath(&o, (4, 5));
-        let not_copied: Vec<bool> = o.iter().zip(&inside).map(|(&k, &s)| k || !s).collect();
+        assert_eq!(inside[..5], [false, true, true, true, false]);
         let moved = |known: &[bool]| -> Vec<usize> {
             let pseudo = pseudo_holes(known, &o, (4, 5));
             (0..20).filter(|&k| pseudo[k]).collect()
         };
-        assert_eq!(moved(&not_copied), vec![12]);
+        assert_eq!(moved(&not_copied(&o, &o, (4, 5))), vec![12]);
         assert_eq!(moved(&o), vec![10, 12, 14]);
     }
 

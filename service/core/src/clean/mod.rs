@@ -304,9 +304,9 @@ pub struct Factorization {
     /// cell's predictive sigma (`block::clean_block`).
     pub local_outlier: Vec<bool>,
     /// Per cell (`m * i`), the factor the holes' calibration put on its bin's noise variance
-    /// in the cell's predictive variance (`calibrate_holes`, as on `var_x_z`): the bin's
-    /// factor on a cell the fill filled, 1 elsewhere; empty before the calibration or where
-    /// it did not run (every factor 1).
+    /// in the cell's predictive variance (`calibrate_holes`, `fill::scale_holes`): on a cell
+    /// without a sounding the factor its `var_x_z` took too, 1 elsewhere; empty before the
+    /// calibration or where it did not run (every factor 1).
     pub noise_scale_z: Vec<f64>,
     /// The local detail's fit, kept so that the holes' calibration can predict its pseudo
     /// holes from a detail fitted without their soundings (`None` where no detail was fitted,
@@ -383,7 +383,12 @@ pub fn calibrate_holes(
 ) -> Option<Vec<f64>> {
     let (m, i) = (tensor.m, tensor.i);
     let n = m * i;
-    if !params.calibration.pseudo_holes || f.holes.cells == 0 || accepted.len() != n {
+    // A block is calibrated once (`noise_scale_z` is set only here).
+    if !params.calibration.pseudo_holes
+        || f.holes.cells == 0
+        || accepted.len() != n
+        || !f.noise_scale_z.is_empty()
+    {
         return None;
     }
     let known = fill_known(tensor, f);
@@ -395,14 +400,7 @@ pub fn calibrate_holes(
     let texture = fill::Texture {
         rho: f.holes.texture_correlation,
     };
-    // The holes copied are those inside the swath: the cells beyond a ping's outermost
-    // soundings are its edge, whose runs of bins past it (the outer beams a sonar did not
-    // get) are no hole's shape, and copied they would ask too wide an interval of the holes.
-    let not_copied: Vec<bool> = known
-        .iter()
-        .zip(fill::inside_swath(tensor.mask, (m, i)))
-        .map(|(&k, inside)| k || !inside)
-        .collect();
+    let not_copied = fill::not_copied(&known, tensor.mask, (m, i));
     let pseudo = fill::pseudo_holes(&not_copied, accepted, (m, i));
     // The surface the pseudo holes are predicted from: the detail refitted without their
     // soundings, as a real hole's detail never saw its own. The fit is needed only here, so
@@ -420,7 +418,7 @@ pub fn calibrate_holes(
     let factor = fill::calibrate_fill(
         &z,
         &tensor.values[2 * n..],
-        &mut f.var_x_z,
+        &f.var_x_z,
         &known,
         &pseudo,
         grid,
@@ -428,9 +426,7 @@ pub fn calibrate_holes(
         texture,
         &params.calibration,
     )?;
-    f.noise_scale_z = (0..n)
-        .map(|k| if known[k] { 1.0 } else { factor[k % i] })
-        .collect();
+    f.noise_scale_z = fill::scale_holes(&mut f.var_x_z, &factor, &known, tensor.mask, (m, i));
     Some(factor)
 }
 
@@ -555,7 +551,7 @@ fn fill_surface(tensor: &Tensor<'_>, h: [f64; 2], params: &CleanParams, f: &mut 
         .iter()
         .map(|&k| std::mem::replace(&mut f.var_x_z[k], f64::INFINITY))
         .collect();
-    add_detail_variance(&mut f.var_x_z, &known, f.local.rms);
+    add_detail_variance(&mut f.var_x_z, tensor.mask, f.local.rms);
     f.holes = fill::fill(&mut f.x[2 * n..], &mut f.var_x_z, &known, m, i, w);
     f.holes.weights = w;
     // The residuals carried are the inliers' (`fill::Texture`): the non-robust model has
@@ -588,12 +584,12 @@ fn fill_surface(tensor: &Tensor<'_>, h: [f64; 2], params: &CleanParams, f: &mut 
     }
 }
 
-/// Adds to the low rank's variance `var` of every cell not `known` (a hole, an outlier's z)
+/// Adds to the low rank's variance `var` of every cell without a sounding (not `observed`)
 /// the variance of the local detail, whose RMS on the observed cells is `detail_rms`: the low
 /// rank's estimate there misses the detail the low rank cannot represent (`add_local_detail`
-/// adds it on the observed cells only), and weighed against the field (`fill::fill`) its
-/// variance must hold it. An infinite variance (a feature's cell, left out of the product)
-/// stays infinite.
+/// gave the observed cells, outliers included, the detail and its variance), and weighed
+/// against the field (`fill::fill`) its variance must hold it. An infinite variance (a
+/// feature's cell, left out of the product) stays infinite.
 fn add_detail_variance(var: &mut [f64], known: &[bool], detail_rms: f64) {
     for (v, _) in var
         .iter_mut()
@@ -611,13 +607,13 @@ mod proptests;
 mod tests {
     use super::add_detail_variance;
 
-    /// The detail's variance is added where the fill weighs the low rank in, a cell not
-    /// known with a finite variance, and nowhere else.
+    /// The detail's variance is added to a cell without a sounding of finite variance, and
+    /// nowhere else: an observed cell (an outlier's too) has the detail's own already.
     #[test]
-    fn the_detail_variance_is_added_to_the_low_rank_in_holes_only() {
+    fn the_detail_variance_is_added_to_cells_without_a_sounding_only() {
         let mut var = vec![0.01, 0.02, f64::INFINITY, 0.04];
-        let known = [true, false, false, false];
-        add_detail_variance(&mut var, &known, 0.1);
+        let observed = [true, false, false, false];
+        add_detail_variance(&mut var, &observed, 0.1);
         let want = [0.01, 0.03, f64::INFINITY, 0.05];
         for (v, w) in var.iter().zip(want) {
             assert!(

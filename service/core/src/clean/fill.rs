@@ -1513,26 +1513,27 @@ mod tests {
         assert!((0.93..=0.985).contains(&after), "{after} inside after");
     }
 
+    /// `scale_holes` with `factor` on one ping of five bins (known, an outlier's cell, a hole
+    /// inside the swath, known, beyond it), every variance 0.1: the variances and the noise's
+    /// factors it gives.
+    #[track_caller]
+    fn check_scale_holes(factor: f64, want_var: [f64; 5], want_noise: [f64; 5]) {
+        let known = [true, false, false, true, false];
+        let observed = [true, true, false, true, false];
+        let mut var = vec![0.1; 5];
+        let noise = scale_holes(&mut var, &[factor; 5], &known, &observed, (1, 5));
+        let close = var.iter().zip(want_var).all(|(v, w)| (v - w).abs() < 1e-12);
+        assert!(close, "variances {var:?}, want {want_var:?}");
+        assert_eq!(noise, want_noise);
+    }
+
     /// The factor is applied by the cell's kind: a known cell keeps its variance and noise, an
     /// outlier's cell (a sounding, not known) scales its variance only, a hole inside the
     /// swath both by the factor, and one beyond it both by at least 1.
     #[test]
     fn the_holes_factor_is_applied_by_the_cells_kind() {
-        // One ping of five bins: known, an outlier's cell, a hole inside, known, beyond.
-        let known = [true, false, false, true, false];
-        let observed = [true, true, false, true, false];
-        let mut var = vec![0.1; 5];
-        let noise_scale = scale_holes(&mut var, &[0.5; 5], &known, &observed, (1, 5));
-        assert_eq!(var, [0.1, 0.05, 0.05, 0.1, 0.1]);
-        assert_eq!(noise_scale, [1.0, 1.0, 0.5, 1.0, 1.0]);
-        let mut var = vec![0.1; 5];
-        let noise_scale = scale_holes(&mut var, &[3.0; 5], &known, &observed, (1, 5));
-        let want = [0.1, 0.3, 0.3, 0.1, 0.3];
-        assert!(
-            var.iter().zip(want).all(|(v, w)| (v - w).abs() < 1e-12),
-            "{var:?}"
-        );
-        assert_eq!(noise_scale, [1.0, 1.0, 3.0, 1.0, 3.0]);
+        check_scale_holes(0.5, [0.1, 0.05, 0.05, 0.1, 0.1], [1.0, 1.0, 0.5, 1.0, 1.0]);
+        check_scale_holes(3.0, [0.1, 0.3, 0.3, 0.1, 0.3], [1.0, 1.0, 3.0, 1.0, 3.0]);
     }
 
     /// A ping's swath runs from its first observed bin to its last, and a ping without one

@@ -298,7 +298,7 @@ impl ZVerdicts {
         // neighbours' residuals, not by the sigma its cell reports; one counts where the
         // sounding is also beyond the fit's outlier sigmas of that sigma, as every other
         // sounding of a cell is judged (`sounding_flag`). The sigma is the one before the
-        // holes' calibration (`calibrate_holes` rescales an outlier cell's predictive variance
+        // holes' calibration (`calibrate_holes` rescales an outlier cell's fill variance
         // after, from the verdicts): the surface's variance there and the bin's noise.
         let improbable = |k: usize, residual: f64| {
             f.outlier[2 * n_cells + k]

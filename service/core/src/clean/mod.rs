@@ -590,11 +590,11 @@ fn fill_surface(tensor: &Tensor<'_>, h: [f64; 2], params: &CleanParams, f: &mut 
 /// gave the observed cells, outliers included, the detail and its variance), and weighed
 /// against the field (`fill::fill`) its variance must hold it. An infinite variance (a
 /// feature's cell, left out of the product) stays infinite.
-fn add_detail_variance(var: &mut [f64], known: &[bool], detail_rms: f64) {
+fn add_detail_variance(var: &mut [f64], observed: &[bool], detail_rms: f64) {
     for (v, _) in var
         .iter_mut()
-        .zip(known)
-        .filter(|(v, k)| !**k && v.is_finite())
+        .zip(observed)
+        .filter(|(v, o)| !**o && v.is_finite())
     {
         *v += detail_rms * detail_rms;
     }

@@ -515,20 +515,16 @@ pub(crate) fn inside_swath(observed: &[bool], (m, i): (usize, usize)) -> Vec<boo
 }
 
 /// The cells `calibrate_fill`'s pseudo holes do not copy (`pseudo_holes`' `known`): the
-/// `known` cells, and those beyond their ping's swath (`inside_swath` of the `observed`
-/// cells). The cells beyond a ping's outermost soundings are its edge, whose runs of bins past
+/// `known` cells, and those not `inside` their ping's swath (`inside_swath`). The cells beyond a ping's outermost soundings are its edge, whose runs of bins past
 /// it (the outer beams a sonar did not get) are no hole's shape: copied, they would ask too
 /// wide an interval of the holes inside.
-pub(crate) fn not_copied(known: &[bool], observed: &[bool], (m, i): (usize, usize)) -> Vec<bool> {
-    assert!(known.len() == m * i && observed.len() == m * i);
-    known
-        .iter()
-        .zip(inside_swath(observed, (m, i)))
-        .map(|(&k, inside)| k || !inside)
-        .collect()
+pub(crate) fn not_copied(known: &[bool], inside: &[bool]) -> Vec<bool> {
+    assert!(known.len() == inside.len());
+    known.iter().zip(inside).map(|(&k, &s)| k || !s).collect()
 }
 
-/// Applies `calibrate_fill`'s factor per bin to the `m x i` cells not `known`: multiplies
+/// Applies `calibrate_fill`'s factor per bin to the cells not `known` of a grid of `i` bins
+/// (`observed`: with a sounding; `inside`: inside their ping's swath, `inside_swath`): multiplies
 /// their fill's variance `var` by it, and returns each cell's factor on its bin's noise
 /// (1 on a cell that is known). On a cell without a sounding inside its ping's swath (a hole
 /// as the pseudo holes copy them) both parts take the factor; beyond the swath, where no
@@ -541,13 +537,12 @@ pub(crate) fn scale_holes(
     factor: &[f64],
     known: &[bool],
     observed: &[bool],
-    (m, i): (usize, usize),
+    inside: &[bool],
 ) -> Vec<f64> {
-    assert!(var.len() == m * i && known.len() == m * i && observed.len() == m * i);
-    assert!(factor.len() == i);
-    let inside = inside_swath(observed, (m, i));
-    let mut noise_scale = vec![1.0; m * i];
-    for k in (0..m * i).filter(|&k| !known[k]) {
+    let (n, i) = (var.len(), factor.len());
+    assert!(known.len() == n && observed.len() == n && inside.len() == n);
+    let mut noise_scale = vec![1.0; n];
+    for k in (0..n).filter(|&k| !known[k]) {
         let c = factor[k % i];
         let c = if observed[k] || inside[k] {
             c
@@ -579,10 +574,10 @@ pub(crate) fn scale_holes(
 /// block along track, where they land on soundings the verdicts accept) are filled as holes
 /// from the known cells left (the field alone, as the low rank saw their soundings, and the
 /// `texture` across track, `carry_texture`) and their soundings `y` are what the fill's
-/// interval must hold there. The caller gives the surface `z` with the local detail refitted without the
-/// pseudo cells' soundings, so that the cells around them have not followed them. The
-/// field's variance `diag(L⁻¹) / κ` has the right shape across one hole but not the right
-/// scale: `κ` comes from neighbour differences only, which a slope raises (too wide an
+/// interval must hold there. The caller gives the surface `z` with the local detail refitted
+/// without the pseudo cells' soundings, so that the cells around them have not followed them.
+/// The field's variance `diag(L⁻¹) / κ` has the right shape across one hole but not the
+/// right scale: `κ` comes from neighbour differences only, which a slope raises (too wide an
 /// interval) and which real terrain's roughness at the holes' own scale exceeds (too narrow).
 /// The pseudo holes have the real holes' shapes and sizes on the block's own terrain, so their
 /// errors measure that scale, in either direction. A pseudo hole that runs into a real one is
@@ -1521,7 +1516,8 @@ mod tests {
         let known = [true, false, false, true, false];
         let observed = [true, true, false, true, false];
         let mut var = vec![0.1; 5];
-        let noise = scale_holes(&mut var, &[factor; 5], &known, &observed, (1, 5));
+        let inside = inside_swath(&observed, (1, 5));
+        let noise = scale_holes(&mut var, &[factor; 5], &known, &observed, &inside);
         let close = var.iter().zip(want_var).all(|(v, w)| (v - w).abs() < 1e-12);
         assert!(close, "variances {var:?}, want {want_var:?}");
         assert_eq!(noise, want_noise);
@@ -1561,7 +1557,7 @@ mod tests {
             let pseudo = pseudo_holes(known, &o, (4, 5));
             (0..20).filter(|&k| pseudo[k]).collect()
         };
-        assert_eq!(moved(&not_copied(&o, &o, (4, 5))), vec![12]);
+        assert_eq!(moved(&not_copied(&o, &inside)), vec![12]);
         assert_eq!(moved(&o), vec![10, 12, 14]);
     }
 

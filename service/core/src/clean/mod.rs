@@ -400,7 +400,8 @@ pub fn calibrate_holes(
     let texture = fill::Texture {
         rho: f.holes.texture_correlation,
     };
-    let not_copied = fill::not_copied(&known, tensor.mask, (m, i));
+    let inside = fill::inside_swath(tensor.mask, (m, i));
+    let not_copied = fill::not_copied(&known, &inside);
     let pseudo = fill::pseudo_holes(&not_copied, accepted, (m, i));
     // The surface the pseudo holes are predicted from: the detail refitted without their
     // soundings, as a real hole's detail never saw its own. The fit is needed only here, so
@@ -426,7 +427,7 @@ pub fn calibrate_holes(
         texture,
         &params.calibration,
     )?;
-    f.noise_scale_z = fill::scale_holes(&mut f.var_x_z, &factor, &known, tensor.mask, (m, i));
+    f.noise_scale_z = fill::scale_holes(&mut f.var_x_z, &factor, &known, tensor.mask, &inside);
     Some(factor)
 }
 

@@ -16,7 +16,8 @@
 //! with its fine and coarse passes.
 //! Beside the low rank, a detail of z per bin follows the pings along track (`detail`: a slow
 //! and a fast random walk per bin, mixed by how well each predicts, gated so that an object or
-//! a school is left to the sparse term). It is marginalised out of the row's solve (the z
+//! a school is left to the sparse term, and taught after the verdicts by every sounding they
+//! keep as seafloor, so that no kept seafloor is left out of it). It is marginalised out of the row's solve (the z
 //! weights `w_zi` are the noise precisions shrunk by the detail's prediction variance), so
 //! that the sweeps need not alternate the two. The profile is then the low rank's (x, y, z)
 //! per bin plus the detail, with its predictive `sigma_z`, holes filled by them, and a verdict
@@ -211,8 +212,8 @@ pub struct CleanPing {
     pub sweeps: usize,
     /// Posterior mean of the ping's factor row, scaled units (empty if none was solved).
     pub factor: Vec<f64>,
-    /// The detail of z per bin beside the low rank, and its variance, scaled units (empty if
-    /// none was solved; `StreamState::follow` carries it to the next ping).
+    /// The detail of z per bin beside the low rank in the profile, and its variance, scaled
+    /// units (empty if none was solved; the walks the next ping starts from are `evidence`'s).
     pub detail: Vec<f64>,
     /// Its posterior variance.
     pub detail_var: Vec<f64>,
@@ -771,6 +772,71 @@ mod tests {
         // Its block ends at the ping the previous state followed last: nothing to replay.
         assert_eq!(next.catch_up(&previous, 11, &StreamParams::default()), 0);
         assert_eq!(rejected(&next), 0, "with the ping before carried over");
+    }
+
+    /// `n` pings of 64 beams 0.5 m apart over a flat seafloor 10 m deep with 5 mm of noise
+    /// (seeded): from ping 16 on, a ridge 8 cm high under beams 30-31, a spike against its
+    /// neighbours within the order's least offset (13 cm); ping `hole` has no sounding there.
+    fn ridge_pings(n: u64, hole: u64) -> Vec<Ping> {
+        use rand::{SeedableRng, rngs::StdRng};
+        use rand_distr::{Distribution, Normal};
+        let mut rng = StdRng::seed_from_u64(31);
+        let noise = Normal::new(0.0, 0.005).expect("a sigma");
+        (0..n)
+            .map(|m| {
+                let ridge = |b: u32| (30..32).contains(&b) && m >= 16;
+                let beams = (0..64u32)
+                    .filter(|&b| !(m == hole && ridge(b)))
+                    .map(|b| {
+                        let z = noise.sample(&mut rng) + if ridge(b) { 0.08 } else { 0.0 };
+                        crate::ping::beam(b, 0.5 * b as f32, [0.5 * b as f32, 0.0, z as f32])
+                    })
+                    .collect();
+                Ping::new(
+                    crate::ping::header(1, m, m, [0.0, 0.5 * m as f64, -10.0]),
+                    beams,
+                )
+            })
+            .collect()
+    }
+
+    /// A ridge that the stream's verdicts keep, though it stands off its neighbours (ping 16
+    /// on, `ridge_pings`), is learnt by the detail from the pings it is kept in: ten pings on,
+    /// a ping without soundings on it has its holes filled at the ridge, not at the flat
+    /// seafloor the block saw (8 cm below it) as a detail that left it out would.
+    #[test]
+    fn the_detail_learns_a_ridge_the_verdicts_keep() {
+        let pings = ridge_pings(27, 26);
+        let params = BlockParams::default();
+        let cleaned = crate::block::clean_block(&pings[..16], &params, &mut |_| true);
+        let mut state = StreamState::from_block(&cleaned, &params, false).expect("a state");
+        let sp = StreamParams::default();
+        for ping in &pings[16..26] {
+            let out = clean_ping(&state, ping, &sp);
+            let rejected: Vec<u32> = out
+                .soundings
+                .iter()
+                .filter(|s| s.flag.is_rejected())
+                .map(|s| s.beam_idx)
+                .collect();
+            assert_eq!(rejected, Vec::<u32>::new(), "ping {}", ping.header.seq);
+            state.follow(&out);
+        }
+        let out = clean_ping(&state, &pings[26], &sp);
+        for b in [30i64, 31] {
+            let j = out
+                .bin_labels
+                .iter()
+                .position(|&l| l == b)
+                .expect("the bin");
+            let cell = &out.cells[j];
+            assert_eq!(cell.class, crate::verdict::CellClass::Completed);
+            assert!(
+                (cell.z - (-10.0 + 0.08)).abs() < 0.02,
+                "beam {b}: filled at {:.4} m",
+                cell.z
+            );
+        }
     }
 
     #[test]

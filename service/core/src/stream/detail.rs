@@ -20,6 +20,9 @@
 //! the block's local verdicts leave it to the sparse term; but one that the verdicts would keep
 //! off it does, however many sigmas that is (within their least offset, or within their
 //! outlier sigmas of their noise): a walk gated off the seafloor they keep would not come back.
+//! The gate and the spike test (a residual off its neighbours') hold inside a ping's sweeps,
+//! so that the sparse term takes what it should; the walks the next ping starts from are
+//! updated once more after the verdicts, ungated, by every sounding kept as seafloor.
 
 use super::StreamParams;
 

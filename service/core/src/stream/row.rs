@@ -10,7 +10,7 @@
 //! responsibilities, which settle in a few. The row's precision is the same in every sweep
 //! (factorised once, and once without the start's suspects).
 
-use super::detail::{DetailPosterior, DetailPrior};
+use super::detail::{DetailModes, DetailPosterior, DetailPrior};
 use super::state::{
     EXTRA, MAX_ROW, PrecisionSums, Predictor, SeafloorRow, Slab, StreamState, extra, rhs,
     second_moment, slab_terms,
@@ -34,6 +34,7 @@ pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> Cl
     let mut evidence = row.evidence(ping, params, &psi1);
     let mut cells = row.profile(&psi1);
     evidence.seafloor = Some(row.restore_continuous(ping, &mut cells));
+    evidence.detail = row.seafloor_detail(&cells, params);
     let (soundings, unjudged) = row.verdicts(ping, &cells);
     CleanPing {
         bootstrap: state.bootstrap,
@@ -303,6 +304,25 @@ impl<'a> Row<'a> {
                 .map(|(q, ((&(j, _), &r), _))| (j, r, offset[q])),
         );
         self.detail = self.prior.update(&self.kept, params);
+    }
+
+    /// The detail's walks after every sounding this ping's verdicts keep as seafloor (its
+    /// cell `Kept` in `cells`, continuity's restores with them), ungated and spikes or not,
+    /// for the next ping to start from. The sweeps' detail leaves out what stands off its
+    /// neighbours or the walks' prediction; where the verdicts keep it all the same (a scarp
+    /// the low rank puts a few centimetres off, within the order's least offset), a walk that
+    /// never learns it stays off the seafloor ping after ping, and a hole there is filled
+    /// that far off.
+    fn seafloor_detail(&self, cells: &[CleanedCell], params: &StreamParams) -> DetailModes {
+        let seen = self.seen;
+        let kept: Vec<(usize, f64, f64)> = seen
+            .obs
+            .iter()
+            .enumerate()
+            .filter(|&(_, &(j, _))| cells[j].class == CellClass::Kept)
+            .map(|(q, &(j, _))| (j, seen.y[q][2] - self.x[q][2], f64::INFINITY))
+            .collect();
+        self.prior.update(&kept, params).modes
     }
 
     /// The spike and slab's responsibilities given the low rank and the detail.

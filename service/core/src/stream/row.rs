@@ -408,9 +408,10 @@ impl<'a> Row<'a> {
         let n = post.n_bins;
         let pred = Predictor::new(st, &self.mu);
         let second = SecondMoment::new(st, psi1);
+        let low_rank: Vec<[f64; 3]> = (0..n).map(|j| pred.at(st, j)).collect();
+        let misfit = [0, 1].map(|c| self.horizontal_misfit(c, &low_rank));
         let mut cells = Vec::with_capacity(n);
-        for j in 0..n {
-            let xj = pred.at(st, j);
+        for (j, &xj) in low_rank.iter().enumerate() {
             let ex2 = second.at(st, j);
             let var_z = ((ex2 - xj[2] * xj[2]).max(0.0) + self.detail.var[j])
                 * post.scale[2]
@@ -432,7 +433,7 @@ impl<'a> Row<'a> {
             };
             let horizontal = |c: usize| match seen.of_bin[j] {
                 Some(q) if !self.outlier(q, c, j) => self.world(c, seen.y[q][c]),
-                _ => self.world(c, xj[c]),
+                _ => self.world(c, xj[c] + misfit[c][j]),
             };
             cells.push(CleanedCell {
                 x: horizontal(0),
@@ -444,6 +445,27 @@ impl<'a> Row<'a> {
             });
         }
         cells
+    }
+
+    /// The low rank's misfit in horizontal coordinate `c` (scaled units) at every state bin,
+    /// for the cells that take the model's position (holes, horizontal outliers): at a bin
+    /// whose sounding keeps its own, the sounding less the low rank (`low_rank`, per bin), and
+    /// between such bins interpolated across track (`fill_gaps`). The low rank's row is one
+    /// ping's fit to all three coordinates; its x and y at a hole miss the ping's geometry
+    /// there (by 0.2-0.35 m RMS on the simulator's reference scene and a fan of beams 20 m
+    /// deep), as its neighbours' soundings show, and a cell placed that far off puts its z
+    /// beside the seafloor under it.
+    fn horizontal_misfit(&self, c: usize, low_rank: &[[f64; 3]]) -> Vec<f64> {
+        let seen = self.seen;
+        let known: Vec<Option<f64>> = low_rank
+            .iter()
+            .enumerate()
+            .map(|(j, x)| match seen.of_bin[j] {
+                Some(q) if !self.outlier(q, c, j) => Some(seen.y[q][c] - x[c]),
+                _ => None,
+            })
+            .collect();
+        fill_gaps(&known)
     }
 
     /// The block's continuity (`continuity::restore`) on this ping's z outliers, supported by
@@ -652,6 +674,30 @@ fn world(state: &StreamState, seen: &Seen, c: usize, v: f64) -> f64 {
     post.origin[c] + post.centre[c] + post.scale[c] * v - seen.shift[c]
 }
 
+/// `known` with its gaps filled: linearly between the known values on either side, as the
+/// nearest known value before the first and after the last; all 0 where none is known.
+fn fill_gaps(known: &[Option<f64>]) -> Vec<f64> {
+    let mut out = vec![0.0; known.len()];
+    let mut before: Option<(usize, f64)> = None;
+    for (j, k) in known.iter().enumerate() {
+        let Some(v) = *k else { continue };
+        let (from, start) = before.map_or((0, v), |(a, u)| (a, u));
+        for (g, o) in out.iter_mut().enumerate().take(j + 1).skip(from) {
+            let t = if j > from {
+                (g - from) as f64 / (j - from) as f64
+            } else {
+                1.0
+            };
+            *o = start + t * (v - start);
+        }
+        before = Some((j, v));
+    }
+    if let Some((last, v)) = before {
+        out[last..].iter_mut().for_each(|o| *o = v);
+    }
+    out
+}
+
 /// Which observed cells stand off their neighbours' residual to the predicted ping (the start's
 /// factor row) by more than `sigmas` noise standard deviations in any coordinate, or whose z
 /// residual to it and the detail's prediction `detail` (by state bin) stands off the median of
@@ -855,6 +901,98 @@ mod tests {
             let (worst, accepted) = check(seed, 100, 40..60, 20.0);
             assert!(worst < 0.25, "seed {seed}: {worst} m off");
             assert_eq!(accepted, 0, "seed {seed}");
+        }
+    }
+
+    /// `n` pings of 100 equiangular beams (±60°) over the reference seafloor 20 m deep: beam
+    /// `b` lands at x = d tan θ_b from nadir, d its depth there, with 2 cm of range noise along
+    /// the beam (seeded), and a fifth of the beams missing; the true position of every beam.
+    fn fan_pings(n: u64, seed: u64) -> (Vec<Ping>, Vec<[f64; 2]>) {
+        use rand::{RngExt, SeedableRng, rngs::StdRng};
+        let mut rng = StdRng::seed_from_u64(seed);
+        let mut truth = Vec::new();
+        let pings = (0..n)
+            .map(|m| {
+                let y = m as f64;
+                let mut beams = Vec::new();
+                for b in 0..100u32 {
+                    let theta = (-60.0 + 120.0 * b as f64 / 99.0).to_radians();
+                    // The depth where the beam lands, found by a few fixed-point steps.
+                    let mut d = 20.0;
+                    for _ in 0..20 {
+                        d = -crate::testing::reference_z(50.0 + d * theta.tan(), y);
+                    }
+                    let x = d * theta.tan();
+                    truth.push([x, y]);
+                    if rng.random::<f64>() < 0.2 {
+                        continue;
+                    }
+                    let e = 0.02 * (2.0 * rng.random::<f64>() - 1.0) * 3f64.sqrt();
+                    let (ex, ez) = (e * theta.sin(), -e * theta.cos());
+                    let offset = [(x + ex) as f32, 0.0, (20.0 - d + ez) as f32];
+                    beams.push(crate::ping::beam(b, x as f32, offset));
+                }
+                Ping::new(crate::ping::header(1, m, m, [0.0, y, -20.0]), beams)
+            })
+            .collect();
+        (pings, truth)
+    }
+
+    /// The holes of a streamed ping take their position from the ping's geometry: on a fan of
+    /// equiangular beams (`fan_pings`), the holes of the 8 pings after a block of 32 are placed
+    /// within 0.1 m (RMS; 0.07 m) of where their beams would have landed, where the low rank's
+    /// own x and y put them 0.22 m off.
+    #[test]
+    fn a_streamed_hole_is_placed_by_its_neighbours() {
+        let (pings, truth) = fan_pings(40, 3);
+        let params = BlockParams::default();
+        let block = clean_block(&pings[..32], &params, &mut |_| true);
+        let mut state = StreamState::from_block(&block, &params, false).expect("data");
+        let (mut sum, mut n) = (0.0, 0usize);
+        for (m, ping) in pings.iter().enumerate().skip(32) {
+            let out = clean_ping(&state, ping, &StreamParams::default());
+            for (&beam, cell) in out.bin_labels.iter().zip(&out.cells) {
+                if cell.class == CellClass::Completed {
+                    let [x, y] = truth[m * 100 + beam as usize];
+                    sum += (cell.x - x).powi(2) + (cell.y - y).powi(2);
+                    n += 1;
+                }
+            }
+            state.follow(&out);
+        }
+        let rms = (sum / n as f64).sqrt();
+        assert!(n >= 100 && rms < 0.1, "{n} holes, RMS {rms:.3} m");
+    }
+
+    #[test]
+    fn gaps_are_filled_linearly_between_known_values_and_flat_beyond() {
+        assert_eq!(fill_gaps(&[None, None]), vec![0.0, 0.0]);
+        assert_eq!(fill_gaps(&[None, Some(2.0), None]), vec![2.0, 2.0, 2.0]);
+        let known = [None, Some(1.0), None, None, Some(4.0), Some(-1.0), None];
+        assert_eq!(fill_gaps(&known), vec![1.0, 1.0, 2.0, 3.0, 4.0, -1.0, -1.0]);
+    }
+
+    proptest::proptest! {
+        /// Known values on a line, the others gaps: the line comes back between the first and
+        /// the last known, and their values beyond.
+        #[test]
+        fn filled_gaps_of_a_line_are_the_line(
+            a in -10.0f64..10.0,
+            b in -3.0f64..3.0,
+            known in proptest::collection::vec(proptest::bool::ANY, 1..40),
+        ) {
+            let line = |j: usize| a + b * j as f64;
+            let input: Vec<Option<f64>> =
+                known.iter().enumerate().map(|(j, &k)| k.then(|| line(j))).collect();
+            let out = fill_gaps(&input);
+            let at: Vec<usize> = (0..known.len()).filter(|&j| known[j]).collect();
+            for (j, v) in out.iter().enumerate() {
+                let want = match (at.first(), at.last()) {
+                    (Some(&f), Some(&l)) => line(j.clamp(f, l)),
+                    _ => 0.0,
+                };
+                proptest::prop_assert!((v - want).abs() < 1e-9, "{j}: {v} against {want}");
+            }
         }
     }
 

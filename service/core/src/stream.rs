@@ -20,10 +20,11 @@
 //! keep as seafloor, so that no kept seafloor is left out of it). It is marginalised out of the row's solve (the z
 //! weights `w_zi` are the noise precisions shrunk by the detail's prediction variance), so
 //! that the sweeps need not alternate the two. The profile is then the low rank's (x, y, z)
-//! per bin plus the detail, with its predictive `sigma_z`, holes filled by them, and a verdict
-//! per sounding by the block's rules and IHO gate (`block::clean_block`), without the block's
-//! later steps (local detail and verdicts, features, the GMRF hole fill), which need the
-//! pings around.
+//! per bin plus the detail, with its predictive `sigma_z`, holes filled by them (placed by the
+//! ping's geometry, and given what the kept soundings beside them across track have that the
+//! state did not predict), and a verdict per sounding by the block's rules and IHO gate
+//! (`block::clean_block`), without the block's later steps (local detail and verdicts,
+//! features, the GMRF hole fill), which need the pings around.
 //!
 //! The block's `A²` does not stay fixed: the stream learns it on, ping by ping (Hawkins and
 //! Zhang's streaming VB with a forgetting factor, arXiv 1809.01265; `StreamState::follow`,
@@ -774,30 +775,18 @@ mod tests {
         assert_eq!(rejected(&next), 0, "with the ping before carried over");
     }
 
-    /// `n` pings of 64 beams 0.5 m apart over a flat seafloor 10 m deep with 5 mm of noise
-    /// (seeded): from ping 16 on, a ridge 8 cm high under beams 30-31, a spike against its
-    /// neighbours within the order's least offset (13 cm); ping `hole` has no sounding there.
+    /// `n` pings over a flat seafloor 10 m deep (`testing::shallow_flat_pings`): from ping 16
+    /// on, a ridge 8 cm high under beams 30-31, a spike against its neighbours within the
+    /// order's least offset (13 cm); ping `hole` has no sounding there.
     fn ridge_pings(n: u64, hole: u64) -> Vec<Ping> {
-        use rand::{SeedableRng, rngs::StdRng};
-        use rand_distr::{Distribution, Normal};
-        let mut rng = StdRng::seed_from_u64(31);
-        let noise = Normal::new(0.0, 0.005).expect("a sigma");
-        (0..n)
-            .map(|m| {
-                let ridge = |b: u32| (30..32).contains(&b) && m >= 16;
-                let beams = (0..64u32)
-                    .filter(|&b| !(m == hole && ridge(b)))
-                    .map(|b| {
-                        let z = noise.sample(&mut rng) + if ridge(b) { 0.08 } else { 0.0 };
-                        crate::ping::beam(b, 0.5 * b as f32, [0.5 * b as f32, 0.0, z as f32])
-                    })
-                    .collect();
-                Ping::new(
-                    crate::ping::header(1, m, m, [0.0, 0.5 * m as f64, -10.0]),
-                    beams,
-                )
-            })
-            .collect()
+        crate::testing::shallow_flat_pings(n, 31, &|m, b| {
+            let ridge = (30..32).contains(&b) && m >= 16;
+            match (ridge, m == hole) {
+                (true, true) => None,
+                (true, false) => Some(0.08),
+                _ => Some(0.0),
+            }
+        })
     }
 
     /// A ridge that the stream's verdicts keep, though it stands off its neighbours (ping 16

@@ -99,6 +99,29 @@ pub fn deep_flat_pings(
         .collect()
 }
 
+/// `n_pings` pings of 64 beams 0.5 m apart over a flat seafloor 10 m deep, each sounding with
+/// 5 mm of Gaussian noise (seeded by `seed`): beam `b` of ping `m` is raised by
+/// `offset(m, b)` metres, and has no sounding where that is `None`.
+pub fn shallow_flat_pings(
+    n_pings: u64,
+    seed: u64,
+    offset: &dyn Fn(u64, u32) -> Option<f64>,
+) -> Vec<Ping> {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let noise = Normal::new(0.0, 0.005).unwrap_or_else(|_| unreachable!("valid sigma"));
+    (0..n_pings)
+        .map(|m| {
+            let beams = (0..64u32)
+                .filter_map(|b| {
+                    let z = offset(m, b)? + noise.sample(&mut rng);
+                    Some(beam(b, 0.5 * b as f32, [0.5 * b as f32, 0.0, z as f32]))
+                })
+                .collect();
+            Ping::new(header(1, m, m, [0.0, 0.5 * m as f64, -10.0]), beams)
+        })
+        .collect()
+}
+
 /// `n_pings` pings of 64 beams 12 m deep, a sounding every 0.5 m across track for beams
 /// 0-31 and then a quay wall: beams 32-63 all at 16.1 m across, each 0.05 m above the one
 /// before, with a few millimetres of deterministic wiggle. Binned 0.5 m across track, the

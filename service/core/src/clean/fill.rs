@@ -268,37 +268,40 @@ pub(crate) fn across_correlation(
     i: usize,
     params: &TextureParams,
 ) -> Texture {
-    let r: Vec<f64> = (0..z.len())
-        .map(|k| if known[k] { y[k] - z[k] } else { 0.0 })
+    let r: Vec<Option<f64>> = (0..z.len())
+        .map(|k| known[k].then(|| y[k] - z[k]))
         .collect();
-    let mut abs: Vec<f64> = (0..z.len())
-        .filter(|&k| known[k])
-        .map(|k| r[k].abs())
-        .collect();
+    Texture {
+        rho: neighbour_correlation(&r, i, params),
+    }
+}
+
+/// The correlation of the values `r` (`None`: none) between neighbours of a row of `i`, the
+/// same row and the next place, after clipping them at `params.clip_sigmas` robust sigmas of
+/// them, within 0 and `params.max_correlation`; 0 where they are not positively correlated or
+/// there is no such pair.
+pub(crate) fn neighbour_correlation(r: &[Option<f64>], i: usize, params: &TextureParams) -> f64 {
+    let mut abs: Vec<f64> = r.iter().flatten().map(|v| v.abs()).collect();
     let bound =
         params.clip_sigmas * crate::stats::MAD_TO_SIGMA * crate::stats::median_in_place(&mut abs);
-    let clipped = |k: usize| r[k].clamp(-bound, bound);
     let (mut sxy, mut sxx) = (0.0, 0.0);
-    for k in (0..z.len()).filter(|&k| known[k] && (k + 1) % i != 0 && k + 1 < z.len()) {
-        if known[k + 1] {
-            let (a, b) = (clipped(k), clipped(k + 1));
+    for k in (0..r.len()).filter(|&k| (k + 1) % i != 0 && k + 1 < r.len()) {
+        if let (Some(a), Some(b)) = (r[k], r[k + 1]) {
+            let (a, b) = (a.clamp(-bound, bound), b.clamp(-bound, bound));
             sxy += a * b;
             sxx += 0.5 * (a * a + b * b);
         }
     }
-    let rho = if sxx > 0.0 && sxy.is_finite() {
+    if sxx > 0.0 && sxy.is_finite() {
         (sxy / sxx).clamp(0.0, params.max_correlation)
     } else {
         0.0
-    };
-    Texture { rho }
+    }
 }
 
 /// Adds to each unknown cell of the `m x i` surface `z` the residual `y - z` its ping's known
 /// cells on either side predict, as an AR(1) process across track of the texture's neighbour
-/// correlation `rho`: with the nearest known cells `d1` bins before and `d2` after, the best linear
-/// predictor `(ρ^d1 (1 − ρ^2d2) r1 + ρ^d2 (1 − ρ^2d1) r2) / (1 − ρ^2(d1+d2))`, and `ρ^d r` from
-/// one side alone.
+/// correlation `rho` (`ar1_bridge`).
 ///
 /// Real soundings carry a texture the surface smooths away as noise: on the real files
 /// neighbouring beams' residuals are correlated 0.68 to 0.87 where they are at all (the
@@ -311,40 +314,58 @@ pub(crate) fn carry_texture(
     (m, i): (usize, usize),
     texture: Texture,
 ) {
-    let rho = texture.rho;
-    if rho <= 0.0 {
+    if texture.rho <= 0.0 {
         return;
     }
     for p in 0..m {
-        let row = p * i;
-        let mut before: Option<(usize, f64)> = None;
-        let mut b = 0;
-        while b < i {
-            if known[row + b] {
-                before = Some((b, y[row + b] - z[row + b]));
-                b += 1;
-                continue;
-            }
-            let start = b;
-            while b < i && !known[row + b] {
-                b += 1;
-            }
-            let after = (b < i).then(|| (b, y[row + b] - z[row + b]));
-            for c in start..b {
-                let pow = |d: usize| rho.powi(d as i32);
-                z[row + c] += match (before, after) {
-                    (Some((l, r1)), Some((n, r2))) => {
-                        let (d1, d2) = (c - l, n - c);
-                        (pow(d1) * (1.0 - pow(2 * d2)) * r1 + pow(d2) * (1.0 - pow(2 * d1)) * r2)
-                            / (1.0 - pow(2 * (d1 + d2)))
-                    }
-                    (Some((l, r1)), None) => pow(c - l) * r1,
-                    (None, Some((n, r2))) => pow(n - c) * r2,
-                    (None, None) => 0.0,
-                };
+        let row = p * i..(p + 1) * i;
+        let residual: Vec<Option<f64>> =
+            row.clone().map(|k| known[k].then(|| y[k] - z[k])).collect();
+        let carried = ar1_bridge(&residual, texture.rho);
+        for ((zk, r), c) in z[row].iter_mut().zip(&residual).zip(carried) {
+            if r.is_none() {
+                *zk += c;
             }
         }
     }
+}
+
+/// The best linear predictor of each unknown value of `known` (`None`) under a stationary
+/// AR(1) of neighbour correlation `rho` (clamped to 0 and just under 1), given the nearest
+/// known values on either side, `u` `a` places before and `v` `b` places after:
+/// `(ρ^a (1 − ρ^{2b}) u + ρ^b (1 − ρ^{2a}) v) / (1 − ρ^{2(a+b)})`, `ρ^a u` from one side
+/// alone, 0 with none; a known value is itself.
+pub(crate) fn ar1_bridge(known: &[Option<f64>], rho: f64) -> Vec<f64> {
+    let rho = rho.clamp(0.0, 1.0 - 1e-9);
+    let pow = |d: usize| rho.powi(d as i32);
+    let n = known.len();
+    let mut after = vec![None; n];
+    let mut next = None;
+    for j in (0..n).rev() {
+        if let Some(v) = known[j] {
+            next = Some((j, v));
+        }
+        after[j] = next;
+    }
+    let mut before = None;
+    (0..n)
+        .map(|j| {
+            if let Some(v) = known[j] {
+                before = Some((j, v));
+                return v;
+            }
+            match (before, after[j]) {
+                (Some((l, r1)), Some((n, r2))) => {
+                    let (d1, d2) = (j - l, n - j);
+                    (pow(d1) * (1.0 - pow(2 * d2)) * r1 + pow(d2) * (1.0 - pow(2 * d1)) * r2)
+                        / (1.0 - pow(2 * (d1 + d2)))
+                }
+                (Some((l, r1)), None) => pow(j - l) * r1,
+                (None, Some((n, r2))) => pow(n - j) * r2,
+                (None, None) => 0.0,
+            }
+        })
+        .collect()
 }
 
 /// How `calibrate_noise` calibrates the noise on the block's own soundings.
@@ -960,6 +981,62 @@ mod tests {
     /// residual 0, a noise estimate near 0): each bin's noise is raised to what puts 95 % of
     /// its one-cell predictions inside their interval, never lowered; with more noise in half
     /// the bins, more there.
+    #[test]
+    fn the_bridge_is_the_ar1_expectation_between_known_values() {
+        let known = [Some(1.0), None, Some(3.0), None, None];
+        // rho near 1: linear between the two known, flat beyond.
+        let near_one = ar1_bridge(&known, 1.0);
+        for (v, want) in near_one.iter().zip([1.0, 2.0, 3.0, 3.0, 3.0]) {
+            assert!((v - want).abs() < 1e-6, "{near_one:?}");
+        }
+        // rho 0.5: the middle is (1 + 3) 0.5 (1 - 0.25) / (1 - 0.0625) = (1 + 3) 0.5 / 1.25 =
+        // 1.6; beyond the last, 3 x 0.5^d.
+        let half = ar1_bridge(&known, 0.5);
+        for (v, want) in half.iter().zip([1.0, 1.6, 3.0, 1.5, 0.75]) {
+            assert!((v - want).abs() < 1e-12, "{half:?}");
+        }
+        assert_eq!(ar1_bridge(&known, 0.0), vec![1.0, 0.0, 3.0, 0.0, 0.0]);
+        assert_eq!(ar1_bridge(&[None, None], 0.9), vec![0.0, 0.0]);
+    }
+
+    #[test]
+    fn the_neighbour_correlation_counts_pairs_of_a_row_only() {
+        let p = TextureParams::default();
+        assert_eq!(
+            neighbour_correlation(&[Some(1.0), None, Some(1.0)], 3, &p),
+            0.0
+        );
+        // Alike neighbours: 1, capped.
+        let alike = [Some(1.0), Some(1.0), Some(1.0)];
+        assert_eq!(neighbour_correlation(&alike, 3, &p), p.max_correlation);
+        // Rows of one: no pair.
+        assert_eq!(neighbour_correlation(&alike, 1, &p), 0.0);
+        // Alternating: negative, so 0.
+        let alternating = [Some(1.0), Some(-1.0), Some(1.0), Some(-1.0)];
+        assert_eq!(neighbour_correlation(&alternating, 4, &p), 0.0);
+    }
+
+    proptest::proptest! {
+        /// The bridge keeps every known value, and its unknown ones lie between 0 and the
+        /// larger in magnitude of the known values on either side (a weighted sum of them with
+        /// weights in [0, 1] that sum to at most 1), for any `rho` in [0, 1).
+        #[test]
+        fn the_bridge_keeps_the_known_and_shrinks_towards_zero(
+            rho in 0.0f64..0.999,
+            values in proptest::collection::vec(proptest::option::of(-5.0f64..5.0), 1..40),
+        ) {
+            let out = ar1_bridge(&values, rho);
+            let bound = values.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+            for (v, k) in out.iter().zip(&values) {
+                match k {
+                    Some(k) => proptest::prop_assert_eq!(v, k),
+                    None => proptest::prop_assert!(v.abs() <= bound + 1e-9, "{} > {}", v, bound),
+                }
+            }
+        }
+
+    }
+
     #[test]
     fn the_noise_is_raised_to_what_held_out_soundings_need() {
         let (m, i) = (400, 8);

@@ -51,7 +51,7 @@ pub use local::LocalDetail;
 
 mod detail;
 mod features;
-mod fill;
+pub(crate) mod fill;
 mod init;
 mod lanes;
 mod local;

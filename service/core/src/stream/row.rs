@@ -17,6 +17,7 @@ use super::state::{
 };
 use super::{CleanPing, RowEvidence, StreamParams, StreamSounding};
 use crate::block::CleanedCell;
+use crate::clean::fill::{ar1_bridge, neighbour_correlation};
 use crate::clean::small::{
     cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place, packed_len,
 };
@@ -453,8 +454,9 @@ impl<'a> Row<'a> {
     /// and the detail's prediction, is what this ping has that the state did not predict; where
     /// those of neighbouring bins are alike (their lag-1 correlation `ρ` over the ping), a cell
     /// between them has it too: its expectation under an AR(1) across track with that `ρ`,
-    /// given the nearest kept bins on either side (`bridge`), their mean for `ρ` near 1 and
-    /// nothing for `ρ` ≤ 0. The cell's sigma is left as it was, which can only overstate it.
+    /// given the nearest kept bins on either side, as the block carries its soundings' texture
+    /// into its holes (`fill::carry_texture`, with the block's `TextureParams`). The cell's
+    /// sigma is left as it was, which can only overstate it.
     fn bridge_from_neighbours(&self, low_rank: &[[f64; 3]], cells: &mut [CleanedCell]) {
         let seen = self.seen;
         let innovation: Vec<Option<f64>> = cells
@@ -467,12 +469,13 @@ impl<'a> Row<'a> {
                 _ => None,
             })
             .collect();
-        let rho = lag1_correlation(&innovation);
-        if rho <= 0.0 {
+        let texture = &self.state.texture;
+        let rho = neighbour_correlation(&innovation, innovation.len().max(1), texture);
+        if !texture.enabled || rho <= 0.0 {
             return;
         }
         let scale = self.state.post.scale[2];
-        for (cell, e) in cells.iter_mut().zip(bridge(&innovation, rho)) {
+        for (cell, e) in cells.iter_mut().zip(ar1_bridge(&innovation, rho)) {
             if matches!(cell.class, CellClass::Completed | CellClass::Replaced) {
                 cell.z += scale * e;
             }
@@ -704,59 +707,6 @@ impl<'a> Row<'a> {
 fn world(state: &StreamState, seen: &Seen, c: usize, v: f64) -> f64 {
     let post = &state.post;
     post.origin[c] + post.centre[c] + post.scale[c] * v - seen.shift[c]
-}
-
-/// The lag-1 correlation of `values` over their neighbouring known pairs (0 with none).
-fn lag1_correlation(values: &[Option<f64>]) -> f64 {
-    let (mut cross, mut sq) = (0.0, 0.0);
-    for pair in values.windows(2) {
-        if let [Some(a), Some(b)] = pair {
-            cross += a * b;
-            sq += 0.5 * (a * a + b * b);
-        }
-    }
-    if sq > 0.0 { cross / sq } else { 0.0 }
-}
-
-/// The expectation of each unknown value of `known` under a stationary AR(1) of lag-1
-/// correlation `rho` (0 < `rho` < 1, clamped), given the nearest known values on either side:
-/// `ρ^a (1 − ρ^{2b}) u + ρ^b (1 − ρ^{2a}) v` over `1 − ρ^{2(a+b)}`, `u` and `v` the values `a`
-/// and `b` places before and after, `ρ^a u` with one side only, 0 with none; a known value
-/// is itself.
-fn bridge(known: &[Option<f64>], rho: f64) -> Vec<f64> {
-    let rho = rho.clamp(0.0, 1.0 - 1e-9);
-    let n = known.len();
-    let mut before = vec![None; n];
-    let mut last = None;
-    for (j, k) in known.iter().enumerate() {
-        if let Some(v) = k {
-            last = Some((j, *v));
-        }
-        before[j] = last;
-    }
-    let mut after = vec![None; n];
-    let mut next = None;
-    for j in (0..n).rev() {
-        if let Some(v) = known[j] {
-            next = Some((j, v));
-        }
-        after[j] = next;
-    }
-    (0..n)
-        .map(|j| match (known[j], before[j], after[j]) {
-            (Some(v), _, _) => v,
-            (None, Some((l, u)), Some((r, v))) => {
-                let (a, b) = ((j - l) as i32, (r - j) as i32);
-                let den = 1.0 - rho.powi(2 * (a + b));
-                (rho.powi(a) * (1.0 - rho.powi(2 * b)) * u
-                    + rho.powi(b) * (1.0 - rho.powi(2 * a)) * v)
-                    / den
-            }
-            (None, Some((l, u)), None) => rho.powi((j - l) as i32) * u,
-            (None, None, Some((r, v))) => rho.powi((r - j) as i32) * v,
-            (None, None, None) => 0.0,
-        })
-        .collect()
 }
 
 /// `known` with its gaps filled: linearly between the known values on either side, as the
@@ -1084,32 +1034,6 @@ mod tests {
     }
 
     #[test]
-    fn the_bridge_is_the_ar1_expectation_between_known_values() {
-        let known = [Some(1.0), None, Some(3.0), None, None];
-        // rho near 1: linear between the two known, flat beyond.
-        let near_one = bridge(&known, 1.0);
-        for (v, want) in near_one.iter().zip([1.0, 2.0, 3.0, 3.0, 3.0]) {
-            assert!((v - want).abs() < 1e-6, "{near_one:?}");
-        }
-        // rho 0.5: the middle is (1 + 3) 0.5 (1 - 0.25) / (1 - 0.0625) = (1 + 3) 0.5 / 1.25 =
-        // 1.6; beyond the last, 3 x 0.5^d.
-        let half = bridge(&known, 0.5);
-        for (v, want) in half.iter().zip([1.0, 1.6, 3.0, 1.5, 0.75]) {
-            assert!((v - want).abs() < 1e-12, "{half:?}");
-        }
-        assert_eq!(bridge(&known, 0.0), vec![1.0, 0.0, 3.0, 0.0, 0.0]);
-        assert_eq!(bridge(&[None, None], 0.9), vec![0.0, 0.0]);
-    }
-
-    #[test]
-    fn the_lag1_correlation_counts_neighbouring_known_pairs_only() {
-        assert_eq!(lag1_correlation(&[Some(1.0), None, Some(1.0)]), 0.0);
-        assert!((lag1_correlation(&[Some(1.0), Some(1.0), Some(1.0)]) - 1.0).abs() < 1e-12);
-        let alternating = [Some(1.0), Some(-1.0), Some(1.0), Some(-1.0)];
-        assert!((lag1_correlation(&alternating) + 1.0).abs() < 1e-12);
-    }
-
-    #[test]
     fn gaps_are_filled_linearly_between_known_values_and_flat_beyond() {
         assert_eq!(fill_gaps(&[None, None]), vec![0.0, 0.0]);
         assert_eq!(fill_gaps(&[None, Some(2.0), None]), vec![2.0, 2.0, 2.0]);
@@ -1118,24 +1042,6 @@ mod tests {
     }
 
     proptest::proptest! {
-        /// The bridge keeps every known value, and its unknown ones lie between 0 and the
-        /// larger in magnitude of the known values on either side (a weighted sum of them with
-        /// weights in [0, 1] that sum to at most 1), for any `rho` in [0, 1).
-        #[test]
-        fn the_bridge_keeps_the_known_and_shrinks_towards_zero(
-            rho in 0.0f64..0.999,
-            values in proptest::collection::vec(proptest::option::of(-5.0f64..5.0), 1..40),
-        ) {
-            let out = bridge(&values, rho);
-            let bound = values.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
-            for (v, k) in out.iter().zip(&values) {
-                match k {
-                    Some(k) => proptest::prop_assert_eq!(v, k),
-                    None => proptest::prop_assert!(v.abs() <= bound + 1e-9, "{} > {}", v, bound),
-                }
-            }
-        }
-
         /// Known values on a line, the others gaps: the line comes back between the first and
         /// the last known, and their values beyond.
         #[test]

@@ -10,6 +10,7 @@
 use super::detail::DetailModes;
 use super::{BlockPosterior, CleanPing, RowEvidence, StreamParams, clean_ping};
 use crate::block::{BlockParams, CleanedBlock};
+use crate::clean::TextureParams;
 use crate::clean::small::{
     BATCH, RowBatch, cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place,
     packed_len,
@@ -107,6 +108,8 @@ pub struct StreamState {
     pub(super) outlier_sigmas: f64,
     pub(super) verdicts: VerdictParams,
     pub(super) continuity: ContinuityParams,
+    /// The block's texture across track, which the stream carries into its holes too.
+    pub(super) texture: TextureParams,
     /// The cells of the ping followed last, for the next ping's continuity (`None` before the
     /// first ping a state follows, unless `catch_up` carried its predecessor's over, and after
     /// a bootstrap block's own ping).
@@ -194,6 +197,7 @@ impl StreamState {
             outlier_sigmas: params.clean.outlier_sigmas,
             verdicts: params.verdicts,
             continuity: params.continuity,
+            texture: params.clean.texture,
             last_row: None,
             psi2,
             psi3,

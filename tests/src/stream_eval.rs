@@ -16,6 +16,7 @@ use std::path::Path;
 use std::time::Instant;
 use swathclean_core::block::{BlockParams, CleanedCell, clean_block};
 use swathclean_core::ping::Ping;
+use swathclean_core::stats::Z95;
 use swathclean_core::stream::{BesideBlocks, StreamParams, StreamState, beside_blocks, clean_ping};
 use swathclean_core::swath::SwathParams;
 use swathclean_sim::{SceneConfig, simulate};
@@ -176,9 +177,10 @@ fn hold_out(pings: &[Ping], fraction: f64, seed: u64) -> (Vec<Ping>, Vec<HeldOut
 }
 
 /// The stream beside the blocks on real pings, each surface scored at the cells of a seeded 5 %
-/// of the soundings held out of both, and the RMS difference of the two surfaces over the
-/// cells both have, metres.
-pub fn real(pings: &[Ping], lag: usize) -> (Comparison, f64, usize) {
+/// of the soundings held out of both; the RMS difference of the two surfaces over the cells
+/// both have, metres; the held-out soundings scored; and the share of them within 1.96
+/// `sigma_z` of the stream's cell and of the block's (the 95 % intervals' cover).
+pub fn real(pings: &[Ping], lag: usize) -> (Comparison, f64, usize, [f64; 2]) {
     let (input, held) = hold_out(pings, 0.05, 29);
     let score = |p: usize,
                  (cells, labels): (&[CleanedCell], &[i64]),
@@ -200,6 +202,8 @@ pub fn real(pings: &[Ping], lag: usize) -> (Comparison, f64, usize) {
     let (c, run) = compare(&input, lag, &score);
     let (mut sd, mut nd) = (0.0, 0usize);
     let mut held_n = 0;
+    let mut inside = [0usize; 2];
+    let within = |cell: &CleanedCell, z: f64| (cell.z - z).abs() <= Z95 * cell.sigma_z;
     for (p, b, row, st) in run.published() {
         let nb = b.cleaned.n_bins;
         let labels = &b.cleaned.bin_labels;
@@ -209,14 +213,22 @@ pub fn real(pings: &[Ping], lag: usize) -> (Comparison, f64, usize) {
                 nd += 1;
             }
         }
-        held_n += score(
-            p,
-            (&st.cells, &st.bin_labels),
-            (&b.cleaned.cells[row * nb..(row + 1) * nb], labels),
-        )
-        .2;
+        let first = held.partition_point(|h| h.0 < p);
+        for &(_, beam, z) in held[first..].iter().take_while(|h| h.0 == p) {
+            let label = i64::from(beam);
+            let (Ok(j), Ok(i)) = (
+                st.bin_labels.binary_search(&label),
+                labels.binary_search(&label),
+            ) else {
+                continue;
+            };
+            held_n += 1;
+            inside[0] += usize::from(within(&st.cells[j], z));
+            inside[1] += usize::from(within(&b.cleaned.cells[row * nb + i], z));
+        }
     }
-    (c, (sd / nd.max(1) as f64).sqrt(), held_n)
+    let cover = inside.map(|k| k as f64 / held_n.max(1) as f64);
+    (c, (sd / nd.max(1) as f64).sqrt(), held_n, cover)
 }
 
 /// The cost of one streamed ping at `beams` beams: the median and the 90th percentile of
@@ -316,19 +328,20 @@ pub fn report(real_dir: Option<&Path>) -> anyhow::Result<String> {
         writeln!(
             out,
             "\nReal files: z scored at 5 % of the soundings held out of both (RMSE with the \
-             soundings' noise), and the RMS difference of the two surfaces.\n"
+             soundings' noise), the share of them within 1.96 sigma_z of the stream's cell and of \
+             the block's (the 95 % intervals' cover), and the RMS difference of the two surfaces.\n"
         )?;
         writeln!(
             out,
-            "| file | pings | lag pings | verdict agreement | held-out | held-out RMSE stream m | held-out RMSE block m | ratio | after the bootstrap: stream m / block m (ratio) | causal block m / block m (ratio) | stream - block RMS m |"
+            "| file | pings | lag pings | verdict agreement | held-out | held-out RMSE stream m | held-out RMSE block m | ratio | after the bootstrap: stream m / block m (ratio) | causal block m / block m (ratio) | 95 % cover stream / block % | stream - block RMS m |"
         )?;
-        writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|")?;
+        writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
         for file in crate::real::read_dir(dir, None)? {
             for lag in LAGS {
-                let (c, diff, n) = real(&file.pings, lag);
+                let (c, diff, n, cover) = real(&file.pings, lag);
                 writeln!(
                     out,
-                    "| {} | {} | {lag} | {:.4} | {n} | {:.4} | {:.4} | {:.2} | {} | {} | {diff:.4} |",
+                    "| {} | {} | {lag} | {:.4} | {n} | {:.4} | {:.4} | {:.2} | {} | {} | {:.2} / {:.2} | {diff:.4} |",
                     file.name,
                     file.pings.len(),
                     c.agreement,
@@ -336,7 +349,9 @@ pub fn report(real_dir: Option<&Path>) -> anyhow::Result<String> {
                     c.rmse_block,
                     c.ratio(),
                     pair(c.after_bootstrap),
-                    pair(c.causal)
+                    pair(c.causal),
+                    100.0 * cover[0],
+                    100.0 * cover[1]
                 )?;
             }
         }

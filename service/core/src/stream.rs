@@ -16,15 +16,15 @@
 //! with its fine and coarse passes.
 //! Beside the low rank, a detail of z per bin follows the pings along track (`detail`: a slow
 //! and a fast random walk per bin, mixed by how well each predicts, gated so that an object or
-//! a school is left to the sparse term, and taught after the verdicts by every sounding they
-//! keep as seafloor, so that no kept seafloor is left out of it). It is marginalised out of the row's solve (the z
-//! weights `w_zi` are the noise precisions shrunk by the detail's prediction variance), so
-//! that the sweeps need not alternate the two. The profile is then the low rank's (x, y, z)
-//! per bin plus the detail, with its predictive `sigma_z`, holes filled by them (placed by the
-//! ping's geometry, and given what the kept soundings beside them across track have that the
-//! state did not predict), and a verdict per sounding by the block's rules and IHO gate
-//! (`block::clean_block`), without the block's later steps (local detail and verdicts,
-//! features, the GMRF hole fill), which need the pings around.
+//! a school is left to the sparse term, and taught after the verdicts by every cell whose
+//! sounding they keep, so that no kept seafloor is left out of it). It is marginalised out of
+//! the row's solve (the z weights `w_zi` are the noise precisions shrunk by the detail's
+//! prediction variance), so that the sweeps need not alternate the two. The profile is then
+//! the low rank's (x, y, z) per bin plus the detail, with its predictive `sigma_z`, holes
+//! filled by them (placed by the ping's geometry, and given what the kept soundings beside
+//! them across track have that the state did not predict), and a verdict per sounding by the
+//! block's rules and IHO gate (`block::clean_block`), without the block's later steps (local
+//! detail and verdicts, features, the GMRF hole fill), which need the pings around.
 //!
 //! The block's `A²` does not stay fixed: the stream learns it on, ping by ping (Hawkins and
 //! Zhang's streaming VB with a forgetting factor, arXiv 1809.01265; `StreamState::follow`,

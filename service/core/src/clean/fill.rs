@@ -330,13 +330,17 @@ pub(crate) fn carry_texture(
     }
 }
 
+/// The largest neighbour correlation `ar1_bridge` takes (dimensionless): at 1 its predictor's
+/// denominator is 0; just under it, the predictor is the linear interpolation.
+const MAX_BRIDGE_RHO: f64 = 1.0 - 1e-9;
+
 /// The best linear predictor of each unknown value of `known` (`None`) under a stationary
-/// AR(1) of neighbour correlation `rho` (clamped to 0 and just under 1), given the nearest
+/// AR(1) of neighbour correlation `rho` (clamped to 0 and `MAX_BRIDGE_RHO`), given the nearest
 /// known values on either side, `u` `a` places before and `v` `b` places after:
 /// `(ρ^a (1 − ρ^{2b}) u + ρ^b (1 − ρ^{2a}) v) / (1 − ρ^{2(a+b)})`, `ρ^a u` from one side
 /// alone, 0 with none; a known value is itself.
 pub(crate) fn ar1_bridge(known: &[Option<f64>], rho: f64) -> Vec<f64> {
-    let rho = rho.clamp(0.0, 1.0 - 1e-9);
+    let rho = rho.clamp(0.0, MAX_BRIDGE_RHO);
     let pow = |d: usize| rho.powi(d as i32);
     let n = known.len();
     let mut after = vec![None; n];
@@ -977,10 +981,6 @@ mod tests {
             .collect()
     }
 
-    /// On a plane with Gaussian noise, soundings fitted exactly (an interpolating surface,
-    /// residual 0, a noise estimate near 0): each bin's noise is raised to what puts 95 % of
-    /// its one-cell predictions inside their interval, never lowered; with more noise in half
-    /// the bins, more there.
     #[test]
     fn the_bridge_is_the_ar1_expectation_between_known_values() {
         let known = [Some(1.0), None, Some(3.0), None, None];
@@ -1011,6 +1011,11 @@ mod tests {
         assert_eq!(neighbour_correlation(&alike, 3, &p), p.max_correlation);
         // Rows of one: no pair.
         assert_eq!(neighbour_correlation(&alike, 1, &p), 0.0);
+        // Rows of two: only the pairs inside a row count, (1, 1) and (-1, -1).
+        let steps = [Some(1.0), Some(1.0), Some(-1.0), Some(-1.0)];
+        assert_eq!(neighbour_correlation(&steps, 2, &p), p.max_correlation);
+        // One row of four: the pair across the step counts too, (2 - 1) / 3.
+        assert!((neighbour_correlation(&steps, 4, &p) - 1.0 / 3.0).abs() < 1e-12);
         // Alternating: negative, so 0.
         let alternating = [Some(1.0), Some(-1.0), Some(1.0), Some(-1.0)];
         assert_eq!(neighbour_correlation(&alternating, 4, &p), 0.0);
@@ -1037,6 +1042,10 @@ mod tests {
 
     }
 
+    /// On a plane with Gaussian noise, soundings fitted exactly (an interpolating surface,
+    /// residual 0, a noise estimate near 0): each bin's noise is raised to what puts 95 % of
+    /// its one-cell predictions inside their interval, never lowered; with more noise in half
+    /// the bins, more there.
     #[test]
     fn the_noise_is_raised_to_what_held_out_soundings_need() {
         let (m, i) = (400, 8);

@@ -22,7 +22,7 @@
 //! outlier sigmas of their noise): a walk gated off the seafloor they keep would not come back.
 //! The gate and the spike test (a residual off its neighbours') hold inside a ping's sweeps,
 //! so that the sparse term takes what it should; the walks the next ping starts from are
-//! updated once more after the verdicts, ungated, by every sounding kept as seafloor.
+//! updated once more after the verdicts, ungated, by every cell whose sounding they keep.
 
 use super::StreamParams;
 
@@ -160,9 +160,10 @@ impl DetailModes {
 
 impl DetailPrior {
     /// The detail after the residuals `res` (state bin, value, and the largest residual the
-    /// verdicts keep there; scaled units; no spikes). A residual updates a walk within
-    /// `StreamParams::detail_gate_sigmas` of its prediction, or within that largest kept
-    /// residual of it: what the verdicts keep as seafloor is detail of the seafloor.
+    /// verdicts keep there, infinite for one they have kept; scaled units). A residual updates
+    /// a walk within `StreamParams::detail_gate_sigmas` of its prediction, or within that
+    /// largest kept residual of it: what the verdicts keep as seafloor is detail of the
+    /// seafloor.
     pub(super) fn update(
         &self,
         res: &[(usize, f64, f64)],

@@ -1,7 +1,9 @@
 //! The streaming solve of one ping (`clean_ping`), in stages: the ping's cells in the state's
 //! bins (`Seen`), the row's precisions and the start (`Row::new`), the sweeps (`Row::iterate`),
-//! then the row's posterior, the profile, continuity (`Row::restore_continuous`) and the
-//! verdicts.
+//! then the row's posterior, the profile (holes placed by the ping's geometry,
+//! `Row::horizontal_misfit`), continuity (`Row::restore_continuous`), the model's cells given
+//! what the kept soundings beside them did not predict (`Row::bridge_from_neighbours`), the
+//! detail the next ping starts from (`Row::seafloor_detail`) and the verdicts.
 //!
 //! The detail of z is marginalised out of the row solve: given the detail's prediction
 //! `d⁻ᵢ` with variance `P⁻ᵢ` and the bin's noise `σ²ᵢ`, the row's z target at bin `i` is
@@ -34,7 +36,9 @@ pub fn clean_ping(state: &StreamState, ping: &Ping, params: &StreamParams) -> Cl
     let psi1 = row.second_moment();
     let mut evidence = row.evidence(ping, params, &psi1);
     let mut cells = row.profile(&psi1);
+    let kept: Vec<bool> = cells.iter().map(|c| c.class == CellClass::Kept).collect();
     evidence.seafloor = Some(row.restore_continuous(ping, &mut cells));
+    row.bridge_from_neighbours(&kept, &mut cells);
     evidence.detail = row.seafloor_detail(&cells, params);
     let (soundings, unjudged) = row.verdicts(ping, &cells);
     CleanPing {
@@ -307,8 +311,8 @@ impl<'a> Row<'a> {
         self.detail = self.prior.update(&self.kept, params);
     }
 
-    /// The detail's walks after every sounding this ping's verdicts keep as seafloor (its
-    /// cell `Kept` in `cells`, continuity's restores with them), ungated and spikes or not,
+    /// The detail's walks after every cell whose sounding this ping's verdicts keep as
+    /// seafloor (`Kept` in `cells`, continuity's restores with them), ungated and spikes or not,
     /// for the next ping to start from. The sweeps' detail leaves out what stands off its
     /// neighbours or the walks' prediction; where the verdicts keep it all the same (a scarp
     /// the low rank puts a few centimetres off, within the order's least offset), a walk that
@@ -363,7 +367,8 @@ impl<'a> Row<'a> {
             forgetting: params.forgetting,
             replay_pings: params.replay_pings,
             psi1: (0..r * r).map(|ab| psi1[(ab / r) * d + ab % r]).collect(),
-            detail: self.detail.modes.clone(),
+            // Set by `clean_ping` after the verdicts (`Row::seafloor_detail`).
+            detail: DetailModes::default(),
             bins: seen
                 .obs
                 .iter()
@@ -445,36 +450,42 @@ impl<'a> Row<'a> {
                 n_soundings: count,
             });
         }
-        self.bridge_from_neighbours(&low_rank, &mut cells);
         cells
     }
 
-    /// Adds to the z of each cell that takes the model's (a hole, an outlier's) what its kept
-    /// neighbours across track say of it. A kept sounding's innovation, its z less the low rank
-    /// and the detail's prediction, is what this ping has that the state did not predict; where
-    /// those of neighbouring bins are alike (their lag-1 correlation `ρ` over the ping), a cell
-    /// between them has it too: its expectation under an AR(1) across track with that `ρ`,
-    /// given the nearest kept bins on either side, as the block carries its soundings' texture
-    /// into its holes (`fill::carry_texture`, with the block's `TextureParams`). The cell's
-    /// sigma is left as it was, which can only overstate it.
-    fn bridge_from_neighbours(&self, low_rank: &[[f64; 3]], cells: &mut [CleanedCell]) {
+    /// Adds to the z of each cell that takes the model's (a hole, an outlier's) what the kept
+    /// soundings beside it across track say of it (`kept`: the cells `profile` kept, before
+    /// continuity, which judges the cells as `profile` left them; a sounding it restores stood
+    /// beyond the outlier cut, and a few such would carry their whole offset into the cells
+    /// beside them). Run after continuity, whose restored cells keep their sounding's z. A kept
+    /// sounding's innovation, its z less the low rank and the detail's prediction, is what this
+    /// ping has that the state did not predict; where those of neighbouring bins are alike
+    /// (their correlation over the ping, `fill::neighbour_correlation`), a cell between them
+    /// has it too: its expectation under an AR(1) across track given the nearest kept bins on
+    /// either side (`fill::ar1_bridge`), as the block carries its soundings' texture into its
+    /// holes (`fill::carry_texture`, with the block's `TextureParams`, and not without the
+    /// sparse term). The other soundings of an outlier's cell are then judged against it, as
+    /// the block's are. The cell's sigma is left as it was, which overstates it where the
+    /// AR(1) holds.
+    fn bridge_from_neighbours(&self, kept: &[bool], cells: &mut [CleanedCell]) {
         let seen = self.seen;
-        let innovation: Vec<Option<f64>> = cells
+        let innovation: Vec<Option<f64>> = kept
             .iter()
             .enumerate()
-            .map(|(j, cell)| match seen.of_bin[j] {
-                Some(q) if cell.class == CellClass::Kept => {
-                    Some(seen.y[q][2] - low_rank[j][2] - self.prior.mixed_mean[j])
-                }
+            .map(|(j, &kept)| match seen.of_bin[j] {
+                Some(q) if kept => Some(seen.y[q][2] - self.x[q][2] - self.prior.mixed_mean[j]),
                 _ => None,
             })
             .collect();
-        let texture = &self.state.texture;
-        let rho = neighbour_correlation(&innovation, innovation.len().max(1), texture);
-        if !texture.enabled || rho <= 0.0 {
+        let st = self.state;
+        if !st.texture.enabled || !st.post.robust {
             return;
         }
-        let scale = self.state.post.scale[2];
+        let rho = neighbour_correlation(&innovation, innovation.len().max(1), &st.texture);
+        if rho <= 0.0 {
+            return;
+        }
+        let scale = st.post.scale[2];
         for (cell, e) in cells.iter_mut().zip(ar1_bridge(&innovation, rho)) {
             if matches!(cell.class, CellClass::Completed | CellClass::Replaced) {
                 cell.z += scale * e;

@@ -265,8 +265,9 @@ impl StreamState {
             // stream's detail, as a streamed ping's residual does, so that the first ping from
             // this state starts from the block's detail, not from none.
             let pred = Predictor::new(self, &mu);
-            // The block's surface is the seafloor its verdicts kept: ungated, as a streamed
-            // ping's kept soundings teach the walks (`Row::seafloor_detail`).
+            // The block's surface is its seafloor (its kept soundings, and its fill where it
+            // has none): ungated, as a streamed ping's kept soundings teach the walks
+            // (`Row::seafloor_detail`).
             let residuals: Vec<(usize, f64, f64)> = bins
                 .iter()
                 .map(|&(j, t)| (j, t[2] - pred.at(self, j)[2], f64::INFINITY))

@@ -1022,20 +1022,25 @@ mod tests {
     }
 
     proptest::proptest! {
-        /// The bridge keeps every known value, and its unknown ones lie between 0 and the
-        /// larger in magnitude of the known values on either side (a weighted sum of them with
-        /// weights in [0, 1] that sum to at most 1), for any `rho` in [0, 1).
+        /// The bridge keeps every known value, and its unknown ones are at most the larger in
+        /// magnitude of the nearest known values on either side (a weighted sum of the two
+        /// with weights in [0, 1] that sum to at most 1), for any `rho` in [0, 1).
         #[test]
         fn the_bridge_keeps_the_known_and_shrinks_towards_zero(
             rho in 0.0f64..0.999,
             values in proptest::collection::vec(proptest::option::of(-5.0f64..5.0), 1..40),
         ) {
             let out = ar1_bridge(&values, rho);
-            let bound = values.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
-            for (v, k) in out.iter().zip(&values) {
+            // The nearest known value before and after place `j`, in magnitude (0: none).
+            let before = |j: usize| values[..j].iter().rev().find_map(|v| *v).map_or(0.0, f64::abs);
+            let after = |j: usize| values[j + 1..].iter().find_map(|v| *v).map_or(0.0, f64::abs);
+            for (j, (v, k)) in out.iter().zip(&values).enumerate() {
                 match k {
                     Some(k) => proptest::prop_assert_eq!(v, k),
-                    None => proptest::prop_assert!(v.abs() <= bound + 1e-9, "{} > {}", v, bound),
+                    None => {
+                        let bound = before(j).max(after(j));
+                        proptest::prop_assert!(v.abs() <= bound + 1e-9, "{}: {} > {}", j, v, bound);
+                    }
                 }
             }
         }

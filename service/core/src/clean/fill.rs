@@ -330,6 +330,32 @@ pub(crate) fn carry_texture(
     }
 }
 
+/// `known` with its gaps filled: linearly between the known values on either side, as the
+/// nearest known value before the first and after the last; all 0 where none is known (the
+/// limit of `ar1_bridge` as the correlation goes to 1). A known value is itself.
+pub(crate) fn fill_gaps(known: &[Option<f64>]) -> Vec<f64> {
+    let mut out = vec![0.0; known.len()];
+    let mut before: Option<(usize, f64)> = None;
+    for (j, k) in known.iter().enumerate() {
+        let Some(v) = *k else { continue };
+        match before {
+            Some((lo, u)) => {
+                for (g, o) in out.iter_mut().enumerate().take(j).skip(lo + 1) {
+                    let t = (g - lo) as f64 / (j - lo) as f64;
+                    *o = (1.0 - t) * u + t * v;
+                }
+            }
+            None => out[..j].iter_mut().for_each(|o| *o = v),
+        }
+        out[j] = v;
+        before = Some((j, v));
+    }
+    if let Some((last, v)) = before {
+        out[last + 1..].iter_mut().for_each(|o| *o = v);
+    }
+    out
+}
+
 /// The largest neighbour correlation `ar1_bridge` takes (dimensionless): at 1 its predictor's
 /// denominator is 0; just under it, the predictor is the linear interpolation.
 const MAX_BRIDGE_RHO: f64 = 1.0 - 1e-9;
@@ -979,6 +1005,38 @@ mod tests {
             .iter()
             .map(|&k| if k { 0.0 } else { f64::INFINITY })
             .collect()
+    }
+
+    #[test]
+    fn gaps_are_filled_linearly_between_known_values_and_flat_beyond() {
+        assert_eq!(fill_gaps(&[None, None]), vec![0.0, 0.0]);
+        assert_eq!(fill_gaps(&[None, Some(2.0), None]), vec![2.0, 2.0, 2.0]);
+        let known = [None, Some(1.0), None, None, Some(4.0), Some(-1.0), None];
+        assert_eq!(fill_gaps(&known), vec![1.0, 1.0, 2.0, 3.0, 4.0, -1.0, -1.0]);
+    }
+
+    proptest::proptest! {
+        /// Known values on a line, the others gaps: the line comes back between the first and
+        /// the last known, and their values beyond.
+        #[test]
+        fn filled_gaps_of_a_line_are_the_line(
+            a in -10.0f64..10.0,
+            b in -3.0f64..3.0,
+            known in proptest::collection::vec(proptest::bool::ANY, 1..40),
+        ) {
+            let line = |j: usize| a + b * j as f64;
+            let input: Vec<Option<f64>> =
+                known.iter().enumerate().map(|(j, &k)| k.then(|| line(j))).collect();
+            let out = fill_gaps(&input);
+            let at: Vec<usize> = (0..known.len()).filter(|&j| known[j]).collect();
+            for (j, v) in out.iter().enumerate() {
+                let want = match (at.first(), at.last()) {
+                    (Some(&f), Some(&l)) => line(j.clamp(f, l)),
+                    _ => 0.0,
+                };
+                proptest::prop_assert!((v - want).abs() < 1e-9, "{j}: {v} against {want}");
+            }
+        }
     }
 
     #[test]

@@ -83,30 +83,15 @@ pub(crate) fn fill_holes(y: &Mat<f64>, mask: &[bool]) -> Mat<f64> {
     let (m_len, i_len) = (y.nrows(), y.ncols());
     let mut f = Mat::<f64>::zeros(m_len, i_len);
     let mut has_data = vec![false; m_len];
-    let mut obs: Vec<usize> = Vec::with_capacity(i_len);
     for m in 0..m_len {
-        obs.clear();
-        obs.extend((0..i_len).filter(|&i| mask[m * i_len + i]));
-        if obs.is_empty() {
+        let row: Vec<Option<f64>> = (0..i_len)
+            .map(|i| mask[m * i_len + i].then(|| y[(m, i)]))
+            .collect();
+        if row.iter().all(Option::is_none) {
             continue;
         }
         has_data[m] = true;
-        let mut next = 0;
-        for i in 0..i_len {
-            while next < obs.len() && obs[next] < i {
-                next += 1;
-            }
-            let v = if next < obs.len() && obs[next] == i {
-                y[(m, i)]
-            } else if next == 0 {
-                y[(m, obs[0])]
-            } else if next == obs.len() {
-                y[(m, obs[obs.len() - 1])]
-            } else {
-                let (lo, hi) = (obs[next - 1], obs[next]);
-                let t = (i - lo) as f64 / (hi - lo) as f64;
-                (1.0 - t) * y[(m, lo)] + t * y[(m, hi)]
-            };
+        for (i, v) in super::fill::fill_gaps(&row).into_iter().enumerate() {
             f[(m, i)] = v;
         }
     }

@@ -19,7 +19,7 @@ use super::state::{
 };
 use super::{CleanPing, RowEvidence, StreamParams, StreamSounding};
 use crate::block::CleanedCell;
-use crate::clean::fill::{ar1_bridge, neighbour_correlation};
+use crate::clean::fill::{ar1_bridge, fill_gaps, neighbour_correlation};
 use crate::clean::small::{
     cholesky_in_place, cholesky_inverse_in_place, cholesky_solve_in_place, packed_len,
 };
@@ -468,7 +468,10 @@ impl<'a> Row<'a> {
     /// the block's are. The cell's sigma is left as it was, which overstates it where the
     /// AR(1) holds.
     fn bridge_from_neighbours(&self, kept: &[bool], cells: &mut [CleanedCell]) {
-        let seen = self.seen;
+        let (st, seen) = (self.state, self.seen);
+        if !st.texture.enabled || !st.post.robust {
+            return;
+        }
         let innovation: Vec<Option<f64>> = kept
             .iter()
             .enumerate()
@@ -477,10 +480,6 @@ impl<'a> Row<'a> {
                 _ => None,
             })
             .collect();
-        let st = self.state;
-        if !st.texture.enabled || !st.post.robust {
-            return;
-        }
         let rho = neighbour_correlation(&innovation, innovation.len().max(1), &st.texture);
         if rho <= 0.0 {
             return;
@@ -718,30 +717,6 @@ impl<'a> Row<'a> {
 fn world(state: &StreamState, seen: &Seen, c: usize, v: f64) -> f64 {
     let post = &state.post;
     post.origin[c] + post.centre[c] + post.scale[c] * v - seen.shift[c]
-}
-
-/// `known` with its gaps filled: linearly between the known values on either side, as the
-/// nearest known value before the first and after the last; all 0 where none is known.
-fn fill_gaps(known: &[Option<f64>]) -> Vec<f64> {
-    let mut out = vec![0.0; known.len()];
-    let mut before: Option<(usize, f64)> = None;
-    for (j, k) in known.iter().enumerate() {
-        let Some(v) = *k else { continue };
-        let (from, start) = before.map_or((0, v), |(a, u)| (a, u));
-        for (g, o) in out.iter_mut().enumerate().take(j + 1).skip(from) {
-            let t = if j > from {
-                (g - from) as f64 / (j - from) as f64
-            } else {
-                1.0
-            };
-            *o = start + t * (v - start);
-        }
-        before = Some((j, v));
-    }
-    if let Some((last, v)) = before {
-        out[last..].iter_mut().for_each(|o| *o = v);
-    }
-    out
 }
 
 /// Which observed cells stand off their neighbours' residual to the predicted ping (the start's
@@ -1042,38 +1017,6 @@ mod tests {
         assert_eq!(out.cells[j].class, CellClass::Completed);
         let z = out.cells[j].z;
         assert!((z - (-10.0 + 0.05)).abs() < 0.01, "filled at {z:.4} m");
-    }
-
-    #[test]
-    fn gaps_are_filled_linearly_between_known_values_and_flat_beyond() {
-        assert_eq!(fill_gaps(&[None, None]), vec![0.0, 0.0]);
-        assert_eq!(fill_gaps(&[None, Some(2.0), None]), vec![2.0, 2.0, 2.0]);
-        let known = [None, Some(1.0), None, None, Some(4.0), Some(-1.0), None];
-        assert_eq!(fill_gaps(&known), vec![1.0, 1.0, 2.0, 3.0, 4.0, -1.0, -1.0]);
-    }
-
-    proptest::proptest! {
-        /// Known values on a line, the others gaps: the line comes back between the first and
-        /// the last known, and their values beyond.
-        #[test]
-        fn filled_gaps_of_a_line_are_the_line(
-            a in -10.0f64..10.0,
-            b in -3.0f64..3.0,
-            known in proptest::collection::vec(proptest::bool::ANY, 1..40),
-        ) {
-            let line = |j: usize| a + b * j as f64;
-            let input: Vec<Option<f64>> =
-                known.iter().enumerate().map(|(j, &k)| k.then(|| line(j))).collect();
-            let out = fill_gaps(&input);
-            let at: Vec<usize> = (0..known.len()).filter(|&j| known[j]).collect();
-            for (j, v) in out.iter().enumerate() {
-                let want = match (at.first(), at.last()) {
-                    (Some(&f), Some(&l)) => line(j.clamp(f, l)),
-                    _ => 0.0,
-                };
-                proptest::prop_assert!((v - want).abs() < 1e-9, "{j}: {v} against {want}");
-            }
-        }
     }
 
     #[test]

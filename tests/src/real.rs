@@ -1,9 +1,14 @@
 //! The real-data evaluation (`swathclean-eval --real DIR`): real multibeam files with faults
 //! planted the way the world makes them, scored against the real soundings.
 //!
+//! Each folder of `DIR` holds one file: its CSV conversion if it has one (`ping,beam,x,y,z`
+//! with z depth positive down as in `shared/realdata`, or `ping,beam,x,y,depth`), else a
+//! Kongsberg `.all` or `.kmall` or GSF file, recognised by its content and read as
+//! `swathclean clean` reads it; a folder with neither, or whose file cannot be read, is listed
+//! with the reason (`RealDir::not_read`) and the others are evaluated.
 //! Each file's sonar-valid soundings are the reference (its own flag columns name the
 //! invalid detections: Kongsberg `.all` `detect_info` bit 7, `.kmall` `detection_type` 2, GSF
-//! `beam_flag` other than 0). The file is cut into blocks of `RealParams::block_pings` pings,
+//! `beam_flag` other than 0; a sonar file's reader marks the same). The file is cut into blocks of `RealParams::block_pings` pings,
 //! gridded one cell per ping and beam, and into each block this module plants, seeded: random
 //! and block holes (the held-out soundings score the hole fill), gross errors above (water
 //! column) and below (multipath), fish-school blobs (compact patches lifted together) and
@@ -113,8 +118,10 @@ pub fn read_csv(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFil
         .map(|s| s.trim().to_string())
         .collect();
     anyhow::ensure!(
-        columns.len() >= 5 && columns[..5] == ["ping", "beam", "x", "y", "z"],
-        "{}: the header does not start with ping,beam,x,y,z",
+        columns.len() >= 5
+            && columns[..4] == ["ping", "beam", "x", "y"]
+            && (columns[4] == "z" || columns[4] == "depth"),
+        "{} line 1: the header does not start with ping,beam,x,y,z or ping,beam,x,y,depth",
         path.display()
     );
     let across_col = columns.iter().position(|c| c == "across_m");
@@ -156,39 +163,189 @@ pub fn read_csv(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFil
         s.across.push(across_col.map(|k| fields[k]));
         s.intensity.push(0.0);
     }
-    let name = path.parent().and_then(|p| p.file_name()).map_or_else(
-        || path.display().to_string(),
-        |n| n.to_string_lossy().into(),
+    // A column `z` is depth in the shared conversions; one whose median is below 0 cannot be
+    // the depth of a seafloor below the sonar, so it is taken as elevation.
+    if columns[4] == "z" && median_of(s.xyz.iter().map(|p| -p[2])).is_some_and(|m| m < 0.0) {
+        eprintln!(
+            "{}: column z is below 0 at its median: read as elevation, positive up",
+            path.display()
+        );
+        for p in &mut s.xyz {
+            p[2] = -p[2];
+        }
+    }
+    real_file(path, &s, n_rows, n_invalid)
+}
+
+/// The median of `v`, `None` if empty.
+fn median_of(v: impl Iterator<Item = f64>) -> Option<f64> {
+    let mut v: Vec<f64> = v.collect();
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied()
+}
+
+/// Reads a Kongsberg `.all` or `.kmall` or GSF file (by its content) as `swathclean clean`
+/// does (`sonar::PingReader`, `sonar::LocalFrame`), keeping its sonar-valid soundings; damaged
+/// datagrams or records are skipped and counted on stderr.
+pub fn read_sonar(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFile> {
+    use swathclean_core::ping::INVALID_QUALITY;
+    use swathclean_formats::sonar::{LocalFrame, PingReader, SNIFF_BYTES, sniff};
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let format = sniff(&bytes[..bytes.len().min(SNIFF_BYTES)]).with_context(|| {
+        format!(
+            "{}: not a Kongsberg .all or .kmall or GSF file",
+            path.display()
+        )
+    })?;
+    let mut s = Soundings {
+        vertical: Vertical::Depth,
+        ..Soundings::default()
+    };
+    let (mut n_rows, mut n_invalid, mut skipped) = (0, 0, 0usize);
+    let mut frame = LocalFrame::default();
+    let mut seq = 0u64;
+    for item in PingReader::new(format, &bytes[..]) {
+        let Ok(raw) = item else {
+            skipped += 1;
+            continue;
+        };
+        if max_pings.is_some_and(|m| seq >= m as u64) {
+            break;
+        }
+        let ping = frame.ping(&raw, seq);
+        for b in &ping.beams {
+            n_rows += 1;
+            let xyz = ping.world(b);
+            if b.quality == INVALID_QUALITY || !xyz.iter().all(|v| v.is_finite()) {
+                n_invalid += 1;
+                continue;
+            }
+            s.ping.push(seq);
+            s.beam.push(b.beam);
+            s.xyz.push(xyz);
+            s.across.push(Some(f64::from(b.across_m)));
+            s.intensity.push(0.0);
+        }
+        seq += 1;
+    }
+    if skipped > 0 {
+        eprintln!(
+            "{}: {skipped} damaged datagrams or records skipped",
+            path.display()
+        );
+    }
+    anyhow::ensure!(
+        !s.is_empty(),
+        "{}: no sonar-valid sounding in {seq} pings",
+        path.display()
     );
+    real_file(path, &s, n_rows, n_invalid)
+}
+
+/// The file at `path` of the soundings `s` read from its `n_rows` rows, `n_invalid` of them
+/// left out as sonar-invalid.
+fn real_file(
+    path: &Path,
+    s: &Soundings,
+    n_rows: usize,
+    n_invalid: usize,
+) -> anyhow::Result<RealFile> {
     Ok(RealFile {
-        name,
-        pings: to_pings(&s)?.pings,
+        name: folder_name(path),
+        pings: to_pings(s)?.pings,
         n_rows,
         n_invalid,
         simulated: false,
     })
 }
 
-/// The CSV of every folder of `dir` (one per folder, sorted by folder name).
-pub fn read_dir(dir: &Path, max_pings: Option<usize>) -> anyhow::Result<Vec<RealFile>> {
+/// The name of the folder holding `path`.
+fn folder_name(path: &Path) -> String {
+    path.parent().and_then(|p| p.file_name()).map_or_else(
+        || path.display().to_string(),
+        |n| n.to_string_lossy().into(),
+    )
+}
+
+/// What `read_dir` found.
+#[derive(Debug, Clone, Default)]
+pub struct RealDir {
+    /// One file per folder read, sorted by folder name.
+    pub files: Vec<RealFile>,
+    /// The folders not read, each with the reason.
+    pub not_read: Vec<(String, String)>,
+}
+
+impl RealDir {
+    /// The folders not read, as a paragraph of a page (empty if every folder was read).
+    pub fn not_read_markdown(&self) -> String {
+        if self.not_read.is_empty() {
+            return String::new();
+        }
+        let mut out = String::from("\nFolders not read, and why:\n\n");
+        for (folder, why) in &self.not_read {
+            out.push_str(&format!("- `{folder}`: {why}\n"));
+        }
+        out
+    }
+}
+
+/// The file of every folder of `dir` (see the module docs), sorted by folder name; an error
+/// only if `dir` cannot be listed or no folder could be read.
+pub fn read_dir(dir: &Path, max_pings: Option<usize>) -> anyhow::Result<RealDir> {
     let mut folders: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("listing {}", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.is_dir())
         .collect();
     folders.sort();
-    let mut out = Vec::new();
+    let mut out = RealDir::default();
     for f in folders {
-        let mut csvs: Vec<PathBuf> = std::fs::read_dir(&f)?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|e| e == "csv"))
-            .collect();
-        csvs.sort();
-        if let Some(csv) = csvs.first() {
-            out.push(read_csv(csv, max_pings)?);
+        let name = f
+            .file_name()
+            .map_or_else(|| f.display().to_string(), |n| n.to_string_lossy().into());
+        match read_folder(&f, max_pings) {
+            Ok(file) => out.files.push(file),
+            Err(e) => {
+                eprintln!("{}: not read: {e:#}", f.display());
+                out.not_read.push((name, format!("{e:#}")));
+            }
         }
     }
+    anyhow::ensure!(
+        !out.files.is_empty(),
+        "{}: no folder with a file that could be read",
+        dir.display()
+    );
     Ok(out)
+}
+
+/// The folder's CSV (the first by name), else its first sonar file by content.
+fn read_folder(folder: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFile> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(folder)
+        .with_context(|| format!("listing {}", folder.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file())
+        .collect();
+    paths.sort();
+    if let Some(csv) = paths
+        .iter()
+        .find(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")))
+    {
+        return read_csv(csv, max_pings);
+    }
+    let is_sonar = |p: &Path| {
+        use std::io::Read as _;
+        let mut head = vec![0u8; swathclean_formats::sonar::SNIFF_BYTES];
+        let n = std::fs::File::open(p)
+            .and_then(|mut f| f.read(&mut head))
+            .unwrap_or(0);
+        swathclean_formats::sonar::sniff(&head[..n]).is_some()
+    };
+    match paths.iter().find(|p| is_sonar(p)) {
+        Some(sonar) => read_sonar(sonar, max_pings),
+        None => anyhow::bail!("no CSV and no Kongsberg .all or .kmall or GSF file"),
+    }
 }
 
 /// The range noise of a simulated survey: its level at nadir and its shape.
@@ -1440,6 +1597,134 @@ pub fn json(results: &[FileResult]) -> serde_json::Value {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every sounding of `file` as (ping index, beam, x, y, z).
+    fn soundings(file: &RealFile) -> Vec<(usize, u32, [f64; 3])> {
+        file.pings
+            .iter()
+            .enumerate()
+            .flat_map(|(m, p)| p.beams.iter().map(move |b| (m, b.beam, p.world(b))))
+            .collect()
+    }
+
+    /// A fresh, empty folder under the temporary directory for `test`.
+    fn scratch(test: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("swathclean-real-{test}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    /// The sonar files of the shared real data read as `swathclean clean` reads them give the
+    /// soundings of their CSV conversions, so a folder with only the sonar file is evaluated as
+    /// one with its CSV.
+    #[test]
+    fn a_sonar_file_reads_as_its_csv_conversion() {
+        let root = crate::bench::formats::realdata().expect("shared/realdata");
+        for (folder, sonar, csv) in [
+            ("em2040c-short", "em2040c.all", "em2040c.csv"),
+            ("em2040-kmall", "em2040.kmall", "em2040.csv"),
+            ("em302-gsf", "gsfpy_test_data.gsf", "gsfpy_test_data.csv"),
+        ] {
+            let dir = root.join(folder);
+            let a = read_sonar(&dir.join(sonar), None).unwrap();
+            let b = read_csv(&dir.join(csv), None).unwrap();
+            assert_eq!(a.name, folder);
+            assert_eq!((a.n_rows, a.n_invalid), (b.n_rows, b.n_invalid), "{folder}");
+            assert_eq!(a.pings.len(), b.pings.len(), "{folder}");
+            let (sa, sb) = (soundings(&a), soundings(&b));
+            assert_eq!(sa.len(), sb.len(), "{folder}");
+            for (p, q) in sa.iter().zip(&sb) {
+                assert_eq!((p.0, p.1), (q.0, q.1), "{folder}");
+                // The horizontal within the formats crate's own bound against these CSVs (the
+                // converters position beams on the ellipsoid, the reader on the sphere).
+                let h = (p.2[0] - q.2[0]).hypot(p.2[1] - q.2[1]);
+                let dz = (p.2[2] - q.2[2]).abs();
+                assert!(
+                    h < 0.02 && dz < 0.002,
+                    "{folder}: ping {} beam {}: {h} m, {dz} m",
+                    p.0,
+                    p.1
+                );
+            }
+            // The first ping only, as --quick cuts a file.
+            let one = read_sonar(&dir.join(sonar), Some(1)).unwrap();
+            assert_eq!(one.pings.len(), 1, "{folder}");
+        }
+    }
+
+    /// A folder with a sonar file and no CSV is read from the sonar file; a folder with
+    /// neither, and one whose CSV has another header, are named with the reason and the
+    /// others are still read.
+    #[test]
+    fn every_folder_is_read_or_named_with_the_reason() {
+        let root = crate::bench::formats::realdata().expect("shared/realdata");
+        let dir = scratch("folders");
+        for f in ["a-sonar", "b-nothing", "c-bad-header"] {
+            std::fs::create_dir_all(dir.join(f)).unwrap();
+        }
+        std::fs::copy(
+            root.join("em2040c-short/em2040c.all"),
+            dir.join("a-sonar/line.all"),
+        )
+        .unwrap();
+        std::fs::write(dir.join("b-nothing/README.md"), "no soundings here\n").unwrap();
+        std::fs::write(dir.join("c-bad-header/s.csv"), "x,y,z\n1,2,3\n").unwrap();
+        let read = read_dir(&dir, None).unwrap();
+        assert_eq!(read.files.len(), 1);
+        assert_eq!(read.files[0].name, "a-sonar");
+        assert_eq!(read.files[0].pings.len(), 35);
+        let names: Vec<&str> = read.not_read.iter().map(|(f, _)| f.as_str()).collect();
+        assert_eq!(names, ["b-nothing", "c-bad-header"]);
+        assert!(read.not_read[0].1.contains("no CSV"), "{:?}", read.not_read);
+        assert!(
+            read.not_read[1].1.contains("s.csv line 1"),
+            "{:?}",
+            read.not_read
+        );
+        let md = read.not_read_markdown();
+        assert!(
+            md.contains("`b-nothing`") && md.contains("`c-bad-header`"),
+            "{md}"
+        );
+        // Nothing at all to read is an error.
+        std::fs::remove_dir_all(dir.join("a-sonar")).unwrap();
+        assert!(read_dir(&dir, None).is_err());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A CSV's vertical is read as depth from a `depth` column or from a `z` column at or above
+    /// 0 at its median (the shared conversions), and as elevation from a `z` column below 0.
+    #[test]
+    fn a_csv_vertical_is_depth_unless_it_can_only_be_elevation() {
+        let dir = scratch("vertical");
+        let rows = |col: &str, v: f64| {
+            let mut t = format!("ping,beam,x,y,{col}\n");
+            for p in 0..3 {
+                for b in 0..4 {
+                    t.push_str(&format!("{p},{b},{b},{p},{v}\n"));
+                }
+            }
+            t
+        };
+        for (col, v, z) in [
+            ("depth", 10.0, -10.0),
+            ("z", 10.0, -10.0),
+            ("z", -10.0, -10.0),
+        ] {
+            let path = dir.join("s.csv");
+            std::fs::write(&path, rows(col, v)).unwrap();
+            let file = read_csv(&path, None).unwrap();
+            let s = soundings(&file);
+            assert_eq!(s.len(), 12);
+            assert!(
+                s.iter().all(|q| (q.2[2] - z).abs() < 1e-9),
+                "{col}={v}: {s:?}"
+            );
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     /// A flat 40 x 64 block at 10 m with 2 cm noise.
     fn flat() -> Vec<Ping> {

@@ -336,7 +336,8 @@ pub fn report(real_dir: Option<&Path>) -> anyhow::Result<String> {
             "| file | pings | lag pings | verdict agreement | held-out | held-out RMSE stream m | held-out RMSE block m | ratio | after the bootstrap: stream m / block m (ratio) | causal block m / block m (ratio) | 95 % cover stream / block % | stream - block RMS m |"
         )?;
         writeln!(out, "|---|---|---|---|---|---|---|---|---|---|---|---|")?;
-        for file in crate::real::read_dir(dir, None)? {
+        let dir_read = crate::real::read_dir(dir, None)?;
+        for file in &dir_read.files {
             for lag in LAGS {
                 let (c, diff, n, cover) = real(&file.pings, lag);
                 writeln!(
@@ -355,6 +356,7 @@ pub fn report(real_dir: Option<&Path>) -> anyhow::Result<String> {
                 )?;
             }
         }
+        out.push_str(&dir_read.not_read_markdown());
     }
     writeln!(
         out,

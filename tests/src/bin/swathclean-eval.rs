@@ -80,7 +80,8 @@ fn run_real(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
     };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let mut files = tests::real::read_dir(dir, params.max_pings)?;
+    let dir_read = tests::real::read_dir(dir, params.max_pings)?;
+    let mut files = dir_read.files.clone();
     // The simulator's default survey beside them, one block of each terrain, and again with
     // the noise and the rough texture fitted to the target real file.
     let calibration_params = tests::sim_calibration::CalibrationParams::default();
@@ -98,6 +99,7 @@ fn run_real(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
     ));
     let results = tests::real::run(&files, &params, &|line| eprintln!("{line}"));
     let mut md = tests::real::markdown(&command_line(), &results);
+    md.push_str(&dir_read.not_read_markdown());
     let mut json = tests::real::json(&results);
     if let Some(c) = &calibration {
         md.push_str(&tests::sim_calibration::markdown(c, &calibration_params));

@@ -828,6 +828,56 @@ mod tests {
         }
     }
 
+    /// One ping (16) of a flat seafloor 10 m deep has a run of soundings below it that descends
+    /// 0.1 m a beam to 0.8 m and comes back (beams 20-35), as multipath draws, each step within
+    /// the order's least offset. Continuity keeps the whole run (it has no ceiling along a
+    /// ping, README's known limits), and the detail learns what the verdicts keep, so the next
+    /// pings start from a surface pulled down there; they must still keep every sounding, stay
+    /// within a fifth of the TVU of order 1a at 10 m (0.1 m), and be back within three noise
+    /// sigmas (1.5 cm) six pings on. (Not learning what continuity alone keeps takes the next
+    /// ping to 2.8 cm but the R2Sonic file's stream over block from 0.93 to 1.06.)
+    #[test]
+    fn a_run_below_the_seafloor_in_one_ping_pulls_the_pings_after_a_little_and_briefly() {
+        let below = |b: u32| 0.1 * f64::from((b as i32 - 19).min(36 - b as i32).max(0) as u8);
+        let pings = crate::testing::shallow_flat_pings(24, 41, &|m, b| {
+            Some(if m == 16 { -below(b) } else { 0.0 })
+        });
+        let params = BlockParams::default();
+        let cleaned = crate::block::clean_block(&pings[..16], &params, &mut |_| true);
+        let mut state = StreamState::from_block(&cleaned, &params, false).expect("a state");
+        let sp = StreamParams::default();
+        let out = clean_ping(&state, &pings[16], &sp);
+        let kept_run = out
+            .soundings
+            .iter()
+            .filter(|s| (20..36).contains(&s.beam_idx) && !s.flag.is_rejected())
+            .count();
+        assert_eq!(kept_run, 16);
+        state.follow(&out);
+        for (after, ping) in pings[17..24].iter().enumerate() {
+            let out = clean_ping(&state, ping, &sp);
+            let rejected: Vec<u32> = out
+                .soundings
+                .iter()
+                .filter(|s| s.flag.is_rejected())
+                .map(|s| s.beam_idx)
+                .collect();
+            assert_eq!(rejected, Vec::<u32>::new(), "ping {}", ping.header.seq);
+            let worst = out
+                .soundings
+                .iter()
+                .map(|s| (s.z_clean + 10.0).abs())
+                .fold(0.0, f64::max);
+            let bound = if after < 5 { 0.1 } else { 0.015 };
+            assert!(
+                worst < bound,
+                "ping {}: {worst} m off the seafloor",
+                ping.header.seq
+            );
+            state.follow(&out);
+        }
+    }
+
     #[test]
     fn bootstrap_blocks_double_up_to_their_cap_and_then_renew() {
         let p = StreamParams::default();

@@ -778,6 +778,15 @@ mod tests {
     /// `n` pings over a flat seafloor 10 m deep (`testing::shallow_flat_pings`): from ping 16
     /// on, a ridge 8 cm high under beams 30-31, a spike against its neighbours within the
     /// order's least offset (13 cm); ping `hole` has no sounding there.
+    /// The beams of `out`'s rejected soundings.
+    fn rejected(out: &CleanPing) -> Vec<u32> {
+        out.soundings
+            .iter()
+            .filter(|s| s.flag.is_rejected())
+            .map(|s| s.beam_idx)
+            .collect()
+    }
+
     fn ridge_pings(n: u64, hole: u64) -> Vec<Ping> {
         crate::testing::shallow_flat_pings(n, 31, &|m, b| {
             let ridge = (30..32).contains(&b) && m >= 16;
@@ -802,13 +811,12 @@ mod tests {
         let sp = StreamParams::default();
         for ping in &pings[16..26] {
             let out = clean_ping(&state, ping, &sp);
-            let rejected: Vec<u32> = out
-                .soundings
-                .iter()
-                .filter(|s| s.flag.is_rejected())
-                .map(|s| s.beam_idx)
-                .collect();
-            assert_eq!(rejected, Vec::<u32>::new(), "ping {}", ping.header.seq);
+            assert_eq!(
+                rejected(&out),
+                Vec::<u32>::new(),
+                "ping {}",
+                ping.header.seq
+            );
             state.follow(&out);
         }
         let out = clean_ping(&state, &pings[26], &sp);
@@ -856,13 +864,12 @@ mod tests {
         state.follow(&out);
         for (after, ping) in pings[17..24].iter().enumerate() {
             let out = clean_ping(&state, ping, &sp);
-            let rejected: Vec<u32> = out
-                .soundings
-                .iter()
-                .filter(|s| s.flag.is_rejected())
-                .map(|s| s.beam_idx)
-                .collect();
-            assert_eq!(rejected, Vec::<u32>::new(), "ping {}", ping.header.seq);
+            assert_eq!(
+                rejected(&out),
+                Vec::<u32>::new(),
+                "ping {}",
+                ping.header.seq
+            );
             let worst = out
                 .soundings
                 .iter()

@@ -8,8 +8,9 @@
 //! with the reason (`RealDir::not_read`) and the others are evaluated.
 //! Each file's sonar-valid soundings are the reference (its own flag columns name the
 //! invalid detections: Kongsberg `.all` `detect_info` bit 7, `.kmall` `detection_type` 2, GSF
-//! `beam_flag` other than 0; a sonar file's reader marks the same). The file is cut into blocks of `RealParams::block_pings` pings,
-//! gridded one cell per ping and beam, and into each block this module plants, seeded: random
+//! `beam_flag` other than 0; a sonar file's reader marks the same). The file is cut into
+//! blocks of `RealParams::block_pings` pings, gridded one cell per ping and beam, and into
+//! each block this module plants, seeded: random
 //! and block holes (the held-out soundings score the hole fill), gross errors above (water
 //! column) and below (multipath), fish-school blobs (compact patches lifted together) and
 //! spikes inside the noise band. Every method sees the same planted block.
@@ -190,13 +191,13 @@ fn median_of(v: impl Iterator<Item = f64>) -> Option<f64> {
 pub fn read_sonar(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFile> {
     use swathclean_core::ping::INVALID_QUALITY;
     use swathclean_formats::sonar::{LocalFrame, PingReader, SNIFF_BYTES, sniff};
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let format = sniff(&bytes[..bytes.len().min(SNIFF_BYTES)]).with_context(|| {
+    let format = sniff(&head(path, SNIFF_BYTES)?).with_context(|| {
         format!(
             "{}: not a Kongsberg .all or .kmall or GSF file",
             path.display()
         )
     })?;
+    let file = std::fs::File::open(path).with_context(|| format!("opening {}", path.display()))?;
     let mut s = Soundings {
         vertical: Vertical::Depth,
         ..Soundings::default()
@@ -204,7 +205,7 @@ pub fn read_sonar(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealF
     let (mut n_rows, mut n_invalid, mut skipped) = (0, 0, 0usize);
     let mut frame = LocalFrame::default();
     let mut seq = 0u64;
-    for item in PingReader::new(format, &bytes[..]) {
+    for item in PingReader::new(format, std::io::BufReader::with_capacity(1 << 16, file)) {
         let Ok(raw) = item else {
             skipped += 1;
             continue;
@@ -257,6 +258,16 @@ fn real_file(
         n_invalid,
         simulated: false,
     })
+}
+
+/// The first `n` bytes of the file at `path` (all of a shorter one).
+fn head(path: &Path, n: usize) -> anyhow::Result<Vec<u8>> {
+    use std::io::Read as _;
+    let mut head = Vec::with_capacity(n);
+    std::fs::File::open(path)
+        .and_then(|f| f.take(n as u64).read_to_end(&mut head))
+        .with_context(|| format!("reading {}", path.display()))?;
+    Ok(head)
 }
 
 /// The name of the folder holding `path`.
@@ -335,12 +346,8 @@ fn read_folder(folder: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFi
         return read_csv(csv, max_pings);
     }
     let is_sonar = |p: &Path| {
-        use std::io::Read as _;
-        let mut head = vec![0u8; swathclean_formats::sonar::SNIFF_BYTES];
-        let n = std::fs::File::open(p)
-            .and_then(|mut f| f.read(&mut head))
-            .unwrap_or(0);
-        swathclean_formats::sonar::sniff(&head[..n]).is_some()
+        head(p, swathclean_formats::sonar::SNIFF_BYTES)
+            .is_ok_and(|h| swathclean_formats::sonar::sniff(&h).is_some())
     };
     match paths.iter().find(|p| is_sonar(p)) {
         Some(sonar) => read_sonar(sonar, max_pings),

@@ -72,6 +72,57 @@ struct Sample {
     hwm_kb: u64,
 }
 
+/// The service's memory over a run, MB.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Memory {
+    in_run_min: f64,
+    in_run_max: f64,
+    /// The least RSS sample of the middle third and of the last third of the run.
+    floor: [f64; 2],
+    /// The peak RSS so far at the end of the middle third, and at the end.
+    peak: [f64; 2],
+    /// No growth after the warm-up (the first third): the last third's floor and the final
+    /// peak within 5 % or 2 MB of the middle third's, and the drained end not above the
+    /// in-run maximum.
+    flat: bool,
+}
+
+/// Whether the in-run samples `in_run` (without the start, before any block, and `end`,
+/// after the run has drained) show growth. A sample taken while a block solves holds the
+/// block's working memory, one taken between solves does not, so the samples' mean depends
+/// on when they fell; a leak raises the floor between solves, a growing working set the peak.
+/// The allocator's heap grows to the largest working sets it has held and keeps them (a
+/// plateau, not a leak), so the first third is the warm-up and the trend is read after it.
+fn memory(in_run: &[Sample], end: Sample) -> Memory {
+    let mb = |kb: u64| kb as f64 / 1024.0;
+    let rss: Vec<f64> = in_run.iter().map(|s| mb(s.rss_kb)).collect();
+    let third = (rss.len() / 3).max(1).min(rss.len());
+    let least = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let middle = third.min(rss.len() - third)..(2 * third).min(rss.len()).max(third);
+    let floor = [
+        least(&rss[middle.clone()]),
+        least(&rss[rss.len() - third..]),
+    ];
+    let peak = [
+        in_run
+            .get(middle.end.saturating_sub(1))
+            .map_or(0.0, |s| mb(s.hwm_kb)),
+        mb(end.hwm_kb),
+    ];
+    let in_run_max = rss.iter().copied().fold(0.0, f64::max);
+    let within = |early: f64, late: f64| late - early <= (0.05 * early).max(2.0);
+    Memory {
+        in_run_min: least(&rss),
+        in_run_max,
+        floor,
+        peak,
+        flat: !rss.is_empty()
+            && within(floor[0], floor[1])
+            && within(peak[0], peak[1])
+            && mb(end.rss_kb) <= in_run_max,
+    }
+}
+
 fn main() -> ExitCode {
     let argv: Vec<String> = std::env::args().collect();
     // The hidden child mode: the service itself.
@@ -304,21 +355,14 @@ fn soak(args: &Args, exe: &Path, prefix: &str) -> Result<()> {
     let mb = |kb: u64| kb as f64 / 1024.0;
     let first = samples[0];
     let last = *samples.last().unwrap_or(&first);
-    // Flat: the in-run samples (without the start, before any block, and the end, after the
-    // run has drained) show no trend: the mean of their last third is within 5 % or 2 MB of the
-    // mean of their first third, and the drained end is not above the in-run peak.
-    let in_run: Vec<f64> = samples[1..samples.len().saturating_sub(1).max(1)]
-        .iter()
-        .map(|s| mb(s.rss_kb))
-        .collect();
-    let third = (in_run.len() / 3).max(1);
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    let early_mb = mean(&in_run[..third.min(in_run.len())]);
-    let late_mb = mean(&in_run[in_run.len().saturating_sub(third)..]);
-    let in_run_max = in_run.iter().copied().fold(0.0, f64::max);
-    let in_run_min = in_run.iter().copied().fold(f64::INFINITY, f64::min);
-    let growth_mb = late_mb - early_mb;
-    let flat = growth_mb <= (0.05 * early_mb).max(2.0) && mb(last.rss_kb) <= in_run_max;
+    let in_run: Vec<Sample> = samples[1..samples.len().saturating_sub(1).max(1)].to_vec();
+    let Memory {
+        in_run_min,
+        in_run_max,
+        floor,
+        peak,
+        flat,
+    } = memory(&in_run, last);
     let json = serde_json::json!({
         "minutes": args.minutes,
         "rate_hz": args.rate,
@@ -347,8 +391,9 @@ fn soak(args: &Args, exe: &Path, prefix: &str) -> Result<()> {
         "rss_start_mb": mb(first.rss_kb),
         "rss_in_run_min_mb": in_run_min,
         "rss_in_run_max_mb": in_run_max,
-        "rss_in_run_first_third_mean_mb": early_mb,
-        "rss_in_run_last_third_mean_mb": late_mb,
+        "rss_floor_middle_third_mb": floor[0],
+        "rss_floor_last_third_mb": floor[1],
+        "hwm_middle_third_mb": peak[0],
         "rss_end_drained_mb": mb(last.rss_kb),
         "hwm_end_mb": mb(last.hwm_kb),
         "rss_flat": flat,
@@ -385,10 +430,15 @@ fn soak(args: &Args, exe: &Path, prefix: &str) -> Result<()> {
         latencies_ms.len()
     ));
     md.push_str(&format!(
-        "Service RSS: {:.1} MB at the start (before any ping); during the run {in_run_min:.1} to {in_run_max:.1} MB, mean {early_mb:.1} MB over the first third of the samples and {late_mb:.1} MB over the last ({growth_mb:+.1} MB); {:.1} MB at the end, after the run drained; peak {:.1} MB. Flat (last third within 5 % or 2 MB of the first, drained end not above the in-run peak): **{}**.\n\n",
+        "Service RSS: {:.1} MB at the start (before any ping); during the run {in_run_min:.1} to {in_run_max:.1} MB (a sample taken while a block solves holds its working memory); after the first third (the allocator's warm-up), the floor (the least sample) {:.1} MB over the middle third of the samples and {:.1} MB over the last ({:+.1} MB), the peak {:.1} MB after the middle third and {:.1} MB at the end ({:+.1} MB); {:.1} MB at the end, after the run drained. Flat (after the warm-up, the last third's floor and the final peak within 5 % or 2 MB of the middle third's; the drained end not above the in-run maximum): **{}**.\n\n",
         mb(first.rss_kb),
+        floor[0],
+        floor[1],
+        floor[1] - floor[0],
+        peak[0],
+        peak[1],
+        peak[1] - peak[0],
         mb(last.rss_kb),
-        mb(last.hwm_kb),
         if flat { "yes" } else { "no" }
     ));
     md.push_str("| time s | pings sent | RSS MB | peak MB |\n|---:|---:|---:|---:|\n");
@@ -408,4 +458,55 @@ fn soak(args: &Args, exe: &Path, prefix: &str) -> Result<()> {
     )?;
     println!("{md}");
     Ok(())
+}
+
+#[cfg(test)]
+mod memory_tests {
+    use super::*;
+
+    /// Samples of RSS and peak, MB.
+    fn samples(rss_hwm: &[(f64, f64)]) -> Vec<Sample> {
+        rss_hwm
+            .iter()
+            .enumerate()
+            .map(|(k, &(rss, hwm))| Sample {
+                at_s: k as f64,
+                pings_sent: k as u64,
+                rss_kb: (rss * 1024.0) as u64,
+                hwm_kb: (hwm * 1024.0) as u64,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_warm_up_or_a_sample_taken_while_a_block_solves_is_no_growth_and_a_rising_floor_is() {
+        // A mapping soak's samples: 41 MB between solves, one at 61.8 MB during one.
+        let mut run = vec![(41.0, 60.9); 9];
+        run.push((61.8, 62.5));
+        run.push((41.0, 62.9));
+        let m = memory(&samples(&run), samples(&[(41.0, 62.9)])[0]);
+        assert_eq!(m.floor, [41.0, 41.0]);
+        assert!(m.flat, "{m:?}");
+        // Another's: the heap grows to a plateau in the first third, then stays.
+        let warm = [
+            36.0, 40.3, 42.3, 43.3, 43.3, 43.3, 43.3, 42.3, 42.3, 42.3, 42.3,
+        ];
+        let warm: Vec<(f64, f64)> = warm.iter().map(|&r| (r, 62.4)).collect();
+        let m = memory(&samples(&warm), samples(&[(42.3, 62.4)])[0]);
+        assert_eq!(m.floor.map(|v| (v * 10.0).round() / 10.0), [43.3, 42.3]);
+        assert!(m.flat, "{m:?}");
+        // A leak of 1 MB a sample raises the floor.
+        let leak: Vec<(f64, f64)> = (0..12)
+            .map(|k| (41.0 + k as f64, 61.0 + k as f64))
+            .collect();
+        let end = samples(&[(52.0, 72.0)])[0];
+        assert!(!memory(&samples(&leak), end).flat);
+        // A working set that grows raises the peak though the floor stays.
+        let grows: Vec<(f64, f64)> = (0..12).map(|k| (41.0, 61.0 + k as f64)).collect();
+        let end = samples(&[(41.0, 72.0)])[0];
+        assert!(!memory(&samples(&grows), end).flat);
+        // Memory kept after the run drained.
+        let end = samples(&[(70.0, 72.0)])[0];
+        assert!(!memory(&samples(&run), end).flat);
+    }
 }

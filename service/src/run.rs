@@ -804,7 +804,7 @@ impl Pipeline<'_> {
 /// it; the demo, the benchmark and the soak set it for the service they start): one malloc
 /// arena for every thread. By default glibc gives each worker thread an arena of its own,
 /// which keeps what that worker's blocks took, so the RSS grows over the first tiles; with
-/// one arena it is flat from the second tile (`docs/soak-mapping.md`, by `swathclean-soak`). The
+/// one arena it stays flat (`docs/soak-mapping.md`, by `swathclean-soak`). The
 /// workers hardly contend for the one arena's lock: a block allocates a few block-sized
 /// vectors, none inside the solver's loop.
 pub const MALLOC_ARENA_MAX: (&str, &str) = ("MALLOC_ARENA_MAX", "1");

@@ -90,6 +90,8 @@ pub struct RealFile {
     pub n_invalid: usize,
     /// A simulated survey put beside the real files (`simulated_files`), not pooled with them.
     pub simulated: bool,
+    /// What the reader decided that the page should say (a vertical read as elevation).
+    pub notes: Vec<String>,
 }
 
 /// Whether a row is a sonar-valid detection, by the file's flag columns (see the module docs).
@@ -107,14 +109,18 @@ fn sonar_valid(columns: &[String], fields: &[f64]) -> bool {
     true
 }
 
-/// Reads one of the shared CSV conversions (`ping,beam,x,y,z,...`, z depth positive down).
+/// Reads a CSV conversion: `ping,beam,x,y,z,...` with z depth positive down as in the shared
+/// ones (a `z` almost wholly below 0 can only be elevation, and is read so, with a note), or
+/// `ping,beam,x,y,depth,...`; the sonar's invalid detections by its flag columns. A cleaner's
+/// output (a `flag` or `residual_m` column, as `swathclean clean --soundings` writes) is
+/// refused: its rejects are no sonar's flags.
 pub fn read_csv(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFile> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines();
     let columns: Vec<String> = lines
         .next()
-        .context("empty file")?
+        .with_context(|| format!("{}: empty file", path.display()))?
         .split(',')
         .map(|s| s.trim().to_string())
         .collect();
@@ -123,6 +129,11 @@ pub fn read_csv(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFil
             && columns[..4] == ["ping", "beam", "x", "y"]
             && (columns[4] == "z" || columns[4] == "depth"),
         "{} line 1: the header does not start with ping,beam,x,y,z or ping,beam,x,y,depth",
+        path.display()
+    );
+    anyhow::ensure!(
+        !columns.iter().any(|c| c == "flag" || c == "residual_m"),
+        "{} line 1: a cleaner's output (a flag or residual_m column), not a sonar's soundings",
         path.display()
     );
     let across_col = columns.iter().position(|c| c == "across_m");
@@ -164,26 +175,30 @@ pub fn read_csv(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFil
         s.across.push(across_col.map(|k| fields[k]));
         s.intensity.push(0.0);
     }
-    // A column `z` is depth in the shared conversions; one whose median is below 0 cannot be
-    // the depth of a seafloor below the sonar, so it is taken as elevation.
-    if columns[4] == "z" && median_of(s.xyz.iter().map(|p| -p[2])).is_some_and(|m| m < 0.0) {
-        eprintln!(
-            "{}: column z is below 0 at its median: read as elevation, positive up",
-            path.display()
+    // A column `z` is depth in the shared conversions. Where almost all of it is below 0 it
+    // cannot be depth below the sonar (a survey over drying ground has some of it below 0,
+    // not nearly all), so it is taken as elevation, and the page says so.
+    let below = s.xyz.iter().filter(|p| p[2] > 0.0).count();
+    let mut notes = Vec::new();
+    if columns[4] == "z" && below as f64 > ELEVATION_SHARE * s.xyz.len() as f64 {
+        let note = format!(
+            "{}: column z is below 0 at {below} of its {} soundings: read as elevation, positive up",
+            path.display(),
+            s.xyz.len()
         );
+        eprintln!("{note}");
+        notes.push(note);
         for p in &mut s.xyz {
             p[2] = -p[2];
         }
     }
-    real_file(path, &s, n_rows, n_invalid)
+    let mut file = real_file(path, &s, n_rows, n_invalid)?;
+    file.notes = notes;
+    Ok(file)
 }
 
-/// The median of `v`, `None` if empty.
-fn median_of(v: impl Iterator<Item = f64>) -> Option<f64> {
-    let mut v: Vec<f64> = v.collect();
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied()
-}
+/// The share of a CSV's `z` below 0 above which it is read as elevation (dimensionless).
+const ELEVATION_SHARE: f64 = 0.95;
 
 /// Reads a Kongsberg `.all` or `.kmall` or GSF file (by its content) as `swathclean clean`
 /// does (`sonar::PingReader`, `sonar::LocalFrame`), keeping its sonar-valid soundings; damaged
@@ -203,15 +218,35 @@ pub fn read_sonar(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealF
         ..Soundings::default()
     };
     let (mut n_rows, mut n_invalid, mut skipped) = (0, 0, 0usize);
+    let mut first_error: Option<String> = None;
+    let mut skip = |e: String| {
+        skipped += 1;
+        if skipped <= ERRORS_SHOWN {
+            eprintln!("{}: skipped: {e}", path.display());
+        }
+        first_error.get_or_insert(e);
+    };
     let mut frame = LocalFrame::default();
     let mut seq = 0u64;
     for item in PingReader::new(format, std::io::BufReader::with_capacity(1 << 16, file)) {
-        let Ok(raw) = item else {
-            skipped += 1;
-            continue;
+        let raw = match item {
+            Ok(raw) => raw,
+            Err(e) => {
+                skip(e.to_string());
+                continue;
+            }
         };
         if max_pings.is_some_and(|m| seq >= m as u64) {
             break;
+        }
+        // More beams than any sonar forms: a damaged count, as `swathclean clean` skips it.
+        if raw.beams.len() > swathclean_core::ping::MAX_BEAMS {
+            skip(format!(
+                "ping {} has {} beams, more than a ping may have",
+                raw.ping_counter,
+                raw.beams.len()
+            ));
+            continue;
         }
         let ping = frame.ping(&raw, seq);
         for b in &ping.beams {
@@ -229,19 +264,30 @@ pub fn read_sonar(path: &Path, max_pings: Option<usize>) -> anyhow::Result<RealF
         }
         seq += 1;
     }
-    if skipped > 0 {
-        eprintln!(
-            "{}: {skipped} damaged datagrams or records skipped",
+    let mut notes = Vec::new();
+    if let Some(e) = &first_error {
+        let note = format!(
+            "{}: {skipped} damaged datagrams, records or pings skipped, the first: {e}",
             path.display()
         );
+        eprintln!("{note}");
+        notes.push(note);
     }
     anyhow::ensure!(
         !s.is_empty(),
-        "{}: no sonar-valid sounding in {seq} pings",
-        path.display()
+        "{}: no sonar-valid sounding in {seq} pings{}",
+        path.display(),
+        first_error.map_or_else(String::new, |e| format!(
+            " ({skipped} skipped, the first: {e})"
+        ))
     );
-    real_file(path, &s, n_rows, n_invalid)
+    let mut file = real_file(path, &s, n_rows, n_invalid)?;
+    file.notes = notes;
+    Ok(file)
 }
+
+/// Damaged parts of a sonar file named on stderr, at most (count).
+const ERRORS_SHOWN: usize = 20;
 
 /// The file at `path` of the soundings `s` read from its `n_rows` rows, `n_invalid` of them
 /// left out as sonar-invalid.
@@ -257,6 +303,7 @@ fn real_file(
         n_rows,
         n_invalid,
         simulated: false,
+        notes: Vec::new(),
     })
 }
 
@@ -288,16 +335,35 @@ pub struct RealDir {
 }
 
 impl RealDir {
-    /// The folders not read, as a paragraph of a page (empty if every folder was read).
-    pub fn not_read_markdown(&self) -> String {
-        if self.not_read.is_empty() {
-            return String::new();
+    /// The folders not read and what the readers noted, as the last paragraphs of a page
+    /// (empty if every folder was read without a note).
+    pub fn markdown(&self) -> String {
+        let mut out = String::new();
+        if !self.not_read.is_empty() {
+            out.push_str("\nFolders not read, and why:\n\n");
+            for (folder, why) in &self.not_read {
+                out.push_str(&format!("- `{folder}`: {why}\n"));
+            }
         }
-        let mut out = String::from("\nFolders not read, and why:\n\n");
-        for (folder, why) in &self.not_read {
-            out.push_str(&format!("- `{folder}`: {why}\n"));
+        let notes: Vec<&String> = self.files.iter().flat_map(|f| &f.notes).collect();
+        if !notes.is_empty() {
+            out.push_str("\nWhat the readers noted:\n\n");
+            for n in notes {
+                out.push_str(&format!("- {n}\n"));
+            }
         }
         out
+    }
+
+    /// The same for a page's JSON: `not_read` (folder, reason) and `notes`, each only if any.
+    pub fn add_to_json(&self, json: &mut serde_json::Value) {
+        if !self.not_read.is_empty() {
+            json["not_read"] = serde_json::json!(self.not_read);
+        }
+        let notes: Vec<&String> = self.files.iter().flat_map(|f| &f.notes).collect();
+        if !notes.is_empty() {
+            json["notes"] = serde_json::json!(notes);
+        }
     }
 }
 
@@ -331,7 +397,8 @@ pub fn read_dir(dir: &Path, max_pings: Option<usize>) -> anyhow::Result<RealDir>
     Ok(out)
 }
 
-/// The folder's CSV (the first by name), else its first sonar file by content.
+/// The folder's first CSV by name that reads, else its first sonar file (by content) that
+/// does; the reasons of every one that did not if none did.
 fn read_folder(folder: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFile> {
     let mut paths: Vec<PathBuf> = std::fs::read_dir(folder)
         .with_context(|| format!("listing {}", folder.display()))?
@@ -339,20 +406,29 @@ fn read_folder(folder: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFi
         .filter(|p| p.is_file())
         .collect();
     paths.sort();
-    if let Some(csv) = paths
+    let mut why = Vec::new();
+    for csv in paths
         .iter()
-        .find(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")))
+        .filter(|p| p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")))
     {
-        return read_csv(csv, max_pings);
+        match read_csv(csv, max_pings) {
+            Ok(file) => return Ok(file),
+            Err(e) => why.push(format!("{e:#}")),
+        }
     }
-    let is_sonar = |p: &Path| {
-        head(p, swathclean_formats::sonar::SNIFF_BYTES)
-            .is_ok_and(|h| swathclean_formats::sonar::sniff(&h).is_some())
-    };
-    match paths.iter().find(|p| is_sonar(p)) {
-        Some(sonar) => read_sonar(sonar, max_pings),
-        None => anyhow::bail!("no CSV and no Kongsberg .all or .kmall or GSF file"),
+    for p in &paths {
+        let h = head(p, swathclean_formats::sonar::SNIFF_BYTES)?;
+        if swathclean_formats::sonar::sniff(&h).is_some() {
+            match read_sonar(p, max_pings) {
+                Ok(file) => return Ok(file),
+                Err(e) => why.push(format!("{e:#}")),
+            }
+        }
     }
+    if why.is_empty() {
+        anyhow::bail!("no CSV and no Kongsberg .all or .kmall or GSF file");
+    }
+    anyhow::bail!("{}", why.join("; "))
 }
 
 /// The range noise of a simulated survey: its level at nadir and its shape.
@@ -426,6 +502,7 @@ pub fn simulated_files(
                 n_rows,
                 n_invalid: 0,
                 simulated: true,
+                notes: Vec::new(),
             }
         })
         .collect()
@@ -1630,6 +1707,16 @@ mod tests {
     fn a_sonar_file_reads_as_its_csv_conversion() {
         let root = crate::bench::formats::realdata().expect("shared/realdata");
         for (folder, sonar, csv) in [
+            (
+                "em122-ga4430",
+                "0243_P007_MBES_EM122_20150207_044356_Supporter_GA4430.all",
+                "0243_P007_MBES_EM122_20150207_044356_Supporter_GA4430.csv",
+            ),
+            (
+                "em710-fremantle",
+                "0000_20200107_035504_Investigator_em710.all",
+                "0000_20200107_035504_Investigator_em710.csv",
+            ),
             ("em2040c-short", "em2040c.all", "em2040c.csv"),
             ("em2040-kmall", "em2040.kmall", "em2040.csv"),
             ("em302-gsf", "gsfpy_test_data.gsf", "gsfpy_test_data.csv"),
@@ -1661,27 +1748,30 @@ mod tests {
         }
     }
 
-    /// A folder with a sonar file and no CSV is read from the sonar file; a folder with
-    /// neither, and one whose CSV has another header, are named with the reason and the
-    /// others are still read.
+    /// A folder with a sonar file and no CSV is read from the sonar file, and so is one whose
+    /// CSV is a cleaner's output; a folder with neither, and one whose CSV has another header,
+    /// are named with the reason and the others are still read.
     #[test]
     fn every_folder_is_read_or_named_with_the_reason() {
         let root = crate::bench::formats::realdata().expect("shared/realdata");
         let dir = scratch("folders");
-        for f in ["a-sonar", "b-nothing", "c-bad-header"] {
+        for f in ["a-sonar", "b-nothing", "c-bad-header", "d-output"] {
             std::fs::create_dir_all(dir.join(f)).unwrap();
         }
-        std::fs::copy(
-            root.join("em2040c-short/em2040c.all"),
-            dir.join("a-sonar/line.all"),
+        let all = root.join("em2040c-short/em2040c.all");
+        std::fs::copy(&all, dir.join("a-sonar/line.all")).unwrap();
+        std::fs::copy(&all, dir.join("d-output/line.all")).unwrap();
+        std::fs::write(
+            dir.join("d-output/a-soundings.csv"),
+            "ping,beam,x,y,depth,flag,residual_m\n0,0,1,2,3,kept,0\n",
         )
         .unwrap();
         std::fs::write(dir.join("b-nothing/README.md"), "no soundings here\n").unwrap();
         std::fs::write(dir.join("c-bad-header/s.csv"), "x,y,z\n1,2,3\n").unwrap();
         let read = read_dir(&dir, None).unwrap();
-        assert_eq!(read.files.len(), 1);
-        assert_eq!(read.files[0].name, "a-sonar");
-        assert_eq!(read.files[0].pings.len(), 35);
+        let names: Vec<&str> = read.files.iter().map(|f| f.name.as_str()).collect();
+        assert_eq!(names, ["a-sonar", "d-output"]);
+        assert!(read.files.iter().all(|f| f.pings.len() == 35));
         let names: Vec<&str> = read.not_read.iter().map(|(f, _)| f.as_str()).collect();
         assert_eq!(names, ["b-nothing", "c-bad-header"]);
         assert!(read.not_read[0].1.contains("no CSV"), "{:?}", read.not_read);
@@ -1690,10 +1780,20 @@ mod tests {
             "{:?}",
             read.not_read
         );
-        let md = read.not_read_markdown();
+        let md = read.markdown();
         assert!(
             md.contains("`b-nothing`") && md.contains("`c-bad-header`"),
             "{md}"
+        );
+        let mut json = serde_json::json!({});
+        read.add_to_json(&mut json);
+        assert_eq!(json["not_read"].as_array().map(Vec::len), Some(2), "{json}");
+        // The cleaner's output alone is refused, naming its line.
+        std::fs::remove_file(dir.join("d-output/line.all")).unwrap();
+        let err = read_folder(&dir.join("d-output"), None).unwrap_err();
+        assert!(
+            format!("{err:#}").contains("a-soundings.csv line 1"),
+            "{err:#}"
         );
         // Nothing at all to read is an error.
         std::fs::remove_dir_all(dir.join("a-sonar")).unwrap();
@@ -1701,8 +1801,9 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
-    /// A CSV's vertical is read as depth from a `depth` column or from a `z` column at or above
-    /// 0 at its median (the shared conversions), and as elevation from a `z` column below 0.
+    /// A CSV's vertical is read as depth from a `depth` column or from a `z` column (the shared
+    /// conversions), and as elevation from a `z` column almost wholly below 0, with a note;
+    /// a `z` column a tenth below 0 (depths over drying ground) is still depth.
     #[test]
     fn a_csv_vertical_is_depth_unless_it_can_only_be_elevation() {
         let dir = scratch("vertical");
@@ -1729,7 +1830,21 @@ mod tests {
                 s.iter().all(|q| (q.2[2] - z).abs() < 1e-9),
                 "{col}={v}: {s:?}"
             );
+            assert_eq!(file.notes.len(), usize::from(v < 0.0), "{:?}", file.notes);
         }
+        // Depths to a datum over a drying bank: one sounding in ten above the datum.
+        let mut t = String::from("ping,beam,x,y,z\n");
+        for k in 0..20 {
+            let z = if k % 10 == 0 { -0.5 } else { 2.0 };
+            t.push_str(&format!("{},{},0,0,{z}\n", k / 10, k % 10));
+        }
+        std::fs::write(dir.join("s.csv"), t).unwrap();
+        let file = read_csv(&dir.join("s.csv"), None).unwrap();
+        assert!(
+            soundings(&file).iter().all(|q| q.2[2] < 1.0),
+            "read as depth"
+        );
+        assert!(file.notes.is_empty());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -324,6 +324,8 @@ pub fn report(real_dir: Option<&Path>) -> anyhow::Result<String> {
             )?;
         }
     }
+    // What the readers could not read or noted, at the end of the page.
+    let mut read_md = String::new();
     if let Some(dir) = real_dir {
         writeln!(
             out,
@@ -356,7 +358,7 @@ pub fn report(real_dir: Option<&Path>) -> anyhow::Result<String> {
                 )?;
             }
         }
-        out.push_str(&dir_read.not_read_markdown());
+        read_md = dir_read.markdown();
     }
     writeln!(
         out,
@@ -371,5 +373,6 @@ pub fn report(real_dir: Option<&Path>) -> anyhow::Result<String> {
             solve[0], solve[1], follow[0], follow[1]
         )?;
     }
+    out.push_str(&read_md);
     Ok(out)
 }

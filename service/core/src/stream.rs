@@ -643,16 +643,6 @@ mod tests {
             state.follow(&first);
             (first, clean_ping(&state, second, &StreamParams::default()))
         };
-        let rejected = |out: &CleanPing| -> Vec<u32> {
-            let mut r: Vec<u32> = out
-                .soundings
-                .iter()
-                .filter(|s| s.flag.is_rejected())
-                .map(|s| s.beam_idx)
-                .collect();
-            r.sort_unstable();
-            r
-        };
         let (first, second) = run(&on, &stream[1]);
         assert_eq!(rejected(&first), Vec::<u32>::new());
         assert_eq!(rejected(&second), Vec::<u32>::new());
@@ -691,13 +681,6 @@ mod tests {
             let cleaned = crate::block::clean_block(block, params, &mut |_| true);
             let state = StreamState::from_block(&cleaned, params, false).expect("a state");
             clean_ping(&state, &next[0], &StreamParams::default())
-        };
-        let rejected = |out: &CleanPing| -> Vec<u32> {
-            out.soundings
-                .iter()
-                .filter(|s| s.flag.is_rejected())
-                .map(|s| s.beam_idx)
-                .collect()
         };
         let without = rejected(&run(&off));
         assert!(
@@ -775,18 +758,21 @@ mod tests {
         assert_eq!(rejected(&next), 0, "with the ping before carried over");
     }
 
-    /// `n` pings over a flat seafloor 10 m deep (`testing::shallow_flat_pings`): from ping 16
-    /// on, a ridge 8 cm high under beams 30-31, a spike against its neighbours within the
-    /// order's least offset (13 cm); ping `hole` has no sounding there.
-    /// The beams of `out`'s rejected soundings.
+    /// The beams of `out`'s rejected soundings, in order.
     fn rejected(out: &CleanPing) -> Vec<u32> {
-        out.soundings
+        let mut r: Vec<u32> = out
+            .soundings
             .iter()
             .filter(|s| s.flag.is_rejected())
             .map(|s| s.beam_idx)
-            .collect()
+            .collect();
+        r.sort_unstable();
+        r
     }
 
+    /// `n` pings over a flat seafloor 10 m deep (`testing::shallow_flat_pings`): from ping 16
+    /// on, a ridge 8 cm high under beams 30-31, a spike against its neighbours within the
+    /// order's least offset (13 cm); ping `hole` has no sounding there.
     fn ridge_pings(n: u64, hole: u64) -> Vec<Ping> {
         crate::testing::shallow_flat_pings(n, 31, &|m, b| {
             let ridge = (30..32).contains(&b) && m >= 16;
@@ -842,8 +828,7 @@ mod tests {
     /// ping, README's known limits), and the detail learns what the verdicts keep, so the next
     /// pings start from a surface pulled down there; they must still keep every sounding, stay
     /// within a fifth of the TVU of order 1a at 10 m (0.1 m), and be back within three noise
-    /// sigmas (1.5 cm) six pings on. (Not learning what continuity alone keeps takes the next
-    /// ping to 2.8 cm but the R2Sonic file's stream over block from 0.93 to 1.06.)
+    /// sigmas (1.5 cm) six pings on.
     #[test]
     fn a_run_below_the_seafloor_in_one_ping_pulls_the_pings_after_a_little_and_briefly() {
         let below = |b: u32| 0.1 * f64::from((b as i32 - 19).min(36 - b as i32).max(0) as u8);
@@ -860,6 +845,8 @@ mod tests {
             .iter()
             .filter(|s| (20..36).contains(&s.beam_idx) && !s.flag.is_rejected())
             .count();
+        // FIXME: a run in one ping that the pings around do not confirm is no seafloor; the
+        // verdicts keep it, as README's known limits say.
         assert_eq!(kept_run, 16);
         state.follow(&out);
         for (after, ping) in pings[17..24].iter().enumerate() {

@@ -81,7 +81,11 @@ fn run_real(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let dir_read = tests::real::read_dir(dir, params.max_pings)?;
-    let mut files = dir_read.files.clone();
+    // What the readers could not read or noted, at the end of the page and in its JSON.
+    let read_md = dir_read.markdown();
+    let mut read_json = serde_json::json!({});
+    dir_read.add_to_json(&mut read_json);
+    let mut files = dir_read.files;
     // The simulator's default survey beside them, one block of each terrain, and again with
     // the noise and the rough texture fitted to the target real file.
     let calibration_params = tests::sim_calibration::CalibrationParams::default();
@@ -99,11 +103,16 @@ fn run_real(args: &Args, dir: &std::path::Path) -> anyhow::Result<()> {
     ));
     let results = tests::real::run(&files, &params, &|line| eprintln!("{line}"));
     let mut md = tests::real::markdown(&command_line(), &results);
-    md.push_str(&dir_read.not_read_markdown());
     let mut json = tests::real::json(&results);
     if let Some(c) = &calibration {
         md.push_str(&tests::sim_calibration::markdown(c, &calibration_params));
         json["real_like_noise_shape"] = tests::sim_calibration::json(c);
+    }
+    md.push_str(&read_md);
+    if let serde_json::Value::Object(read) = read_json {
+        for (k, v) in read {
+            json[k] = v;
+        }
     }
     let json = serde_json::to_string_pretty(&json).context("encoding eval-real.json")?;
     for (name, bytes) in [

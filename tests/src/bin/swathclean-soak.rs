@@ -72,6 +72,12 @@ struct Sample {
     hwm_kb: u64,
 }
 
+/// The growth of the memory's floor or peak after the warm-up that is still flat: this share
+/// of it (dimensionless) or this many MB, whichever is more.
+const GROWTH_SHARE: f64 = 0.05;
+/// See `GROWTH_SHARE`, MB.
+const GROWTH_MB: f64 = 2.0;
+
 /// The service's memory over a run, MB.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Memory {
@@ -83,12 +89,12 @@ struct Memory {
     peak: [f64; 2],
     /// No growth after the warm-up (the first third): the last third's floor and the final
     /// peak within 5 % or 2 MB of the middle third's, and the drained end not above the
-    /// in-run maximum.
+    /// in-run maximum; never with fewer than 3 samples (each third is a third of them).
     flat: bool,
 }
 
-/// Whether the in-run samples `in_run` (without the start, before any block, and `end`,
-/// after the run has drained) show growth. A sample taken while a block solves holds the
+/// The memory of the in-run samples `in_run` (without the start, before any block, and `end`,
+/// after the run has drained), and whether it grows. A sample taken while a block solves holds the
 /// block's working memory, one taken between solves does not, so the samples' mean depends
 /// on when they fell; a leak raises the floor between solves, a growing working set the peak.
 /// The allocator's heap grows to the largest working sets it has held and keeps them (a
@@ -110,13 +116,13 @@ fn memory(in_run: &[Sample], end: Sample) -> Memory {
         mb(end.hwm_kb),
     ];
     let in_run_max = rss.iter().copied().fold(0.0, f64::max);
-    let within = |early: f64, late: f64| late - early <= (0.05 * early).max(2.0);
+    let within = |early: f64, late: f64| late - early <= (GROWTH_SHARE * early).max(GROWTH_MB);
     Memory {
         in_run_min: least(&rss),
         in_run_max,
         floor,
         peak,
-        flat: !rss.is_empty()
+        flat: rss.len() >= 3
             && within(floor[0], floor[1])
             && within(peak[0], peak[1])
             && mb(end.rss_kb) <= in_run_max,

@@ -370,12 +370,7 @@ impl RealDir {
 /// The file of every folder of `dir` (see the module docs), sorted by folder name; an error
 /// only if `dir` cannot be listed or no folder could be read.
 pub fn read_dir(dir: &Path, max_pings: Option<usize>) -> anyhow::Result<RealDir> {
-    let mut folders: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("listing {}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_dir())
-        .collect();
-    folders.sort();
+    let folders = entries(dir, Path::is_dir)?;
     let mut out = RealDir::default();
     for f in folders {
         let name = f
@@ -397,15 +392,21 @@ pub fn read_dir(dir: &Path, max_pings: Option<usize>) -> anyhow::Result<RealDir>
     Ok(out)
 }
 
+/// The entries of `dir` that `keep`, sorted by name.
+fn entries(dir: &Path, keep: fn(&Path) -> bool) -> anyhow::Result<Vec<PathBuf>> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("listing {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| keep(p))
+        .collect();
+    paths.sort();
+    Ok(paths)
+}
+
 /// The folder's first CSV by name that reads, else its first sonar file (by content) that
 /// does; the reasons of every one that did not if none did.
 fn read_folder(folder: &Path, max_pings: Option<usize>) -> anyhow::Result<RealFile> {
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(folder)
-        .with_context(|| format!("listing {}", folder.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file())
-        .collect();
-    paths.sort();
+    let paths = entries(folder, Path::is_file)?;
     let mut why = Vec::new();
     for csv in paths
         .iter()

@@ -758,6 +758,13 @@ mod tests {
         assert_eq!(rejected(&next), 0, "with the ping before carried over");
     }
 
+    /// The stream's state from `pings` cleaned as one block with the default parameters.
+    fn state_from_block(pings: &[Ping]) -> StreamState {
+        let params = BlockParams::default();
+        let cleaned = crate::block::clean_block(pings, &params, &mut |_| true);
+        StreamState::from_block(&cleaned, &params, false).expect("a state")
+    }
+
     /// The beams of `out`'s rejected soundings, in order.
     fn rejected(out: &CleanPing) -> Vec<u32> {
         let mut r: Vec<u32> = out
@@ -791,9 +798,7 @@ mod tests {
     #[test]
     fn the_detail_learns_a_ridge_the_verdicts_keep() {
         let pings = ridge_pings(27, 26);
-        let params = BlockParams::default();
-        let cleaned = crate::block::clean_block(&pings[..16], &params, &mut |_| true);
-        let mut state = StreamState::from_block(&cleaned, &params, false).expect("a state");
+        let mut state = state_from_block(&pings[..16]);
         let sp = StreamParams::default();
         for ping in &pings[16..26] {
             let out = clean_ping(&state, ping, &sp);
@@ -835,9 +840,7 @@ mod tests {
         let pings = crate::testing::shallow_flat_pings(24, 41, &|m, b| {
             Some(if m == 16 { -below(b) } else { 0.0 })
         });
-        let params = BlockParams::default();
-        let cleaned = crate::block::clean_block(&pings[..16], &params, &mut |_| true);
-        let mut state = StreamState::from_block(&cleaned, &params, false).expect("a state");
+        let mut state = state_from_block(&pings[..16]);
         let sp = StreamParams::default();
         let out = clean_ping(&state, &pings[16], &sp);
         let kept_run = out

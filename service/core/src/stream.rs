@@ -142,7 +142,9 @@ pub struct StreamParams {
     pub detail_gate_sigmas: f64,
     /// The weight the across-track factor's earlier evidence keeps per ping
     /// (dimensionless; `1 / (1 − forgetting)` pings is its memory; 1: the block's factor
-    /// held fixed).
+    /// held fixed). 0.995, a memory of 200 pings: about a mapping block's, so a block's state
+    /// keeps most of its pings' evidence (a memory of 20 pings made a 256-ping block's factor
+    /// a 20-ping one, and each bin's row of it is fitted to the pings it remembers).
     pub forgetting: f64,
     /// Pings a state keeps for `StreamState::catch_up` (count): at least the most pings a
     /// block takes to converge after its last one; 0 keeps none.
@@ -167,7 +169,7 @@ impl Default for StreamParams {
             detail_slow_step_sigmas: 0.02,
             detail_switch: 0.01,
             detail_gate_sigmas: 6.0,
-            forgetting: 0.95,
+            forgetting: 0.995,
             replay_pings: 64,
             fallback_pi: 0.05,
             fallback_slab_ratio: 1e-4,

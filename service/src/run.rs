@@ -69,7 +69,16 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
     config.validate()?;
     config.ipc.iceoryx2_config()?;
     if args.check {
-        tracing::info!("config is valid");
+        tracing::info!(
+            worst_case_mib = config.worst_case_memory_bytes() >> 20,
+            stream_mib = if config.stream.enabled {
+                config.stream_memory_bytes() >> 20
+            } else {
+                0
+            },
+            budget_mib = config.workers.memory_budget_mib,
+            "config is valid"
+        );
         return Ok(());
     }
     serve(&config)

@@ -885,6 +885,20 @@ mod tests {
         }
     }
 
+    /// The config's worst case counts the stream's bootstrap block and kept pings by
+    /// constants of its own (`shared` knows nothing of the core): they are the core's.
+    #[test]
+    fn the_memory_check_counts_the_streams_own_sizes() {
+        use shared::config::{STREAM_BOOTSTRAP_MAX_PINGS, STREAM_KEPT_PINGS};
+        let p = StreamParams::default();
+        assert_eq!(p.bootstrap_max_pings as u64, STREAM_BOOTSTRAP_MAX_PINGS);
+        assert!(p.bootstrap_pings <= p.bootstrap_max_pings);
+        assert_eq!(
+            (2 * p.bootstrap_max_pings + p.replay_pings) as u64,
+            STREAM_KEPT_PINGS
+        );
+    }
+
     #[test]
     fn the_first_pings_are_a_bootstrap_block_and_every_ping_comes_out_once() {
         let n_boot = StreamParams::default().bootstrap_pings;

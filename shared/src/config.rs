@@ -48,7 +48,7 @@ pub enum ConfigLoadError {
     },
     /// The worst-case memory of the configured blocks is above the budget.
     #[error(
-        "the worst-case memory of swath.block-pings, workers.count and workers.queue-depth is {worst_mib} MiB, above workers.memory-budget-mib = {budget_mib}: make the blocks smaller, the queue shorter or fewer workers"
+        "the worst-case memory of swath.block-pings, workers.count, workers.queue-depth and the stream (stream.enabled, stream.queue-depth) is {worst_mib} MiB, above workers.memory-budget-mib = {budget_mib}: make the blocks smaller, the queues shorter or fewer workers"
     )]
     OverBudget {
         /// `ServiceConfig::worst_case_memory_bytes`, mebibytes.
@@ -269,8 +269,9 @@ pub struct WorkerConfig {
     pub block_deadline_ms: u64,
     /// Most VB iterations per block, iterations; 0 for the core's own cap. Default 0.
     pub iteration_cap: usize,
-    /// Memory the blocks may take at worst, mebibytes (`ServiceConfig::worst_case_memory_bytes`);
-    /// a config whose worst case is above it is refused. Default 2048, the unit's `MemoryMax=2G`.
+    /// Memory the blocks and the stream may take at worst, mebibytes
+    /// (`ServiceConfig::worst_case_memory_bytes`); a config whose worst case is above it is
+    /// refused. Default 2048, the unit's `MemoryMax=2G`.
     pub memory_budget_mib: u64,
 }
 
@@ -315,6 +316,22 @@ pub const SOLVE_BYTES_PER_EXTRA_SOUNDING: u64 = 128;
 /// Bytes a queued or filling block holds per beam, bytes: a `ping::Beam` (28 B) and its share
 /// of the ping's header and vector, rounded up.
 pub const QUEUED_BYTES_PER_BEAM: u64 = 32;
+
+/// The longest bootstrap block the stream solves on its helper thread, pings
+/// (`swathclean_core::stream::StreamParams::bootstrap_max_pings`, which a service test keeps
+/// equal): a solve of `solve_bytes(STREAM_BOOTSTRAP_MAX_PINGS, bins)` that may run beside the
+/// workers' (a new session bootstraps while the last one's blocks are cleaned).
+pub const STREAM_BOOTSTRAP_MAX_PINGS: u64 = 64;
+
+/// Pings the stream holds besides its queue, pings: the last `STREAM_BOOTSTRAP_MAX_PINGS` of
+/// the session for its next bootstrap block, their copy on the helper thread, and the 64 a
+/// state keeps for a catch-up (`StreamParams::replay_pings`; the same service test).
+pub const STREAM_KEPT_PINGS: u64 = 2 * STREAM_BOOTSTRAP_MAX_PINGS + 64;
+
+/// Bytes a stream state holds per bin, bytes: at the core's initial rank of 16, the row of the
+/// across-track factor, its packed second moment, precision and linear term, the noise and
+/// outlier terms and the detail's walks (about 330 values of 8 B, by the code), rounded up.
+pub const STREAM_STATE_BYTES_PER_BIN: u64 = 3 * 1024;
 
 /// Bytes in a mebibyte.
 const MIB: u64 = 1 << 20;
@@ -384,7 +401,8 @@ impl ServiceConfig {
     /// `solve_bytes(block-pings, MAX_BEAMS)` each (measured, see `SOLVE_BYTES_PER_CELL`), and
     /// `workers.queue-depth` queued blocks plus the one filling at `QUEUED_BYTES_PER_BEAM`:
     /// `count x solve_bytes(block-pings, MAX_BEAMS) + (queue-depth + 1) x block-pings x
-    /// MAX_BEAMS x QUEUED_BYTES_PER_BEAM`. Saturates rather than overflows.
+    /// MAX_BEAMS x QUEUED_BYTES_PER_BEAM`; and with the stream enabled, what it may hold at
+    /// once (`stream_memory_bytes`). Saturates rather than overflows.
     pub fn worst_case_memory_bytes(&self) -> u64 {
         let pings = self.swath.block_pings as u64;
         let beams = crate::wire::MAX_BEAMS as u64;
@@ -393,7 +411,32 @@ impl ServiceConfig {
             .saturating_add(1)
             .saturating_mul(pings.saturating_mul(beams))
             .saturating_mul(QUEUED_BYTES_PER_BEAM);
-        solving.saturating_add(queued)
+        let stream = if self.stream.enabled {
+            self.stream_memory_bytes()
+        } else {
+            0
+        };
+        solving.saturating_add(queued).saturating_add(stream)
+    }
+
+    /// The most memory the stream may hold at once, bytes, with every ping of `MAX_BEAMS`
+    /// beams: its bootstrap block being solved (`solve_bytes(STREAM_BOOTSTRAP_MAX_PINGS,
+    /// MAX_BEAMS)`), its queue and the pings it keeps (`stream.queue-depth` +
+    /// `STREAM_KEPT_PINGS`, at `QUEUED_BYTES_PER_BEAM`), and `workers.count + 2` states (one
+    /// from each worker's block, the stream's own and one being caught up) at
+    /// `STREAM_STATE_BYTES_PER_BIN`. Saturates rather than overflows.
+    pub fn stream_memory_bytes(&self) -> u64 {
+        let beams = crate::wire::MAX_BEAMS as u64;
+        let bootstrap = solve_bytes(STREAM_BOOTSTRAP_MAX_PINGS, beams);
+        let held = (self.stream.queue_depth as u64)
+            .saturating_add(STREAM_KEPT_PINGS)
+            .saturating_mul(beams)
+            .saturating_mul(QUEUED_BYTES_PER_BEAM);
+        let states = (self.workers.count as u64)
+            .saturating_add(2)
+            .saturating_mul(beams)
+            .saturating_mul(STREAM_STATE_BYTES_PER_BIN);
+        bootstrap.saturating_add(held).saturating_add(states)
     }
 
     /// Checks every value against its allowed range.
@@ -626,6 +669,20 @@ pub mod qos {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_worst_case_counts_the_stream_when_it_is_enabled() {
+        let mut c = ServiceConfig::default();
+        let with = c.worst_case_memory_bytes();
+        // 64 x 4096 x 256 B + 4160 x 12 KiB, (64 + 192) x 4096 x 32 B, 4 x 4096 x 3 KiB.
+        let stream = 67_108_864 + 51_118_080 + 33_554_432 + 50_331_648;
+        assert_eq!(c.stream_memory_bytes(), stream);
+        c.stream.enabled = false;
+        assert_eq!(with - c.worst_case_memory_bytes(), stream);
+        // The shipped defaults (two workers, 256-ping blocks, four queued) fit the unit's
+        // budget with it: 966.75 of 2048 MiB.
+        assert_eq!(with, 643_825_664 + 167_772_160 + stream);
+    }
 
     #[track_caller]
     fn check(toml_text: &str, expected: Result<(), &str>) {

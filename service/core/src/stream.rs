@@ -898,6 +898,36 @@ mod tests {
         assert_eq!(bootstrap_due(10 * first, (first, first), &none), None);
     }
 
+    /// A long block's across-track factor is not forgotten on the stream's first pings: with
+    /// 256-ping blocks on the reference scene (a fixed formula of low rank), the pings cleaned
+    /// from a converged block's state stay within 1.2 x the blocks' z RMSE (0.96 x here, 1.04 x
+    /// at 512 bins in `swathclean-bench`). A memory of 20 pings made it 1.28 x (1.60 x): the
+    /// state's refit to the block's rows discounts them as it does streamed pings.
+    #[test]
+    fn a_long_blocks_factor_is_remembered() {
+        let sc = scene(11, 400, 192, 0.2, 0.05);
+        let swath = SwathParams {
+            block_pings: 256,
+            overlap_pings: 32,
+        };
+        let sp = StreamParams::default();
+        let run = beside_blocks(&sc.pings, swath, &BlockParams::default(), &sp, 10);
+        let (mut ss, mut sb, mut cells) = (0.0, 0.0, 0usize);
+        for (p, b, row, st) in run.published().filter(|(_, _, _, st)| !st.bootstrap) {
+            let nb = b.cleaned.n_bins;
+            for j in 0..nb {
+                let t = sc.truth_z[p * nb + j];
+                ss += (st.cells[j].z - t).powi(2);
+                sb += (b.cleaned.cells[row * nb + j].z - t).powi(2);
+                cells += 1;
+            }
+        }
+        assert!(cells > 50 * 192, "{cells} cells after the bootstrap");
+        let ratio = (ss / sb).sqrt();
+        eprintln!("after the bootstrap: stream over block z RMSE {ratio:.3}");
+        assert!(ratio <= 1.2, "ratio {ratio}");
+    }
+
     #[test]
     fn the_stream_agrees_with_the_blocks() {
         let swath = SwathParams {
@@ -923,7 +953,7 @@ mod tests {
             // fill use them.
             assert!(c.agreement >= 0.995, "agreement {}", c.agreement);
             assert!(
-                c.rmse_stream <= 2.0 * c.rmse_block,
+                c.rmse_stream <= 1.6 * c.rmse_block,
                 "rmse {} against {}",
                 c.rmse_stream,
                 c.rmse_block

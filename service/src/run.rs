@@ -70,9 +70,9 @@ pub fn run(args: ServeArgs) -> anyhow::Result<()> {
     config.ipc.iceoryx2_config()?;
     if args.check {
         tracing::info!(
-            worst_case_mib = config.worst_case_memory_bytes() >> 20,
+            worst_case_mib = config.worst_case_memory_bytes().div_ceil(1 << 20),
             stream_mib = if config.stream.enabled {
-                config.stream_memory_bytes() >> 20
+                config.stream_memory_bytes().div_ceil(1 << 20)
             } else {
                 0
             },

@@ -889,10 +889,15 @@ mod tests {
     /// constants of its own (`shared` knows nothing of the core): they are the core's.
     #[test]
     fn the_memory_check_counts_the_streams_own_sizes() {
-        use shared::config::{STREAM_BOOTSTRAP_MAX_PINGS, STREAM_KEPT_PINGS};
+        use shared::config::{
+            STREAM_BOOTSTRAP_MAX_PINGS, STREAM_BOOTSTRAP_PINGS, STREAM_KEPT_PINGS,
+        };
         let p = StreamParams::default();
         assert_eq!(p.bootstrap_max_pings as u64, STREAM_BOOTSTRAP_MAX_PINGS);
+        assert_eq!(p.bootstrap_pings as u64, STREAM_BOOTSTRAP_PINGS);
         assert!(p.bootstrap_pings <= p.bootstrap_max_pings);
+        // `STREAM_STATE_BYTES_PER_BIN` is counted at this rank; a state grows with its square.
+        assert_eq!(BlockParams::default().clean.init_rank, 16);
         assert_eq!(
             (2 * p.bootstrap_max_pings + p.replay_pings) as u64,
             STREAM_KEPT_PINGS

@@ -48,7 +48,7 @@ pub enum ConfigLoadError {
     },
     /// The worst-case memory of the configured blocks is above the budget.
     #[error(
-        "the worst-case memory of swath.block-pings, workers.count, workers.queue-depth and the stream (stream.enabled, stream.queue-depth) is {worst_mib} MiB, above workers.memory-budget-mib = {budget_mib}: make the blocks smaller, the queues shorter or fewer workers"
+        "the worst-case memory of swath.block-pings, workers.count, workers.queue-depth and the stream (stream.enabled, stream.queue-depth) is {worst_mib} MiB, above workers.memory-budget-mib = {budget_mib}: make the blocks smaller, the queues shorter, fewer workers or the stream off"
     )]
     OverBudget {
         /// `ServiceConfig::worst_case_memory_bytes`, mebibytes.
@@ -319,19 +319,34 @@ pub const QUEUED_BYTES_PER_BEAM: u64 = 32;
 
 /// The longest bootstrap block the stream solves on its helper thread, pings
 /// (`swathclean_core::stream::StreamParams::bootstrap_max_pings`, which a service test keeps
-/// equal): a solve of `solve_bytes(STREAM_BOOTSTRAP_MAX_PINGS, bins)` that may run beside the
-/// workers' (a new session bootstraps while the last one's blocks are cleaned).
+/// equal): a solve of `solve_bytes(STREAM_BOOTSTRAP_MAX_PINGS, bins)` beside the workers'.
+/// Until a block's state reaches the stream, it solves one every half as many pings, so at
+/// every session's start the last ones run while the first block solves on a worker.
 pub const STREAM_BOOTSTRAP_MAX_PINGS: u64 = 64;
+
+/// The session's first bootstrap block, pings (`StreamParams::bootstrap_pings`; the same
+/// service test): the stream's results channel has room for it beside its queue.
+pub const STREAM_BOOTSTRAP_PINGS: u64 = 24;
 
 /// Pings the stream holds besides its queue, pings: the last `STREAM_BOOTSTRAP_MAX_PINGS` of
 /// the session for its next bootstrap block, their copy on the helper thread, and the 64 a
 /// state keeps for a catch-up (`StreamParams::replay_pings`; the same service test).
 pub const STREAM_KEPT_PINGS: u64 = 2 * STREAM_BOOTSTRAP_MAX_PINGS + 64;
 
-/// Bytes a stream state holds per bin, bytes: at the core's initial rank of 16, the row of the
-/// across-track factor, its packed second moment, precision and linear term, the noise and
-/// outlier terms and the detail's walks (about 330 values of 8 B, by the code), rounded up.
+/// Bytes a cleaned ping waiting in the stream's results channel holds per beam, bytes: the
+/// ping's beam (`QUEUED_BYTES_PER_BEAM`) and its result, a cell (40 B), a bin label (8 B)
+/// and a sounding (48 B), by the code, rounded up.
+pub const STREAM_DONE_BYTES_PER_BEAM: u64 = 160;
+
+/// Bytes a stream state holds per bin, bytes: at the core's initial rank of 16 (the same
+/// service test), the row of the across-track factor, its packed second moment, precision and
+/// linear term, the noise and outlier terms and the detail's walks (about 330 values of 8 B,
+/// by the code), rounded up.
 pub const STREAM_STATE_BYTES_PER_BIN: u64 = 3 * 1024;
+
+/// States the stream's side holds beside one per worker, count: its own, the newest waiting in
+/// the slot, the one waiting for the helper, and the helper's being caught up.
+pub const STREAM_STATES: u64 = 4;
 
 /// Bytes in a mebibyte.
 const MIB: u64 = 1 << 20;
@@ -421,22 +436,38 @@ impl ServiceConfig {
 
     /// The most memory the stream may hold at once, bytes, with every ping of `MAX_BEAMS`
     /// beams: its bootstrap block being solved (`solve_bytes(STREAM_BOOTSTRAP_MAX_PINGS,
-    /// MAX_BEAMS)`), its queue and the pings it keeps (`stream.queue-depth` +
-    /// `STREAM_KEPT_PINGS`, at `QUEUED_BYTES_PER_BEAM`), and `workers.count + 2` states (one
-    /// from each worker's block, the stream's own and one being caught up) at
-    /// `STREAM_STATE_BYTES_PER_BIN`. Saturates rather than overflows.
+    /// MAX_BEAMS)`); its queue and the pings it keeps (`stream.queue-depth` +
+    /// `STREAM_KEPT_PINGS`, at `QUEUED_BYTES_PER_BEAM`); its results channel
+    /// (`stream.queue-depth` + `STREAM_BOOTSTRAP_PINGS`, at `STREAM_DONE_BYTES_PER_BEAM`);
+    /// `workers.count` + `STREAM_STATES` states at `STREAM_STATE_BYTES_PER_BIN`; and the
+    /// verdicts the I/O thread keeps to compare with the tiles' (a byte per beam of
+    /// (`workers.queue-depth` + `workers.count` + 2) blocks of pings). Saturates rather than
+    /// overflows.
     pub fn stream_memory_bytes(&self) -> u64 {
         let beams = crate::wire::MAX_BEAMS as u64;
+        let queue = self.stream.queue_depth as u64;
+        let workers = self.workers.count as u64;
         let bootstrap = solve_bytes(STREAM_BOOTSTRAP_MAX_PINGS, beams);
-        let held = (self.stream.queue_depth as u64)
+        let held = queue
             .saturating_add(STREAM_KEPT_PINGS)
             .saturating_mul(beams)
             .saturating_mul(QUEUED_BYTES_PER_BEAM);
-        let states = (self.workers.count as u64)
-            .saturating_add(2)
+        let done = queue
+            .saturating_add(STREAM_BOOTSTRAP_PINGS)
+            .saturating_mul(beams)
+            .saturating_mul(STREAM_DONE_BYTES_PER_BEAM);
+        let states = workers
+            .saturating_add(STREAM_STATES)
             .saturating_mul(beams)
             .saturating_mul(STREAM_STATE_BYTES_PER_BIN);
-        bootstrap.saturating_add(held).saturating_add(states)
+        let verdicts = (self.workers.queue_depth as u64)
+            .saturating_add(workers)
+            .saturating_add(2)
+            .saturating_mul(self.swath.block_pings as u64)
+            .saturating_mul(beams);
+        [held, done, states, verdicts]
+            .into_iter()
+            .fold(bootstrap, u64::saturating_add)
     }
 
     /// Checks every value against its allowed range.
@@ -509,19 +540,20 @@ impl ServiceConfig {
             w.block_deadline_ms <= MAX_DEADLINE_MS,
             "0 to 600000 (ten minutes)",
         )?;
-        let worst = self.worst_case_memory_bytes();
-        if worst > w.memory_budget_mib.saturating_mul(MIB) {
-            return Err(ConfigLoadError::OverBudget {
-                worst_mib: worst / MIB,
-                budget_mib: w.memory_budget_mib,
-            });
-        }
         range(
             "stream.queue-depth",
             self.stream.queue_depth,
             (1..=1024).contains(&self.stream.queue_depth),
             "1 to 1024",
         )?;
+        // After the ranges of what it counts, so that a value out of range is named as such.
+        let worst = self.worst_case_memory_bytes();
+        if worst > w.memory_budget_mib.saturating_mul(MIB) {
+            return Err(ConfigLoadError::OverBudget {
+                worst_mib: worst.div_ceil(MIB),
+                budget_mib: w.memory_budget_mib,
+            });
+        }
         let t = &self.timing;
         range(
             "timing.sonar-silence-ms",
@@ -674,13 +706,14 @@ mod tests {
     fn the_worst_case_counts_the_stream_when_it_is_enabled() {
         let mut c = ServiceConfig::default();
         let with = c.worst_case_memory_bytes();
-        // 64 x 4096 x 256 B + 4160 x 12 KiB, (64 + 192) x 4096 x 32 B, 4 x 4096 x 3 KiB.
-        let stream = 67_108_864 + 51_118_080 + 33_554_432 + 50_331_648;
+        // 64 x 4096 x 256 B + 4160 x 12 KiB, (64 + 192) x 4096 x 32 B, (64 + 24) x 4096 x
+        // 160 B, (2 + 4) x 4096 x 3 KiB, (4 + 2 + 2) x 256 x 4096 x 1 B.
+        let stream = 67_108_864 + 51_118_080 + 33_554_432 + 57_671_680 + 75_497_472 + 8_388_608;
         assert_eq!(c.stream_memory_bytes(), stream);
         c.stream.enabled = false;
         assert_eq!(with - c.worst_case_memory_bytes(), stream);
         // The shipped defaults (two workers, 256-ping blocks, four queued) fit the unit's
-        // budget with it: 966.75 of 2048 MiB.
+        // budget with it: 1053.75 of 2048 MiB.
         assert_eq!(with, 643_825_664 + 167_772_160 + stream);
     }
 

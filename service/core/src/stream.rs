@@ -142,9 +142,10 @@ pub struct StreamParams {
     pub detail_gate_sigmas: f64,
     /// The weight the across-track factor's earlier evidence keeps per ping
     /// (dimensionless; `1 / (1 − forgetting)` pings is its memory; 1: the block's factor
-    /// held fixed). 0.995, a memory of 200 pings: about a mapping block's, so a block's state
-    /// keeps most of its pings' evidence (a memory of 20 pings made a 256-ping block's factor
-    /// a 20-ping one, and each bin's row of it is fitted to the pings it remembers).
+    /// held fixed). 0.995, a memory of 200 pings, about a mapping block: a block's state is
+    /// refitted to the block's cleaned surface, a streamed ping teaches the factor its raw
+    /// soundings, and with a memory of 20 pings the factor was, 20 pings after a block, mostly
+    /// fitted to those pings' noise.
     pub forgetting: f64,
     /// Pings a state keeps for `StreamState::catch_up` (count): at least the most pings a
     /// block takes to converge after its last one; 0 keeps none.

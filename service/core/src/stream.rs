@@ -539,6 +539,10 @@ mod tests {
         agreement: f64,
         rmse_stream: f64,
         rmse_block: f64,
+        /// The same over the pings cleaned from a converged block's state only, and their cells.
+        rmse_stream_after: f64,
+        rmse_block_after: f64,
+        cells_after: usize,
         bootstrap: usize,
         max_sweeps: usize,
     }
@@ -550,7 +554,8 @@ mod tests {
         let sp = StreamParams::default();
         let run = beside_blocks(&scene.pings, swath, &BlockParams::default(), &sp, lag);
         let (same, total) = run.agreement();
-        let (mut ss, mut sb, mut cells) = (0.0, 0.0, 0usize);
+        // Squared errors of the stream and the block and cells: every ping, after the bootstrap.
+        let mut sums = [(0.0, 0.0, 0usize); 2];
         let mut bootstrap = 0;
         let mut max_sweeps = 0;
         for (p, b, row, st) in run.published() {
@@ -559,15 +564,24 @@ mod tests {
             max_sweeps = max_sweeps.max(st.sweeps);
             for j in 0..nb {
                 let t = scene.truth_z[p * nb + j];
-                ss += (st.cells[j].z - t).powi(2);
-                sb += (b.cleaned.cells[row * nb + j].z - t).powi(2);
-                cells += 1;
+                let (es, eb) = (
+                    (st.cells[j].z - t).powi(2),
+                    (b.cleaned.cells[row * nb + j].z - t).powi(2),
+                );
+                for sum in &mut sums[..if st.bootstrap { 1 } else { 2 }] {
+                    *sum = (sum.0 + es, sum.1 + eb, sum.2 + 1);
+                }
             }
         }
+        let rms = |sq: f64, n: usize| (sq / n.max(1) as f64).sqrt();
+        let [(ss, sb, cells), (ssa, sba, cells_after)] = sums;
         Compared {
             agreement: same as f64 / total.max(1) as f64,
-            rmse_stream: (ss / cells.max(1) as f64).sqrt(),
-            rmse_block: (sb / cells.max(1) as f64).sqrt(),
+            rmse_stream: rms(ss, cells),
+            rmse_block: rms(sb, cells),
+            rmse_stream_after: rms(ssa, cells_after),
+            rmse_block_after: rms(sba, cells_after),
+            cells_after,
             bootstrap,
             max_sweeps,
         }
@@ -901,9 +915,9 @@ mod tests {
 
     /// A long block's across-track factor is not forgotten on the stream's first pings: with
     /// 256-ping blocks on the reference scene (a fixed formula of low rank), the pings cleaned
-    /// from a converged block's state stay within 1.2 x the blocks' z RMSE (0.96 x here, 1.04 x
-    /// at 512 bins in `swathclean-bench`). A memory of 20 pings made it 1.28 x (1.60 x): the
-    /// state's refit to the block's rows discounts them as it does streamed pings.
+    /// from a converged block's state stay within 1.2 x the blocks' z RMSE (printed below).
+    /// With a memory of 20 pings (`StreamParams::forgetting` 0.95) they do not: each streamed
+    /// ping teaches the factor its raw soundings, and 20 of them are mostly noise.
     #[test]
     fn a_long_blocks_factor_is_remembered() {
         let sc = scene(11, 400, 192, 0.2, 0.05);
@@ -911,20 +925,13 @@ mod tests {
             block_pings: 256,
             overlap_pings: 32,
         };
-        let sp = StreamParams::default();
-        let run = beside_blocks(&sc.pings, swath, &BlockParams::default(), &sp, 10);
-        let (mut ss, mut sb, mut cells) = (0.0, 0.0, 0usize);
-        for (p, b, row, st) in run.published().filter(|(_, _, _, st)| !st.bootstrap) {
-            let nb = b.cleaned.n_bins;
-            for j in 0..nb {
-                let t = sc.truth_z[p * nb + j];
-                ss += (st.cells[j].z - t).powi(2);
-                sb += (b.cleaned.cells[row * nb + j].z - t).powi(2);
-                cells += 1;
-            }
-        }
-        assert!(cells > 50 * 192, "{cells} cells after the bootstrap");
-        let ratio = (ss / sb).sqrt();
+        let c = compare(&sc, swath, 10);
+        assert!(
+            c.cells_after > 50 * 192,
+            "{} cells after the bootstrap",
+            c.cells_after
+        );
+        let ratio = c.rmse_stream_after / c.rmse_block_after;
         eprintln!("after the bootstrap: stream over block z RMSE {ratio:.3}");
         assert!(ratio <= 1.2, "ratio {ratio}");
     }
